@@ -1,0 +1,483 @@
+"""Typed configuration schemas (SPEC §11), registered in Hydra's ConfigStore.
+
+Every option file under ``conf/<group>/`` starts with ``defaults: [<schema>, _self_]``
+so a typo in a key or a wrong type fails when the config is composed, and the
+range checks in ``__post_init__`` run when the config is turned into objects with
+:func:`to_object`. A violation raises :class:`ConfigError`, whose message is one
+line naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+ATTACKS = ("none", "drift", "noise", "dos", "fdi")
+CONTROLLERS = ("pid", "mpc", "adaptive", "koopman")
+ALGOS = ("none", "ppo", "ddpg")
+REWARDS = ("exp", "pro", "lya", "lin")
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range or inconsistent; the message names the key."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key = key
+        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+
+
+def _check(ok: bool, key: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(key, value, allowed)
+
+
+def _finite(key: str, value: float) -> None:
+    _check(math.isfinite(value), key, value, "must be a finite number")
+
+
+def _one_of(key: str, value: str, options: tuple[str, ...]) -> None:
+    _check(value in options, key, value, "one of " + ", ".join(options))
+
+
+@dataclass
+class PlantConfig:
+    """First-order LPV plant, SPEC §1."""
+
+    name: str = "lpv"
+    Ts: float = 0.1
+    K: float = 1.5
+    tau_mean: float = 2.0
+    tau_std: float = 0.5
+    tau_schedule: str = "episode"  # episode | sinusoid
+    tau_period: float = 10.0  # T_tau in seconds, for tau_schedule=sinusoid
+    u_min: float = 0.0
+    u_max: float = 10.0
+    x0: float = 0.0
+
+    def __post_init__(self) -> None:
+        for k in ("Ts", "K", "tau_mean", "tau_std", "tau_period", "u_min", "u_max", "x0"):
+            _finite(f"plant.{k}", getattr(self, k))
+        _check(self.Ts > 0, "plant.Ts", self.Ts, "must be > 0")
+        _check(self.tau_std >= 0, "plant.tau_std", self.tau_std, "must be >= 0")
+        _check(
+            self.tau_mean - self.tau_std > self.Ts,
+            "plant.tau_mean",
+            self.tau_mean,
+            f"plant.tau_mean - plant.tau_std must be > plant.Ts={self.Ts} "
+            f"(got tau_std={self.tau_std}); else the discretisation is unstable",
+        )
+        _check(self.tau_period > 0, "plant.tau_period", self.tau_period, "must be > 0")
+        _one_of("plant.tau_schedule", self.tau_schedule, ("episode", "sinusoid"))
+        _check(
+            self.u_min < self.u_max,
+            "plant.u_min",
+            self.u_min,
+            f"must be < plant.u_max={self.u_max}",
+        )
+
+
+@dataclass
+class ChannelConfig:
+    """Lossy network channel on the measurement path, SPEC §2."""
+
+    name: str = "lossy"
+    enabled: bool = True  # channel=ideal sets this to false: y_meas = y
+    noise_std: float = 0.01
+    p_drop: float = 0.05
+    max_delay: int = 2
+    drift_start: float = 0.3
+    drift_rate: float = 2e-4
+
+    def __post_init__(self) -> None:
+        for k in ("noise_std", "p_drop", "drift_start", "drift_rate"):
+            _finite(f"channel.{k}", getattr(self, k))
+        _check(self.noise_std >= 0, "channel.noise_std", self.noise_std, "must be >= 0")
+        _check(0.0 <= self.p_drop <= 1.0, "channel.p_drop", self.p_drop, "must be in [0, 1]")
+        _check(0 <= self.max_delay <= 50, "channel.max_delay", self.max_delay, "must be in 0..50")
+        _check(
+            0.0 <= self.drift_start <= 1.0,
+            "channel.drift_start",
+            self.drift_start,
+            "must be a fraction of the episode in [0, 1]",
+        )
+
+
+@dataclass
+class AttackConfig:
+    """Cyber-attack parameters, SPEC §3. ``name`` selects the type a single run applies."""
+
+    name: str = "none"
+    start: float = 0.5
+    end: float = 0.7
+    target: str = "sensor"  # sensor | actuator
+    rate: float = 0.1  # drift: bias slope per second
+    gain: float = 20.0  # noise: std multiplier m of channel.noise_std
+    bias: float = 0.5  # fdi: injected offset
+
+    def __post_init__(self) -> None:
+        _one_of("attack.name", self.name, ATTACKS)
+        _one_of("attack.target", self.target, ("sensor", "actuator"))
+        for k in ("start", "end", "rate", "gain", "bias"):
+            _finite(f"attack.{k}", getattr(self, k))
+        _check(0.0 <= self.start <= 1.0, "attack.start", self.start, "must be in [0, 1]")
+        _check(0.0 <= self.end <= 1.0, "attack.end", self.end, "must be in [0, 1]")
+        _check(
+            self.start < self.end,
+            "attack.start",
+            self.start,
+            f"must be < attack.end={self.end}",
+        )
+        _check(self.gain >= 0, "attack.gain", self.gain, "must be >= 0")
+
+
+@dataclass
+class EpisodeConfig:
+    """Episode length and the piecewise-constant reference, SPEC §4."""
+
+    steps: int = 300
+    ref_times: list[float] = field(default_factory=lambda: [0.0, 5.0])
+    ref_values: list[float] = field(default_factory=lambda: [1.0, 2.0])
+
+    def __post_init__(self) -> None:
+        _check(self.steps >= 10, "episode.steps", self.steps, "must be >= 10")
+        _check(
+            len(self.ref_times) == len(self.ref_values) and len(self.ref_times) >= 1,
+            "episode.ref_times",
+            list(self.ref_times),
+            "needs one time per entry of episode.ref_values (at least one)",
+        )
+        _check(
+            self.ref_times[0] == 0.0
+            and all(a < b for a, b in zip(self.ref_times, self.ref_times[1:])),
+            "episode.ref_times",
+            list(self.ref_times),
+            "must start at 0.0 and increase strictly",
+        )
+
+
+@dataclass
+class ControllerConfig:
+    """Fields shared by every controller option."""
+
+    name: str = MISSING
+    action_scale: list[float] = field(default_factory=list)
+
+    def _check_action_scale(self, n: int) -> None:
+        _check(
+            len(self.action_scale) == n and all(a >= 0 for a in self.action_scale),
+            "controller.action_scale",
+            list(self.action_scale),
+            f"needs {n} non-negative numbers",
+        )
+
+
+def _check_box(prefix: str, init: list, lo: list, hi: list, n: int, names: str) -> None:
+    for key, v in (("_init", init), ("_min", lo), ("_max", hi)):
+        _check(len(v) == n, f"controller.{prefix}{key}", list(v), f"needs {n} numbers ({names})")
+    for i in range(n):
+        _check(
+            lo[i] < hi[i],
+            f"controller.{prefix}_min",
+            list(lo),
+            f"each bound must be < controller.{prefix}_max={list(hi)}",
+        )
+        _check(
+            lo[i] <= init[i] <= hi[i],
+            f"controller.{prefix}_init",
+            list(init),
+            f"must lie within [{prefix}_min, {prefix}_max] = [{list(lo)}, {list(hi)}]",
+        )
+
+
+@dataclass
+class PIDControllerConfig(ControllerConfig):
+    """RL-PID / fixed PID, SPEC §5."""
+
+    name: str = "pid"
+    tuning: str = "manual"  # manual (gains_init) | simc (from the nominal model)
+    gains_init: list[float] = field(default_factory=lambda: [1.0, 0.5, 0.05])
+    gains_min: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    gains_max: list[float] = field(default_factory=lambda: [10.0, 10.0, 2.0])
+    action_scale: list[float] = field(default_factory=lambda: [0.1, 0.1, 0.02])
+    alpha_d: float = 0.2
+    i_max: float = 10.0
+    simc_tau_c: float = 1.0  # SIMC closed-loop time constant (s)
+
+    def __post_init__(self) -> None:
+        _one_of("controller.tuning", self.tuning, ("manual", "simc"))
+        _check_box("gains", self.gains_init, self.gains_min, self.gains_max, 3, "Kp, Ki, Kd")
+        self._check_action_scale(3)
+        _check(0 < self.alpha_d <= 1, "controller.alpha_d", self.alpha_d, "must be in (0, 1]")
+        _check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
+        _check(self.simc_tau_c > 0, "controller.simc_tau_c", self.simc_tau_c, "must be > 0")
+
+
+@dataclass
+class MPCControllerConfig(ControllerConfig):
+    """RL-MPC / fixed MPC, SPEC §6."""
+
+    name: str = "mpc"
+    ny: int = 20
+    nu: int = 5
+    w_init: list[float] = field(default_factory=lambda: [1.0, 0.1])
+    w_min: list[float] = field(default_factory=lambda: [0.1, 0.01])
+    w_max: list[float] = field(default_factory=lambda: [100.0, 10.0])
+    action_scale: list[float] = field(default_factory=lambda: [1.0, 0.1])
+    i_max: float = 10.0  # clamp of the running error integral used by reward=lya
+    solver: str = "fast"  # fast (batched exact QP) | clarabel (direct) | cvxpy (reference)
+
+    def __post_init__(self) -> None:
+        _check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
+        _check(self.nu >= 1, "controller.nu", self.nu, "must be >= 1")
+        _check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
+        _check_box("w", self.w_init, self.w_min, self.w_max, 2, "w_y, w_du")
+        _check(self.w_min[0] > 0 and self.w_min[1] > 0, "controller.w_min", list(self.w_min),
+               "weights must be > 0")
+        self._check_action_scale(2)
+        _one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
+
+
+@dataclass
+class AdaptiveControllerConfig(ControllerConfig):
+    """Indirect self-tuning regulator (RLS + pole-placement PI), SPEC §7."""
+
+    name: str = "adaptive"
+    forgetting: float = 0.99
+    p0: float = 100.0  # initial RLS covariance scale
+    theta0: list[float] = field(default_factory=lambda: [0.9, 0.1])  # initial (a, b) guess
+    cl_time_constant: float = 1.0  # desired closed-loop time constant (s)
+    cl_damping: float = 1.0
+    i_max: float = 10.0
+
+    def __post_init__(self) -> None:
+        _check(0 < self.forgetting <= 1, "controller.forgetting", self.forgetting, "must be in (0, 1]")
+        _check(self.p0 > 0, "controller.p0", self.p0, "must be > 0")
+        _check(len(self.theta0) == 2, "controller.theta0", list(self.theta0), "needs 2 numbers (a, b)")
+        _check(self.cl_time_constant > 0, "controller.cl_time_constant", self.cl_time_constant, "must be > 0")
+        _check(self.cl_damping > 0, "controller.cl_damping", self.cl_damping, "must be > 0")
+        _check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
+
+
+@dataclass
+class KoopmanControllerConfig(ControllerConfig):
+    """EDMD-with-control model and MPC on the lifted model, SPEC §7."""
+
+    name: str = "koopman"
+    n_features: int = 6  # lifted dimension (polynomial + RBF features of y_meas)
+    id_steps: int = 2000  # excitation samples collected through the channel
+    id_episodes: int = 8
+    ridge: float = 1e-6
+    ny: int = 20
+    nu: int = 5
+    w: list[float] = field(default_factory=lambda: [1.0, 0.1])
+
+    def __post_init__(self) -> None:
+        _check(self.n_features >= 1, "controller.n_features", self.n_features, "must be >= 1")
+        _check(self.id_steps >= 50, "controller.id_steps", self.id_steps, "must be >= 50")
+        _check(self.id_episodes >= 1, "controller.id_episodes", self.id_episodes, "must be >= 1")
+        _check(self.ridge >= 0, "controller.ridge", self.ridge, "must be >= 0")
+        _check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
+        _check(self.nu >= 1, "controller.nu", self.nu, "must be >= 1")
+        _check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
+        _check(len(self.w) == 2 and min(self.w) > 0, "controller.w", list(self.w),
+               "needs 2 positive weights (w_y, w_du)")
+
+
+@dataclass
+class RewardConfig:
+    """Reward shape, regularisers and terminal reward, SPEC §8."""
+
+    name: str = "lya"
+    alpha: float = 2.0  # exp
+    kappa: float = 10.0  # pro, lya
+    lambda_i: float = 0.1  # lya
+    alpha_err: float = 1.0  # lin
+    beta_du: float = 0.1
+    gamma_u: float = 1e-3
+    r_win: float = 10.0
+    r_fail: float = -10.0
+    e_max: float = 0.5
+    i_max: float = 10.0
+
+    def __post_init__(self) -> None:
+        _one_of("reward.name", self.name, REWARDS)
+        for k in ("alpha", "kappa", "lambda_i", "alpha_err", "beta_du", "gamma_u", "r_win", "r_fail", "e_max"):
+            _finite(f"reward.{k}", getattr(self, k))
+        _check(self.e_max > 0, "reward.e_max", self.e_max, "must be > 0")
+        _check(self.i_max > 0, "reward.i_max", self.i_max, "must be > 0")
+
+
+@dataclass
+class TrainConfig:
+    total_frames: int = 0
+    num_envs: int = 16
+    attacks: list[str] = field(default_factory=lambda: list(ATTACKS))
+    resume: bool = False
+    checkpoint_every: int = 10  # iterations
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self.num_envs >= 1, "train.num_envs", self.num_envs, "must be >= 1")
+        _check(len(self.attacks) >= 1, "train.attacks", list(self.attacks), "needs at least one of " + ", ".join(ATTACKS))
+        for a in self.attacks:
+            _one_of("train.attacks", a, ATTACKS)
+        _check(self.checkpoint_every >= 1, "train.checkpoint_every", self.checkpoint_every, "must be >= 1")
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 8
+    scenarios: list[str] = field(default_factory=lambda: list(ATTACKS))
+    seed_offset: int = 1_000_003  # evaluation seeds differ from training seeds
+    timing_steps: int = 0  # steps timed at batch size 1 (0 = one full episode)
+
+    def __post_init__(self) -> None:
+        _check(self.episodes >= 1, "eval.episodes", self.episodes, "must be >= 1")
+        _check(len(self.scenarios) >= 1, "eval.scenarios", list(self.scenarios), "needs at least one of " + ", ".join(ATTACKS))
+        for s in self.scenarios:
+            _one_of("eval.scenarios", s, ATTACKS)
+
+
+@dataclass
+class KPIConfig:
+    pre_window: float = 5.0
+    post_delay: float = 3.0
+    e_tol: float = 0.1
+    mam_limits: list[float] = field(default_factory=lambda: [0.0, 4.0])
+
+    def __post_init__(self) -> None:
+        _check(self.pre_window > 0, "kpi.pre_window", self.pre_window, "must be > 0")
+        _check(self.post_delay >= 0, "kpi.post_delay", self.post_delay, "must be >= 0")
+        _check(self.e_tol > 0, "kpi.e_tol", self.e_tol, "must be > 0")
+        _check(
+            len(self.mam_limits) == 2 and self.mam_limits[0] < self.mam_limits[1],
+            "kpi.mam_limits",
+            list(self.mam_limits),
+            "needs [P_min, P_max] with P_min < P_max",
+        )
+
+
+@dataclass
+class TrackingConfig:
+    uri: str = ""  # empty: sqlite:///<repo>/mlruns/mlflow.db
+    experiment: str = "cps_bench"
+    enabled: bool = True
+
+
+@dataclass
+class Config:
+    seed: int = 0
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    attack: AttackConfig = field(default_factory=AttackConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    controller: Any = MISSING
+    algo: Any = MISSING
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    kpi: KPIConfig = field(default_factory=KPIConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    debug: Any = None
+    threads: int = 1  # torch intra-op threads per job
+
+    def __post_init__(self) -> None:
+        _check(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
+        _check(self.threads >= 1, "threads", self.threads, "must be >= 1")
+        k_a = round(self.attack.start * self.episode.steps)
+        k_b = round(self.attack.end * self.episode.steps)
+        _check(k_a < k_b, "attack.end", self.attack.end,
+               f"the attack window must hold at least one step of episode.steps={self.episode.steps}")
+
+
+CONTROLLER_SCHEMAS: dict[str, type] = {
+    "pid": PIDControllerConfig,
+    "mpc": MPCControllerConfig,
+    "adaptive": AdaptiveControllerConfig,
+    "koopman": KoopmanControllerConfig,
+}
+
+_ALGO_SCHEMAS: dict[str, type] = {}
+
+
+def register_algo_schema(name: str, schema: type) -> None:
+    """Agents register their hyper-parameter schema for ``algo=<name>``."""
+    _ALGO_SCHEMAS[name] = schema
+    ConfigStore.instance().store(group="algo", name=f"{name}_schema", node=schema)
+
+
+@dataclass
+class NoAlgoConfig:
+    name: str = "none"
+
+
+def register_configs() -> None:
+    """Put the schemas in Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    cs.store(group="plant", name="plant_schema", node=PlantConfig)
+    cs.store(group="channel", name="channel_schema", node=ChannelConfig)
+    cs.store(group="attack", name="attack_schema", node=AttackConfig)
+    cs.store(group="reward", name="reward_schema", node=RewardConfig)
+    for name, schema in CONTROLLER_SCHEMAS.items():
+        cs.store(group="controller", name=f"{name}_schema", node=schema)
+    cs.store(group="algo", name="none_schema", node=NoAlgoConfig)
+    for name, schema in _ALGO_SCHEMAS.items():
+        cs.store(group="algo", name=f"{name}_schema", node=schema)
+
+
+register_configs()
+
+
+def to_object(cfg: DictConfig | Config) -> Config:
+    """Turn a composed config into validated dataclasses; raise :class:`ConfigError`."""
+    if isinstance(cfg, Config):
+        return cfg
+    try:
+        obj = OmegaConf.to_object(cfg)
+    except ConfigError:
+        raise
+    except Exception as exc:  # omegaconf wraps errors from __post_init__
+        cause = exc.__cause__ or exc.__context__
+        if isinstance(cause, ConfigError):
+            raise cause from None
+        raise
+    if isinstance(obj, dict):  # composed without the base schema (tests building by hand)
+        obj = Config(**{k: v for k, v in obj.items() if k in Config.__dataclass_fields__})
+    ctrl = obj.controller
+    if isinstance(ctrl, dict):
+        name = ctrl.get("name")
+        _one_of("controller", name, CONTROLLERS)
+        obj.controller = CONTROLLER_SCHEMAS[name](**ctrl)
+    algo = obj.algo
+    if isinstance(algo, dict):
+        name = algo.get("name")
+        _one_of("algo", name, ALGOS)
+        schema = _ALGO_SCHEMAS.get(name, NoAlgoConfig)
+        obj.algo = schema(**algo)
+    return obj
+
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
+    """Compose ``conf/config.yaml`` with ``overrides`` outside a Hydra app (tests, scripts)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+def load(overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Compose and validate: the typed config for ``overrides``."""
+    return to_object(compose(overrides))

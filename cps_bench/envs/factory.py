@@ -1,0 +1,78 @@
+"""``make_env``: the one place where the environment is assembled."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import Compose, TransformedEnv
+
+from cps_bench.config import Config, to_object
+from cps_bench.envs.attacks import Attack
+from cps_bench.envs.channel import CPSChannel
+from cps_bench.envs.draws import Draws
+from cps_bench.envs.plant import LPVPlant
+
+
+def make_env(
+    cfg: Config | DictConfig,
+    num_envs: int,
+    *,
+    attacks: Sequence[str] | None = None,
+    seed: int | None = None,
+    controller: bool = True,
+    reward: bool = True,
+    dtype: torch.dtype = torch.float32,
+    draws: Draws | None = None,
+) -> TransformedEnv:
+    """Build plant → channel → attack → controller wrapper → reward for ``cfg``.
+
+    Args:
+        cfg: the composed config (validated here if it is a ``DictConfig``).
+        num_envs: number of parallel episodes (the batch size).
+        attacks: attack types, one drawn per episode at each reset; default
+            ``[cfg.attack.name]`` (training passes ``cfg.train.attacks``).
+        seed: seed of the environment's generator; default ``cfg.seed``.
+        controller: add the configured controller wrapper (the agent's action then
+            nudges its parameters); without it the action is the plant input ``u``.
+        reward: add the reward transform.
+        dtype: floating dtype of every tensor.
+        draws: source of randomness (tests inject a scripted one).
+
+    Example:
+        >>> from cps_bench.config import load
+        >>> env = make_env(load(["channel=lossy", "attack=dos"]), 8, controller=False)
+        >>> env.rollout(5)["next", "y_meas"].shape
+        torch.Size([8, 5])
+    """
+    cfg = to_object(cfg)
+    if num_envs < 1:
+        raise ValueError(f"num_envs={num_envs} must be >= 1")
+    seed = cfg.seed if seed is None else seed
+    draws = draws if draws is not None else Draws(seed, dtype=dtype)
+    n = cfg.episode.steps
+    plant = LPVPlant(cfg.plant, cfg.episode, num_envs=num_envs, draws=draws, dtype=dtype)
+    transforms = [
+        CPSChannel(cfg.channel, n_steps=n, num_envs=num_envs, draws=draws),
+        Attack(
+            cfg.attack,
+            types=list(attacks) if attacks is not None else [cfg.attack.name],
+            n_steps=n,
+            Ts=cfg.plant.Ts,
+            noise_std=cfg.channel.noise_std,
+            num_envs=num_envs,
+            draws=draws,
+        ),
+    ]
+    if controller:
+        from cps_bench.controllers.wrappers import make_controller
+
+        transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype, draws=draws))
+    if reward:
+        from cps_bench.envs.reward import Reward
+
+        transforms.append(Reward(cfg.reward, Ts=cfg.plant.Ts, num_envs=num_envs, dtype=dtype))
+    env = TransformedEnv(plant, Compose(*transforms))
+    env.draws = draws
+    return env

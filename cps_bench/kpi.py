@@ -1,0 +1,382 @@
+"""Key performance indicators (KPIs) of the benchmark: pure numpy functions.
+
+All per-step arrays have the time axis last: shape ``[N]`` for one episode or ``[E, N]`` for
+``E`` episodes. Per-episode functions return a ``float`` for 1-D input and an array of shape
+``[E]`` for 2-D input. The error is ``e = r - y`` with ``y`` the TRUE (not the attacked, measured)
+plant output. ``episode_kpis`` averages the per-episode values over episodes.
+
+Attack windows (in steps, ``N`` = episode length, ``Ts`` = sampling time):
+
+* attack ``[k_a, k_b)`` with ``k_a = round(start * N)``, ``k_b = round(end * N)``;
+* pre-attack ``[max(0, k_a - round(pre_window / Ts)), k_a)``;
+* post-attack ``[k_b + round(post_delay / Ts), N)``.
+
+``round`` is Python's built-in (round half to even).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+EPS = 1e-8
+"""Guard against division by zero in ratio KPIs."""
+
+KPI_KEYS: tuple[str, ...] = (
+    "mse",
+    "iae",
+    "du",
+    "adc",
+    "adc_ratio",
+    "mam",
+    "mam_mean",
+    "rei",
+    "t_rec_s",
+    "recovered",
+)
+"""Keys returned by :func:`episode_kpis`, in this order."""
+
+KPI_DIRECTION: dict[str, str] = {
+    "mse": "min",
+    "iae": "min",
+    "du": "min",
+    "train_time_s": "min",
+    "cpu_pct": "min",
+    "step_time_max_ms": "min",
+    "adc": "max",
+    "adc_ratio": "max",
+    "mam": "max",
+    "mam_mean": "max",
+    "rei": "max",
+    "recovered": "max",
+    "t_rec_s": "min",
+}
+"""Whether smaller ("min") or larger ("max") values of a KPI are better."""
+
+RADAR_KPIS: tuple[str, ...] = (
+    "mse",
+    "iae",
+    "du",
+    "train_time_s",
+    "cpu_pct",
+    "step_time_max_ms",
+    "adc_ratio",
+    "mam",
+    "rei",
+)
+"""The nine KPIs drawn on the paper's radar charts."""
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Step-index windows of one episode layout (half-open intervals ``[lo, hi)``).
+
+    Args:
+        k_a: first attacked step.
+        k_b: first step after the attack.
+        pre: pre-attack window ``(lo, hi)``, ``hi == k_a``.
+        post: post-attack window ``(lo, hi)``, ``hi == N`` (the episode length).
+    """
+
+    k_a: int
+    k_b: int
+    pre: tuple[int, int]
+    post: tuple[int, int]
+
+    @property
+    def n_steps(self) -> int:
+        """Episode length ``N`` the windows were built for."""
+        return self.post[1]
+
+
+def windows(
+    n_steps: int,
+    Ts: float,
+    start: float,
+    end: float,
+    pre_window: float = 5.0,
+    post_delay: float = 3.0,
+) -> Windows:
+    """Build the attack / pre / post windows of an episode.
+
+    Args:
+        n_steps: episode length ``N`` in steps.
+        Ts: sampling time in seconds.
+        start: attack start as a fraction of the episode (``k_a = round(start * N)``).
+        end: attack end as a fraction of the episode (``k_b = round(end * N)``).
+        pre_window: length of the pre-attack window in seconds (clipped at step 0).
+        post_delay: delay after the attack end before the post window starts, in seconds.
+
+    Raises:
+        ValueError: if a parameter is out of range or a window would be empty or inverted.
+    """
+    if int(n_steps) != n_steps or n_steps <= 0:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    n = int(n_steps)
+    if not Ts > 0:
+        raise ValueError(f"Ts must be > 0, got {Ts!r}")
+    if not pre_window > 0:
+        raise ValueError(f"pre_window must be > 0 s, got {pre_window!r}")
+    if not post_delay >= 0:
+        raise ValueError(f"post_delay must be >= 0 s, got {post_delay!r}")
+    if not 0.0 <= start < end <= 1.0:
+        raise ValueError(f"need 0 <= start < end <= 1 (fractions of the episode), got {start=}, {end=}")
+    k_a = round(start * n)
+    k_b = round(end * n)
+    if not k_a < k_b:
+        raise ValueError(
+            f"empty attack window [k_a={k_a}, k_b={k_b}) for N={n}, start={start}, end={end}"
+        )
+    pre_lo = max(0, k_a - round(pre_window / Ts))
+    if not pre_lo < k_a:
+        raise ValueError(
+            f"empty pre-attack window [{pre_lo}, {k_a}): the attack starts at step {k_a} "
+            f"(pre_window={pre_window} s, Ts={Ts} s); start the attack later"
+        )
+    post_lo = k_b + round(post_delay / Ts)
+    if not post_lo < n:
+        raise ValueError(
+            f"empty post-attack window [{post_lo}, {n}): the attack ends at step {k_b} and "
+            f"post_delay={post_delay} s = {round(post_delay / Ts)} steps (Ts={Ts} s); "
+            "end the attack earlier or lengthen the episode"
+        )
+    return Windows(k_a=k_a, k_b=k_b, pre=(pre_lo, k_a), post=(post_lo, n))
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _arr(x: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim not in (1, 2):
+        raise ValueError(f"{name} must have shape [N] or [E, N], got {a.shape}")
+    if a.shape[-1] == 0:
+        raise ValueError(f"{name} has no steps (shape {a.shape})")
+    return a
+
+
+def _out(x: np.ndarray) -> float | np.ndarray:
+    """0-d result -> float, else the per-episode array."""
+    x = np.asarray(x, dtype=np.float64)
+    return float(x) if x.ndim == 0 else x
+
+
+def _check_len(a: np.ndarray, w: Windows, name: str) -> None:
+    if a.shape[-1] != w.n_steps:
+        raise ValueError(
+            f"{name} has {a.shape[-1]} steps but the windows were built for N={w.n_steps}"
+        )
+
+
+def _mam_norm(y: np.ndarray, limits: tuple[float, float]) -> np.ndarray:
+    p_min, p_max = float(limits[0]), float(limits[1])
+    if not p_max > p_min:
+        raise ValueError(f"mam limits need P_max > P_min, got {limits!r}")
+    return np.clip((p_max - _arr(y, "y")) / (p_max - p_min), 0.0, 1.0)
+
+
+# --------------------------------------------------------------------------- KPIs
+
+
+def mse(e: np.ndarray) -> float | np.ndarray:
+    """Mean squared tracking error ``1/N sum e_k^2``.
+
+    Args:
+        e: tracking error ``r - y``, shape ``[N]`` or ``[E, N]``.
+    """
+    e = _arr(e, "e")
+    return _out(np.mean(e**2, axis=-1))
+
+
+def iae(e: np.ndarray, Ts: float) -> float | np.ndarray:
+    """Integral of absolute error ``sum |e_k| Ts``.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        Ts: sampling time in seconds.
+    """
+    e = _arr(e, "e")
+    return _out(np.sum(np.abs(e), axis=-1) * float(Ts))
+
+
+def du(u: np.ndarray) -> float | np.ndarray:
+    """Control effort smoothness ``1/(N-1) sum_{k>=1} (u_k - u_{k-1})^2``.
+
+    Args:
+        u: applied input, shape ``[N]`` or ``[E, N]`` with ``N >= 2``.
+    """
+    u = _arr(u, "u")
+    if u.shape[-1] < 2:
+        raise ValueError(f"du needs at least 2 steps, got shape {u.shape}")
+    return _out(np.mean(np.diff(u, axis=-1) ** 2, axis=-1))
+
+
+def _mse_pre_post(e: np.ndarray, w: Windows) -> tuple[np.ndarray, np.ndarray]:
+    e = _arr(e, "e")
+    _check_len(e, w, "e")
+    pre = np.mean(e[..., w.pre[0] : w.pre[1]] ** 2, axis=-1)
+    post = np.mean(e[..., w.post[0] : w.post[1]] ** 2, axis=-1)
+    return pre, post
+
+
+def adc(e: np.ndarray, w: Windows) -> float | np.ndarray:
+    """Attack damage containment, the paper's literal formula.
+
+    ``clip(1 - MSE_post / max(eps, MSE_pre), 0, 1)``.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        w: episode windows (from :func:`windows`).
+    """
+    pre, post = _mse_pre_post(e, w)
+    return _out(np.clip(1.0 - post / np.maximum(EPS, pre), 0.0, 1.0))
+
+
+def adc_ratio(e: np.ndarray, w: Windows) -> float | np.ndarray:
+    """Attack damage containment as a ratio ``clip(MSE_pre / max(eps, MSE_post), 0, 1)``.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        w: episode windows (from :func:`windows`).
+    """
+    pre, post = _mse_pre_post(e, w)
+    return _out(np.clip(pre / np.maximum(EPS, post), 0.0, 1.0))
+
+
+def mam(y: np.ndarray, limits: tuple[float, float] = (0.0, 4.0)) -> float | np.ndarray:
+    """Minimum admissibility margin: worst case over the episode of the normalised distance
+    to the upper limit, ``min_k clip((P_max - y_k) / (P_max - P_min), 0, 1)``.
+
+    Args:
+        y: true plant output, shape ``[N]`` or ``[E, N]``.
+        limits: ``(P_min, P_max)`` with ``P_max > P_min``.
+    """
+    return _out(np.min(_mam_norm(y, limits), axis=-1))
+
+
+def mam_mean(y: np.ndarray, limits: tuple[float, float] = (0.0, 4.0)) -> float | np.ndarray:
+    """Like :func:`mam` but averaged over the episode instead of the minimum.
+
+    Args:
+        y: true plant output, shape ``[N]`` or ``[E, N]``.
+        limits: ``(P_min, P_max)`` with ``P_max > P_min``.
+    """
+    return _out(np.mean(_mam_norm(y, limits), axis=-1))
+
+
+def rei(e: np.ndarray, w: Windows, e_tol: float = 0.1) -> float | np.ndarray:
+    """Resilience index: tracking quality from the attack start on relative to before it.
+
+    ``Q_k = exp(-|e_k| / e_tol)``;
+    ``rei = clip(mean_{k in [k_a, N)} Q_k / max(eps, mean_{k in pre} Q_k), 0, 1)``.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        w: episode windows (from :func:`windows`).
+        e_tol: error tolerance scale (> 0).
+    """
+    if not e_tol > 0:
+        raise ValueError(f"e_tol must be > 0, got {e_tol!r}")
+    e = _arr(e, "e")
+    _check_len(e, w, "e")
+    q = np.exp(-np.abs(e) / float(e_tol))
+    q_pre = np.mean(q[..., w.pre[0] : w.pre[1]], axis=-1)
+    q_att = np.mean(q[..., w.k_a :], axis=-1)
+    return _out(np.clip(q_att / np.maximum(EPS, q_pre), 0.0, 1.0))
+
+
+def recovery(
+    e: np.ndarray, w: Windows, Ts: float, e_tol: float = 0.1, hold: int = 10
+) -> tuple[float | np.ndarray, float | np.ndarray]:
+    """Recovery time after the attack end.
+
+    ``k*`` is the first step ``>= k_b`` such that ``|e_j| <= e_tol`` for all ``j = k*..k*+hold-1``
+    (all ``hold`` steps inside the episode). Then ``t_rec_s = (k* - k_b) Ts`` and
+    ``recovered = 1``; without such a step ``t_rec_s = (N - k_b) Ts`` and ``recovered = 0``.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        w: episode windows (from :func:`windows`).
+        Ts: sampling time in seconds.
+        e_tol: error tolerance.
+        hold: number of consecutive in-tolerance steps required (>= 1).
+
+    Returns:
+        ``(t_rec_s, recovered)``: floats for 1-D input, arrays ``[E]`` for 2-D input;
+        ``recovered`` is 1.0 or 0.0.
+    """
+    if int(hold) != hold or hold < 1:
+        raise ValueError(f"hold must be a positive integer, got {hold!r}")
+    hold = int(hold)
+    e = _arr(e, "e")
+    _check_len(e, w, "e")
+    n = e.shape[-1]
+    ok = np.abs(e[..., w.k_b :]) <= e_tol  # NaN -> False
+    lead = e.shape[:-1]
+    if ok.shape[-1] >= hold:
+        full = np.lib.stride_tricks.sliding_window_view(ok, hold, axis=-1).all(axis=-1)
+        found = full.any(axis=-1)
+        first = np.argmax(full, axis=-1)
+    else:
+        found = np.zeros(lead, dtype=bool)
+        first = np.zeros(lead, dtype=np.int64)
+    t_rec = np.where(found, first, n - w.k_b) * float(Ts)
+    return _out(t_rec), _out(found.astype(np.float64))
+
+
+def episode_kpis(
+    r: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray,
+    *,
+    Ts: float,
+    start: float,
+    end: float,
+    pre_window: float = 5.0,
+    post_delay: float = 3.0,
+    e_tol: float = 0.1,
+    mam_limits: tuple[float, float] = (0.0, 4.0),
+) -> dict[str, float]:
+    """All KPIs of :data:`KPI_KEYS`, each averaged over episodes.
+
+    Args:
+        r: reference, shape ``[E, N]`` (or ``[N]`` for one episode; broadcast against ``y``).
+        y: TRUE plant output, shape ``[E, N]`` or ``[N]``.
+        u: applied input, shape ``[E, N]`` or ``[N]``.
+        Ts: sampling time in seconds.
+        start: attack start as a fraction of the episode.
+        end: attack end as a fraction of the episode.
+        pre_window: pre-attack window length in seconds.
+        post_delay: post-attack window delay in seconds.
+        e_tol: error tolerance for ``rei`` and recovery.
+        mam_limits: ``(P_min, P_max)`` for ``mam`` / ``mam_mean``.
+
+    Returns:
+        ``{key: float}`` in :data:`KPI_KEYS` order; ``recovered`` is the recovered fraction.
+    """
+    r2 = np.atleast_2d(_arr(r, "r"))
+    y2 = np.atleast_2d(_arr(y, "y"))
+    u2 = np.atleast_2d(_arr(u, "u"))
+    try:
+        r2, y2 = np.broadcast_arrays(r2, y2)
+    except ValueError as exc:
+        raise ValueError(f"r {r2.shape} and y {y2.shape} do not broadcast") from exc
+    if u2.shape != y2.shape:
+        raise ValueError(f"u has shape {u2.shape}, expected {y2.shape} like y")
+    w = windows(y2.shape[-1], Ts, start, end, pre_window=pre_window, post_delay=post_delay)
+    e = r2 - y2
+    t_rec, rec = recovery(e, w, Ts, e_tol)
+    per_episode = {
+        "mse": mse(e),
+        "iae": iae(e, Ts),
+        "du": du(u2),
+        "adc": adc(e, w),
+        "adc_ratio": adc_ratio(e, w),
+        "mam": mam(y2, mam_limits),
+        "mam_mean": mam_mean(y2, mam_limits),
+        "rei": rei(e, w, e_tol),
+        "t_rec_s": t_rec,
+        "recovered": rec,
+    }
+    return {k: float(np.mean(per_episode[k])) for k in KPI_KEYS}
