@@ -121,7 +121,9 @@ def windows(
     if not post_delay >= 0:
         raise ValueError(f"post_delay must be >= 0 s, got {post_delay!r}")
     if not 0.0 <= start < end <= 1.0:
-        raise ValueError(f"need 0 <= start < end <= 1 (fractions of the episode), got {start=}, {end=}")
+        raise ValueError(
+            f"need 0 <= start < end <= 1 (fractions of the episode), got {start=}, {end=}"
+        )
     k_a = round(start * n)
     k_b = round(end * n)
     if not k_a < k_b:

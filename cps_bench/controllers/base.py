@@ -1,0 +1,190 @@
+"""The controller wrapper: a transform that turns the agent's action into the plant input.
+
+A wrapper sits on the action path (inverse): it updates its parameters with the
+agent's action (gain or weight increments), computes ``u_k`` from the measurement and
+hands it to the plant. On the observation path (forward) it builds the agent's
+observation ``[z, parameters scaled to [0, 1], s_k]`` with ``z = [y_meas, r, e, u_{k-1}]``
+normalised online (frozen for evaluation). A baseline is the same wrapper driven by a
+zero action.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import Transform
+
+
+class RunningNorm(nn.Module):
+    """Running mean/variance of a feature vector (Chan's parallel update), frozen on demand.
+
+    Args:
+        dim: feature dimension.
+        eps: variance floor.
+        clip: normalised values are clipped to ``[-clip, clip]``.
+    """
+
+    def __init__(self, dim: int, *, eps: float = 1e-6, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
+        self.eps, self.clip = eps, clip
+        self.frozen = False
+
+    def update(self, x: torch.Tensor) -> None:
+        x = x.detach().to(torch.float64).reshape(-1, self.mean.numel())
+        n = x.shape[0]
+        if n == 0:
+            return
+        b_mean = x.mean(0)
+        b_m2 = ((x - b_mean) ** 2).sum(0)
+        tot = self.count + n
+        delta = b_mean - self.mean
+        self.mean += delta * (n / tot)
+        self.m2 += b_m2 + delta.square() * (self.count * n / tot)
+        self.count.copy_(tot)
+
+    @property
+    def std(self) -> torch.Tensor:
+        var = self.m2 / self.count.clamp(min=1.0)
+        return (var + self.eps).sqrt()
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Update the statistics with ``x`` (the rows in ``mask``) unless frozen; normalise."""
+        if not self.frozen:
+            self.update(x if mask is None else x[mask])
+        if self.count == 0:
+            return x
+        out = (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
+        return out.clamp(-self.clip, self.clip)
+
+
+class ControllerWrapper(Transform):
+    """Base class: parameters nudged by the action, a control law, the observation.
+
+    Subclasses set ``param_names``, ``param_low``, ``param_high`` and ``params`` ([B, P])
+    and implement :meth:`control` and :meth:`reset_state`.
+
+    Args:
+        action_scale: Δ, the action bound per parameter (``a ∈ [-Δ, Δ]``); an empty
+            list gives a one-dimensional dummy action that is ignored (pure baselines).
+        Ts: sampling time.
+        u_min, u_max: input bounds.
+        num_envs: batch size.
+        dtype: floating dtype.
+    """
+
+    param_names: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        *,
+        action_scale: list[float],
+        Ts: float,
+        u_min: float,
+        u_max: float,
+        num_envs: int,
+        dtype: torch.dtype = torch.float32,
+    ):
+        super().__init__(
+            in_keys=["y_meas"],
+            out_keys=["observation"],
+            in_keys_inv=["action"],
+            out_keys_inv=["action"],
+        )
+        self.num_envs = B = int(num_envs)
+        self.dtype = dtype
+        self.Ts, self.u_min, self.u_max = float(Ts), float(u_min), float(u_max)
+        self.action_dim = max(1, len(action_scale))
+        self.tunable = len(action_scale) > 0
+        scale = list(action_scale) if self.tunable else [0.0]
+        self.register_buffer("action_high", torch.tensor(scale, dtype=dtype))
+        self.norm = RunningNorm(4)
+        self.u_prev = torch.zeros(B, dtype=dtype)
+        self.u = torch.zeros(B, dtype=dtype)
+        self.last_compute_ns = 0  # wall time of the last control computation (whole batch)
+        self.compute_ns_max = 0
+
+    # -- to implement ------------------------------------------------------------------------
+    def control(self, e: torch.Tensor, y_meas: torch.Tensor, r: torch.Tensor, action) -> torch.Tensor:
+        """Update the parameters with ``action`` and return ``u_k`` ([B])."""
+        raise NotImplementedError
+
+    def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
+        """Reset the per-episode state of the masked episodes (``td`` = reset output)."""
+        raise NotImplementedError
+
+    # -- parameters --------------------------------------------------------------------------
+    @property
+    def n_params(self) -> int:
+        return len(self.param_names)
+
+    def scaled_params(self) -> torch.Tensor:
+        if not self.n_params:
+            return self.u.new_zeros(self.num_envs, 0)
+        return (self.params - self.param_low) / (self.param_high - self.param_low)
+
+    def freeze_norm(self, frozen: bool = True) -> None:
+        """Freeze (evaluation) or unfreeze (training) the observation normalisation."""
+        self.norm.frozen = frozen
+
+    # -- specs -------------------------------------------------------------------------------
+    @property
+    def obs_dim(self) -> int:
+        return 4 + self.n_params + 1
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        B = self.num_envs
+        high = self.action_high.expand(B, self.action_dim)
+        action_spec["action"] = Bounded(-high, high, (B, self.action_dim), dtype=self.dtype)
+        return action_spec
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        B = self.num_envs
+        observation_spec["observation"] = Unbounded((B, self.obs_dim), dtype=self.dtype)
+        observation_spec["controller"] = Composite(
+            u=Unbounded((B,), dtype=self.dtype),
+            params=Unbounded((B, self.n_params), dtype=self.dtype),
+            shape=(B,),
+        )
+        return observation_spec
+
+    # -- the two paths -----------------------------------------------------------------------
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        t0 = time.perf_counter_ns()
+        y = tensordict.get("y_meas")
+        r = tensordict.get(("ref", "r"))
+        action = tensordict.get("action") if self.tunable else None
+        u = self.control(r - y, y, r, action)
+        self.last_compute_ns = dt = time.perf_counter_ns() - t0
+        if dt > self.compute_ns_max:
+            self.compute_ns_max = dt
+        self.u_prev, self.u = self.u, u
+        tensordict.set("action", u.unsqueeze(-1))
+        return tensordict
+
+    def _observe(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> TensorDictBase:
+        y = td.get("y_meas")
+        r = td.get(("ref", "r"))
+        z = torch.stack((y, r, r - y, self.u), dim=-1)
+        obs = torch.cat((self.norm(z, mask), self.scaled_params(), td.get(("ref", "s")).unsqueeze(-1)), -1)
+        td.set("observation", obs)
+        td.set(("controller", "u"), self.u.clone())
+        td.set(("controller", "params"), self.params.clone() if self.n_params else self.u.new_zeros(self.num_envs, 0))
+        return td
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._observe(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = torch.ones(self.num_envs, dtype=torch.bool) if mask is None else mask.reshape(self.num_envs)
+        self.u = torch.where(mask, 0.0, self.u)
+        self.u_prev = torch.where(mask, 0.0, self.u_prev)
+        self.reset_state(mask, tensordict_reset)
+        return self._observe(tensordict_reset, mask)

@@ -1,0 +1,99 @@
+"""Reward transform of SPEC §8: four shapes, effort regularisers, terminal reward."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Transform
+
+from cps_bench.config import RewardConfig
+
+
+def perf_reward(
+    mode: str,
+    e: torch.Tensor,
+    e_prev: torch.Tensor,
+    integ: torch.Tensor,
+    integ_prev: torch.Tensor,
+    cfg: RewardConfig,
+) -> torch.Tensor:
+    """``r_perf`` for the transition that moved the measured error from ``e_prev`` to ``e``."""
+    if mode == "exp":
+        return -(torch.exp(cfg.alpha * e.abs()) - 1.0)
+    if mode == "pro":
+        return cfg.kappa * (e_prev.square() - e.square())
+    if mode == "lya":
+        v_prev = e_prev.square() + cfg.lambda_i * integ_prev.square()
+        v = e.square() + cfg.lambda_i * integ.square()
+        return cfg.kappa * (v_prev - v)
+    if mode == "lin":
+        return -cfg.alpha_err * e.abs()
+    raise ValueError(f"reward.name={mode!r} is not allowed: one of exp, pro, lya, lin")
+
+
+def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
+    """``R_T = R_fail + (R_win - R_fail) P_obs`` with ``P_obs = max(0, 1 - min(1, |e_T|/e_max))``."""
+    p_obs = (1.0 - (e_T.abs() / cfg.e_max).clamp(max=1.0)).clamp(min=0.0)
+    return cfg.r_fail + (cfg.r_win - cfg.r_fail) * p_obs
+
+
+class Reward(Transform):
+    """``r_k = r_perf - β_Δu |u_k - u_{k-1}| - γ_u u_k²`` (+ ``R_T`` at the last step).
+
+    The reward of the step that applies ``u_k`` is computed from the measured errors
+    before (``e_k = r_k - y_meas_k``) and after it (``e_{k+1}``), so the action is
+    credited with the error it produces. ``u_k`` is the controller's command
+    (``("controller", "u")``, or the raw action without a wrapper). For ``lya`` the
+    integral ``I_k = clip(I_{k-1} + e_k Ts, ±i_max)`` of the measured error is kept here.
+
+    Args:
+        cfg: reward parameters (``cfg.name`` selects the shape).
+        Ts: sampling time.
+        num_envs: batch size.
+        dtype: floating dtype.
+    """
+
+    def __init__(self, cfg: RewardConfig, *, Ts: float, num_envs: int, dtype=torch.float32):
+        super().__init__(in_keys=["y_meas"], out_keys=["reward"])
+        self.cfg = cfg
+        self.Ts = Ts
+        self.num_envs = num_envs
+        self.u_prev = torch.zeros(num_envs, dtype=dtype)
+        self.integ = torch.zeros(num_envs, dtype=dtype)
+
+    @staticmethod
+    def _error(td: TensorDictBase) -> torch.Tensor:
+        return td.get(("ref", "r")) - td.get("y_meas")
+
+    def _command(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        u = next_tensordict.get(("controller", "u"), None)
+        if u is None:
+            u = tensordict.get("action").reshape(self.num_envs)
+        return u
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        cfg = self.cfg
+        e_prev = self._error(tensordict)
+        e = self._error(next_tensordict)
+        integ = (self.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
+        u = self._command(tensordict, next_tensordict)
+        r = perf_reward(cfg.name, e, e_prev, integ, self.integ, cfg)
+        r = r - cfg.beta_du * (u - self.u_prev).abs() - cfg.gamma_u * u.square()
+        last = next_tensordict.get("truncated").reshape(self.num_envs)
+        r = torch.where(last, r + terminal_reward(e, cfg), r)
+        self.integ = integ
+        self.u_prev = u
+        next_tensordict.set("reward", r.unsqueeze(-1))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        e0 = self._error(tensordict_reset)
+        i0 = (e0 * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
+        if mask is None:
+            self.integ, self.u_prev = i0, torch.zeros_like(self.u_prev)
+        else:
+            m = mask.reshape(self.num_envs)
+            self.integ = torch.where(m, i0, self.integ)
+            self.u_prev = torch.where(m, 0.0, self.u_prev)
+        return tensordict_reset

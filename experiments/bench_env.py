@@ -1,0 +1,166 @@
+"""Env-steps/s of ``make_env``'s environment against the same step as one raw torch function.
+
+The full environment (LPV plant → lossy channel → attack mix → RL-PID wrapper → lya
+reward) is stepped with random actions through ``step_and_maybe_reset``; the raw kernel
+calls the very same component computations (``CPSChannel.measure``, ``Attack.corrupt``,
+``pid_law``, ``perf_reward``, the running normaliser) on plain tensors, without
+TensorDicts or TorchRL's step machinery. Both run side by side in this process; the
+table gives the median over timing blocks and the ratio raw/full (the TorchRL overhead).
+
+    python experiments/bench_env.py --out experiments/results/bench_env.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import torch
+
+from cps_bench.config import load
+from cps_bench.controllers.pid import pid_law
+from cps_bench.envs import make_env
+from cps_bench.envs.reward import perf_reward, terminal_reward
+
+
+def make_raw_step(env):
+    """One raw torch function that performs the same step as ``env`` on the same objects."""
+    plant = env.base_env
+    channel, attack, ctrl, reward = list(env.transform)
+    pc, rc, cc = plant.cfg, reward.cfg, ctrl.cfg
+    B, N = plant.num_envs, plant.n_steps
+    Ts, K = pc.Ts, pc.K
+
+    def step(action: torch.Tensor, y_meas: torch.Tensor):
+        # controller (inverse path): gains, PID law on the measurement
+        k = plant.k
+        r = plant.r_table[k]
+        e = r - y_meas
+        ctrl.params = torch.clamp(ctrl.params + action, ctrl.param_low, ctrl.param_high)
+        u, ctrl.integ, ctrl.deriv = pid_law(
+            e, ctrl.e_prev, ctrl.integ, ctrl.deriv, ctrl.params, Ts=Ts,
+            alpha_d=cc.alpha_d, i_max=cc.i_max, u_min=pc.u_min, u_max=pc.u_max,
+        )
+        ctrl.e_prev = e
+        ctrl.u_prev, ctrl.u = ctrl.u, u
+        # plant
+        tau = plant.tau_at(k)
+        u_sat = u.clamp(pc.u_min, pc.u_max)
+        plant.x = (1.0 - Ts / tau) * plant.x + (Ts * K / tau) * u_sat
+        plant.k = k = k + 1
+        done = k >= N
+        # channel and attack (measurement path)
+        y_next = channel.measure(k, plant.x)
+        y_next, active = attack.corrupt(k, y_next)
+        # observation
+        kk = k.clamp(max=N)
+        r_next = plant.r_table[kk]
+        z = torch.stack((y_next, r_next, r_next - y_next, u), -1)
+        obs = torch.cat((ctrl.norm(z), ctrl.scaled_params(), plant.s_table[kk].unsqueeze(-1)), -1)
+        # reward
+        e_next = r_next - y_next
+        integ = (reward.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
+        rew = perf_reward(rc.name, e_next, e, integ, reward.integ, rc)
+        rew = rew - rc.beta_du * (u - reward.u_prev).abs() - rc.gamma_u * u.square()
+        rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
+        reward.integ, reward.u_prev = integ, u
+        if bool(done.any()):  # all episodes have the same length: reset together
+            plant.k = torch.zeros_like(plant.k)
+            plant.x = torch.zeros_like(plant.x)
+        return obs, rew, y_next
+
+    return step
+
+
+def time_blocks(fn, n_steps: int, blocks: int) -> list[float]:
+    out = []
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            fn()
+        out.append((time.perf_counter() - t0) / n_steps)
+    return out
+
+
+def bench(num_envs: int, min_time: float, cfg) -> dict:
+    torch.manual_seed(0)
+    env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    actions = [env.action_spec.rand() for _ in range(8)]
+    td = env.reset()
+    i = 0
+
+    def full():
+        nonlocal td, i
+        td.set("action", actions[i & 7])
+        i += 1
+        _, td = env.step_and_maybe_reset(td)
+
+    raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    raw_env.reset()
+    raw = make_raw_step(raw_env)
+    state = {"y": raw_env.transform[0].last_val.clone()}
+    j = 0
+
+    def raw_fn():
+        nonlocal j
+        _, _, state["y"] = raw(actions[j & 7], state["y"])
+        j += 1
+
+    for f in (full, raw_fn):  # warm-up
+        for _ in range(20):
+            f()
+    t0 = time.perf_counter()
+    full()
+    per = max(time.perf_counter() - t0, 1e-6)
+    n_steps = max(5, min(2000, int(min_time / 5 / per)))
+    full_t, raw_t = [], []
+    for _ in range(5):  # interleave so machine noise hits both alike
+        full_t += time_blocks(full, n_steps, 1)
+        raw_t += time_blocks(raw_fn, n_steps, 1)
+    f_med, r_med = statistics.median(full_t), statistics.median(raw_t)
+    return {
+        "num_envs": num_envs,
+        "full_steps_per_s": num_envs / f_med,
+        "raw_steps_per_s": num_envs / r_med,
+        "full_ms_per_step": f_med * 1e3,
+        "raw_ms_per_step": r_med * 1e3,
+        "overhead_ratio": f_med / r_med,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="experiments/results/bench_env.json")
+    ap.add_argument("--sizes", default="1,64,1024,4096,16384")
+    ap.add_argument("--min-time", type=float, default=1.0, help="seconds per variant and size")
+    ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    cfg = load(["controller=pid", "reward=lya", "channel=lossy"])
+    rows = []
+    print(f"{'num_envs':>9} {'full steps/s':>14} {'raw steps/s':>14} {'full ms':>9} {'raw ms':>9} {'full/raw':>9}")
+    for n in [int(s) for s in args.sizes.split(",")]:
+        row = bench(n, args.min_time, cfg)
+        rows.append(row)
+        print(
+            f"{n:>9} {row['full_steps_per_s']:>14,.0f} {row['raw_steps_per_s']:>14,.0f} "
+            f"{row['full_ms_per_step']:>9.3f} {row['raw_ms_per_step']:>9.3f} {row['overhead_ratio']:>9.2f}",
+            flush=True,
+        )
+    result = {
+        "env": "lpv + lossy channel + attack mix + RL-PID + lya reward, random actions",
+        "threads": args.threads,
+        "torch": torch.__version__,
+        "machine": platform.processor() or platform.machine(),
+        "rows": rows,
+    }
+    with open(args.out, "w") as f:
+        json.dump(result, f, indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

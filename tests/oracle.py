@@ -1,0 +1,134 @@
+"""Plain scalar Python reference of SPEC §1–§3 (plant, channel, attacks), one episode at a time.
+
+It shares no code with ``cps_bench.envs``: lists and floats only. The random numbers
+come from a :class:`ScriptedDraws`, which the batched env consumes too.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from cps_bench.envs.draws import Draws
+
+
+class ScriptedDraws(Draws):
+    """Pre-generated random numbers per named stream, handed out in call order.
+
+    ``streams[name]`` is a tensor ``[n_calls, B]``; the i-th call for ``name`` gets row i.
+    """
+
+    def __init__(self, streams: dict[str, torch.Tensor], *, dtype=torch.float64):
+        super().__init__(0, dtype=dtype)
+        self.streams = streams
+        self.calls: dict[str, int] = {}
+
+    def _next(self, name, shape):
+        i = self.calls.get(name, 0)
+        self.calls[name] = i + 1
+        return self.streams[name][i].reshape(shape)
+
+    def uniform(self, name, shape):
+        return self._next(name, shape).to(self.dtype)
+
+    def normal(self, name, shape):
+        return self._next(name, shape).to(self.dtype)
+
+    def integers(self, name, high, shape):
+        v = self._next(name, shape).to(torch.int64)
+        assert int(v.max()) < high
+        return v
+
+
+def make_streams(n_calls: int, B: int, *, max_delay: int, n_types: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    f64 = torch.float64
+    return {
+        "plant.xi": torch.rand(n_calls, B, generator=g, dtype=f64),
+        "plant.phase": torch.rand(n_calls, B, generator=g, dtype=f64),
+        "channel.noise": torch.randn(n_calls, B, generator=g, dtype=f64),
+        "channel.drop": torch.rand(n_calls, B, generator=g, dtype=f64),
+        "channel.delay": torch.randint(0, max_delay + 1, (n_calls, B), generator=g),
+        "attack.noise": torch.randn(n_calls, B, generator=g, dtype=f64),
+        "attack.type": torch.randint(0, n_types, (n_calls, B), generator=g),
+    }
+
+
+def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -> dict:
+    """Simulate episode ``b`` of the batch with plant inputs ``u_cmd`` (one per step).
+
+    Returns per-step lists ``y`` (true), ``y_meas``, ``u`` (applied), ``tau``, ``active``
+    for k = 0..len(u_cmd) (``u``/``tau`` for k < len(u_cmd)).
+    """
+    p, ch, at = cfg.plant, cfg.channel, cfg.attack
+    N = cfg.episode.steps
+    n = len(u_cmd)
+    k_a, k_b = round(at.start * N), round(at.end * N)
+    k_drift = round(ch.drift_start * N)
+    kind = types[int(streams["attack.type"][0, b])] if len(types) > 1 else types[0]
+    if p.tau_schedule == "sinusoid":
+        phase = 2 * math.pi * float(streams["plant.phase"][0, b])
+
+        def tau_at(k):
+            return p.tau_mean + p.tau_std * math.sin(2 * math.pi * k * p.Ts / p.tau_period + phase)
+    else:
+        tau_ep = p.tau_mean + p.tau_std * (2 * float(streams["plant.xi"][0, b]) - 1)
+
+        def tau_at(k):
+            return tau_ep
+
+    x = p.x0
+    packets = []  # every packet ever sent: (index, value, arrival, delivered)
+    last_val, last_idx = x, -1
+    hold = None
+    out = {"y": [], "y_meas": [], "u": [], "tau": [], "active": [], "kind": kind}
+    noise_calls = 0
+
+    def attacked(k, v):
+        nonlocal hold, noise_calls
+        in_win = k_a <= k < k_b
+        if k == k_a:
+            hold = v
+        if kind == "drift" and in_win:
+            v = v + at.rate * (k - k_a) * p.Ts
+        if "noise" in types:
+            z = float(streams["attack.noise"][noise_calls, b])
+            noise_calls += 1
+            if kind == "noise" and in_win:
+                v = v + at.gain * ch.noise_std * z
+        if kind == "dos" and in_win:
+            v = hold
+        if kind == "fdi" and in_win:
+            v = v + at.bias
+        return v
+
+    for k in range(n + 1):
+        y = x
+        if ch.enabled:
+            sent = y + ch.noise_std * float(streams["channel.noise"][k, b])
+            ok = float(streams["channel.drop"][k, b]) >= ch.p_drop
+            packets.append((k, sent, k + int(streams["channel.delay"][k, b]), ok))
+            arrived = [pk for pk in packets if pk[3] and pk[2] <= k and pk[0] > last_idx]
+            if arrived:
+                best = max(arrived, key=lambda pk: pk[0])
+                last_idx, last_val = best[0], best[1]
+            ym = last_val + ch.drift_rate * max(0, k - k_drift)
+        else:
+            ym = y
+        if at.target == "sensor":
+            ym = attacked(k, ym)
+        out["y"].append(y)
+        out["y_meas"].append(ym)
+        out["active"].append(kind != "none" and k_a <= k < k_b)
+        if k == n:
+            break
+        u = u_cmd[k]
+        if at.target == "actuator":
+            u = attacked(k, u)
+        u = min(max(u, p.u_min), p.u_max)
+        tau = tau_at(k)
+        out["u"].append(u)
+        out["tau"].append(tau)
+        x = (1 - p.Ts / tau) * x + (p.Ts * p.K / tau) * u
+    return out
