@@ -253,6 +253,7 @@ class AdaptiveControllerConfig(ControllerConfig):
     cl_time_constant: float = 1.0  # desired closed-loop time constant (s)
     cl_damping: float = 1.0
     i_max: float = 10.0
+    gain_max: float = 10.0  # designed kp, ki are clamped to [0, gain_max]
 
     def __post_init__(self) -> None:
         _check(0 < self.forgetting <= 1, "controller.forgetting", self.forgetting, "must be in (0, 1]")
@@ -261,6 +262,9 @@ class AdaptiveControllerConfig(ControllerConfig):
         _check(self.cl_time_constant > 0, "controller.cl_time_constant", self.cl_time_constant, "must be > 0")
         _check(self.cl_damping > 0, "controller.cl_damping", self.cl_damping, "must be > 0")
         _check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
+        _check(self.gain_max > 0, "controller.gain_max", self.gain_max, "must be > 0")
+        _check(len(self.action_scale) == 0, "controller.action_scale", list(self.action_scale),
+               "must be [] (the adaptive baseline has no learnable parameter)")
 
 
 @dataclass
@@ -275,6 +279,8 @@ class KoopmanControllerConfig(ControllerConfig):
     ny: int = 20
     nu: int = 5
     w: list[float] = field(default_factory=lambda: [1.0, 0.1])
+    # excitation input range [lo, hi]; [] = [u_min, min(u_max, 4 / K)] (y over the lifting range)
+    id_u_range: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         _check(self.n_features >= 1, "controller.n_features", self.n_features, "must be >= 1")
@@ -286,6 +292,11 @@ class KoopmanControllerConfig(ControllerConfig):
         _check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
         _check(len(self.w) == 2 and min(self.w) > 0, "controller.w", list(self.w),
                "needs 2 positive weights (w_y, w_du)")
+        _check(len(self.id_u_range) == 0
+               or (len(self.id_u_range) == 2 and self.id_u_range[0] < self.id_u_range[1]),
+               "controller.id_u_range", list(self.id_u_range), "needs [] or [lo, hi] with lo < hi")
+        _check(len(self.action_scale) == 0, "controller.action_scale", list(self.action_scale),
+               "must be [] (the Koopman baseline has fixed weights)")
 
 
 @dataclass
@@ -466,7 +477,7 @@ def to_object(cfg: DictConfig | Config) -> Config:
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 
-def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
+def compose(overrides: list[str] | tuple[str, ...] = (), *, return_hydra: bool = False) -> DictConfig:
     """Compose ``conf/config.yaml`` with ``overrides`` outside a Hydra app (tests, scripts)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
@@ -475,7 +486,9 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
     if GlobalHydra.instance().is_initialized():
         GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+        return hydra_compose(
+            config_name="config", overrides=list(overrides), return_hydra_config=return_hydra
+        )
 
 
 def load(overrides: list[str] | tuple[str, ...] = ()) -> Config:

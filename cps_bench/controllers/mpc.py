@@ -1,0 +1,99 @@
+"""RL-MPC (SPEC §6): the action increments the MPC weights, the QP acts on ``y_meas``."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from cps_bench.config import MPCControllerConfig
+from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.mpc_qp import MPCQP
+
+
+def solve_mpc(
+    qp: MPCQP,
+    solver: str,
+    x0: torch.Tensor,
+    r: torch.Tensor,
+    u_prev: torch.Tensor,
+    w_y: torch.Tensor,
+    w_du: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(u_0*, ok)`` for every episode; ``solver`` is fast | clarabel | cvxpy.
+
+    ``fast`` uses the exact batched active-set solver (the numpy single-instance path at
+    batch size 1); ``clarabel`` and ``cvxpy`` solve instance by instance (reference).
+    """
+    B = r.shape[0]
+    x = x0.reshape(B, -1)
+    if solver == "fast" and B > 1:
+        return qp.solve_batch(x, r, u_prev, w_y, w_du)
+    solve = {"fast": qp.solve_fast, "clarabel": qp.solve_clarabel, "cvxpy": qp.solve_cvxpy}[solver]
+    xs, rs, us = x.double().numpy(), r.double().numpy(), u_prev.double().numpy()
+    wy, wd = w_y.double().numpy(), w_du.double().numpy()
+    u0 = np.empty(B)
+    ok = np.empty(B, dtype=bool)
+    for i in range(B):
+        seq, ok[i] = solve(xs[i], float(rs[i]), float(us[i]), float(wy[i]), float(wd[i]))
+        u0[i] = seq[0]
+    return torch.from_numpy(u0).to(r.dtype), torch.from_numpy(ok)
+
+
+class MPCWrapper(ControllerWrapper):
+    """RL-MPC: ``W_{k+1} = clip(W_k + a_k, W_min, W_max)``, then the QP of SPEC §6.
+
+    The MPC predicts with the nominal model ``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` from
+    ``x̂ = y_meas`` and applies ``u_0*``. A failed or inaccurate solve holds ``u_{k-1}``
+    and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu (scaled), s_k]``.
+
+    Args:
+        cfg: MPC parameters (horizons, weights, bounds, solver).
+        Ts, K, tau_mean: sampling time and nominal plant.
+        u_min, u_max: input bounds.
+        num_envs: batch size.
+    """
+
+    param_names = ("w_y", "w_du")
+
+    def __init__(
+        self,
+        cfg: MPCControllerConfig,
+        *,
+        Ts: float,
+        K: float,
+        tau_mean: float,
+        u_min: float,
+        u_max: float,
+        num_envs: int,
+        dtype: torch.dtype = torch.float32,
+    ):
+        super().__init__(
+            action_scale=list(cfg.action_scale),
+            Ts=Ts,
+            u_min=u_min,
+            u_max=u_max,
+            num_envs=num_envs,
+            dtype=dtype,
+        )
+        self.cfg = cfg
+        a, b = 1.0 - Ts / tau_mean, Ts * K / tau_mean
+        self.qp = MPCQP([[a]], [[b]], [[1.0]], ny=cfg.ny, nu=cfg.nu, u_min=u_min, u_max=u_max)
+        self.register_buffer("param_low", torch.tensor(cfg.w_min, dtype=dtype))
+        self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
+        self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
+        self.params = self.w_init.expand(num_envs, 2).clone()
+        self.fallbacks = 0
+
+    def control(self, e, y_meas, r, action):
+        if action is not None:
+            self.params = torch.clamp(self.params + action, self.param_low, self.param_high)
+        w_y, w_du = self.params.unbind(-1)
+        u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, self.u, w_y, w_du)
+        if not bool(ok.all()):
+            self.fallbacks += int((~ok).sum())
+            u = torch.where(ok, u, self.u)
+        return u.to(self.dtype)
+
+    def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
+        self.params = torch.where(mask.unsqueeze(-1), self.w_init, self.params)

@@ -1,0 +1,243 @@
+"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (SPEC §9–§10).
+
+Each scenario runs ``eval.episodes`` episodes in one batch with seeds that differ from
+the training seeds (``seed + eval.seed_offset``; the same for every scenario and every
+controller, so all of them meet the same plants and channel draws). Then one more
+episode at batch size 1 measures the controller's per-step compute time
+(``step_time_max_ms``).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from cps_bench import kpi
+from cps_bench.config import Config
+from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.envs import make_env
+
+TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
+KPI_COLUMNS = (
+    "scenario",
+    *kpi.KPI_KEYS,
+    "step_time_max_ms",
+    "train_time_s",
+    "cpu_pct",
+    "mpc_fallbacks",
+)
+PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
+
+Policy = Callable[[TensorDictBase], TensorDictBase]
+
+
+@dataclass
+class ScenarioResult:
+    """Trajectories ``[E, N]`` of one scenario and its KPIs."""
+
+    scenario: str
+    arrays: dict[str, np.ndarray]  # r, y, y_meas, u, tau, attack, params [E, N, P]
+    param_names: tuple[str, ...]
+    kpis: dict[str, float]
+    fallbacks: int = 0
+
+
+@dataclass
+class EvalResult:
+    scenarios: list[ScenarioResult]
+    step_time_max_ms: float
+    Ts: float
+    window: tuple[int, int]  # attack window [k_a, k_b) in steps
+    rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, "all" last
+
+
+def controller_of(env) -> ControllerWrapper:
+    """The controller wrapper inside an environment built by ``make_env``."""
+    for t in env.transform:
+        if isinstance(t, ControllerWrapper):
+            return t
+    raise ValueError("the environment has no controller wrapper")
+
+
+def _prepare(env, norm_state: dict | None) -> ControllerWrapper:
+    ctrl = controller_of(env)
+    if norm_state is not None:
+        ctrl.norm.load_state_dict(norm_state)
+    ctrl.freeze_norm(True)
+    return ctrl
+
+
+def _zero_policy(env) -> Policy:
+    zeros = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
+
+    def policy(td: TensorDictBase) -> TensorDictBase:
+        td.set("action", zeros)
+        return td
+
+    return policy
+
+
+@torch.no_grad()
+def run_scenario(
+    cfg: Config, scenario: str, *, policy: Policy | None, norm_state: dict | None, seed: int
+) -> ScenarioResult:
+    """Roll out ``cfg.eval.episodes`` episodes of ``scenario``; trajectories and KPIs."""
+    E, N = cfg.eval.episodes, cfg.episode.steps
+    env = make_env(cfg, E, attacks=[scenario], seed=seed)
+    ctrl = _prepare(env, norm_state)
+    act = policy if policy is not None else _zero_policy(env)
+    fallbacks0 = getattr(ctrl, "fallbacks", 0)
+    cols: dict[str, list[torch.Tensor]] = {k: [] for k in (*TRAJ_FIELDS, "params")}
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(N):
+            td = act(td)
+            td = env.step(td)
+            nxt = td.get("next")
+            cols["r"].append(td.get(("ref", "r")))
+            cols["y"].append(td.get(("plant", "y")))
+            cols["y_meas"].append(td.get("y_meas"))
+            cols["tau"].append(td.get(("plant", "tau")))
+            cols["attack"].append(td.get(("attack", "active")))
+            cols["u"].append(nxt.get(("plant", "u")))
+            cols["params"].append(nxt.get(("controller", "params")))
+            td = nxt
+    arrays = {k: torch.stack(v, dim=1).double().numpy() for k, v in cols.items()}
+    at = cfg.attack
+    kpis = kpi.episode_kpis(
+        arrays["r"],
+        arrays["y"],
+        arrays["u"],
+        Ts=cfg.plant.Ts,
+        start=at.start,
+        end=at.end,
+        pre_window=cfg.kpi.pre_window,
+        post_delay=cfg.kpi.post_delay,
+        e_tol=cfg.kpi.e_tol,
+        mam_limits=tuple(cfg.kpi.mam_limits),
+    )
+    fallbacks = int(getattr(ctrl, "fallbacks", 0) - fallbacks0)
+    return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks)
+
+
+@torch.no_grad()
+def time_controller(cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int) -> float:
+    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
+    env = make_env(cfg, 1, attacks=list(cfg.eval.scenarios), seed=seed)
+    ctrl = _prepare(env, norm_state)
+    act = policy if policy is not None else _zero_policy(env)
+    steps = cfg.eval.timing_steps or cfg.episode.steps
+    td = env.reset()
+    worst = 0
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for i in range(steps + 5):
+            t0 = time.perf_counter_ns()
+            td = act(td)
+            t_policy = time.perf_counter_ns() - t0
+            td, td_next = env.step_and_maybe_reset(td)
+            if i >= 5:  # the first steps pay one-off allocation and dispatch costs
+                worst = max(worst, t_policy + ctrl.last_compute_ns)
+            td = td_next
+    return worst / 1e6
+
+
+def evaluate(
+    cfg: Config,
+    *,
+    policy: Policy | None = None,
+    norm_state: dict | None = None,
+    train_time_s: float = 0.0,
+    cpu_pct: float = float("nan"),
+    progress: Callable[[str], None] | None = None,
+) -> EvalResult:
+    """Run the suite; ``policy=None`` evaluates the controller as configured (zero action).
+
+    Args:
+        cfg: validated config.
+        policy: deterministic policy reading ``"observation"``, writing ``"action"``.
+        norm_state: the wrapper's observation-normaliser state saved with the policy.
+        train_time_s, cpu_pct: compute-cost KPIs of the training phase, copied to the rows.
+        progress: called with a short message per scenario.
+    """
+    seed = cfg.seed + cfg.eval.seed_offset
+    results = []
+    for sc in cfg.eval.scenarios:
+        t0 = time.perf_counter()
+        res = run_scenario(cfg, sc, policy=policy, norm_state=norm_state, seed=seed)
+        results.append(res)
+        if progress is not None:
+            progress(f"  {sc:<6} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
+                     f"({time.perf_counter() - t0:.1f} s)")
+    step_ms = time_controller(cfg, policy=policy, norm_state=norm_state, seed=seed)
+    N = cfg.episode.steps
+    window = (round(cfg.attack.start * N), round(cfg.attack.end * N))
+    out = EvalResult(results, step_ms, cfg.plant.Ts, window)
+    extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
+    for res in results:
+        out.rows.append({"scenario": res.scenario, **res.kpis, **extra, "mpc_fallbacks": res.fallbacks})
+    all_row = {"scenario": "all"}
+    for key in kpi.KPI_KEYS:
+        all_row[key] = float(np.mean([r.kpis[key] for r in results]))
+    all_row.update(extra, mpc_fallbacks=sum(r.fallbacks for r in results))
+    out.rows.append(all_row)
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return repr(v) if np.isfinite(v) else "nan"
+    return str(v)
+
+
+def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
+    """``trajectories.csv`` and ``kpis.csv`` of SPEC §10 into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
+    with traj_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["scenario", "episode", "k", "t", *TRAJ_FIELDS, *PARAM_COLUMNS])
+        for res in result.scenarios:
+            a = res.arrays
+            E, N = a["y"].shape
+            idx = {name: i for i, name in enumerate(res.param_names)}
+            for e in range(E):
+                for k in range(N):
+                    params = [
+                        repr(float(a["params"][e, k, idx[p]])) if p in idx else ""
+                        for p in PARAM_COLUMNS
+                    ]
+                    w.writerow([
+                        res.scenario, e, k, repr(round(k * result.Ts, 10)),
+                        repr(float(a["r"][e, k])), repr(float(a["y"][e, k])),
+                        repr(float(a["y_meas"][e, k])), repr(float(a["u"][e, k])),
+                        repr(float(a["tau"][e, k])), int(a["attack"][e, k]), *params,
+                    ])
+    with kpi_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(KPI_COLUMNS)
+        for row in result.rows:
+            w.writerow([_fmt(row[c]) for c in KPI_COLUMNS])
+    return traj_path, kpi_path
+
+
+def format_table(rows: list[dict]) -> str:
+    """The KPI table as aligned text, for the terminal."""
+    cols = {"mse": "mse", "iae": "iae", "du": "du", "adc_ratio": "adc_ratio", "mam": "mam",
+            "rei": "rei", "t_rec_s": "t_rec_s", "recovered": "recovered",
+            "step_time_max_ms": "step_ms", "mpc_fallbacks": "fallbacks"}
+    lines = [f"{'scenario':<9}" + "".join(f"{h:>11}" for h in cols.values())]
+    for r in rows:
+        cells = [f"{r['scenario']:<9}"]
+        for c in cols:
+            v = r[c]
+            cells.append(f"{v:>11.4g}" if isinstance(v, float) else f"{v:>11}")
+        lines.append("".join(cells))
+    return "\n".join(lines)

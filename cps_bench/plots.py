@@ -1,0 +1,65 @@
+"""Figures of one run: the dynamic response per scenario (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cps_bench.evaluate import EvalResult, ScenarioResult  # noqa: E402
+
+
+def _shade(ax, window: tuple[int, int], Ts: float, label: str | None = None) -> None:
+    ax.axvspan(window[0] * Ts, window[1] * Ts, color="tab:red", alpha=0.12, lw=0, label=label)
+
+
+def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: Path) -> Path:
+    """y, y_meas and r over time (episode 0, band = min/max over episodes), u, parameters."""
+    a, Ts = res.arrays, result.Ts
+    E, N = a["y"].shape
+    t = np.arange(N) * Ts
+    n_rows = 3 if res.param_names else 2
+    fig, axes = plt.subplots(n_rows, 1, figsize=(8, 2.2 * n_rows + 0.6), sharex=True)
+    ax = axes[0]
+    window = result.window if res.scenario != "none" else None
+    if window:
+        _shade(ax, window, Ts, f"{res.scenario} attack")
+    ax.fill_between(t, a["y"].min(0), a["y"].max(0), color="tab:blue", alpha=0.15, lw=0,
+                    label=f"y range ({E} episodes)")
+    ax.plot(t, a["y_meas"][0], color="tab:orange", lw=0.8, alpha=0.8, label="y_meas (ep. 0)")
+    ax.plot(t, a["y"][0], color="tab:blue", lw=1.4, label="y (ep. 0)")
+    ax.plot(t, a["r"][0], "k--", lw=1.0, label="r")
+    ax.set_ylabel("output")
+    ax.legend(loc="lower right", fontsize=7, ncol=2)
+    ax = axes[1]
+    if window:
+        _shade(ax, window, Ts)
+    ax.plot(t, a["u"][0], color="tab:green", lw=1.0)
+    ax.set_ylabel("u")
+    if res.param_names:
+        ax = axes[2]
+        if window:
+            _shade(ax, window, Ts)
+        for i, name in enumerate(res.param_names):
+            ax.plot(t, a["params"][0, :, i], lw=1.0, label=name)
+        ax.set_ylabel("parameters")
+        ax.legend(loc="upper right", fontsize=7, ncol=len(res.param_names))
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{title} — scenario {res.scenario}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_run(result: EvalResult, out_dir: Path, title: str) -> list[Path]:
+    """One ``response_<scenario>.png`` per scenario into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        dynamic_response(res, result, title, out_dir / f"response_{res.scenario}.png")
+        for res in result.scenarios
+    ]

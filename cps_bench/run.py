@@ -1,0 +1,130 @@
+"""Entry point: ``python -m cps_bench.run [overrides]`` (a Hydra app, ``conf/config.yaml``).
+
+validate → seed → build → (train) → evaluate → write ``eval/*.csv`` → plots → track.
+
+Examples:
+    python -m cps_bench.run controller=mpc algo=none
+    python -m cps_bench.run controller=pid algo=ppo reward=lya
+    python -m cps_bench.run -m algo=ppo,ddpg reward=exp,pro,lya,lin
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
+
+PARENT_RUN_ENV = "CPS_BENCH_PARENT_RUN_ID"
+
+
+def _quiet() -> bool:
+    return os.environ.get("CPS_BENCH_QUIET") == "1"
+
+
+def say(msg: str) -> None:
+    if not _quiet():
+        print(msg, flush=True)
+
+
+def run_name(cfg: Config) -> str:
+    return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}__s{cfg.seed}"
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def execute(dcfg: DictConfig, job_dir: Path) -> dict:
+    """Run one job into ``job_dir``; return the ``all`` KPI row."""
+    from cps_bench import tracking
+    from cps_bench.evaluate import evaluate, format_table, write_csvs
+    from cps_bench.monitor import CPUMonitor
+    from cps_bench.plots import plot_run
+
+    cfg = to_object(dcfg)
+    torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+    name = run_name(cfg)
+    uri = cfg.tracking.uri or tracking.default_uri()
+    params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
+    tags = {"controller": cfg.controller.name, "algo": cfg.algo.name, "reward": cfg.reward.name,
+            "seed": str(cfg.seed), "job_dir": str(job_dir)}
+    parent = os.environ.get(PARENT_RUN_ENV) or None
+    say(f"[cps_bench] {name} -> {job_dir}")
+    with tracking.Tracker(uri, cfg.tracking.experiment, name, params=params, tags=tags,
+                          parent_run_id=parent, enabled=cfg.tracking.enabled) as tr:
+        t_job = time.perf_counter()
+        policy = norm_state = None
+        train_time_s, cpu_pct = 0.0, float("nan")
+        if cfg.algo.name != "none":
+            from cps_bench.agents import train
+
+            say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
+            result = train(cfg, job_dir=job_dir, tracker=tr)
+            policy, norm_state = result.policy, result.norm_state
+            train_time_s, cpu_pct = result.train_time_s, result.cpu_pct
+            tr.log_artifact(result.policy_path)
+        say(f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
+            f"({cfg.eval.episodes} episodes each)")
+        with CPUMonitor() as mon:
+            ev = evaluate(cfg, policy=policy, norm_state=norm_state, train_time_s=train_time_s,
+                          cpu_pct=cpu_pct, progress=say)
+        if cfg.algo.name == "none":  # no training phase: cpu_pct of the evaluation (SPEC §9)
+            for row in ev.rows:
+                row["cpu_pct"] = mon.mean_pct
+        eval_dir = job_dir / "eval"
+        traj_path, kpi_path = write_csvs(ev, eval_dir)
+        figures = plot_run(ev, job_dir / "plots", name)
+        say(format_table(ev.rows))
+        tr.log_metrics({f"kpi/{row['scenario']}/{k}": float(v) for row in ev.rows
+                        for k, v in row.items() if k != "scenario"})
+        tr.log_metrics({"job/wall_time_s": time.perf_counter() - t_job,
+                        "job/tracking_overhead_s": tr.overhead_s})
+        tr.log_artifact(traj_path, "eval")
+        tr.log_artifact(kpi_path, "eval")
+        for fig in figures:
+            tr.log_artifact(fig, "plots")
+        hydra_dir = job_dir / ".hydra"
+        if hydra_dir.is_dir():
+            tr.log_artifacts(hydra_dir, "config")
+        if tr.run_id:
+            say(f"[cps_bench] MLflow run {tr.run_id} in {uri}")
+    return ev.rows[-1]
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
+def main(dcfg: DictConfig) -> float:
+    job_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        row = execute(dcfg, job_dir)
+    except ConfigError as exc:  # reached only when the precheck was bypassed
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    return float(row["mse"])
+
+
+def cli() -> None:
+    """Check the command line (one-line errors), then hand over to Hydra."""
+    from cps_bench.cli import precheck
+
+    err = precheck(sys.argv[1:])
+    if err is not None:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    main()
+
+
+if __name__ == "__main__":
+    cli()
