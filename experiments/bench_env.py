@@ -36,7 +36,7 @@ def make_raw_step(env):
 
     def step(action: torch.Tensor, y_meas: torch.Tensor):
         # controller (inverse path): gains, PID law on the measurement
-        k = plant.k
+        k = plant.st.k
         r = plant.r_table[k]
         e = r - y_meas
         ctrl.params = torch.clamp(ctrl.params + action, ctrl.param_low, ctrl.param_high)
@@ -49,17 +49,16 @@ def make_raw_step(env):
         # plant
         tau = plant.tau_at(k)
         u_sat = u.clamp(pc.u_min, pc.u_max)
-        plant.x = (1.0 - Ts / tau) * plant.x + (Ts * K / tau) * u_sat
-        plant.k = k = k + 1
+        plant.st.x = (1.0 - Ts / tau) * plant.st.x + (Ts * K / tau) * u_sat
+        plant.st.k = k = k + 1
         done = k >= N
         # channel and attack (measurement path)
-        y_next = channel.measure(k, plant.x)
+        y_next = channel.measure(k, plant.st.x)
         y_next, active = attack.corrupt(k, y_next)
         # observation
         kk = k.clamp(max=N)
         r_next = plant.r_table[kk]
-        z = torch.stack((y_next, r_next, r_next - y_next, u), -1)
-        obs = torch.cat((ctrl.norm(z), ctrl.scaled_params(), plant.s_table[kk].unsqueeze(-1)), -1)
+        obs = ctrl.observation(y_next, r_next, plant.s_table[kk])
         # reward
         e_next = r_next - y_next
         integ = (reward.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
@@ -68,8 +67,8 @@ def make_raw_step(env):
         rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
         reward.integ, reward.u_prev = integ, u
         if bool(done.any()):  # all episodes have the same length: reset together
-            plant.k = torch.zeros_like(plant.k)
-            plant.x = torch.zeros_like(plant.x)
+            plant.st.k = torch.zeros_like(plant.st.k)
+            plant.st.x = torch.zeros_like(plant.st.x)
         return obs, rew, y_next
 
     return step
@@ -101,7 +100,7 @@ def bench(num_envs: int, min_time: float, cfg) -> dict:
     raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     raw_env.reset()
     raw = make_raw_step(raw_env)
-    state = {"y": raw_env.transform[0].last_val.clone()}
+    state = {"y": raw_env.transform[0].st.last_val.clone()}
     j = 0
 
     def raw_fn():

@@ -22,6 +22,9 @@ from torchrl.envs import Transform
 class RunningNorm(nn.Module):
     """Running mean/variance of a feature vector (Chan's parallel update), frozen on demand.
 
+    Works feature-major: :meth:`forward` takes ``x`` of shape ``[dim, N]`` (one column per
+    sample), which keeps the reductions contiguous and fast for large batches.
+
     Args:
         dim: feature dimension.
         eps: variance floor.
@@ -35,33 +38,44 @@ class RunningNorm(nn.Module):
         self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
         self.eps, self.clip = eps, clip
         self.frozen = False
+        self._loc: torch.Tensor | None = None  # cached [dim, 1] loc/scale in the data dtype
+        self._scale: torch.Tensor | None = None
 
     def update(self, x: torch.Tensor) -> None:
-        x = x.detach().to(torch.float64).reshape(-1, self.mean.numel())
-        n = x.shape[0]
+        """Add the columns of ``x`` ([dim, N]) to the statistics."""
+        n = x.shape[-1]
         if n == 0:
             return
-        b_mean = x.mean(0)
-        b_m2 = ((x - b_mean) ** 2).sum(0)
+        x = x.detach()
+        b_mean = x.mean(-1, keepdim=True)
+        b_m2 = (x - b_mean).square().sum(-1).double()
+        b_mean = b_mean.squeeze(-1).double()
         tot = self.count + n
         delta = b_mean - self.mean
         self.mean += delta * (n / tot)
         self.m2 += b_m2 + delta.square() * (self.count * n / tot)
         self.count.copy_(tot)
+        self._loc = None
 
     @property
     def std(self) -> torch.Tensor:
         var = self.m2 / self.count.clamp(min=1.0)
         return (var + self.eps).sqrt()
 
+    def _load_from_state_dict(self, *args, **kwargs):
+        self._loc = None
+        return super()._load_from_state_dict(*args, **kwargs)
+
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """Update the statistics with ``x`` (the rows in ``mask``) unless frozen; normalise."""
+        """Update with the columns of ``x`` ([dim, N]; those in ``mask``) unless frozen; normalise."""
         if not self.frozen:
-            self.update(x if mask is None else x[mask])
+            self.update(x if mask is None else x[:, mask])
         if self.count == 0:
             return x
-        out = (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
-        return out.clamp(-self.clip, self.clip)
+        if self._loc is None or self._loc.dtype != x.dtype:
+            self._loc = self.mean.to(x.dtype).unsqueeze(-1)
+            self._scale = self.std.reciprocal().to(x.dtype).unsqueeze(-1)
+        return ((x - self._loc) * self._scale).clamp(-self.clip, self.clip)
 
 
 class ControllerWrapper(Transform):
@@ -80,6 +94,15 @@ class ControllerWrapper(Transform):
     """
 
     param_names: tuple[str, ...] = ()
+
+    def __setattr__(self, name, value):
+        # Per-step state (plain tensors, counters) is reassigned every step: skip
+        # nn.Module's bookkeeping for names that already are plain attributes.
+        d = self.__dict__
+        if name in d and not isinstance(value, nn.Module):
+            d[name] = value
+        else:
+            super().__setattr__(name, value)
 
     def __init__(
         self,
@@ -107,6 +130,7 @@ class ControllerWrapper(Transform):
         self.norm = RunningNorm(4)
         self.u_prev = torch.zeros(B, dtype=dtype)
         self.u = torch.zeros(B, dtype=dtype)
+        self._no_params = torch.zeros(B, 0, dtype=dtype)
         self.last_compute_ns = 0  # wall time of the last control computation (whole batch)
         self.compute_ns_max = 0
 
@@ -125,6 +149,7 @@ class ControllerWrapper(Transform):
         return len(self.param_names)
 
     def scaled_params(self) -> torch.Tensor:
+        """The parameters scaled to [0, 1] by their bounds, ``[B, P]``."""
         if not self.n_params:
             return self.u.new_zeros(self.num_envs, 0)
         return (self.params - self.param_low) / (self.param_high - self.param_low)
@@ -168,14 +193,20 @@ class ControllerWrapper(Transform):
         tensordict.set("action", u.unsqueeze(-1))
         return tensordict
 
+    def observation(self, y_meas, r, s, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``[z (normalised), parameters (scaled), s_k]``, ``[B, obs_dim]``."""
+        z = self.norm(torch.stack((y_meas, r, r - y_meas, self.u)), mask)  # feature-major [4, B]
+        parts = [z, s.unsqueeze(0)]
+        if self.n_params:
+            parts.insert(1, self.scaled_params().T)
+        return torch.cat(parts).T  # a transposed view: no copy
+
     def _observe(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> TensorDictBase:
         y = td.get("y_meas")
-        r = td.get(("ref", "r"))
-        z = torch.stack((y, r, r - y, self.u), dim=-1)
-        obs = torch.cat((self.norm(z, mask), self.scaled_params(), td.get(("ref", "s")).unsqueeze(-1)), -1)
+        obs = self.observation(y, td.get(("ref", "r")), td.get(("ref", "s")), mask)
         td.set("observation", obs)
-        td.set(("controller", "u"), self.u.clone())
-        td.set(("controller", "params"), self.params.clone() if self.n_params else self.u.new_zeros(self.num_envs, 0))
+        td.set(("controller", "u"), self.u)
+        td.set(("controller", "params"), self.params if self.n_params else self._no_params)
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
@@ -71,15 +73,23 @@ class Attack(Transform):
         self.noise_scale = cfg.gain * noise_std
         self.types = tuple(types)
         self._type_ids = torch.tensor([ATTACK_IDS[t] for t in self.types])
-        self.attack_id = torch.full((B,), int(self._type_ids[0]), dtype=torch.int64)
-        self.hold = torch.zeros(B, dtype=draws.dtype)
         self._has_noise = "noise" in self.types
+        self.st = SimpleNamespace(hold=torch.zeros(B, dtype=draws.dtype))
+        self._set_ids(torch.full((B,), int(self._type_ids[0]), dtype=torch.int64))
 
-    def set_types(self, types: list[str] | tuple[str, ...]) -> None:
-        """Change the attack types (takes effect at the next reset)."""
-        self.types = tuple(types)
-        self._type_ids = torch.tensor([ATTACK_IDS[t] for t in self.types])
-        self._has_noise = "noise" in self.types
+    def _set_ids(self, ids: torch.Tensor) -> None:
+        """Per-episode attack ids and the 0/1 coefficients of each effect."""
+        st, dt = self.st, self.draws.dtype
+        st.id = ids
+        st.attacked = ids != ATTACK_IDS["none"]
+        st.dos = ids == ATTACK_IDS["dos"]
+        st.c_drift = (ids == ATTACK_IDS["drift"]).to(dt) * (self.cfg.rate * self.Ts)
+        st.c_noise = (ids == ATTACK_IDS["noise"]).to(dt) * self.noise_scale
+        st.c_fdi = (ids == ATTACK_IDS["fdi"]).to(dt) * self.cfg.bias
+
+    @property
+    def attack_id(self) -> torch.Tensor:
+        return self.st.id
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         B = observation_spec.shape
@@ -92,28 +102,25 @@ class Attack(Transform):
 
     def corrupt(self, k: torch.Tensor, value: torch.Tensor, mask: torch.Tensor | None = None):
         """The attacked version of ``value`` at step ``k``, and the active flag."""
-        cfg, ids = self.cfg, self.attack_id
+        st = self.st
         window = (k >= self.k_a) & (k < self.k_b)
-        active = window & (ids != ATTACK_IDS["none"])
         at_start = k == self.k_a
         if mask is not None:
             at_start = at_start & mask
-        self.hold = torch.where(at_start, value, self.hold)
-        ramp = cfg.rate * (k - self.k_a).to(value.dtype) * self.Ts
-        out = torch.where(window & (ids == ATTACK_IDS["drift"]), value + ramp, value)
+        st.hold = torch.where(at_start, value, st.hold)
+        # one type per episode: at most one coefficient is non-zero
+        shift = st.c_drift * (k - self.k_a).to(value.dtype) + st.c_fdi
         if self._has_noise:
-            noise = self.draws.normal("attack.noise", (self.num_envs,))
-            out = torch.where(window & (ids == ATTACK_IDS["noise"]), out + self.noise_scale * noise, out)
-        out = torch.where(window & (ids == ATTACK_IDS["dos"]), self.hold, out)
-        out = torch.where(window & (ids == ATTACK_IDS["fdi"]), out + cfg.bias, out)
-        return out, active
+            shift = shift + st.c_noise * self.draws.normal("attack.noise", (self.num_envs,))
+        out = torch.where(window, value + shift, value)
+        out = torch.where(window & st.dos, st.hold, out)
+        return out, window & st.attacked
 
     def _flags(self, td: TensorDictBase, k: torch.Tensor, active: torch.Tensor | None = None):
         if active is None:
-            window = (k >= self.k_a) & (k < self.k_b)
-            active = window & (self.attack_id != ATTACK_IDS["none"])
+            active = (k >= self.k_a) & (k < self.k_b) & self.st.attacked
         td.set(("attack", "active"), active)
-        td.set(("attack", "id"), self.attack_id.clone())
+        td.set(("attack", "id"), self.st.id)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         k = next_tensordict.get(("plant", "k"))
@@ -142,7 +149,7 @@ class Attack(Transform):
             new_ids = self._type_ids[pick]
         else:
             new_ids = self._type_ids[0].expand(self.num_envs)
-        self.attack_id = new_ids.clone() if mask is None else torch.where(mask, new_ids, self.attack_id)
+        self._set_ids(new_ids.clone() if mask is None else torch.where(mask, new_ids, self.st.id))
         k = tensordict_reset.get(("plant", "k"))
         if self.actuator:
             self._flags(tensordict_reset, k)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -31,6 +33,8 @@ class CPSChannel(Transform):
         draws: source of randomness (shared with the environment).
     """
 
+    NEVER = 2**62  # arrival step of a lost packet
+
     def __init__(self, cfg: ChannelConfig, *, n_steps: int, num_envs: int, draws: Draws):
         super().__init__(in_keys=[("plant", "y")], out_keys=["y_meas"])
         self.cfg = cfg
@@ -39,13 +43,15 @@ class CPSChannel(Transform):
         self.k_drift = round(cfg.drift_start * n_steps)
         self.slots = S = int(cfg.max_delay) + 1
         dt = draws.dtype
-        self.ring_val = torch.zeros(B, S, dtype=dt)
-        self.ring_idx = torch.full((B, S), -1, dtype=torch.int64)  # send index of the packet
-        self.ring_arr = torch.zeros(B, S, dtype=torch.int64)  # arrival step
-        self.ring_ok = torch.zeros(B, S, dtype=torch.bool)  # not dropped
-        self.last_val = torch.zeros(B, dtype=dt)
-        self.last_idx = torch.full((B,), -1, dtype=torch.int64)
-        self._slot_ids = torch.arange(S)
+        # The FIFO is slot-major ([S, B]): packet k lives in slot k % S, which holds the
+        # only packets (k - S, k] that can still arrive. Transient state, not a buffer.
+        self.st = SimpleNamespace(
+            ring_val=torch.zeros(S, B, dtype=dt),
+            ring_idx=torch.full((S, B), -1, dtype=torch.int64),  # send index of the packet
+            ring_arr=torch.full((S, B), self.NEVER, dtype=torch.int64),  # arrival step
+            last_val=torch.zeros(B, dtype=dt),
+            last_idx=torch.full((B,), -1, dtype=torch.int64),
+        )
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec["y_meas"] = Unbounded(observation_spec.shape, dtype=self.draws.dtype)
@@ -56,7 +62,7 @@ class CPSChannel(Transform):
 
         ``mask`` limits the state update to some episodes (partial resets).
         """
-        cfg = self.cfg
+        cfg, st = self.cfg, self.st
         if not cfg.enabled:
             return y
         B = self.num_envs
@@ -64,24 +70,28 @@ class CPSChannel(Transform):
         drop_u = self.draws.uniform("channel.drop", (B,))
         delay = self.draws.integers("channel.delay", self.slots, (B,))
         sent = y + cfg.noise_std * noise
-        onehot = self._slot_ids == (k % self.slots).unsqueeze(-1)
-        if mask is not None:
-            onehot = onehot & mask.unsqueeze(-1)
-        self.ring_val = torch.where(onehot, sent.unsqueeze(-1), self.ring_val)
-        self.ring_idx = torch.where(onehot, k.unsqueeze(-1), self.ring_idx)
-        self.ring_arr = torch.where(onehot, (k + delay).unsqueeze(-1), self.ring_arr)
-        self.ring_ok = torch.where(onehot, (drop_u >= cfg.p_drop).unsqueeze(-1), self.ring_ok)
-        # newest packet that has arrived and is newer than the one in use
-        usable = self.ring_ok & (self.ring_arr <= k.unsqueeze(-1))
-        usable = usable & (self.ring_idx > self.last_idx.unsqueeze(-1))
-        best_idx, pos = torch.where(usable, self.ring_idx, -1).max(dim=-1)
-        fresh = best_idx > self.last_idx
+        arrival = torch.where(drop_u >= cfg.p_drop, k + delay, self.NEVER)
+        slot = (k % self.slots).unsqueeze(0)
+        if mask is None:
+            st.ring_val.scatter_(0, slot, sent.unsqueeze(0))
+            st.ring_idx.scatter_(0, slot, k.unsqueeze(0))
+            st.ring_arr.scatter_(0, slot, arrival.unsqueeze(0))
+        else:  # partial reset: only the masked episodes send
+            hit = (torch.arange(self.slots).unsqueeze(-1) == slot) & mask
+            st.ring_val = torch.where(hit, sent, st.ring_val)
+            st.ring_idx = torch.where(hit, k, st.ring_idx)
+            st.ring_arr = torch.where(hit, arrival, st.ring_arr)
+        # the newest packet that has arrived; used only if newer than the one in use
+        arrived = (st.ring_arr <= k) & (st.ring_idx > st.last_idx)
+        best = torch.where(arrived, st.ring_idx, -1).amax(0)
+        fresh = best > st.last_idx
         if mask is not None:
             fresh = fresh & mask
-        self.last_val = torch.where(fresh, self.ring_val.gather(-1, pos[:, None])[:, 0], self.last_val)
-        self.last_idx = torch.where(fresh, best_idx, self.last_idx)
+        value = st.ring_val.gather(0, (best.clamp(min=0) % self.slots).unsqueeze(0))[0]
+        st.last_val = torch.where(fresh, value, st.last_val)
+        st.last_idx = torch.where(fresh, best, st.last_idx)
         bias = cfg.drift_rate * (k - self.k_drift).clamp(min=0).to(y.dtype)
-        return self.last_val + bias
+        return st.last_val + bias
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         y = next_tensordict.get(("plant", "y"))
@@ -94,11 +104,11 @@ class CPSChannel(Transform):
         mask = None if mask is None else mask.reshape(self.num_envs)
         y = tensordict_reset.get(("plant", "y"))
         k = tensordict_reset.get(("plant", "k"))
+        st = self.st
         m = torch.ones(self.num_envs, dtype=torch.bool) if mask is None else mask
-        mc = m.unsqueeze(-1)
-        self.ring_idx = torch.where(mc, -1, self.ring_idx)
-        self.ring_ok = torch.where(mc, False, self.ring_ok)
-        self.last_val = torch.where(m, y, self.last_val)
-        self.last_idx = torch.where(m, -1, self.last_idx)
+        st.ring_idx = torch.where(m, -1, st.ring_idx)
+        st.ring_arr = torch.where(m, self.NEVER, st.ring_arr)
+        st.last_val = torch.where(m, y, st.last_val)
+        st.last_idx = torch.where(m, -1, st.last_idx)
         tensordict_reset.set("y_meas", self.measure(k, y, mask))
         return tensordict_reset

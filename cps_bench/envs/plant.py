@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -62,10 +63,14 @@ class LPVPlant(EnvBase):
         )
         self.s_table = normalised_time(self.n_steps, dtype=dtype)
         B = self.num_envs
-        self.x = torch.full((B,), float(plant.x0), dtype=dtype)
-        self.k = torch.zeros(B, dtype=torch.int64)
-        self.tau_ep = torch.full((B,), float(plant.tau_mean), dtype=dtype)  # episode draw
-        self.phase = torch.zeros(B, dtype=dtype)  # sinusoid phase
+        # per-episode state: plain tensors replaced at every step (never mutated in place,
+        # so tensors handed out in a tensordict stay valid), outside the module's state_dict
+        self.st = SimpleNamespace(
+            x=torch.full((B,), float(plant.x0), dtype=dtype),
+            k=torch.zeros(B, dtype=torch.int64),
+            tau_ep=torch.full((B,), float(plant.tau_mean), dtype=dtype),  # episode draw
+            phase=torch.zeros(B, dtype=dtype),  # sinusoid phase
+        )
         self._omega = 2.0 * math.pi * plant.Ts / plant.tau_period
         self._make_spec()
 
@@ -101,44 +106,43 @@ class LPVPlant(EnvBase):
         """τ_k for every episode at step index ``k`` ([B] int64)."""
         if self.cfg.tau_schedule == "sinusoid":
             return self.cfg.tau_mean + self.cfg.tau_std * torch.sin(
-                self._omega * k.to(self.dtype) + self.phase
+                self._omega * k.to(self.dtype) + self.st.phase
             )
-        return self.tau_ep
+        return self.st.tau_ep
 
     def _output(self, u: torch.Tensor, tau: torch.Tensor) -> dict:
-        k = self.k
+        k = self.st.k
         kk = k.clamp(max=self.n_steps)
         return {
-            "plant": {"y": self.x.clone(), "tau": tau, "u": u, "k": k.clone()},
+            "plant": {"y": self.st.x, "tau": tau, "u": u, "k": k},
             "ref": {"r": self.r_table[kk], "s": self.s_table[kk]},
         }
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        B, cfg = self.num_envs, self.cfg
+        B, cfg, st = self.num_envs, self.cfg, self.st
         mask = None if tensordict is None else tensordict.get("_reset", None)
         mask = torch.ones(B, dtype=torch.bool) if mask is None else mask.reshape(B)
         if cfg.tau_schedule == "sinusoid":
             phase = 2.0 * math.pi * self.draws.uniform("plant.phase", (B,))
-            self.phase = torch.where(mask, phase, self.phase)
+            st.phase = torch.where(mask, phase, st.phase)
         else:
             xi = 2.0 * self.draws.uniform("plant.xi", (B,)) - 1.0
-            self.tau_ep = torch.where(mask, cfg.tau_mean + cfg.tau_std * xi, self.tau_ep)
-        self.x = torch.where(mask, torch.full_like(self.x, cfg.x0), self.x)
-        self.k = torch.where(mask, torch.zeros_like(self.k), self.k)
+            st.tau_ep = torch.where(mask, cfg.tau_mean + cfg.tau_std * xi, st.tau_ep)
+        st.x = torch.where(mask, torch.full_like(st.x, cfg.x0), st.x)
+        st.k = torch.where(mask, torch.zeros_like(st.k), st.k)
         zeros = torch.zeros((B, 1), dtype=torch.bool)
-        out = self._output(torch.zeros_like(self.x), self.tau_at(self.k))
+        out = self._output(torch.zeros_like(st.x), self.tau_at(st.k))
         out.update(done=zeros, terminated=zeros, truncated=zeros.clone())
         return TensorDict(out, batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        cfg = self.cfg
+        cfg, st = self.cfg, self.st
         u = tensordict.get("action").reshape(self.num_envs).clamp(cfg.u_min, cfg.u_max)
-        tau = self.tau_at(self.k)
-        a = 1.0 - cfg.Ts / tau
-        self.x = a * self.x + (cfg.Ts * cfg.K / tau) * u
-        self.k = self.k + 1
-        truncated = (self.k >= self.n_steps).unsqueeze(-1)
-        out = self._output(u, self.tau_at(self.k))
+        tau = self.tau_at(st.k)
+        st.x = (1.0 - cfg.Ts / tau) * st.x + (cfg.Ts * cfg.K / tau) * u
+        st.k = st.k + 1
+        truncated = (st.k >= self.n_steps).unsqueeze(-1)
+        out = self._output(u, self.tau_at(st.k))
         out.update(
             reward=torch.zeros((self.num_envs, 1), dtype=self.dtype),
             done=truncated,
