@@ -1,6 +1,7 @@
 # cps_bench — composed config. Groups: one file per CLI value (conf/<group>/<option>.yaml).
 defaults:
   - base_config
+  - _self_  # before the groups, so debug/ and experiment/ (@package _global_) override it
   - plant: lpv
   - channel: lossy
   - attack: none
@@ -8,8 +9,8 @@ defaults:
   - algo: none
   - reward: lya
   - debug: null
+  - optional debug/algo@algo: ${debug}_${algo}  # algorithm part of a debug budget
   - experiment: null
-  - _self_
 
 seed: 0
 
@@ -19,6 +20,7 @@ episode:
   ref_values: [1.0, 2.0]
 
 train:
+  total_frames: 96000 # budget of algo=ppo|ddpg (ignored by algo=none)
   num_envs: 16
   attacks: [none, drift, noise, dos, fdi]
 
@@ -37,6 +39,9 @@ tracking:
   experiment: cps_bench
 
 hydra:
+  callbacks:
+    sweep:   # parent MLflow run, store creation before jobs start, report at the end
+      _target_: cps_bench.sweep.SweepCallback
   job:
     chdir: false
   run:

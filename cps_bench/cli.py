@@ -72,22 +72,25 @@ def split_args(argv: list[str]) -> tuple[list[str], bool, bool]:
 
 
 def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
-    """Every job's overrides (a single one unless ``multirun``)."""
+    """Every job's overrides (a single one unless ``multirun``).
+
+    A multirun crosses the command line with the sweeper's ``params`` and, for
+    ``hydra/sweeper=grids`` (named experiments), with each of its ``grids``.
+    """
     if not multirun:
         return [overrides]
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from hydra_plugins.cps_bench_sweeper.grids import expand_grids
 
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
     first = [f"{o.get_key_element()}={next(iter(o.sweep_string_iterator()))}"
              if o.is_sweep_override() else o.input_line for o in parsed]
-    base = compose(first, return_hydra=True)
-    sweep_params = base.hydra.sweeper.get("params") or {}
-    cli_keys = {o.get_key_element() for o in parsed}
-    extra = [f"{k}={v}" for k, v in sweep_params.items() if k not in cli_keys]
-    parsed = parser.parse_overrides([*extra, *overrides])
-    return BasicSweeper.split_arguments(parsed, None)[0]
+    sweeper = compose(first, return_hydra=True).hydra.sweeper
+    params = dict(sweeper.get("params") or {})
+    grids = [dict(g) for g in (sweeper.get("grids") or [])]
+    return expand_grids(overrides, grids or None, params)
 
 
 def precheck(argv: list[str]) -> str | None:

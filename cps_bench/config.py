@@ -10,8 +10,8 @@ line naming the key and what is allowed.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -254,6 +254,7 @@ class AdaptiveControllerConfig(ControllerConfig):
     cl_damping: float = 1.0
     i_max: float = 10.0
     gain_max: float = 10.0  # designed kp, ki are clamped to [0, gain_max]
+    dead_zone: float = 0.03  # RLS update only when |y_meas_k - y_meas_{k-1}| > dead_zone
 
     def __post_init__(self) -> None:
         _check(0 < self.forgetting <= 1, "controller.forgetting", self.forgetting, "must be in (0, 1]")
@@ -263,6 +264,7 @@ class AdaptiveControllerConfig(ControllerConfig):
         _check(self.cl_damping > 0, "controller.cl_damping", self.cl_damping, "must be > 0")
         _check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
         _check(self.gain_max > 0, "controller.gain_max", self.gain_max, "must be > 0")
+        _check(self.dead_zone >= 0, "controller.dead_zone", self.dead_zone, "must be >= 0")
         _check(len(self.action_scale) == 0, "controller.action_scale", list(self.action_scale),
                "must be [] (the adaptive baseline has no learnable parameter)")
 
@@ -404,6 +406,7 @@ class Config:
         k_b = round(self.attack.end * self.episode.steps)
         _check(k_a < k_b, "attack.end", self.attack.end,
                f"the attack window must hold at least one step of episode.steps={self.episode.steps}")
+        _check_algo(self)
 
 
 CONTROLLER_SCHEMAS: dict[str, type] = {
@@ -425,6 +428,124 @@ def register_algo_schema(name: str, schema: type) -> None:
 @dataclass
 class NoAlgoConfig:
     name: str = "none"
+
+
+def _positive(prefix: str, obj: Any, *keys: str) -> None:
+    for k in keys:
+        v = getattr(obj, k)
+        _check(v > 0, f"{prefix}.{k}", v, "must be > 0")
+
+
+def _unit(prefix: str, obj: Any, *keys: str, closed: bool = True) -> None:
+    for k in keys:
+        v = getattr(obj, k)
+        ok = 0.0 <= v <= 1.0 if closed else 0.0 < v < 1.0
+        _check(ok, f"{prefix}.{k}", v, "must be in [0, 1]" if closed else "must be in (0, 1)")
+
+
+def _check_hidden(key: str, hidden: list[int]) -> None:
+    _check(len(hidden) >= 1 and all(h >= 1 for h in hidden), key, list(hidden),
+           "needs at least one positive layer width")
+
+
+@dataclass
+class PPOConfig:
+    """PPO hyper-parameters (``algo=ppo``, cps_bench/agents/ppo.py).
+
+    ``frames_per_batch`` is one collector batch over all ``train.num_envs`` episodes; the
+    default 4800 = 16 envs x 300 steps, so every batch holds whole episodes. It must be a
+    multiple of ``train.num_envs`` and of ``minibatch_size``.
+    """
+
+    name: str = "ppo"
+    frames_per_batch: int = 4800
+    minibatch_size: int = 1200
+    epochs: int = 10
+    lr: float = 3e-4
+    anneal_lr: bool = True  # linear decay to 0 over the budget
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coef: float = 1e-3
+    critic_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    init_std: float = 0.5  # initial std of the Gaussian before the tanh (action units of 1)
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    compile: bool = False  # torch.compile the update step
+
+    def __post_init__(self) -> None:
+        _positive("algo", self, "frames_per_batch", "minibatch_size", "epochs", "lr",
+                  "clip_epsilon", "max_grad_norm", "init_std")
+        _unit("algo", self, "gamma", "gae_lambda")
+        _check(self.entropy_coef >= 0, "algo.entropy_coef", self.entropy_coef, "must be >= 0")
+        _check(self.critic_coef > 0, "algo.critic_coef", self.critic_coef, "must be > 0")
+        _check(self.frames_per_batch % self.minibatch_size == 0, "algo.minibatch_size",
+               self.minibatch_size,
+               f"must divide algo.frames_per_batch={self.frames_per_batch}")
+        _check_hidden("algo.hidden", self.hidden)
+
+
+@dataclass
+class DDPGConfig:
+    """DDPG hyper-parameters (``algo=ddpg``, cps_bench/agents/ddpg.py).
+
+    Each collector batch (``frames_per_batch`` over all ``train.num_envs`` episodes) is
+    followed by ``updates_per_batch`` gradient steps on ``batch_size`` transitions sampled
+    from the replay buffer, once ``warmup_frames`` have been collected. Exploration noise
+    (``noise=ou`` or ``gaussian``) acts on the actor's output in [-1, 1] before it is scaled
+    to the action bounds, and is annealed from ``noise_sigma`` to ``noise_sigma *
+    noise_end`` over ``noise_anneal`` (a fraction of ``train.total_frames``).
+    """
+
+    name: str = "ddpg"
+    frames_per_batch: int = 320
+    updates_per_batch: int = 8
+    batch_size: int = 256
+    buffer_size: int = 200_000
+    warmup_frames: int = 4800
+    lr_actor: float = 1e-3
+    lr_critic: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.005  # SoftUpdate: target <- (1 - tau) target + tau online
+    max_grad_norm: float = 1.0
+    noise: str = "ou"  # ou | gaussian
+    noise_sigma: float = 0.3
+    noise_end: float = 0.1  # final noise as a fraction of noise_sigma
+    noise_anneal: float = 0.8
+    ou_theta: float = 0.15
+    ou_dt: float = 0.1
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    checkpoint_buffer: bool = True  # save the replay buffer in checkpoint.pt (exact resume)
+
+    def __post_init__(self) -> None:
+        _positive("algo", self, "frames_per_batch", "updates_per_batch", "batch_size",
+                  "buffer_size", "lr_actor", "lr_critic", "tau", "max_grad_norm",
+                  "noise_sigma", "ou_theta", "ou_dt")
+        _check(self.warmup_frames >= 0, "algo.warmup_frames", self.warmup_frames, "must be >= 0")
+        _unit("algo", self, "gamma", "tau", "noise_end", "noise_anneal")
+        _one_of("algo.noise", self.noise, ("ou", "gaussian"))
+        _check(self.batch_size <= self.buffer_size, "algo.batch_size", self.batch_size,
+               f"must be <= algo.buffer_size={self.buffer_size}")
+        _check_hidden("algo.hidden", self.hidden)
+
+
+register_algo_schema("ppo", PPOConfig)
+register_algo_schema("ddpg", DDPGConfig)
+
+
+def _check_algo(cfg: Config) -> None:
+    """Cross-checks between the algorithm and the training budget (needs both)."""
+    algo = cfg.algo
+    name = algo.get("name") if isinstance(algo, dict) else getattr(algo, "name", None)
+    if name in (None, "none") or isinstance(algo, dict):
+        return
+    t = cfg.train
+    _check(t.total_frames > 0, "train.total_frames", t.total_frames, f"must be > 0 for algo={name}")
+    fpb = algo.frames_per_batch
+    _check(fpb % t.num_envs == 0, "algo.frames_per_batch", fpb,
+           f"must be a multiple of train.num_envs={t.num_envs} (episodes run in lockstep)")
+    _check(t.total_frames >= fpb, "train.total_frames", t.total_frames,
+           f"must be >= algo.frames_per_batch={fpb}")
 
 
 def register_configs() -> None:
@@ -471,6 +592,7 @@ def to_object(cfg: DictConfig | Config) -> Config:
         _one_of("algo", name, ALGOS)
         schema = _ALGO_SCHEMAS.get(name, NoAlgoConfig)
         obj.algo = schema(**algo)
+        _check_algo(obj)
     return obj
 
 

@@ -10,10 +10,12 @@ Examples:
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import hydra
@@ -24,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
 
-PARENT_RUN_ENV = "CPS_BENCH_PARENT_RUN_ID"
+CRASH_ENV = "CPS_BENCH_CRASH_JOB"  # testing aid: a job whose number matches raises
 
 
 def _quiet() -> bool:
@@ -46,7 +48,20 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def execute(dcfg: DictConfig, job_dir: Path) -> dict:
+def write_curves(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:
+    """Training curves as ``frames,name,value`` rows (read by the sweep report)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        f.write("frames,name,value\n")
+        for name, points in curves.items():
+            for frames, value in points:
+                f.write(f"{int(frames)},{name},{float(value)!r}\n")
+    return path
+
+
+def execute(
+    dcfg: DictConfig, job_dir: Path, *, parent: str | None = None, job_num: int | None = None
+) -> dict:
     """Run one job into ``job_dir``; return the ``all`` KPI row."""
     from cps_bench import tracking
     from cps_bench.evaluate import evaluate, format_table, write_csvs
@@ -61,7 +76,6 @@ def execute(dcfg: DictConfig, job_dir: Path) -> dict:
     params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
     tags = {"controller": cfg.controller.name, "algo": cfg.algo.name, "reward": cfg.reward.name,
             "seed": str(cfg.seed), "job_dir": str(job_dir)}
-    parent = os.environ.get(PARENT_RUN_ENV) or None
     say(f"[cps_bench] {name} -> {job_dir}")
     with tracking.Tracker(uri, cfg.tracking.experiment, name, params=params, tags=tags,
                           parent_run_id=parent, enabled=cfg.tracking.enabled) as tr:
@@ -76,6 +90,10 @@ def execute(dcfg: DictConfig, job_dir: Path) -> dict:
             policy, norm_state = result.policy, result.norm_state
             train_time_s, cpu_pct = result.train_time_s, result.cpu_pct
             tr.log_artifact(result.policy_path)
+            tr.log_artifact(write_curves(result.curves, job_dir / "train" / "curves.csv"), "train")
+        if job_num is not None and os.environ.get(CRASH_ENV) == str(job_num):
+            raise RuntimeError(f"forced crash of job {job_num} ({CRASH_ENV})")
+        t_eval = time.perf_counter()
         say(f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
             f"({cfg.eval.episodes} episodes each)")
         with CPUMonitor() as mon:
@@ -90,7 +108,8 @@ def execute(dcfg: DictConfig, job_dir: Path) -> dict:
         say(format_table(ev.rows))
         tr.log_metrics({f"kpi/{row['scenario']}/{k}": float(v) for row in ev.rows
                         for k, v in row.items() if k != "scenario"})
-        tr.log_metrics({"job/wall_time_s": time.perf_counter() - t_job,
+        eval_s = time.perf_counter() - t_eval
+        tr.log_metrics({"job/wall_time_s": time.perf_counter() - t_job, "job/eval_time_s": eval_s,
                         "job/tracking_overhead_s": tr.overhead_s})
         tr.log_artifact(traj_path, "eval")
         tr.log_artifact(kpi_path, "eval")
@@ -101,29 +120,52 @@ def execute(dcfg: DictConfig, job_dir: Path) -> dict:
             tr.log_artifacts(hydra_dir, "config")
         if tr.run_id:
             say(f"[cps_bench] MLflow run {tr.run_id} in {uri}")
+    timing = {"wall_time_s": time.perf_counter() - t_job, "train_time_s": train_time_s,
+              "eval_time_s": eval_s, "tracking_overhead_s": tr.overhead_s}
+    (job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
     return ev.rows[-1]
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(dcfg: DictConfig) -> float:
-    job_dir = Path(HydraConfig.get().runtime.output_dir)
+    from hydra.types import RunMode
+
+    from cps_bench.sweep import parent_run_id
+
+    hc = HydraConfig.get()
+    job_dir = Path(hc.runtime.output_dir)
+    multirun = hc.mode == RunMode.MULTIRUN
+    parent = parent_run_id(Path(hc.sweep.dir)) if multirun else None
     try:
-        row = execute(dcfg, job_dir)
+        row = execute(dcfg, job_dir, parent=parent, job_num=hc.job.num if multirun else None)
     except ConfigError as exc:  # reached only when the precheck was bypassed
         print(f"error: {exc}", file=sys.stderr)
+        if multirun:
+            return float("nan")
         sys.exit(2)
+    except Exception as exc:
+        if not multirun:
+            raise
+        # one crashed job must not stop the sweep: its MLflow run is already FAILED
+        (job_dir / "error.txt").write_text(traceback.format_exc())
+        print(f"error: job {hc.job.num} ({job_dir.name}) failed: {exc!r}; "
+              f"traceback in {job_dir / 'error.txt'}", file=sys.stderr, flush=True)
+        return float("nan")
     return float(row["mse"])
 
 
 def cli() -> None:
     """Check the command line (one-line errors), then hand over to Hydra."""
     from cps_bench.cli import precheck
+    from cps_bench.sweep import STATE
 
     err = precheck(sys.argv[1:])
     if err is not None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     main()
+    if STATE["failed"]:
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -271,6 +271,42 @@ def end_run(uri: str | None, run_id: str, status: str = "FINISHED") -> None:
     _client(_resolve_uri(uri)).set_terminated(run_id, status)
 
 
+def log_to_run(
+    uri: str | None,
+    run_id: str,
+    *,
+    metrics: Mapping[str, float] | None = None,
+    tags: Mapping[str, Any] | None = None,
+    artifacts_dir: str | Path | None = None,
+    artifact_path: str | None = None,
+) -> None:
+    """Log metrics (step 0), tags and a folder of artifacts to an existing run.
+
+    Used e.g. to attach a sweep report to the sweep's parent run; the run's status is not touched.
+
+    Args:
+        uri: tracking URI (None: :func:`default_uri`).
+        run_id: an existing run (raises if it does not exist).
+        metrics: ``{name: value}``; values are converted with ``float``.
+        tags: ``{name: value}`` (values as strings, cut to 8000 characters).
+        artifacts_dir: local folder whose content is copied into the run's artifacts.
+        artifact_path: sub-folder inside the run's artifact root.
+    """
+    from mlflow.entities import Metric
+
+    client = _client(_resolve_uri(uri))
+    client.get_run(run_id)  # raises MlflowException for an unknown run
+    if metrics:
+        ts = _now_ms()
+        objs = [Metric(sanitize_key(k), float(v), ts, 0) for k, v in metrics.items()]
+        for chunk in _chunks(objs, MAX_METRICS_PER_BATCH):
+            client.log_batch(run_id, metrics=chunk)
+    if tags:
+        _log_tags(client, run_id, tags)
+    if artifacts_dir is not None:
+        client.log_artifacts(run_id, str(artifacts_dir), artifact_path)
+
+
 # --------------------------------------------------------------------------- Tracker
 
 

@@ -31,7 +31,7 @@ def make_raw_step(env):
     plant = env.base_env
     channel, attack, ctrl, reward = list(env.transform)
     pc, rc, cc = plant.cfg, reward.cfg, ctrl.cfg
-    B, N = plant.num_envs, plant.n_steps
+    N = plant.n_steps
     Ts, K = pc.Ts, pc.K
 
     def step(action: torch.Tensor, y_meas: torch.Tensor):
@@ -61,11 +61,12 @@ def make_raw_step(env):
         obs = ctrl.observation(y_next, r_next, plant.s_table[kk])
         # reward
         e_next = r_next - y_next
-        integ = (reward.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
-        rew = perf_reward(rc.name, e_next, e, integ, reward.integ, rc)
-        rew = rew - rc.beta_du * (u - reward.u_prev).abs() - rc.gamma_u * u.square()
-        rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
-        reward.integ, reward.u_prev = integ, u
+        integ = (reward.st.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
+        rew = perf_reward(rc.name, e_next, e, integ, reward.st.integ, rc)
+        rew = rew - rc.beta_du * (u - reward.st.u_prev).abs() - rc.gamma_u * u.square()
+        if bool(done.any()):
+            rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
+        reward.st.integ, reward.st.u_prev = integ, u
         if bool(done.any()):  # all episodes have the same length: reset together
             plant.st.k = torch.zeros_like(plant.st.k)
             plant.st.x = torch.zeros_like(plant.st.x)

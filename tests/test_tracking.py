@@ -193,3 +193,28 @@ def test_disabled_creates_nothing(tmp_path):
     assert tr.overhead_s == 0.0
     assert not (tmp_path / "nothing").exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_log_to_run(store, tmp_path):
+    uri, _ = store
+    parent = tracking.start_parent(uri, "exp-sweep", "sweep-report")
+    (tmp_path / "rep").mkdir()
+    (tmp_path / "rep" / "kpis.md").write_text("# report")
+    tracking.log_to_run(
+        uri,
+        parent,
+        metrics={"report/n_jobs": 3},
+        tags={"report.best_error": "pid/ddpg/pro"},
+        artifacts_dir=tmp_path / "rep",
+        artifact_path="report",
+    )
+    tracking.log_to_run(uri, parent)  # nothing to log: a no-op
+    c = MlflowClient(uri)
+    run = c.get_run(parent)
+    assert run.info.status == "RUNNING"  # untouched
+    assert run.data.metrics == {"report/n_jobs": 3.0}
+    assert run.data.tags["report.best_error"] == "pid/ddpg/pro"
+    assert [a.path for a in c.list_artifacts(parent, "report")] == ["report/kpis.md"]
+    tracking.end_run(uri, parent)
+    with pytest.raises(mlflow.exceptions.MlflowException):
+        tracking.log_to_run(uri, "0" * 32, metrics={"x": 1.0})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
@@ -58,8 +60,9 @@ class Reward(Transform):
         self.cfg = cfg
         self.Ts = Ts
         self.num_envs = num_envs
-        self.u_prev = torch.zeros(num_envs, dtype=dtype)
-        self.integ = torch.zeros(num_envs, dtype=dtype)
+        self.st = SimpleNamespace(
+            u_prev=torch.zeros(num_envs, dtype=dtype), integ=torch.zeros(num_envs, dtype=dtype)
+        )
 
     @staticmethod
     def _error(td: TensorDictBase) -> torch.Tensor:
@@ -72,17 +75,18 @@ class Reward(Transform):
         return u
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        cfg = self.cfg
+        cfg, st = self.cfg, self.st
         e_prev = self._error(tensordict)
         e = self._error(next_tensordict)
-        integ = (self.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
+        integ = (st.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
         u = self._command(tensordict, next_tensordict)
-        r = perf_reward(cfg.name, e, e_prev, integ, self.integ, cfg)
-        r = r - cfg.beta_du * (u - self.u_prev).abs() - cfg.gamma_u * u.square()
+        r = perf_reward(cfg.name, e, e_prev, integ, st.integ, cfg)
+        r = r - cfg.beta_du * (u - st.u_prev).abs() - cfg.gamma_u * u.square()
         last = next_tensordict.get("truncated").reshape(self.num_envs)
-        r = torch.where(last, r + terminal_reward(e, cfg), r)
-        self.integ = integ
-        self.u_prev = u
+        if bool(last.any()):
+            r = torch.where(last, r + terminal_reward(e, cfg), r)
+        st.integ = integ
+        st.u_prev = u
         next_tensordict.set("reward", r.unsqueeze(-1))
         return next_tensordict
 
@@ -90,10 +94,11 @@ class Reward(Transform):
         mask = tensordict.get("_reset", None) if tensordict is not None else None
         e0 = self._error(tensordict_reset)
         i0 = (e0 * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
+        st = self.st
         if mask is None:
-            self.integ, self.u_prev = i0, torch.zeros_like(self.u_prev)
+            st.integ, st.u_prev = i0, torch.zeros_like(st.u_prev)
         else:
             m = mask.reshape(self.num_envs)
-            self.integ = torch.where(m, i0, self.integ)
-            self.u_prev = torch.where(m, 0.0, self.u_prev)
+            st.integ = torch.where(m, i0, st.integ)
+            st.u_prev = torch.where(m, 0.0, st.u_prev)
         return tensordict_reset

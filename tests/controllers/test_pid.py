@@ -42,7 +42,7 @@ def test_derivative_filter_is_first_order_lowpass():
     d = t(0.0)
     e_prev = t(0.0)
     seq = []
-    for k in range(4):
+    for _ in range(4):
         e = t(1.0)
         _, _, d = pid_law(e, e_prev, t(0.0), d, t([0.0, 0.0, 1.0]), **KW)
         e_prev = e

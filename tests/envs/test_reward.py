@@ -11,29 +11,29 @@ from cps_bench.envs.reward import perf_reward, terminal_reward
 
 E = torch.tensor([0.5, -0.2])
 E_PREV = torch.tensor([0.3, 0.4])
-I = torch.tensor([1.0, -2.0])
-I_PREV = torch.tensor([0.5, -1.0])
+INTEG = torch.tensor([1.0, -2.0])
+INTEG_PREV = torch.tensor([0.5, -1.0])
 
 
 def test_exp():
-    r = perf_reward("exp", E, E_PREV, I, I_PREV, RewardConfig(name="exp", alpha=2.0))
+    r = perf_reward("exp", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="exp", alpha=2.0))
     torch.testing.assert_close(r, torch.tensor([-(math.e - 1), -(math.exp(0.4) - 1)]))
 
 
 def test_pro():
-    r = perf_reward("pro", E, E_PREV, I, I_PREV, RewardConfig(name="pro", kappa=10.0))
+    r = perf_reward("pro", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="pro", kappa=10.0))
     torch.testing.assert_close(r, torch.tensor([10 * (0.09 - 0.25), 10 * (0.16 - 0.04)]))
 
 
 def test_lya():
-    r = perf_reward("lya", E, E_PREV, I, I_PREV, RewardConfig(name="lya", kappa=10.0, lambda_i=0.1))
+    r = perf_reward("lya", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lya", kappa=10.0, lambda_i=0.1))
     v_prev = torch.tensor([0.09 + 0.1 * 0.25, 0.16 + 0.1 * 1.0])
     v = torch.tensor([0.25 + 0.1 * 1.0, 0.04 + 0.1 * 4.0])
     torch.testing.assert_close(r, 10 * (v_prev - v))
 
 
 def test_lin():
-    r = perf_reward("lin", E, E_PREV, I, I_PREV, RewardConfig(name="lin", alpha_err=1.5))
+    r = perf_reward("lin", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lin", alpha_err=1.5))
     torch.testing.assert_close(r, torch.tensor([-0.75, -0.3]))
 
 

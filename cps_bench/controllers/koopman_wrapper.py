@@ -1,0 +1,181 @@
+"""The Koopman baseline (SPEC §7): EDMD with control identified through the channel, then MPC.
+
+At construction an identification environment (same plant, channel and config, no attack,
+its own seed) is driven by random multi-level inputs; the measured triples
+``(y_meas_k, u_k, y_meas_{k+1})`` are fitted by :func:`~cps_bench.controllers.koopman.fit_edmdc`.
+Every step, the wrapper lifts ``y_meas`` and solves the MPC QP of SPEC §6 on the lifted linear
+model with fixed weights.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from cps_bench.config import Config, KoopmanControllerConfig, MPCControllerConfig
+from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.koopman import (
+    Y_RANGE,
+    KoopmanModel,
+    excitation_inputs,
+    fit_edmdc,
+    lift,
+)
+from cps_bench.controllers.mpc import solve_mpc
+from cps_bench.controllers.mpc_qp import MPCQP
+
+ID_SEED_OFFSET = 7919  # the identification experiment's seed is cfg.seed + this
+
+
+def excitation_range(cfg: Config) -> tuple[float, float]:
+    """Input range of the identification experiment.
+
+    ``controller.id_u_range`` when given, else ``[u_min, min(u_max, 4 / K)]``: inputs whose
+    nominal steady state ``K u`` spans the operating range ``[0, 4]`` of the lifting (and of
+    the MAM limits), so the data covers where the loop works and the features are fitted
+    where they are defined. Either way the range is intersected with ``[u_min, u_max]``.
+    """
+    c, p = cfg.controller, cfg.plant
+    if len(c.id_u_range):
+        lo, hi = (float(v) for v in c.id_u_range)
+    else:
+        lo, hi = p.u_min, Y_RANGE[1] / p.K
+    lo, hi = max(lo, p.u_min), min(hi, p.u_max)
+    if not hi > lo:
+        raise ValueError(
+            f"controller.id_u_range: the excitation range [{lo}, {hi}] is empty within "
+            f"[plant.u_min, plant.u_max] = [{p.u_min}, {p.u_max}]"
+        )
+    return lo, hi
+
+
+def collect_id_data(
+    cfg: Config, *, episodes: int, steps: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Excitation data measured through the configured channel (no attack).
+
+    ``episodes`` parallel episodes share ``steps`` samples (as evenly as possible); an episode
+    that reaches ``episode.steps`` is reset and goes on with a fresh one. The inputs are
+    :func:`excitation_inputs` from ``numpy.random.default_rng(seed)``; the environment is
+    seeded with ``seed`` too, so the data is a function of ``(cfg, episodes, steps, seed)``.
+
+    Args:
+        cfg: the full config (plant, channel, episode).
+        episodes: parallel identification episodes.
+        steps: total number of samples over all episodes.
+        seed: seed of the inputs and of the environment.
+
+    Returns:
+        ``(Y, U, Y_next)``, each a flat float64 array of ``steps`` samples: the measurement,
+        the input as it entered the plant (after saturation) and the next measurement.
+    """
+    from cps_bench.envs.factory import make_env  # here: envs import the controllers
+
+    E = int(episodes)
+    n_env = [steps // E + (i < steps % E) for i in range(E)]
+    T = max(n_env)
+    lo, hi = excitation_range(cfg)
+    rng = np.random.default_rng(seed)
+    U = np.stack([excitation_inputs(T, u_min=lo, u_max=hi, rng=rng) for _ in range(E)])
+    env = make_env(
+        cfg, E, controller=False, reward=False, attacks=["none"], seed=seed, dtype=torch.float64
+    )
+    n_ep = cfg.episode.steps
+    Y, U_app, Y_next = np.empty((E, T)), np.empty((E, T)), np.empty((E, T))
+    td = env.reset()
+    for k in range(T):
+        if k > 0 and k % n_ep == 0:  # all episodes end together
+            td = env.reset()
+        td.set("action", torch.from_numpy(U[:, k : k + 1]).clone())
+        td = env.step(td)
+        nxt = td["next"]
+        Y[:, k] = td["y_meas"].numpy()
+        U_app[:, k] = nxt["plant", "u"].numpy()
+        Y_next[:, k] = nxt["y_meas"].numpy()
+        td = nxt
+    keep = np.arange(T)[None, :] < np.asarray(n_env)[:, None]
+    return Y[keep], U_app[keep], Y_next[keep]
+
+
+def identify(cfg: Config) -> KoopmanModel:
+    """The EDMDc model of ``cfg.controller`` fitted on :func:`collect_id_data` (deterministic)."""
+    c = cfg.controller
+    Y, U, Y_next = collect_id_data(
+        cfg, episodes=c.id_episodes, steps=c.id_steps, seed=cfg.seed + ID_SEED_OFFSET
+    )
+    return fit_edmdc(Y, U, Y_next, n_features=c.n_features, ridge=c.ridge)
+
+
+class KoopmanWrapper(ControllerWrapper):
+    """MPC on an EDMD-with-control model of the measured output, fixed weights.
+
+    Identification (once, at construction): :func:`identify`, i.e. ``id_steps`` samples
+    from ``id_episodes`` episodes of the configured plant and channel without attack, seeded
+    with ``cfg.seed + 7919``; same seed, same model. Control at step ``k``: ``z_0 =
+    lift(y_meas_k)``, the condensed QP of SPEC §6 for ``z+ = A z + B u``, ``y = C z``
+    (:class:`~cps_bench.controllers.mpc_qp.MPCQP`, horizons ``ny``, ``nu``) with
+    ``u_{-1} = u_{k-1}`` and weights ``w``; apply ``u_0*``. A failed or inaccurate solve
+    holds ``u_{k-1}`` and is counted in ``fallbacks``.
+
+    ``params`` are the fixed weights ``(w_y, w_du)``, scaled for the observation by the RL-MPC
+    weight bounds. There is no learnable parameter: the action is an ignored dummy.
+
+    Args:
+        c: Koopman parameters.
+        cfg: the full config (the identification experiment needs plant, channel, seed).
+        u_min, u_max: input bounds.
+        num_envs: batch size.
+        dtype: floating dtype.
+
+    Example:
+        >>> from cps_bench.config import load
+        >>> from cps_bench.envs import make_env
+        >>> env = make_env(load(["controller=koopman", "controller.id_steps=400"]), 2)
+        >>> env.rollout(20)["next", "controller", "u"].shape
+        torch.Size([2, 20])
+    """
+
+    param_names = ("w_y", "w_du")
+
+    def __init__(
+        self,
+        c: KoopmanControllerConfig,
+        *,
+        cfg: Config,
+        u_min: float,
+        u_max: float,
+        num_envs: int,
+        dtype: torch.dtype = torch.float32,
+    ):
+        super().__init__(
+            action_scale=[],
+            Ts=cfg.plant.Ts,
+            u_min=u_min,
+            u_max=u_max,
+            num_envs=num_envs,
+            dtype=dtype,
+        )
+        self.cfg = c
+        self.model = identify(cfg)
+        self.qp = MPCQP(
+            self.model.A, self.model.B, self.model.C, ny=c.ny, nu=c.nu, u_min=u_min, u_max=u_max
+        )
+        bounds = MPCControllerConfig()
+        self.register_buffer("param_low", torch.tensor(bounds.w_min, dtype=dtype))
+        self.register_buffer("param_high", torch.tensor(bounds.w_max, dtype=dtype))
+        self.params = torch.tensor(c.w, dtype=dtype).expand(self.num_envs, 2).clone()
+        self._w_y, self._w_du = self.params.double().unbind(-1)
+        self.fallbacks = 0
+
+    def control(self, e, y_meas, r, action):
+        z0 = lift(y_meas.double(), self.model.n_features, y_range=self.model.y_range)
+        u_prev = self.u.double()
+        u, ok = solve_mpc(self.qp, "fast", z0, r.double(), u_prev, self._w_y, self._w_du)
+        if not bool(ok.all()):
+            self.fallbacks += int((~ok).sum())
+            u = torch.where(ok, u, u_prev.clamp(self.u_min, self.u_max))
+        return u.to(self.dtype)
+
+    def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
+        pass  # the weights are fixed; u_{k-1} is reset by the base class

@@ -1,0 +1,1 @@
+"""Hydra sweeper plugin of cps_bench: the union of several Cartesian grids."""

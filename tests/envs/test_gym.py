@@ -1,0 +1,99 @@
+"""Tests of the gymnasium adapter and its registered ids."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+import cps_bench.envs.gym  # noqa: F401  (registers the ids)
+from cps_bench.config import load
+from cps_bench.envs import make_env
+from cps_bench.envs.gym import CPSGymEnv
+
+IDS = ["cps_bench/RLPID-v0", "cps_bench/RLMPC-v0"]
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_check_env(env_id: str) -> None:
+    env = gymnasium.make(env_id, disable_env_checker=True)
+    check_env(env.unwrapped)
+    n = 3 if env_id.endswith("RLPID-v0") else 2
+    assert env.action_space.shape == (n,) and env.observation_space.shape == (4 + n + 1,)
+    assert env.observation_space.dtype == np.float32
+
+
+def test_spaces_follow_config() -> None:
+    env = CPSGymEnv(load(["controller=pid"]))
+    np.testing.assert_allclose(env.action_space.high, [0.1, 0.1, 0.02], rtol=1e-6)
+    np.testing.assert_allclose(env.action_space.low, [-0.1, -0.1, -0.02], rtol=1e-6)
+    env = gymnasium.make("cps_bench/RLMPC-v0", overrides=["controller.action_scale=[0.5,0.05]"])
+    np.testing.assert_allclose(env.action_space.high, [0.5, 0.05], rtol=1e-6)
+
+
+def test_episode_is_truncated_after_300_steps() -> None:
+    env = gymnasium.make("cps_bench/RLPID-v0", disable_env_checker=True).unwrapped
+    env.action_space.seed(0)
+    obs, info = env.reset(seed=0)
+    assert set(info) == {"y", "y_meas", "u", "attack"}
+    for k in range(1, 301):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert obs in env.observation_space and isinstance(reward, float)
+        assert terminated is False
+        assert truncated is (k == 300), k
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.action_space.sample())
+    env.reset()
+    assert env.step(env.action_space.sample())[3] is False
+
+
+def test_overrides_reach_the_config() -> None:
+    env = gymnasium.make("cps_bench/RLPID-v0", overrides=["episode.steps=40"]).unwrapped
+    assert env.cfg.episode.steps == 40
+    env.reset(seed=1)
+    steps = 1
+    while not env.step(np.zeros(3, np.float32))[3]:
+        steps += 1
+    assert steps == 40
+
+
+def _first_obs(env: CPSGymEnv, seed: int, n: int = 20) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    rows = [env.reset(seed=seed)[0]]
+    for _ in range(n):
+        a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        rows.append(env.step(a)[0])
+    return np.stack(rows)
+
+
+def test_same_seed_same_first_observations() -> None:
+    cfg = load(["controller=pid"])
+    a, b = CPSGymEnv(cfg), CPSGymEnv(cfg)
+    obs_a = _first_obs(a, 7)
+    np.testing.assert_array_equal(obs_a, _first_obs(b, 7))
+    np.testing.assert_array_equal(obs_a, _first_obs(a, 7))  # re-seeding restarts the stream
+    assert not np.array_equal(obs_a, _first_obs(a, 8))
+
+
+def test_matches_torchrl_rollout() -> None:
+    """The adapter's fast step path gives the same stream as the TorchRL env it wraps."""
+    cfg = load(["controller=pid", "seed=3"])
+    gym_env = CPSGymEnv(cfg)
+    env = make_env(cfg, 1, attacks=cfg.train.attacks)
+    env.set_seed(11)
+    td = env.reset()
+    obs, _ = gym_env.reset(seed=11)
+    np.testing.assert_array_equal(obs, td["observation"][0].numpy())
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        a = rng.uniform(-0.1, 0.1, 3).astype(np.float32)
+        td["action"] = torch.from_numpy(a).reshape(1, 3)
+        td = env.step(td)
+        obs, reward, _, _, info = gym_env.step(a)
+        nxt = td["next"]
+        np.testing.assert_array_equal(obs, nxt["observation"][0].numpy())
+        assert reward == nxt["reward"].item()
+        assert info["y"] == nxt["plant", "y"].item() and info["u"] == nxt["controller", "u"].item()
+        td = nxt
