@@ -75,7 +75,7 @@ def execute(
     uri = cfg.tracking.uri or tracking.default_uri()
     params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
     tags = {"controller": cfg.controller.name, "algo": cfg.algo.name, "reward": cfg.reward.name,
-            "seed": str(cfg.seed), "job_dir": str(job_dir)}
+            "seed": str(cfg.seed), "job_dir": str(job_dir), "pid": str(os.getpid())}
     say(f"[cps_bench] {name} -> {job_dir}")
     with tracking.Tracker(uri, cfg.tracking.experiment, name, params=params, tags=tags,
                           parent_run_id=parent, enabled=cfg.tracking.enabled) as tr:

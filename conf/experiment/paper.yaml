@@ -1,0 +1,17 @@
+# @package _global_
+# The paper's study: RL-PID and RL-MPC x PPO and DDPG x the four rewards (48 trained
+# runs), plus the four baselines (12 runs), x seeds 0, 1, 2, at the default budgets.
+#   python -m cps_bench.run -m experiment=paper hydra/launcher=joblib
+defaults:
+  - override /hydra/sweeper: grids
+
+hydra:
+  sweeper:
+    grids:
+      - {controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin", seed: "0,1,2"}
+      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2"}
+  sweep:
+    dir: multirun/paper/${now:%Y-%m-%d_%H-%M-%S}
+
+tracking:
+  experiment: paper

@@ -1,0 +1,120 @@
+"""Multirun sweeps through the real CLI: parent run, crashed jobs, launchers, remote store."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def sweep(*args: str, cwd: Path, env_extra: dict | None = None, timeout: int = 600):
+    env = {**os.environ, "CI": "true", **(env_extra or {})}
+    return subprocess.run([sys.executable, "-m", "cps_bench.run", "-m", *args], cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def runs_by_status(uri: str, experiment: str = "cps_bench"):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name(experiment)
+    runs = client.search_runs([exp.experiment_id])
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    return client, parents, children
+
+
+def test_crashed_job_fails_alone(tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    proc = sweep("controller=pid,mpc,adaptive", "algo=none", "eval.episodes=1",
+                 f"tracking.uri={uri}", f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path,
+                 env_extra={"CPS_BENCH_CRASH_JOB": "1"})
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "job 1" in proc.stderr and "forced crash" in proc.stderr
+    client, parents, children = runs_by_status(uri)
+    assert len(parents) == 1 and parents[0].info.status == "FAILED"
+    status = {r.info.run_name: r.info.status for r in children}
+    assert status == {"pid__none__lya__s0": "FINISHED", "mpc__none__lya__s0": "FAILED",
+                      "adaptive__none__lya__s0": "FINISHED"}
+    assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
+    job1 = next((tmp_path / "sweep").glob("1_*"))
+    assert (job1 / "error.txt").is_file() and not (job1 / "eval" / "kpis.csv").exists()
+    report = tmp_path / "sweep" / "report"
+    text = (report / "kpis.csv").read_text()
+    assert "pid" in text and "adaptive" in text and "mpc,none" not in text
+
+
+def test_joblib_two_jobs_in_parallel(tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1", "hydra/launcher=joblib",
+                 "hydra.launcher.n_jobs=2", f"tracking.uri={uri}",
+                 f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _, parents, children = runs_by_status(uri)
+    assert [p.info.status for p in parents] == ["FINISHED"]
+    assert sorted(r.info.status for r in children) == ["FINISHED", "FINISHED"]
+    pids = {r.data.tags.get("pid") for r in children}
+    assert len(pids) == 2  # two worker processes
+
+
+def test_submitit_local_two_jobs(tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1",
+                 "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10",
+                 f"tracking.uri={uri}", f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _, parents, children = runs_by_status(uri)
+    assert [p.info.status for p in parents] == ["FINISHED"]
+    assert sorted(r.info.status for r in children) == ["FINISHED", "FINISHED"]
+    assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sweep_against_mlflow_server(tmp_path):
+    port = _free_port()
+    server = subprocess.Popen(
+        [str(Path(sys.executable).parent / "mlflow"), "server", "--host", "127.0.0.1",
+         "--port", str(port), "--backend-store-uri", f"sqlite:///{tmp_path}/server.db",
+         "--default-artifact-root", str(tmp_path / "server_artifacts"), "--workers", "1"],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: stop it and its workers together
+    )
+    uri = f"http://127.0.0.1:{port}"
+    try:
+        import urllib.request
+
+        deadline = time.time() + 90
+        while True:
+            try:
+                urllib.request.urlopen(f"{uri}/health", timeout=2)
+                break
+            except OSError:
+                if time.time() > deadline or server.poll() is not None:
+                    pytest.fail("mlflow server did not start")
+                time.sleep(0.5)
+        proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1",
+                     f"tracking.uri={uri}", f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        _, parents, children = runs_by_status(uri)
+        assert [p.info.status for p in parents] == ["FINISHED"]
+        assert sorted(r.info.status for r in children) == ["FINISHED", "FINISHED"]
+        assert all("kpi/all/mse" in r.data.metrics for r in children)
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        try:
+            server.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(server.pid, signal.SIGKILL)
