@@ -6,35 +6,50 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help test test-slow lint format bench smoke sweep ui clean
+.PHONY: help venv test test-slow lint format bench smoke sweep ui clean
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-10s\033[0m %s\n", $$1, $$2}'
 
-$(VENV): pyproject.toml ## create the virtualenv (CPU torch first, then the project with dev extras)
+venv: $(VENV) ## create .venv: CPU torch first, then the project (editable) with dev extras
+
+$(VENV): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,bench]'
 	@touch $(VENV)
 
-test: $(VENV) ## run the fast test suite
+test: $(VENV) ## run the fast test suite (includes a smoke sweep)
 	$(BIN)/pytest -q -m "not slow"
 
-test-slow: $(VENV) ## run the slow tests too
+test-slow: $(VENV) ## run every test, the slow ones too
 	$(BIN)/pytest -q
 
 lint: $(VENV) ## ruff check and format check
-	$(BIN)/ruff check cps_bench tests experiments
-	$(BIN)/ruff format --check cps_bench tests experiments
+	$(BIN)/ruff check cps_bench tests experiments hydra_plugins
+	$(BIN)/ruff format --check cps_bench tests experiments hydra_plugins
 
 format: $(VENV) ## apply ruff fixes and formatting
-	$(BIN)/ruff check --fix cps_bench tests experiments
-	$(BIN)/ruff format cps_bench tests experiments
+	$(BIN)/ruff check --fix cps_bench tests experiments hydra_plugins
+	$(BIN)/ruff format cps_bench tests experiments hydra_plugins
 
-bench: $(VENV) ## run the benchmarks (results under experiments/results/)
+NPROC := $(shell nproc 2>/dev/null || echo 2)
+
+sweep: $(VENV) ## the paper study (experiment=paper), jobs in parallel on all cores, then the report
+	$(PYTHON) -m cps_bench.run -m experiment=paper hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC)
+
+smoke: $(VENV) ## the paper grid at the smoke budget (minutes)
+	$(PYTHON) -m cps_bench.run -m experiment=smoke hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC)
+
+bench: $(VENV) ## run the benchmarks (JSON under experiments/results/)
 	mkdir -p experiments/results
 	$(PYTHON) experiments/bench_env.py --out experiments/results/bench_env.json
+	$(PYTHON) experiments/bench_mpc.py --out experiments/results/bench_mpc.json
+
+UI_PORT ?= 5000
+ui: $(VENV) ## the MLflow UI on http://127.0.0.1:$(UI_PORT) for the store in mlruns/
+	$(BIN)/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlruns/mlflow.db --host 127.0.0.1 --port $(UI_PORT)
 
 clean: ## remove caches and Hydra outputs (keeps mlruns/)
 	rm -rf outputs multirun .pytest_cache .ruff_cache
