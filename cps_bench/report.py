@@ -1,0 +1,781 @@
+"""Sweep report: the job directories of a (Hydra multirun) sweep -> figures and KPI tables.
+
+``python -m cps_bench.report <sweep dir> [--out DIR] [--tracking-uri URI --parent-run-id ID]``
+or :func:`build_report`. A *job* is any directory below the sweep dir (any depth) holding
+``eval/kpis.csv`` (SPEC §10); a directory with ``.hydra/config.yaml`` but no ``eval/kpis.csv``
+is a crashed job: skipped and listed. A *configuration* is ``controller/algo/reward`` for trained
+runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there); the
+seeds of a configuration are its replicates.
+
+Output (default ``<sweep dir>/report/``):
+
+* ``kpis.csv`` — long format, one row per (scenario, configuration); rows grouped by scenario,
+  ``all`` first, then the evaluation scenarios. Columns: ``scenario, config, controller, algo,
+  reward, n_seeds, seeds`` (``;``-separated), then per KPI ``<kpi>_mean, <kpi>_lo, <kpi>_hi,
+  <kpi>_rank``: mean over seeds and the 95 % percentile-bootstrap CI of that mean (2000
+  resamples, fixed RNG seed; one seed: ``lo == hi == mean``); the rank is among the
+  configurations of the same scenario, 1 = best per ``KPI_DIRECTION`` (ties share the best
+  rank, NaN ranks last; empty for a KPI without a direction, e.g. ``mpc_fallbacks``).
+  NaN is written ``nan``.
+* ``kpis.md`` — summary, the best configurations, KPI table (``all``, mean ± CI half-width),
+  ranks, per-scenario means, mean |e|, skipped jobs.
+* ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
+  (controller, algo); ``dynamic_response.png``; ``error_bars.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import math
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cps_bench.kpi import KPI_DIRECTION, KPI_KEYS, RADAR_KPIS
+
+if TYPE_CHECKING:
+    from cps_bench.report_plots import RadarInfo
+
+log = logging.getLogger(__name__)
+
+KPI_COLUMNS: tuple[str, ...] = (
+    *KPI_KEYS,
+    "step_time_max_ms",
+    "train_time_s",
+    "cpu_pct",
+    "mpc_fallbacks",
+)
+"""KPI columns of ``eval/kpis.csv`` (without ``scenario``), as ``evaluate.KPI_COLUMNS``."""
+SCENARIOS = ("none", "drift", "noise", "dos", "fdi")
+BASELINES = ("pid", "mpc", "adaptive", "koopman")
+RESILIENCE_KPIS = ("rei", "mam")
+ERROR_KPIS = ("mse", "iae")
+N_BOOT = 2000
+OUTPUT_PATTERNS = (
+    "kpis.csv",
+    "kpis.md",
+    "radar_*.png",
+    "training_curves_*.png",
+    "dynamic_response.png",
+    "error_bars.png",
+)
+"""Files :func:`build_report` writes (and removes from the output folder before writing)."""
+CI_LEVEL = 0.95
+BOOT_SEED = 0
+_ORDER = {
+    "controller": BASELINES,
+    "algo": ("ppo", "ddpg", "none"),
+    "reward": ("exp", "pro", "lya", "lin", ""),
+}
+LABELS = {
+    "mse": "MSE",
+    "iae": "IAE",
+    "du": "ΔU",
+    "adc": "AdC literal",
+    "adc_ratio": "AdC",
+    "mam": "MaM",
+    "mam_mean": "MaM mean",
+    "rei": "ReI",
+    "t_rec_s": "t_rec [s]",
+    "recovered": "recovered",
+    "step_time_max_ms": "Ω_max [ms]",
+    "train_time_s": "T_train [s]",
+    "cpu_pct": "CPU %",
+    "mpc_fallbacks": "MPC fallbacks",
+}
+
+Table = dict[str, dict[str, float]]
+"""``{configuration label: {kpi: value}}`` — the report's data-frame substitute."""
+
+
+def kpi_label(key: str) -> str:
+    """Display name with the direction arrow, e.g. ``"MSE ↓"``, ``"ReI ↑"``."""
+    arrow = {"min": " ↓", "max": " ↑"}.get(KPI_DIRECTION.get(key, ""), "")
+    return LABELS.get(key, key) + arrow
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def _finite(values: Iterable[float]) -> np.ndarray:
+    x = np.asarray(list(values), dtype=float)
+    return x[np.isfinite(x)]
+
+
+def _nanmean(values: Iterable[float]) -> float:
+    x = _finite(values)
+    return float(x.mean()) if x.size else math.nan
+
+
+def bootstrap_ci(
+    values: Iterable[float], n_boot: int = N_BOOT, level: float = CI_LEVEL, seed: int = BOOT_SEED
+) -> tuple[float, float, float]:
+    """Mean and percentile-bootstrap CI of the mean: ``(mean, lo, hi)``.
+
+    Non-finite values are dropped; none left gives NaNs; one value gives ``(v, v, v)``. The RNG
+    is seeded per call, so a CI does not depend on what was computed before. The bounds are
+    clipped to ``[min, max]`` of the values (guards against rounding).
+    """
+    x = _finite(values)
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    if x.size == 1 or np.all(x == x[0]):
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
+    q = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.percentile(means, [q, 100.0 - q])
+    return mean, float(np.clip(lo, x.min(), x.max())), float(np.clip(hi, x.min(), x.max()))
+
+
+def normalise(table: Mapping[str, Mapping[str, float]], kpis: Sequence[str] = RADAR_KPIS) -> Table:
+    """Min–max normalise each KPI across the configurations, oriented so that 1 = best.
+
+    ``(v - min) / (max - min)`` for a KPI to maximise, ``(max - v) / (max - min)`` for one to
+    minimise (``KPI_DIRECTION``). A constant KPI (max == min) maps to 1; NaN stays NaN, and a
+    KPI that is NaN everywhere is NaN everywhere.
+    """
+    out: Table = {label: {} for label in table}
+    for k in kpis:
+        col = {label: float(row.get(k, math.nan)) for label, row in table.items()}
+        x = _finite(col.values())
+        lo, hi = (float(x.min()), float(x.max())) if x.size else (math.nan, math.nan)
+        for label, v in col.items():
+            if not math.isfinite(v):
+                s = math.nan
+            elif hi == lo:
+                s = 1.0
+            elif KPI_DIRECTION.get(k, "max") == "min":
+                s = (hi - v) / (hi - lo)
+            else:
+                s = (v - lo) / (hi - lo)
+            out[label][k] = s
+    return out
+
+
+def rank(table: Mapping[str, Mapping[str, float]], kpis: Sequence[str] | None = None) -> dict:
+    """Rank per KPI: ``{label: {kpi: rank}}``, 1 = best per ``KPI_DIRECTION``.
+
+    Ties share the best rank (competition ranking: 1, 1, 3); NaN values rank after every finite
+    one. KPIs without a direction are not ranked.
+    """
+    if kpis is None:
+        kpis = [k for k in KPI_COLUMNS if k in KPI_DIRECTION]
+    out: dict[str, dict[str, int]] = {label: {} for label in table}
+    for k in kpis:
+        sign = 1.0 if KPI_DIRECTION[k] == "min" else -1.0
+        col = {label: float(row.get(k, math.nan)) for label, row in table.items()}
+        finite = [sign * v for v in col.values() if math.isfinite(v)]
+        for label, v in col.items():
+            if math.isfinite(v):
+                out[label][k] = 1 + sum(f < sign * v for f in finite)
+            else:
+                out[label][k] = len(finite) + 1
+    return out
+
+
+def best_by(
+    table: Mapping[str, Mapping[str, float]],
+    kpis: Sequence[str],
+    candidates: Iterable[str] | None = None,
+) -> str | None:
+    """The candidate with the best mean rank over ``kpis``.
+
+    Ties are broken by the higher mean normalised score, then by label. None if there is no
+    candidate or no candidate has a finite value of any of ``kpis``.
+    """
+    sub = {c: table[c] for c in (table if candidates is None else candidates)}
+    if not any(math.isfinite(row.get(k, math.nan)) for row in sub.values() for k in kpis):
+        return None
+    ranks, norm = rank(sub, kpis), normalise(sub, kpis)
+
+    def score(label: str) -> tuple[float, float, str]:
+        mean_rank = float(np.mean([ranks[label][k] for k in kpis]))
+        s = _nanmean(norm[label][k] for k in kpis)
+        return mean_rank, -(s if math.isfinite(s) else -1.0), label
+
+    return min(sub, key=score)
+
+
+def curve_band(
+    series: Sequence[tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Mean, min and max over seeds of curves ``(frames, values)`` on a common frame grid.
+
+    The grid is the union of the seeds' frames inside the range they all cover (the whole union
+    if they do not overlap); every curve is linearly interpolated onto it.
+    """
+    series = [(np.asarray(f, float), np.asarray(v, float)) for f, v in series if len(f)]
+    if not series:
+        return None
+    lo = max(f[0] for f, _ in series)
+    hi = min(f[-1] for f, _ in series)
+    grid = np.unique(np.concatenate([f for f, _ in series]))
+    if lo <= hi:
+        grid = grid[(grid >= lo) & (grid <= hi)]
+    y = np.stack([np.interp(grid, f, v) for f, v in series])
+    return grid, y.mean(axis=0), y.min(axis=0), y.max(axis=0)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _float(s: object) -> float:
+    try:
+        return float(s)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _int(s: object, default: int = 0) -> int:
+    x = _float(s)
+    return int(x) if math.isfinite(x) else default
+
+
+@dataclass
+class Job:
+    """One job directory of the sweep (what the report needs of it)."""
+
+    path: Path
+    controller: str
+    algo: str
+    reward: str  # "" for a baseline
+    seed: int
+    kpis: dict[str, dict[str, float]]  # scenario -> kpi -> value
+    traj: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # first episode
+    abs_e: tuple[int, float, float] | None = None  # n, sum |e|, sum e^2 over all samples
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return config_label(self.controller, self.algo, self.reward)
+
+
+def config_label(controller: str, algo: str, reward: str = "") -> str:
+    """``controller/algo/reward`` for trained runs, ``controller/none`` for baselines."""
+    return f"{controller}/{algo}" if algo == "none" else f"{controller}/{algo}/{reward}"
+
+
+def read_kpis(path: Path) -> dict[str, dict[str, float]]:
+    """``eval/kpis.csv`` as ``{scenario: {kpi: value}}`` (``all`` computed if missing)."""
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = {}
+    for row in rows:
+        sc = (row.get("scenario") or "").strip()
+        if sc:
+            out[sc] = {k: _float(v) for k, v in row.items() if k and k != "scenario"}
+    if not out:
+        raise ValueError("no scenario rows")
+    if "all" not in out:
+        keys = dict.fromkeys(k for row in out.values() for k in row)
+        out["all"] = {k: _nanmean(row.get(k, math.nan) for row in out.values()) for k in keys}
+    return out
+
+
+def read_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tuple | None]:
+    """First episode per scenario (``t, r, y, attack``) and ``(n, Σ|e|, Σe²)`` over all rows."""
+    first: dict[str, tuple[int, dict[str, list[float]]]] = {}
+    n, s1, s2 = 0, 0.0, 0.0
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            r, y = _float(row.get("r")), _float(row.get("y"))
+            if math.isfinite(r) and math.isfinite(y):
+                e = abs(r - y)
+                n, s1, s2 = n + 1, s1 + e, s2 + e * e
+            sc, ep = row.get("scenario", ""), _int(row.get("episode"))
+            if sc not in first or ep < first[sc][0]:
+                first[sc] = (ep, {"t": [], "r": [], "y": [], "attack": []})
+            if ep == first[sc][0]:
+                t = _float(row.get("t"))
+                cols = first[sc][1]
+                cols["t"].append(t if math.isfinite(t) else _float(row.get("k")))
+                cols["r"].append(r)
+                cols["y"].append(y)
+                cols["attack"].append(_float(row.get("attack")))
+    traj = {sc: {k: np.asarray(v, float) for k, v in d.items()} for sc, (_, d) in first.items()}
+    return traj, ((n, s1, s2) if n else None)
+
+
+def read_curves(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``train/curves.csv`` as ``{name: (frames, values)}`` sorted by frames, NaNs dropped."""
+    pts: dict[str, list[tuple[float, float]]] = {}
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            fr, v = _float(row.get("frames")), _float(row.get("value"))
+            if row.get("name") and math.isfinite(fr) and math.isfinite(v):
+                pts.setdefault(row["name"], []).append((fr, v))
+    out = {}
+    for name, p in pts.items():
+        a = np.asarray(sorted(p), float)
+        out[name] = (a[:, 0], a[:, 1])
+    return out
+
+
+def _cfg_get(cfg: Mapping, dotted: str, default=None):
+    node = cfg
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return default
+        node = node[part]
+    return node
+
+
+def load_job(job_dir: Path) -> Job:
+    """Read one job directory; raises ``ValueError`` naming what is missing or broken."""
+    import yaml
+
+    kpis_path, cfg_path = job_dir / "eval" / "kpis.csv", job_dir / ".hydra" / "config.yaml"
+    if not kpis_path.is_file():
+        raise ValueError("no eval/kpis.csv (crashed or unfinished)")
+    if not cfg_path.is_file():
+        raise ValueError("no .hydra/config.yaml")
+    try:
+        cfg = yaml.safe_load(cfg_path.read_text()) or {}
+        kpis = read_kpis(kpis_path)
+    except Exception as exc:
+        raise ValueError(f"unreadable: {exc}") from exc
+    controller = str(_cfg_get(cfg, "controller.name", "") or "")
+    algo = str(_cfg_get(cfg, "algo.name", "none") or "none")
+    if not controller:
+        raise ValueError("controller.name missing in .hydra/config.yaml")
+    reward = "" if algo == "none" else str(_cfg_get(cfg, "reward.name", "") or "")
+    seed = _int(_cfg_get(cfg, "seed", 0))
+    job = Job(job_dir, controller, algo, reward, seed, kpis)
+    for rel, attr in (("eval/trajectories.csv", "traj"), ("train/curves.csv", "curves")):
+        p = job_dir / rel
+        if not p.is_file():
+            continue
+        try:
+            if attr == "traj":
+                job.traj, job.abs_e = read_trajectories(p)
+            else:
+                job.curves = read_curves(p)
+        except Exception as exc:  # optional file: note and go on
+            log.warning("%s: cannot read %s: %s", job_dir, rel, exc)
+    return job
+
+
+def find_job_dirs(sweep_dir: Path, exclude: Path | None = None) -> list[Path]:
+    """Directories holding ``eval/kpis.csv`` or ``.hydra/config.yaml``, below ``sweep_dir``."""
+    dirs = {p.parent.parent for p in sweep_dir.rglob("kpis.csv") if p.parent.name == "eval"}
+    dirs |= {p.parent.parent for p in sweep_dir.rglob("config.yaml") if p.parent.name == ".hydra"}
+    if exclude is not None:
+        ex = exclude.resolve()
+        dirs = {d for d in dirs if d.resolve() != ex and ex not in d.resolve().parents}
+    return sorted(dirs)
+
+
+# --------------------------------------------------------------------------- configurations
+
+
+@dataclass
+class Configuration:
+    """The seeds (jobs) of one configuration."""
+
+    controller: str
+    algo: str
+    reward: str
+    jobs: list[Job] = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        return config_label(self.controller, self.algo, self.reward)
+
+    @property
+    def trained(self) -> bool:
+        return self.algo != "none"
+
+    @property
+    def seeds(self) -> list[int]:
+        return [j.seed for j in self.jobs]
+
+    def values(self, scenario: str, key: str) -> list[float]:
+        """The KPI of every seed (NaN where missing)."""
+        return [j.kpis.get(scenario, {}).get(key, math.nan) for j in self.jobs]
+
+
+def _order(name: str, group: str) -> tuple[int, str]:
+    order = _ORDER[group]
+    return (order.index(name) if name in order else len(order), name)
+
+
+def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
+    """Group jobs into configurations: trained first, then baselines; jobs sorted by seed."""
+    configs: dict[str, Configuration] = {}
+    for j in jobs:
+        configs.setdefault(j.label, Configuration(j.controller, j.algo, j.reward)).jobs.append(j)
+    for c in configs.values():
+        c.jobs.sort(key=lambda j: (j.seed, str(j.path)))
+    return sorted(
+        configs.values(),
+        key=lambda c: (
+            not c.trained,
+            _order(c.controller, "controller"),
+            _order(c.algo, "algo"),
+            _order(c.reward, "reward"),
+        ),
+    )
+
+
+def scenarios_of(configs: Sequence[Configuration]) -> list[str]:
+    """``all``, then the known scenarios, then any other, as found in the jobs."""
+    found = dict.fromkeys(s for c in configs for j in c.jobs for s in j.kpis)
+    known = [s for s in SCENARIOS if s in found]
+    return ["all", *known, *(s for s in found if s not in known and s != "all")]
+
+
+def summarise(
+    configs: Sequence[Configuration], n_boot: int = N_BOOT, seed: int = BOOT_SEED
+) -> dict[str, dict[str, dict[str, tuple[float, float, float]]]]:
+    """``{scenario: {label: {kpi: (mean, lo, hi)}}}`` over seeds (see :func:`bootstrap_ci`)."""
+    return {
+        sc: {
+            c.label: {k: bootstrap_ci(c.values(sc, k), n_boot, seed=seed) for k in KPI_COLUMNS}
+            for c in configs
+        }
+        for sc in scenarios_of(configs)
+    }
+
+
+def mean_table(stats_sc: Mapping[str, Mapping[str, tuple[float, float, float]]]) -> Table:
+    """The means of one scenario of :func:`summarise` as a :data:`Table`."""
+    return {label: {k: v[0] for k, v in row.items()} for label, row in stats_sc.items()}
+
+
+def abs_error_stats(configs: Sequence[Configuration]) -> dict[str, tuple[float, float, float]]:
+    """``{label: (mean |e|, std over all samples, std across seeds of per-seed mean |e|)}``.
+
+    ``e = r - y`` over all scenarios, episodes and steps of ``eval/trajectories.csv``; the
+    sample std pools the seeds; the seed std uses ``ddof=1`` (0 with one seed).
+    """
+    out = {}
+    for c in configs:
+        st = [j.abs_e for j in c.jobs if j.abs_e is not None]
+        if not st:
+            continue
+        per_seed = np.array([s1 / n for n, s1, _ in st])
+        n = sum(s[0] for s in st)
+        m = sum(s[1] for s in st) / n
+        sd_all = math.sqrt(max(0.0, sum(s[2] for s in st) / n - m * m))
+        sd_seed = float(per_seed.std(ddof=1)) if per_seed.size > 1 else 0.0
+        out[c.label] = (float(per_seed.mean()), sd_all, sd_seed)
+    return out
+
+
+# --------------------------------------------------------------------------- report
+
+
+@dataclass
+class ReportResult:
+    """What :func:`build_report` read and wrote."""
+
+    out_dir: Path
+    files: list[Path]
+    n_jobs: int
+    skipped: list[tuple[str, str]]  # (job dir relative to the sweep dir, reason)
+    configurations: list[str]
+    best_resilience: str | None
+    best_error: str | None
+    best_rl_mpc: str | None
+    best_rl_pid: str | None
+    notes: list[str] = field(default_factory=list)
+    radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
+    n_boot: int = N_BOOT
+
+    def summary(self) -> str:
+        """A few lines for the terminal."""
+        lines = [
+            f"report: {self.out_dir}",
+            f"jobs read: {self.n_jobs}, skipped: {len(self.skipped)}, "
+            f"configurations: {len(self.configurations)}",
+            f"best by resilience (ReI, MaM): {self.best_resilience}",
+            f"best by error (MSE, IAE): {self.best_error}",
+            f"best RL-MPC by MSE: {self.best_rl_mpc}; best RL-PID by MSE: {self.best_rl_pid}",
+        ]
+        lines += [f"skipped {d}: {why}" for d, why in self.skipped]
+        lines += [f"note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+def best_rl(configs: Sequence[Configuration], table: Table, controller: str) -> str | None:
+    """The trained configuration of ``controller`` with the lowest mean ``all`` MSE."""
+    cands = [
+        c.label
+        for c in configs
+        if c.trained and c.controller == controller and math.isfinite(table[c.label]["mse"])
+    ]
+    return min(cands, key=lambda lab: (table[lab]["mse"], lab)) if cands else None
+
+
+def _num(x: float) -> str:
+    return "nan" if not math.isfinite(x) else f"{x:.4g}"
+
+
+def write_kpis_csv(path: Path, configs: Sequence[Configuration], stats: Mapping) -> Path:
+    """The long-format ``kpis.csv`` (see the module docstring)."""
+    by_label = {c.label: c for c in configs}
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        head = ["scenario", "config", "controller", "algo", "reward", "n_seeds", "seeds"]
+        w.writerow(head + [f"{k}_{s}" for k in KPI_COLUMNS for s in ("mean", "lo", "hi", "rank")])
+        for sc, rows in stats.items():
+            ranks = rank(mean_table(rows))
+            for label, row in rows.items():
+                c = by_label[label]
+                cells = [sc, label, c.controller, c.algo, c.reward, len(c.jobs)]
+                cells.append(";".join(str(s) for s in c.seeds))
+                for k in KPI_COLUMNS:
+                    cells += [repr(v) if math.isfinite(v) else "nan" for v in row[k]]
+                    cells.append(ranks[label].get(k, ""))
+                w.writerow(cells)
+    return path
+
+
+def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def write_kpis_md(
+    path: Path,
+    res: ReportResult,
+    sweep_dir: Path,
+    configs: Sequence[Configuration],
+    stats: Mapping,
+    errs: Mapping,
+) -> Path:
+    """The readable ``kpis.md``."""
+    lines = [f"# Sweep report: `{sweep_dir}`", ""]
+    n_tr = sum("/none" not in lab for lab in res.configurations)
+    lines.append(
+        f"Jobs read: {res.n_jobs}; skipped: {len(res.skipped)}; configurations: "
+        f"{len(res.configurations)} ({n_tr} trained, {len(res.configurations) - n_tr} baselines)."
+    )
+    lines.append("")
+    if not res.configurations:
+        lines += ["No finished job found.", ""]
+    else:
+        all_stats = stats["all"]
+        tab = mean_table(all_stats)
+        seeds = {c.label: c.seeds for c in configs}
+        pool = "among the trained configurations" if n_tr else "no trained run: among all"
+
+        def vals(label: str, keys: Sequence[str]) -> str:
+            return ", ".join(f"{LABELS[k]} {_num(tab[label][k])}" for k in keys)
+
+        lines += ["## Best configurations", ""]
+        for name, best, keys in (
+            ("resilience", res.best_resilience, RESILIENCE_KPIS),
+            ("error", res.best_error, ERROR_KPIS),
+        ):
+            crit = " and ".join(kpi_label(k) for k in keys)
+            txt = f"`{best}` ({vals(best, keys)})" if best else "n/a (no data)"
+            lines.append(f"* **Best by {name}** (best mean rank over {crit}, {pool}): {txt}")
+            overall = best_by(tab, keys)
+            if overall and overall != best:
+                lines.append(f"  * including baselines: `{overall}` ({vals(overall, keys)})")
+        rl = [
+            f"{n} `{b}`" for n, b in (("RL-MPC", res.best_rl_mpc), ("RL-PID", res.best_rl_pid)) if b
+        ]
+        if rl:
+            lines.append(f"* Best by mean MSE: {', '.join(rl)} (drawn in dynamic_response.png).")
+        lines += ["", "## KPIs, scenario `all`", ""]
+        lines.append(
+            f"Mean over seeds ± half-width of the {CI_LEVEL:.0%} percentile-bootstrap CI of the "
+            f"mean ({res.n_boot} resamples; exact bounds in kpis.csv; one seed: ± 0)."
+        )
+        lines.append("")
+        keys = [k for k in KPI_COLUMNS if k != "adc"]
+        rows = []
+        for label, row in all_stats.items():
+            cells = [f"`{label}`", ", ".join(str(s) for s in seeds[label])]
+            for k in keys:
+                m, lo, hi = row[k]
+                cells.append(
+                    _num(m) if not math.isfinite(lo) else f"{_num(m)} ± {_num((hi - lo) / 2)}"
+                )
+            rows.append(cells)
+        lines += _md_table(["configuration", "seeds", *(kpi_label(k) for k in keys)], rows)
+        lines.append("")
+        lines.append("AdC is `adc_ratio` (SPEC §9); the literal `adc` is in kpis.csv.")
+        ranks = rank(tab)
+        rkeys = [k for k in keys if k in KPI_DIRECTION]
+        lines += ["", "## Ranks, scenario `all` (1 = best)", ""]
+        rows = []
+        for label in tab:
+            rr = ranks[label]
+            res_r = np.mean([rr[k] for k in RESILIENCE_KPIS])
+            err_r = np.mean([rr[k] for k in ERROR_KPIS])
+            rows.append([f"`{label}`", *(str(rr[k]) for k in rkeys), f"{res_r:g}", f"{err_r:g}"])
+        header = ["configuration", *(kpi_label(k) for k in rkeys)]
+        header += ["mean rank ReI, MaM", "mean rank MSE, IAE"]
+        lines += _md_table(header, rows)
+        lines += ["", "## Per scenario (mean over seeds)", ""]
+        skeys = ("mse", "iae", "adc_ratio", "mam", "rei", "t_rec_s", "recovered")
+        for sc in (s for s in stats if s != "all"):
+            lines += [f"### {sc}", ""]
+            t = mean_table(stats[sc])
+            rows = [[f"`{lab}`", *(_num(t[lab][k]) for k in skeys)] for lab in t]
+            lines += _md_table(["configuration", *(kpi_label(k) for k in skeys)], rows)
+            lines.append("")
+        if errs:
+            lines += ["## Mean |e| (error_bars.png)", ""]
+            lines.append(
+                "e = r − y (true output) over all scenarios, episodes and steps; std over all "
+                "samples (seeds pooled) and across seeds of the per-seed mean |e|."
+            )
+            lines.append("")
+            rows = [[f"`{lab}`", *(_num(x) for x in v)] for lab, v in errs.items()]
+            lines += _md_table(["configuration", "mean |e|", "std (samples)", "std (seeds)"], rows)
+            lines.append("")
+    if res.skipped:
+        lines += ["## Skipped jobs", ""]
+        lines += [f"* `{d}`: {why}" for d, why in res.skipped]
+        lines.append("")
+    if res.notes:
+        lines += ["## Notes", ""] + [f"* {n}" for n in res.notes] + [""]
+    lines += ["## Files", ""] + [f"* {p.name}" for p in res.files] + ["* kpis.md", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def build_report(
+    sweep_dir: Path,
+    out_dir: Path | None = None,
+    *,
+    tracking_uri: str | None = None,
+    parent_run_id: str | None = None,
+    n_boot: int = N_BOOT,
+    seed: int = BOOT_SEED,
+) -> ReportResult:
+    """Read every job below ``sweep_dir`` and write the report into ``out_dir``.
+
+    Args:
+        sweep_dir: the sweep (multirun) directory.
+        out_dir: output folder (default ``<sweep_dir>/report``).
+        tracking_uri: with ``parent_run_id``, log the report files as artifacts (under
+            ``report/``) of that MLflow run, the best configurations as tags.
+        parent_run_id: see ``tracking_uri``.
+        n_boot: bootstrap resamples.
+        seed: RNG seed of the bootstrap.
+    """
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"sweep directory not found: {sweep_dir}")
+    if (tracking_uri is None) != (parent_run_id is None):
+        raise ValueError("tracking_uri and parent_run_id must be given together")
+    out = Path(out_dir) if out_dir is not None else sweep_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    for pattern in OUTPUT_PATTERNS:  # a re-run must not leave figures of a former state behind
+        for old in out.glob(pattern):
+            old.unlink()
+    jobs, skipped = [], []
+    for d in find_job_dirs(sweep_dir, exclude=out):
+        try:
+            jobs.append(load_job(d))
+        except ValueError as exc:
+            skipped.append((str(d.relative_to(sweep_dir)) or ".", str(exc)))
+    configs = group_jobs(jobs)
+    stats = summarise(configs, n_boot, seed) if configs else {}
+    tab = mean_table(stats["all"]) if configs else {}
+    trained = [c.label for c in configs if c.trained]
+    res = ReportResult(
+        out_dir=out,
+        files=[],
+        n_jobs=len(jobs),
+        skipped=skipped,
+        configurations=[c.label for c in configs],
+        best_resilience=best_by(tab, RESILIENCE_KPIS, trained or None) if tab else None,
+        best_error=best_by(tab, ERROR_KPIS, trained or None) if tab else None,
+        best_rl_mpc=best_rl(configs, tab, "mpc"),
+        best_rl_pid=best_rl(configs, tab, "pid"),
+        n_boot=n_boot,
+    )
+    res.files.append(write_kpis_csv(out / "kpis.csv", configs, stats))
+    errs = abs_error_stats(configs)
+    if configs:
+        from cps_bench import report_plots as rp  # matplotlib only when there is something to draw
+
+        for name, draw in (
+            ("radar", lambda: rp.radars(out, configs, tab, res)),
+            ("dynamic_response", lambda: rp.dynamic_figure(out, configs, res)),
+            ("error_bars", lambda: rp.error_figure(out, configs, errs, res)),
+            ("training_curves", lambda: rp.training_figures(out, configs, res)),
+        ):
+            try:
+                draw()
+            except Exception as exc:  # one broken figure must not cost the tables
+                log.exception("report figure %s failed", name)
+                res.notes.append(f"figure {name} failed: {type(exc).__name__}: {exc}")
+        if not trained:
+            res.notes.append("only baselines in the sweep: no radar or training-curve figures")
+    res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs))
+    if tracking_uri is not None and parent_run_id is not None:
+        _log_report(tracking_uri, parent_run_id, res)
+    return res
+
+
+def _log_report(uri: str, run_id: str, res: ReportResult) -> None:
+    from cps_bench import tracking
+
+    tags = {
+        "report.best_resilience": res.best_resilience,
+        "report.best_error": res.best_error,
+        "report.best_rl_mpc": res.best_rl_mpc,
+        "report.best_rl_pid": res.best_rl_pid,
+    }
+    tracking.log_to_run(
+        uri,
+        run_id,
+        metrics={
+            "report/n_jobs": res.n_jobs,
+            "report/n_skipped": len(res.skipped),
+            "report/n_configurations": len(res.configurations),
+        },
+        tags={k: v for k, v in tags.items() if v is not None},
+        artifacts_dir=res.out_dir,
+        artifact_path="report",
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m cps_bench.report <sweep dir> [options]``."""
+    ap = argparse.ArgumentParser(
+        prog="python -m cps_bench.report", description="Figures and KPI tables of a sweep."
+    )
+    ap.add_argument("sweep_dir", type=Path, help="sweep (multirun) directory")
+    ap.add_argument("--out", type=Path, default=None, help="output dir (default <sweep>/report)")
+    ap.add_argument("--tracking-uri", default=None, help="MLflow tracking URI")
+    ap.add_argument("--parent-run-id", default=None, help="MLflow run to attach the report to")
+    ap.add_argument("--n-boot", type=int, default=N_BOOT, help="bootstrap resamples")
+    args = ap.parse_args(argv)
+    if not args.sweep_dir.is_dir():
+        ap.error(f"sweep directory not found: {args.sweep_dir}")
+    if (args.tracking_uri is None) != (args.parent_run_id is None):
+        ap.error("--tracking-uri and --parent-run-id go together")
+    if args.n_boot < 1:
+        ap.error("--n-boot must be >= 1")
+    res = build_report(
+        args.sweep_dir,
+        args.out,
+        tracking_uri=args.tracking_uri,
+        parent_run_id=args.parent_run_id,
+        n_boot=args.n_boot,
+    )
+    print(res.summary())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
