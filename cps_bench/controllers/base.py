@@ -19,11 +19,27 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import Transform
 
 
-class RunningNorm(nn.Module):
-    """Running mean/variance of a feature vector (Chan's parallel update), frozen on demand.
+class _PlainState:
+    """Mixin: reassigning an existing plain attribute skips nn.Module's bookkeeping.
 
-    Works feature-major: :meth:`forward` takes ``x`` of shape ``[dim, N]`` (one column per
-    sample), which keeps the reductions contiguous and fast for large batches.
+    Per-step state (tensors, counters) is reassigned every step; ``nn.Module.__setattr__``
+    costs microseconds per call, which adds up on the env's hot path.
+    """
+
+    def __setattr__(self, name, value):
+        d = self.__dict__
+        if name in d and not isinstance(value, nn.Module):
+            d[name] = value
+        else:
+            super().__setattr__(name, value)
+
+
+class RunningNorm(_PlainState, nn.Module):
+    """Running mean/variance of a feature vector, frozen on demand.
+
+    Keeps the count and the float64 sums of ``x`` and ``x²`` (two reductions per update,
+    cheap for any batch size). Works feature-major: :meth:`forward` takes ``x`` of shape
+    ``[dim, N]`` (one column per sample), which keeps the reductions contiguous.
 
     Args:
         dim: feature dimension.
@@ -34,10 +50,11 @@ class RunningNorm(nn.Module):
     def __init__(self, dim: int, *, eps: float = 1e-6, clip: float = 10.0):
         super().__init__()
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
-        self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("sum", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("sum_sq", torch.zeros(dim, dtype=torch.float64))
         self.eps, self.clip = eps, clip
         self.frozen = False
+        self._n = 0.0  # python copy of count (no tensor sync on the hot path)
         self._loc: torch.Tensor | None = None  # cached [dim, 1] loc/scale in the data dtype
         self._scale: torch.Tensor | None = None
 
@@ -46,31 +63,33 @@ class RunningNorm(nn.Module):
         n = x.shape[-1]
         if n == 0:
             return
-        x = x.detach()
-        b_mean = x.mean(-1, keepdim=True)
-        b_m2 = (x - b_mean).square().sum(-1).double()
-        b_mean = b_mean.squeeze(-1).double()
-        tot = self.count + n
-        delta = b_mean - self.mean
-        self.mean += delta * (n / tot)
-        self.m2 += b_m2 + delta.square() * (self.count * n / tot)
-        self.count.copy_(tot)
+        x = x.detach().double()
+        self.sum += x.sum(-1)
+        self.sum_sq += x.square().sum(-1)
+        self.count += n
+        self._n += n
         self._loc = None
 
     @property
+    def mean(self) -> torch.Tensor:
+        return self.sum / self.count.clamp(min=1.0)
+
+    @property
     def std(self) -> torch.Tensor:
-        var = self.m2 / self.count.clamp(min=1.0)
+        var = (self.sum_sq / self.count.clamp(min=1.0) - self.mean.square()).clamp(min=0.0)
         return (var + self.eps).sqrt()
 
-    def _load_from_state_dict(self, *args, **kwargs):
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         self._loc = None
-        return super()._load_from_state_dict(*args, **kwargs)
+        out = super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._n = float(self.count)
+        return out
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Update with the columns of ``x`` ([dim, N]; those in ``mask``) unless frozen; normalise."""
         if not self.frozen:
             self.update(x if mask is None else x[:, mask])
-        if self.count == 0:
+        if self._n == 0:
             return x
         if self._loc is None or self._loc.dtype != x.dtype:
             self._loc = self.mean.to(x.dtype).unsqueeze(-1)
@@ -78,7 +97,7 @@ class RunningNorm(nn.Module):
         return ((x - self._loc) * self._scale).clamp(-self.clip, self.clip)
 
 
-class ControllerWrapper(Transform):
+class ControllerWrapper(_PlainState, Transform):
     """Base class: parameters nudged by the action, a control law, the observation.
 
     Subclasses set ``param_names``, ``param_low``, ``param_high`` and ``params`` ([B, P])
@@ -94,15 +113,6 @@ class ControllerWrapper(Transform):
     """
 
     param_names: tuple[str, ...] = ()
-
-    def __setattr__(self, name, value):
-        # Per-step state (plain tensors, counters) is reassigned every step: skip
-        # nn.Module's bookkeeping for names that already are plain attributes.
-        d = self.__dict__
-        if name in d and not isinstance(value, nn.Module):
-            d[name] = value
-        else:
-            super().__setattr__(name, value)
 
     def __init__(
         self,

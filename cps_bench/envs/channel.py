@@ -33,8 +33,6 @@ class CPSChannel(Transform):
         draws: source of randomness (shared with the environment).
     """
 
-    NEVER = 2**62  # arrival step of a lost packet
-
     def __init__(self, cfg: ChannelConfig, *, n_steps: int, num_envs: int, draws: Draws):
         super().__init__(in_keys=[("plant", "y")], out_keys=["y_meas"])
         self.cfg = cfg
@@ -43,15 +41,19 @@ class CPSChannel(Transform):
         self.k_drift = round(cfg.drift_start * n_steps)
         self.slots = S = int(cfg.max_delay) + 1
         dt = draws.dtype
-        # The FIFO is slot-major ([S, B]): packet k lives in slot k % S, which holds the
-        # only packets (k - S, k] that can still arrive. Transient state, not a buffer.
+        # Arrival slots ([S + 1, B]): row (k + d) % S holds the newest packet that arrives at
+        # step k + d. A packet sent at k is newer than any pending one, so it always takes its
+        # row; lost packets go to the extra row S, which is never read. Transient state.
         self.st = SimpleNamespace(
-            ring_val=torch.zeros(S, B, dtype=dt),
-            ring_idx=torch.full((S, B), -1, dtype=torch.int64),  # send index of the packet
-            ring_arr=torch.full((S, B), self.NEVER, dtype=torch.int64),  # arrival step
+            pend_val=torch.zeros(S + 1, B, dtype=dt),
+            pend_idx=torch.full((S + 1, B), -1, dtype=torch.int64),  # send index, -1: none
             last_val=torch.zeros(B, dtype=dt),
             last_idx=torch.full((B,), -1, dtype=torch.int64),
+            now=torch.zeros(B, dtype=torch.int64),  # k % S, kept incrementally (int % is slow)
         )
+        # drift bias per step index k = 0..N (one table lookup instead of four ops)
+        k_all = torch.arange(n_steps + 1)
+        self.bias_table = cfg.drift_rate * (k_all - self.k_drift).clamp(min=0).to(dt)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec["y_meas"] = Unbounded(observation_spec.shape, dtype=self.draws.dtype)
@@ -60,38 +62,40 @@ class CPSChannel(Transform):
     def measure(self, k: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = None):
         """Send ``y`` (true output at step ``k``) and return what the receiver holds.
 
+        The newest packet received by step ``k`` is the newer of the one in use and the
+        newest arriving exactly at ``k`` (every earlier arrival was already considered).
         ``mask`` limits the state update to some episodes (partial resets).
         """
-        cfg, st = self.cfg, self.st
+        cfg, st, S = self.cfg, self.st, self.slots
         if not cfg.enabled:
             return y
         B = self.num_envs
         noise = self.draws.normal("channel.noise", (B,))
         drop_u = self.draws.uniform("channel.drop", (B,))
-        delay = self.draws.integers("channel.delay", self.slots, (B,))
-        sent = y + cfg.noise_std * noise
-        arrival = torch.where(drop_u >= cfg.p_drop, k + delay, self.NEVER)
-        slot = (k % self.slots).unsqueeze(0)
-        if mask is None:
-            st.ring_val.scatter_(0, slot, sent.unsqueeze(0))
-            st.ring_idx.scatter_(0, slot, k.unsqueeze(0))
-            st.ring_arr.scatter_(0, slot, arrival.unsqueeze(0))
-        else:  # partial reset: only the masked episodes send
-            hit = (torch.arange(self.slots).unsqueeze(-1) == slot) & mask
-            st.ring_val = torch.where(hit, sent, st.ring_val)
-            st.ring_idx = torch.where(hit, k, st.ring_idx)
-            st.ring_arr = torch.where(hit, arrival, st.ring_arr)
-        # the newest packet that has arrived; used only if newer than the one in use
-        arrived = (st.ring_arr <= k) & (st.ring_idx > st.last_idx)
-        best = torch.where(arrived, st.ring_idx, -1).amax(0)
-        fresh = best > st.last_idx
+        delay = self.draws.integers("channel.delay", S, (B,))
+        if mask is not None:  # partial reset: the reset episodes restart their slot counter
+            st.now = torch.where(mask, k % S, st.now)
+        lost = drop_u < cfg.p_drop
+        if mask is not None:
+            lost = lost | ~mask
+        at = st.now + delay
+        at = torch.where(at >= S, at - S, at)  # (k + d) % S
+        row = at.masked_fill_(lost, S).unsqueeze(0)
+        st.pend_val.scatter_(0, row, (y + cfg.noise_std * noise).unsqueeze(0))
+        st.pend_idx.scatter_(0, row, k.unsqueeze(0))
+        now = st.now.unsqueeze(0)
+        cand_idx = st.pend_idx.gather(0, now)[0]
+        cand_val = st.pend_val.gather(0, now)[0]
+        keep = torch.full_like(now, -1) if mask is None else torch.where(mask, -1, cand_idx)
+        st.pend_idx.scatter_(0, now, keep.reshape(1, B))  # the row is free for step k + S
+        fresh = cand_idx > st.last_idx
         if mask is not None:
             fresh = fresh & mask
-        value = st.ring_val.gather(0, (best.clamp(min=0) % self.slots).unsqueeze(0))[0]
-        st.last_val = torch.where(fresh, value, st.last_val)
-        st.last_idx = torch.where(fresh, best, st.last_idx)
-        bias = cfg.drift_rate * (k - self.k_drift).clamp(min=0).to(y.dtype)
-        return st.last_val + bias
+        st.last_val = torch.where(fresh, cand_val, st.last_val)
+        st.last_idx = torch.where(fresh, cand_idx, st.last_idx)
+        nxt = st.now + 1
+        st.now = nxt.masked_fill_(nxt == S, 0) if mask is None else torch.where(mask, nxt % S, st.now)
+        return st.last_val + self.bias_table[k.clamp(max=self.bias_table.numel() - 1)]
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         y = next_tensordict.get(("plant", "y"))
@@ -106,8 +110,7 @@ class CPSChannel(Transform):
         k = tensordict_reset.get(("plant", "k"))
         st = self.st
         m = torch.ones(self.num_envs, dtype=torch.bool) if mask is None else mask
-        st.ring_idx = torch.where(m, -1, st.ring_idx)
-        st.ring_arr = torch.where(m, self.NEVER, st.ring_arr)
+        st.pend_idx = torch.where(m, -1, st.pend_idx)
         st.last_val = torch.where(m, y, st.last_val)
         st.last_idx = torch.where(m, -1, st.last_idx)
         tensordict_reset.set("y_meas", self.measure(k, y, mask))

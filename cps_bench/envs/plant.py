@@ -133,7 +133,7 @@ class LPVPlant(EnvBase):
         zeros = torch.zeros((B, 1), dtype=torch.bool)
         out = self._output(torch.zeros_like(st.x), self.tau_at(st.k))
         out.update(done=zeros, terminated=zeros, truncated=zeros.clone())
-        return TensorDict(out, batch_size=self.batch_size)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, st = self.cfg, self.st
@@ -149,7 +149,7 @@ class LPVPlant(EnvBase):
             terminated=torch.zeros_like(truncated),
             truncated=truncated.clone(),
         )
-        return TensorDict(out, batch_size=self.batch_size)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
