@@ -37,7 +37,7 @@ def make_raw_step(env):
     def step(action: torch.Tensor, y_meas: torch.Tensor):
         # controller (inverse path): gains, PID law on the measurement
         k = plant.st.k
-        r = plant.r_table[k]
+        r = plant.r_table.index_select(0, k)
         e = r - y_meas
         ctrl.params = torch.clamp(ctrl.params + action, ctrl.param_low, ctrl.param_high)
         u, ctrl.integ, ctrl.deriv = pid_law(
@@ -57,13 +57,13 @@ def make_raw_step(env):
         y_next, active = attack.corrupt(k, y_next)
         # observation
         kk = k.clamp(max=N)
-        r_next = plant.r_table[kk]
-        obs = ctrl.observation(y_next, r_next, plant.s_table[kk])
+        r_next = plant.r_table.index_select(0, kk)
+        obs = ctrl.observation(y_next, r_next, plant.s_table.index_select(0, kk))
         # reward
         e_next = r_next - y_next
         integ = (reward.st.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
         rew = perf_reward(rc.name, e_next, e, integ, reward.st.integ, rc)
-        rew = rew - rc.beta_du * (u - reward.st.u_prev).abs() - rc.gamma_u * u.square()
+        rew = rew - rc.beta_du * (u - reward.st.u_prev).abs() - rc.gamma_u * u * u
         if bool(done.any()):
             rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
         reward.st.integ, reward.st.u_prev = integ, u

@@ -118,3 +118,32 @@ def test_sweep_against_mlflow_server(tmp_path):
             server.wait(timeout=20)
         except subprocess.TimeoutExpired:
             os.killpg(server.pid, signal.SIGKILL)
+
+
+def test_smoke_card_sweep(tmp_path):
+    """The card's command at the smoke budget: 8 trained jobs under one parent, the report."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    proc = sweep("algo=ppo,ddpg", "reward=exp,pro,lya,lin", "debug=smoke",
+                 "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"tracking.uri={uri}",
+                 f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    client, parents, children = runs_by_status(uri)
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    assert len(children) == 8
+    for run in children:
+        assert run.info.status == "FINISHED"
+        assert run.data.tags["mlflow.parentRunId"] == parents[0].info.run_id
+        assert "kpi/all/mse" in run.data.metrics
+        assert any(k.startswith("train/") for k in run.data.metrics)
+        arts = {a.path for a in client.list_artifacts(run.info.run_id)}
+        assert {"eval", "plots", "config", "policy.pt"} <= arts
+    report = tmp_path / "sweep" / "report"
+    for name in ("radar_pid_ppo.png", "radar_pid_ddpg.png", "dynamic_response.png",
+                 "error_bars.png", "kpis.csv", "kpis.md"):
+        assert (report / name).is_file(), name
+    from cps_bench.report import build_report
+
+    result = build_report(tmp_path / "sweep", tmp_path / "report_again")
+    assert {k: v.n_polygons for k, v in result.radars.items()} == {"pid_ppo": 4, "pid_ddpg": 4}
+    parent_arts = {a.path for a in client.list_artifacts(parents[0].info.run_id, "report")}
+    assert "report/kpis.md" in parent_arts

@@ -63,9 +63,9 @@ class RunningNorm(_PlainState, nn.Module):
         n = x.shape[-1]
         if n == 0:
             return
-        x = x.detach().double()
-        self.sum += x.sum(-1)
-        self.sum_sq += x.square().sum(-1)
+        x = x.detach()
+        self.sum += x.sum(-1, dtype=torch.float64)
+        self.sum_sq += (x * x).sum(-1, dtype=torch.float64)
         self.count += n
         self._n += n
         self._loc = None

@@ -95,7 +95,8 @@ class CPSChannel(Transform):
         st.last_idx = torch.where(fresh, cand_idx, st.last_idx)
         nxt = st.now + 1
         st.now = nxt.masked_fill_(nxt == S, 0) if mask is None else torch.where(mask, nxt % S, st.now)
-        return st.last_val + self.bias_table[k.clamp(max=self.bias_table.numel() - 1)]
+        k = k.clamp(max=self.bias_table.numel() - 1)
+        return st.last_val + self.bias_table.index_select(0, k)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         y = next_tensordict.get(("plant", "y"))

@@ -115,7 +115,7 @@ class LPVPlant(EnvBase):
         kk = k.clamp(max=self.n_steps)
         return {
             "plant": {"y": self.st.x, "tau": tau, "u": u, "k": k},
-            "ref": {"r": self.r_table[kk], "s": self.s_table[kk]},
+            "ref": {"r": self.r_table.index_select(0, kk), "s": self.s_table.index_select(0, kk)},
         }
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:

@@ -23,10 +23,10 @@ def perf_reward(
     if mode == "exp":
         return -(torch.exp(cfg.alpha * e.abs()) - 1.0)
     if mode == "pro":
-        return cfg.kappa * (e_prev.square() - e.square())
+        return cfg.kappa * (e_prev * e_prev - e * e)
     if mode == "lya":
-        v_prev = e_prev.square() + cfg.lambda_i * integ_prev.square()
-        v = e.square() + cfg.lambda_i * integ.square()
+        v_prev = e_prev * e_prev + cfg.lambda_i * integ_prev * integ_prev
+        v = e * e + cfg.lambda_i * integ * integ
         return cfg.kappa * (v_prev - v)
     if mode == "lin":
         return -cfg.alpha_err * e.abs()
@@ -81,7 +81,7 @@ class Reward(Transform):
         integ = (st.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
         u = self._command(tensordict, next_tensordict)
         r = perf_reward(cfg.name, e, e_prev, integ, st.integ, cfg)
-        r = r - cfg.beta_du * (u - st.u_prev).abs() - cfg.gamma_u * u.square()
+        r = r - cfg.beta_du * (u - st.u_prev).abs() - cfg.gamma_u * u * u
         last = next_tensordict.get("truncated").reshape(self.num_envs)
         if bool(last.any()):
             r = torch.where(last, r + terminal_reward(e, cfg), r)
