@@ -13,10 +13,30 @@ from pathlib import Path
 
 from cps_bench.config import CONF_DIR, ConfigError, compose, to_object
 
-_VALUE_FLAGS = {"--config-name", "-cn", "--config-path", "-cp", "--config-dir", "-cd",
-                "--experimental-rerun"}
-_INFO_FLAGS = {"--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--version",
-               "--shell-completion", "-sc", "--resolve", "-p", "--package"}
+_VALUE_FLAGS = {
+    "--config-name",
+    "-cn",
+    "--config-path",
+    "-cp",
+    "--config-dir",
+    "-cd",
+    "--experimental-rerun",
+}
+_INFO_FLAGS = {
+    "--help",
+    "-h",
+    "--hydra-help",
+    "--cfg",
+    "-c",
+    "--info",
+    "-i",
+    "--version",
+    "--shell-completion",
+    "-sc",
+    "--resolve",
+    "-p",
+    "--package",
+}
 
 
 def _options(group: str) -> list[str]:
@@ -85,8 +105,12 @@ def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
 
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
-    first = [f"{o.get_key_element()}={next(iter(o.sweep_string_iterator()))}"
-             if o.is_sweep_override() else o.input_line for o in parsed]
+    first = [
+        f"{o.get_key_element()}={next(iter(o.sweep_string_iterator()))}"
+        if o.is_sweep_override()
+        else o.input_line
+        for o in parsed
+    ]
     sweeper = compose(first, return_hydra=True).hydra.sweeper
     params = dict(sweeper.get("params") or {})
     grids = [dict(g) for g in (sweeper.get("grids") or [])]

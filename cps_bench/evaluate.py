@@ -129,7 +129,9 @@ def run_scenario(
 
 
 @torch.no_grad()
-def time_controller(cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int) -> float:
+def time_controller(
+    cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
+) -> float:
     """Max over one episode at batch size 1 of policy forward + control law, in ms."""
     env = make_env(cfg, 1, attacks=list(cfg.eval.scenarios), seed=seed)
     ctrl = _prepare(env, norm_state)
@@ -174,15 +176,19 @@ def evaluate(
         res = run_scenario(cfg, sc, policy=policy, norm_state=norm_state, seed=seed)
         results.append(res)
         if progress is not None:
-            progress(f"  {sc:<6} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
-                     f"({time.perf_counter() - t0:.1f} s)")
+            progress(
+                f"  {sc:<6} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
+                f"({time.perf_counter() - t0:.1f} s)"
+            )
     step_ms = time_controller(cfg, policy=policy, norm_state=norm_state, seed=seed)
     N = cfg.episode.steps
     window = (round(cfg.attack.start * N), round(cfg.attack.end * N))
     out = EvalResult(results, step_ms, cfg.plant.Ts, window)
     extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
     for res in results:
-        out.rows.append({"scenario": res.scenario, **res.kpis, **extra, "mpc_fallbacks": res.fallbacks})
+        out.rows.append(
+            {"scenario": res.scenario, **res.kpis, **extra, "mpc_fallbacks": res.fallbacks}
+        )
     all_row = {"scenario": "all"}
     for key in kpi.KPI_KEYS:
         all_row[key] = float(np.mean([r.kpis[key] for r in results]))
@@ -214,12 +220,21 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                         repr(float(a["params"][e, k, idx[p]])) if p in idx else ""
                         for p in PARAM_COLUMNS
                     ]
-                    w.writerow([
-                        res.scenario, e, k, repr(round(k * result.Ts, 10)),
-                        repr(float(a["r"][e, k])), repr(float(a["y"][e, k])),
-                        repr(float(a["y_meas"][e, k])), repr(float(a["u"][e, k])),
-                        repr(float(a["tau"][e, k])), int(a["attack"][e, k]), *params,
-                    ])
+                    w.writerow(
+                        [
+                            res.scenario,
+                            e,
+                            k,
+                            repr(round(k * result.Ts, 10)),
+                            repr(float(a["r"][e, k])),
+                            repr(float(a["y"][e, k])),
+                            repr(float(a["y_meas"][e, k])),
+                            repr(float(a["u"][e, k])),
+                            repr(float(a["tau"][e, k])),
+                            int(a["attack"][e, k]),
+                            *params,
+                        ]
+                    )
     with kpi_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(KPI_COLUMNS)
@@ -230,9 +245,18 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
 
 def format_table(rows: list[dict]) -> str:
     """The KPI table as aligned text, for the terminal."""
-    cols = {"mse": "mse", "iae": "iae", "du": "du", "adc_ratio": "adc_ratio", "mam": "mam",
-            "rei": "rei", "t_rec_s": "t_rec_s", "recovered": "recovered",
-            "step_time_max_ms": "step_ms", "mpc_fallbacks": "fallbacks"}
+    cols = {
+        "mse": "mse",
+        "iae": "iae",
+        "du": "du",
+        "adc_ratio": "adc_ratio",
+        "mam": "mam",
+        "rei": "rei",
+        "t_rec_s": "t_rec_s",
+        "recovered": "recovered",
+        "step_time_max_ms": "step_ms",
+        "mpc_fallbacks": "fallbacks",
+    }
     lines = [f"{'scenario':<9}" + "".join(f"{h:>11}" for h in cols.values())]
     for r in rows:
         cells = [f"{r['scenario']:<9}"]

@@ -28,8 +28,15 @@ def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: 
     window = result.window if res.scenario != "none" else None
     if window:
         _shade(ax, window, Ts, f"{res.scenario} attack")
-    ax.fill_between(t, a["y"].min(0), a["y"].max(0), color="tab:blue", alpha=0.15, lw=0,
-                    label=f"y range ({E} episodes)")
+    ax.fill_between(
+        t,
+        a["y"].min(0),
+        a["y"].max(0),
+        color="tab:blue",
+        alpha=0.15,
+        lw=0,
+        label=f"y range ({E} episodes)",
+    )
     ax.plot(t, a["y_meas"][0], color="tab:orange", lw=0.8, alpha=0.8, label="y_meas (ep. 0)")
     ax.plot(t, a["y"][0], color="tab:blue", lw=1.4, label="y (ep. 0)")
     ax.plot(t, a["r"][0], "k--", lw=1.0, label="r")

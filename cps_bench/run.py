@@ -74,11 +74,24 @@ def execute(
     name = run_name(cfg)
     uri = cfg.tracking.uri or tracking.default_uri()
     params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
-    tags = {"controller": cfg.controller.name, "algo": cfg.algo.name, "reward": cfg.reward.name,
-            "seed": str(cfg.seed), "job_dir": str(job_dir), "pid": str(os.getpid())}
+    tags = {
+        "controller": cfg.controller.name,
+        "algo": cfg.algo.name,
+        "reward": cfg.reward.name,
+        "seed": str(cfg.seed),
+        "job_dir": str(job_dir),
+        "pid": str(os.getpid()),
+    }
     say(f"[cps_bench] {name} -> {job_dir}")
-    with tracking.Tracker(uri, cfg.tracking.experiment, name, params=params, tags=tags,
-                          parent_run_id=parent, enabled=cfg.tracking.enabled) as tr:
+    with tracking.Tracker(
+        uri,
+        cfg.tracking.experiment,
+        name,
+        params=params,
+        tags=tags,
+        parent_run_id=parent,
+        enabled=cfg.tracking.enabled,
+    ) as tr:
         t_job = time.perf_counter()
         policy = norm_state = None
         train_time_s, cpu_pct = 0.0, float("nan")
@@ -94,11 +107,19 @@ def execute(
         if job_num is not None and os.environ.get(CRASH_ENV) == str(job_num):
             raise RuntimeError(f"forced crash of job {job_num} ({CRASH_ENV})")
         t_eval = time.perf_counter()
-        say(f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
-            f"({cfg.eval.episodes} episodes each)")
+        say(
+            f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
+            f"({cfg.eval.episodes} episodes each)"
+        )
         with CPUMonitor() as mon:
-            ev = evaluate(cfg, policy=policy, norm_state=norm_state, train_time_s=train_time_s,
-                          cpu_pct=cpu_pct, progress=say)
+            ev = evaluate(
+                cfg,
+                policy=policy,
+                norm_state=norm_state,
+                train_time_s=train_time_s,
+                cpu_pct=cpu_pct,
+                progress=say,
+            )
         if cfg.algo.name == "none":  # no training phase: cpu_pct of the evaluation (SPEC §9)
             for row in ev.rows:
                 row["cpu_pct"] = mon.mean_pct
@@ -106,11 +127,22 @@ def execute(
         traj_path, kpi_path = write_csvs(ev, eval_dir)
         figures = plot_run(ev, job_dir / "plots", name)
         say(format_table(ev.rows))
-        tr.log_metrics({f"kpi/{row['scenario']}/{k}": float(v) for row in ev.rows
-                        for k, v in row.items() if k != "scenario"})
+        tr.log_metrics(
+            {
+                f"kpi/{row['scenario']}/{k}": float(v)
+                for row in ev.rows
+                for k, v in row.items()
+                if k != "scenario"
+            }
+        )
         eval_s = time.perf_counter() - t_eval
-        tr.log_metrics({"job/wall_time_s": time.perf_counter() - t_job, "job/eval_time_s": eval_s,
-                        "job/tracking_overhead_s": tr.overhead_s})
+        tr.log_metrics(
+            {
+                "job/wall_time_s": time.perf_counter() - t_job,
+                "job/eval_time_s": eval_s,
+                "job/tracking_overhead_s": tr.overhead_s,
+            }
+        )
         tr.log_artifact(traj_path, "eval")
         tr.log_artifact(kpi_path, "eval")
         for fig in figures:
@@ -120,8 +152,12 @@ def execute(
             tr.log_artifacts(hydra_dir, "config")
         if tr.run_id:
             say(f"[cps_bench] MLflow run {tr.run_id} in {uri}")
-    timing = {"wall_time_s": time.perf_counter() - t_job, "train_time_s": train_time_s,
-              "eval_time_s": eval_s, "tracking_overhead_s": tr.overhead_s}
+    timing = {
+        "wall_time_s": time.perf_counter() - t_job,
+        "train_time_s": train_time_s,
+        "eval_time_s": eval_s,
+        "tracking_overhead_s": tr.overhead_s,
+    }
     (job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
     return ev.rows[-1]
 
@@ -148,8 +184,12 @@ def main(dcfg: DictConfig) -> float:
             raise
         # one crashed job must not stop the sweep: its MLflow run is already FAILED
         (job_dir / "error.txt").write_text(traceback.format_exc())
-        print(f"error: job {hc.job.num} ({job_dir.name}) failed: {exc!r}; "
-              f"traceback in {job_dir / 'error.txt'}", file=sys.stderr, flush=True)
+        print(
+            f"error: job {hc.job.num} ({job_dir.name}) failed: {exc!r}; "
+            f"traceback in {job_dir / 'error.txt'}",
+            file=sys.stderr,
+            flush=True,
+        )
         return float("nan")
     return float(row["mse"])
 

@@ -62,7 +62,9 @@ class SweepCallback(Callback):
         overrides = " ".join(config.hydra.overrides.task)
         name = f"sweep__{sweep_dir.parent.name}_{sweep_dir.name}"
         self.parent = tracking.start_parent(
-            self.uri, config.tracking.experiment, name,
+            self.uri,
+            config.tracking.experiment,
+            name,
             params={"sweep_dir": str(sweep_dir), "overrides": overrides or "(none)"},
         )
         os.environ[PARENT_RUN_ENV] = self.parent
@@ -88,15 +90,26 @@ class SweepCallback(Callback):
             report_ok = False
             traceback.print_exc()
         if self.parent is not None:
-            tracking.log_to_run(self.uri, self.parent, metrics={
-                "sweep/wall_time_s": wall, "sweep/jobs": len(jobs), "sweep/failed": len(failed),
-                "sweep/tracking_overhead_s": summary["tracking_overhead_s"]})
+            tracking.log_to_run(
+                self.uri,
+                self.parent,
+                metrics={
+                    "sweep/wall_time_s": wall,
+                    "sweep/jobs": len(jobs),
+                    "sweep/failed": len(failed),
+                    "sweep/tracking_overhead_s": summary["tracking_overhead_s"],
+                },
+            )
             status = "FINISHED" if not failed and report_ok else "FAILED"
             tracking.end_run(self.uri, self.parent, status)
         STATE["failed"] = bool(failed) or not report_ok
-        print(f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs) - len(failed)}/{len(jobs)} "
-              f"jobs finished" + (f"; failed: {', '.join(j.name for j in failed)}" if failed else "")
-              + f"; report in {sweep_dir / 'report'}", flush=True)
+        print(
+            f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs) - len(failed)}/{len(jobs)} "
+            f"jobs finished"
+            + (f"; failed: {', '.join(j.name for j in failed)}" if failed else "")
+            + f"; report in {sweep_dir / 'report'}",
+            flush=True,
+        )
 
 
 def summarise(jobs: list[Path], wall: float) -> dict:
@@ -104,8 +117,14 @@ def summarise(jobs: list[Path], wall: float) -> dict:
     rows = []
     for j in jobs:
         t = j / "timing.json"
-        rows.append({"job": j.name, **(json.loads(t.read_text()) if t.is_file() else {"failed": True})})
+        rows.append(
+            {"job": j.name, **(json.loads(t.read_text()) if t.is_file() else {"failed": True})}
+        )
     overhead = sum(r.get("tracking_overhead_s", 0.0) for r in rows)
-    return {"wall_time_s": wall, "jobs": rows, "tracking_overhead_s": overhead,
-            "tracking_share_of_job_time": overhead / max(1e-9, sum(r.get("wall_time_s", 0.0)
-                                                                   for r in rows))}
+    return {
+        "wall_time_s": wall,
+        "jobs": rows,
+        "tracking_overhead_s": overhead,
+        "tracking_share_of_job_time": overhead
+        / max(1e-9, sum(r.get("wall_time_s", 0.0) for r in rows)),
+    }

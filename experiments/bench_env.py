@@ -41,8 +41,16 @@ def make_raw_step(env):
         e = r - y_meas
         ctrl.params = torch.clamp(ctrl.params + action, ctrl.param_low, ctrl.param_high)
         u, ctrl.integ, ctrl.deriv = pid_law(
-            e, ctrl.e_prev, ctrl.integ, ctrl.deriv, ctrl.params, Ts=Ts,
-            alpha_d=cc.alpha_d, i_max=cc.i_max, u_min=pc.u_min, u_max=pc.u_max,
+            e,
+            ctrl.e_prev,
+            ctrl.integ,
+            ctrl.deriv,
+            ctrl.params,
+            Ts=Ts,
+            alpha_d=cc.alpha_d,
+            i_max=cc.i_max,
+            u_min=pc.u_min,
+            u_max=pc.u_max,
         )
         ctrl.e_prev = e
         ctrl.u_prev, ctrl.u = ctrl.u, u
@@ -141,7 +149,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = load(["controller=pid", "reward=lya", "channel=lossy"])
     rows = []
-    print(f"{'num_envs':>9} {'full steps/s':>14} {'raw steps/s':>14} {'full ms':>9} {'raw ms':>9} {'full/raw':>9}")
+    print(
+        f"{'num_envs':>9} {'full steps/s':>14} {'raw steps/s':>14} {'full ms':>9} {'raw ms':>9} {'full/raw':>9}"
+    )
     for n in [int(s) for s in args.sizes.split(",")]:
         row = bench(n, args.min_time, cfg)
         rows.append(row)

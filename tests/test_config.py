@@ -45,12 +45,22 @@ def test_bad_values_name_the_key(overrides, key):
 
 def test_defaults_follow_spec():
     cfg = load([])
-    assert (cfg.plant.Ts, cfg.plant.K, cfg.plant.tau_mean, cfg.plant.tau_std) == (0.1, 1.5, 2.0, 0.5)
+    assert (cfg.plant.Ts, cfg.plant.K, cfg.plant.tau_mean, cfg.plant.tau_std) == (
+        0.1,
+        1.5,
+        2.0,
+        0.5,
+    )
     assert (cfg.plant.u_min, cfg.plant.u_max) == (0.0, 10.0)
     assert (cfg.channel.noise_std, cfg.channel.p_drop, cfg.channel.max_delay) == (0.01, 0.05, 2)
     assert (cfg.channel.drift_start, cfg.channel.drift_rate) == (0.3, 2e-4)
-    assert (cfg.attack.start, cfg.attack.end, cfg.attack.rate, cfg.attack.gain, cfg.attack.bias) == (
-        0.5, 0.7, 0.1, 20.0, 0.5)
+    assert (
+        cfg.attack.start,
+        cfg.attack.end,
+        cfg.attack.rate,
+        cfg.attack.gain,
+        cfg.attack.bias,
+    ) == (0.5, 0.7, 0.1, 20.0, 0.5)
     assert cfg.episode.steps == 300
     assert cfg.controller.gains_init == [1.0, 0.5, 0.05]
     assert cfg.train.attacks == ["none", "drift", "noise", "dos", "fdi"]

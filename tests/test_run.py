@@ -22,7 +22,11 @@ def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "CPS_BENCH_QUIET": "0", "CI": "true"}
     return subprocess.run(
         [sys.executable, "-m", "cps_bench.run", *args],
-        cwd=cwd, env=env, capture_output=True, text=True, timeout=300,
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -35,8 +39,14 @@ def read_csv(path: Path) -> list[dict]:
 def pid_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pid_run")
     uri = f"sqlite:///{tmp}/mlflow.db"
-    proc = run_cli("controller=pid", "algo=none", "eval.episodes=2", f"tracking.uri={uri}",
-                   f"hydra.run.dir={tmp}/job", cwd=tmp)
+    proc = run_cli(
+        "controller=pid",
+        "algo=none",
+        "eval.episodes=2",
+        f"tracking.uri={uri}",
+        f"hydra.run.dir={tmp}/job",
+        cwd=tmp,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return tmp, uri, proc
 
@@ -47,15 +57,29 @@ def test_writes_spec_files(pid_run):
     assert (job / ".hydra" / "config.yaml").is_file()
     traj = read_csv(job / "eval" / "trajectories.csv")
     cols = set(traj[0])
-    assert {"scenario", "episode", "k", "t", "r", "y", "y_meas", "u", "tau", "attack",
-            "kp", "ki", "kd"} <= cols
+    assert {
+        "scenario",
+        "episode",
+        "k",
+        "t",
+        "r",
+        "y",
+        "y_meas",
+        "u",
+        "tau",
+        "attack",
+        "kp",
+        "ki",
+        "kd",
+    } <= cols
     assert len(traj) == 5 * 2 * 300
     kpis = read_csv(job / "eval" / "kpis.csv")
     assert list(kpis[0]) == list(KPI_COLUMNS)
     assert [r["scenario"] for r in kpis] == ["none", "drift", "noise", "dos", "fdi", "all"]
     assert "all" in proc.stdout and "mse" in proc.stdout  # the KPI table is printed
     assert sorted(p.name for p in (job / "plots").glob("*.png")) == [
-        f"response_{s}.png" for s in sorted(["none", "drift", "noise", "dos", "fdi"])]
+        f"response_{s}.png" for s in sorted(["none", "drift", "noise", "dos", "fdi"])
+    ]
 
 
 def _episodes(traj):
@@ -86,8 +110,10 @@ def test_kpis_equal_kpi_module_on_trajectories(pid_run):
     eps = _episodes(traj)
     per_scenario = []
     for sc in ["none", "drift", "noise", "dos", "fdi"]:
-        arr = {k: np.array([[float(r[k]) for r in eps[(sc, e)]] for e in range(2)])
-               for k in ("r", "y", "u")}
+        arr = {
+            k: np.array([[float(r[k]) for r in eps[(sc, e)]] for e in range(2)])
+            for k in ("r", "y", "u")
+        }
         ref = kpi.episode_kpis(arr["r"], arr["y"], arr["u"], Ts=0.1, start=0.5, end=0.7)
         per_scenario.append(ref)
         for key in kpi.KPI_KEYS:
@@ -130,8 +156,9 @@ BAD_CLI = [
 def test_bad_config_one_line_no_traceback_no_run(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     for overrides, key in BAD_CLI:
-        proc = run_cli(*overrides, f"tracking.uri={uri}", f"hydra.run.dir={tmp_path}/job",
-                       cwd=tmp_path)
+        proc = run_cli(
+            *overrides, f"tracking.uri={uri}", f"hydra.run.dir={tmp_path}/job", cwd=tmp_path
+        )
         assert proc.returncode == 2, (overrides, proc.stderr)
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error: ") and key in lines[0], lines
@@ -150,8 +177,9 @@ def test_precheck_messages():
 
 
 def test_multirun_expansion():
-    overrides, multirun, _ = split_args(["-m", "algo=none", "reward=exp,lin", "seed=0,1",
-                                         "hydra/launcher=basic"])
+    overrides, multirun, _ = split_args(
+        ["-m", "algo=none", "reward=exp,lin", "seed=0,1", "hydra/launcher=basic"]
+    )
     assert multirun and overrides == ["algo=none", "reward=exp,lin", "seed=0,1"]
     jobs = expand(overrides, multirun)
     assert len(jobs) == 4 and ["algo=none", "reward=lin", "seed=1"] in jobs

@@ -17,8 +17,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 def sweep(*args: str, cwd: Path, env_extra: dict | None = None, timeout: int = 600):
     env = {**os.environ, "CI": "true", **(env_extra or {})}
-    return subprocess.run([sys.executable, "-m", "cps_bench.run", "-m", *args], cwd=cwd,
-                          env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "cps_bench.run", "-m", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def runs_by_status(uri: str, experiment: str = "cps_bench"):
@@ -34,16 +40,25 @@ def runs_by_status(uri: str, experiment: str = "cps_bench"):
 
 def test_crashed_job_fails_alone(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    proc = sweep("controller=pid,mpc,adaptive", "algo=none", "eval.episodes=1",
-                 f"tracking.uri={uri}", f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path,
-                 env_extra={"CPS_BENCH_CRASH_JOB": "1"})
+    proc = sweep(
+        "controller=pid,mpc,adaptive",
+        "algo=none",
+        "eval.episodes=1",
+        f"tracking.uri={uri}",
+        f"hydra.sweep.dir={tmp_path}/sweep",
+        cwd=tmp_path,
+        env_extra={"CPS_BENCH_CRASH_JOB": "1"},
+    )
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert "job 1" in proc.stderr and "forced crash" in proc.stderr
     client, parents, children = runs_by_status(uri)
     assert len(parents) == 1 and parents[0].info.status == "FAILED"
     status = {r.info.run_name: r.info.status for r in children}
-    assert status == {"pid__none__lya__s0": "FINISHED", "mpc__none__lya__s0": "FAILED",
-                      "adaptive__none__lya__s0": "FINISHED"}
+    assert status == {
+        "pid__none__lya__s0": "FINISHED",
+        "mpc__none__lya__s0": "FAILED",
+        "adaptive__none__lya__s0": "FINISHED",
+    }
     assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
     job1 = next((tmp_path / "sweep").glob("1_*"))
     assert (job1 / "error.txt").is_file() and not (job1 / "eval" / "kpis.csv").exists()
@@ -54,9 +69,16 @@ def test_crashed_job_fails_alone(tmp_path):
 
 def test_joblib_two_jobs_in_parallel(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1", "hydra/launcher=joblib",
-                 "hydra.launcher.n_jobs=2", f"tracking.uri={uri}",
-                 f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)
+    proc = sweep(
+        "controller=pid,mpc",
+        "algo=none",
+        "eval.episodes=1",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        f"tracking.uri={uri}",
+        f"hydra.sweep.dir={tmp_path}/sweep",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     _, parents, children = runs_by_status(uri)
     assert [p.info.status for p in parents] == ["FINISHED"]
@@ -67,9 +89,16 @@ def test_joblib_two_jobs_in_parallel(tmp_path):
 
 def test_submitit_local_two_jobs(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1",
-                 "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10",
-                 f"tracking.uri={uri}", f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)
+    proc = sweep(
+        "controller=pid,mpc",
+        "algo=none",
+        "eval.episodes=1",
+        "hydra/launcher=submitit_local",
+        "hydra.launcher.timeout_min=10",
+        f"tracking.uri={uri}",
+        f"hydra.sweep.dir={tmp_path}/sweep",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     _, parents, children = runs_by_status(uri)
     assert [p.info.status for p in parents] == ["FINISHED"]
@@ -86,10 +115,23 @@ def _free_port() -> int:
 def test_sweep_against_mlflow_server(tmp_path):
     port = _free_port()
     server = subprocess.Popen(
-        [str(Path(sys.executable).parent / "mlflow"), "server", "--host", "127.0.0.1",
-         "--port", str(port), "--backend-store-uri", f"sqlite:///{tmp_path}/server.db",
-         "--default-artifact-root", str(tmp_path / "server_artifacts"), "--workers", "1"],
-        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [
+            str(Path(sys.executable).parent / "mlflow"),
+            "server",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--backend-store-uri",
+            f"sqlite:///{tmp_path}/server.db",
+            "--default-artifact-root",
+            str(tmp_path / "server_artifacts"),
+            "--workers",
+            "1",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
         start_new_session=True,  # its own process group: stop it and its workers together
     )
     uri = f"http://127.0.0.1:{port}"
@@ -105,8 +147,14 @@ def test_sweep_against_mlflow_server(tmp_path):
                 if time.time() > deadline or server.poll() is not None:
                     pytest.fail("mlflow server did not start")
                 time.sleep(0.5)
-        proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1",
-                     f"tracking.uri={uri}", f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)
+        proc = sweep(
+            "controller=pid,mpc",
+            "algo=none",
+            "eval.episodes=1",
+            f"tracking.uri={uri}",
+            f"hydra.sweep.dir={tmp_path}/sweep",
+            cwd=tmp_path,
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
         _, parents, children = runs_by_status(uri)
         assert [p.info.status for p in parents] == ["FINISHED"]
@@ -123,9 +171,17 @@ def test_sweep_against_mlflow_server(tmp_path):
 def test_smoke_card_sweep(tmp_path):
     """The card's command at the smoke budget: 8 trained jobs under one parent, the report."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    proc = sweep("algo=ppo,ddpg", "reward=exp,pro,lya,lin", "debug=smoke",
-                 "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"tracking.uri={uri}",
-                 f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path, timeout=900)
+    proc = sweep(
+        "algo=ppo,ddpg",
+        "reward=exp,pro,lya,lin",
+        "debug=smoke",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        f"tracking.uri={uri}",
+        f"hydra.sweep.dir={tmp_path}/sweep",
+        cwd=tmp_path,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     client, parents, children = runs_by_status(uri)
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
@@ -138,8 +194,14 @@ def test_smoke_card_sweep(tmp_path):
         arts = {a.path for a in client.list_artifacts(run.info.run_id)}
         assert {"eval", "plots", "config", "policy.pt"} <= arts
     report = tmp_path / "sweep" / "report"
-    for name in ("radar_pid_ppo.png", "radar_pid_ddpg.png", "dynamic_response.png",
-                 "error_bars.png", "kpis.csv", "kpis.md"):
+    for name in (
+        "radar_pid_ppo.png",
+        "radar_pid_ddpg.png",
+        "dynamic_response.png",
+        "error_bars.png",
+        "kpis.csv",
+        "kpis.md",
+    ):
         assert (report / name).is_file(), name
     from cps_bench.report import build_report
 

@@ -145,7 +145,9 @@ class ControllerWrapper(_PlainState, Transform):
         self.compute_ns_max = 0
 
     # -- to implement ------------------------------------------------------------------------
-    def control(self, e: torch.Tensor, y_meas: torch.Tensor, r: torch.Tensor, action) -> torch.Tensor:
+    def control(
+        self, e: torch.Tensor, y_meas: torch.Tensor, r: torch.Tensor, action
+    ) -> torch.Tensor:
         """Update the parameters with ``action`` and return ``u_k`` ([B])."""
         raise NotImplementedError
 
@@ -222,9 +224,15 @@ class ControllerWrapper(_PlainState, Transform):
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._observe(next_tensordict)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         mask = tensordict.get("_reset", None) if tensordict is not None else None
-        mask = torch.ones(self.num_envs, dtype=torch.bool) if mask is None else mask.reshape(self.num_envs)
+        mask = (
+            torch.ones(self.num_envs, dtype=torch.bool)
+            if mask is None
+            else mask.reshape(self.num_envs)
+        )
         self.u = torch.where(mask, 0.0, self.u)
         self.u_prev = torch.where(mask, 0.0, self.u_prev)
         self.reset_state(mask, tensordict_reset)

@@ -95,7 +95,9 @@ class PIDWrapper(ControllerWrapper):
         self.e_prev = torch.where(mask, e0, self.e_prev)
 
 
-def make_controller(cfg: Config, *, num_envs: int, dtype=torch.float32, draws=None) -> ControllerWrapper:
+def make_controller(
+    cfg: Config, *, num_envs: int, dtype=torch.float32, draws=None
+) -> ControllerWrapper:
     """The wrapper for ``cfg.controller`` (its ``name`` selects the class)."""
     c, p = cfg.controller, cfg.plant
     common = dict(u_min=p.u_min, u_max=p.u_max, num_envs=num_envs, dtype=dtype)
@@ -113,4 +115,6 @@ def make_controller(cfg: Config, *, num_envs: int, dtype=torch.float32, draws=No
         from cps_bench.controllers.koopman_wrapper import KoopmanWrapper
 
         return KoopmanWrapper(c, cfg=cfg, **common)
-    raise ValueError(f"controller={getattr(c, 'name', c)!r} is not allowed: one of pid, mpc, adaptive, koopman")
+    raise ValueError(
+        f"controller={getattr(c, 'name', c)!r} is not allowed: one of pid, mpc, adaptive, koopman"
+    )

@@ -141,7 +141,9 @@ class Attack(Transform):
         tensordict.set("action", u_att.reshape(u.shape))
         return tensordict
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         mask = tensordict.get("_reset", None) if tensordict is not None else None
         mask = None if mask is None else mask.reshape(self.num_envs)
         if len(self.types) > 1:

@@ -94,7 +94,9 @@ class CPSChannel(Transform):
         st.last_val = torch.where(fresh, cand_val, st.last_val)
         st.last_idx = torch.where(fresh, cand_idx, st.last_idx)
         nxt = st.now + 1
-        st.now = nxt.masked_fill_(nxt == S, 0) if mask is None else torch.where(mask, nxt % S, st.now)
+        st.now = (
+            nxt.masked_fill_(nxt == S, 0) if mask is None else torch.where(mask, nxt % S, st.now)
+        )
         k = k.clamp(max=self.bias_table.numel() - 1)
         return st.last_val + self.bias_table.index_select(0, k)
 
@@ -104,7 +106,9 @@ class CPSChannel(Transform):
         next_tensordict.set("y_meas", self.measure(k, y))
         return next_tensordict
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         mask = tensordict.get("_reset", None) if tensordict is not None else None
         mask = None if mask is None else mask.reshape(self.num_envs)
         y = tensordict_reset.get(("plant", "y"))

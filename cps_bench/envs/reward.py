@@ -90,7 +90,9 @@ class Reward(Transform):
         next_tensordict.set("reward", r.unsqueeze(-1))
         return next_tensordict
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         mask = tensordict.get("_reset", None) if tensordict is not None else None
         e0 = self._error(tensordict_reset)
         i0 = (e0 * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)

@@ -26,8 +26,9 @@ class GridsSweeperConf:
     grids: list[Any] = field(default_factory=list)
 
 
-ConfigStore.instance().store(group="hydra/sweeper", name="grids", node=GridsSweeperConf,
-                             provider="cps_bench")
+ConfigStore.instance().store(
+    group="hydra/sweeper", name="grids", node=GridsSweeperConf, provider="cps_bench"
+)
 
 
 def expand_grids(
@@ -43,8 +44,11 @@ def expand_grids(
     for grid in grids or [{}]:
         grid_lines = [f"{k}={v}" for k, v in dict(grid).items()]
         grid_keys = {parser.parse_override(g).get_key_element() for g in grid_lines}
-        rest = [a for a in [*base, *arguments]
-                if parser.parse_override(a).get_key_element() not in grid_keys]
+        rest = [
+            a
+            for a in [*base, *arguments]
+            if parser.parse_override(a).get_key_element() not in grid_keys
+        ]
         parsed = parser.parse_overrides([*rest, *grid_lines])
         jobs.extend(BasicSweeper.split_arguments(parsed, None)[0])
     return jobs

@@ -19,7 +19,9 @@ def test_weights_projected_and_observed():
     for _ in range(150):
         td.set("action", torch.tensor([[1.0, -0.1], [-1.0, 0.1]]))
         td = env.step(td)["next"]
-    torch.testing.assert_close(td["controller", "params"], torch.tensor([[100.0, 0.01], [0.1, 10.0]]))
+    torch.testing.assert_close(
+        td["controller", "params"], torch.tensor([[100.0, 0.01], [0.1, 10.0]])
+    )
     torch.testing.assert_close(td["observation"][:, 4:6], torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
     assert td["observation"].shape == (2, 7)
 

@@ -76,8 +76,9 @@ def test_wrapper_gain_projection_at_bounds():
 
 
 def test_wrapper_applies_pid_law_on_measurement():
-    cfg = load(["controller=pid", "channel=lossy", "attack=fdi", "attack.start=0.0",
-                "attack.end=0.5"])
+    cfg = load(
+        ["controller=pid", "channel=lossy", "attack=fdi", "attack.start=0.0", "attack.end=0.5"]
+    )
     env = make_env(cfg, 3)
     td = env.reset()
     ctrl = env.transform[2]

@@ -44,8 +44,16 @@ CASES = [
     (["channel=lossy", "attack.start=0.2", "attack.end=0.35"], 7, list(ATTACKS)),
     (["channel=lossy", "channel.p_drop=0.4", "channel.max_delay=4"], 5, ["none"]),
     (["channel=ideal", "attack.start=0.1", "attack.end=0.3"], 4, ["drift", "fdi", "noise"]),
-    (["channel=lossy", "attack.target=actuator", "attack.start=0.1", "attack.end=0.3"], 6, list(ATTACKS)),
-    (["plant.tau_schedule=sinusoid", "plant.tau_period=3.0", "channel.drift_start=0.05"], 3, ["noise"]),
+    (
+        ["channel=lossy", "attack.target=actuator", "attack.start=0.1", "attack.end=0.3"],
+        6,
+        list(ATTACKS),
+    ),
+    (
+        ["plant.tau_schedule=sinusoid", "plant.tau_period=3.0", "channel.drift_start=0.05"],
+        3,
+        ["noise"],
+    ),
     (["channel=lossy", "channel.max_delay=0", "attack.start=0.0", "attack.end=0.2"], 2, ["dos"]),
 ]
 
@@ -55,7 +63,12 @@ def test_matches_scalar_oracle(overrides, B, types):
     cfg = load([*overrides, "episode.steps=300"])
     streams = make_streams(T + 2, B, max_delay=cfg.channel.max_delay, n_types=len(types), seed=B)
     env = make_env(
-        cfg, B, attacks=types, controller=False, reward=False, dtype=torch.float64,
+        cfg,
+        B,
+        attacks=types,
+        controller=False,
+        reward=False,
+        dtype=torch.float64,
         draws=ScriptedDraws(streams),
     )
     g = torch.Generator().manual_seed(1)
@@ -69,10 +82,18 @@ def test_matches_scalar_oracle(overrides, B, types):
         act = [bool(r["attack", "active"][b]) for r in rows]
         u = torch.tensor([float(r["plant", "u"][b]) for r in rows[1:]], dtype=f64)
         tau = torch.tensor([float(r["plant", "tau"][b]) for r in rows[:-1]], dtype=f64)
-        torch.testing.assert_close(y, torch.tensor(ref["y"], dtype=torch.float64), rtol=0, atol=1e-12)
-        torch.testing.assert_close(ym, torch.tensor(ref["y_meas"], dtype=torch.float64), rtol=0, atol=1e-12)
-        torch.testing.assert_close(u, torch.tensor(ref["u"], dtype=torch.float64), rtol=0, atol=1e-12)
-        torch.testing.assert_close(tau, torch.tensor(ref["tau"], dtype=torch.float64), rtol=0, atol=1e-12)
+        torch.testing.assert_close(
+            y, torch.tensor(ref["y"], dtype=torch.float64), rtol=0, atol=1e-12
+        )
+        torch.testing.assert_close(
+            ym, torch.tensor(ref["y_meas"], dtype=torch.float64), rtol=0, atol=1e-12
+        )
+        torch.testing.assert_close(
+            u, torch.tensor(ref["u"], dtype=torch.float64), rtol=0, atol=1e-12
+        )
+        torch.testing.assert_close(
+            tau, torch.tensor(ref["tau"], dtype=torch.float64), rtol=0, atol=1e-12
+        )
         assert act == ref["active"]
 
 
@@ -126,7 +147,9 @@ def test_noise_attack_std():
 def test_actuator_fdi_shifts_input():
     _, td = _const_rollout(["attack=fdi", "attack.target=actuator", "channel=ideal"], u=2.0)
     u = td["plant", "u"][:, 1:]  # u of the step that led to row k+1, i.e. u_k
-    assert torch.allclose(u[:, 150:210], torch.tensor(2.5)) and torch.allclose(u[:, :150], torch.tensor(2.0))
+    assert torch.allclose(u[:, 150:210], torch.tensor(2.5)) and torch.allclose(
+        u[:, :150], torch.tensor(2.0)
+    )
 
 
 def test_dropout_holds_last_value():
@@ -138,8 +161,11 @@ def test_dropout_holds_last_value():
 
 
 def test_dropout_partial_holds_previous_sample():
-    cfg, td = _const_rollout(["channel=lossy", "channel.p_drop=0.5", "channel.max_delay=0",
-                              "channel.drift_rate=0.0"], u=3.0, B=8)
+    cfg, td = _const_rollout(
+        ["channel=lossy", "channel.p_drop=0.5", "channel.max_delay=0", "channel.drift_rate=0.0"],
+        u=3.0,
+        B=8,
+    )
     ym = td["y_meas"]
     same = ym[:, 1:] == ym[:, :-1]
     # about half of the steps hold (dropped); the held value is the previous one exactly
@@ -149,8 +175,18 @@ def test_dropout_partial_holds_previous_sample():
 
 def test_delay_never_goes_back_in_time():
     # with a rising true output and no noise, a measurement that went back in time would decrease
-    _, td = _const_rollout(["channel=lossy", "channel.noise_std=0.0", "channel.max_delay=5",
-                            "channel.p_drop=0.2", "channel.drift_rate=0.0"], u=10.0, B=16, steps=60)
+    _, td = _const_rollout(
+        [
+            "channel=lossy",
+            "channel.noise_std=0.0",
+            "channel.max_delay=5",
+            "channel.p_drop=0.2",
+            "channel.drift_rate=0.0",
+        ],
+        u=10.0,
+        B=16,
+        steps=60,
+    )
     ym = td["y_meas"]
     assert torch.all(ym[:, 1:] >= ym[:, :-1])
     assert torch.any(ym[:, 1:] == ym[:, :-1])  # delays/drops cause holds
@@ -159,11 +195,21 @@ def test_delay_never_goes_back_in_time():
 
 def test_channel_drift_starts_at_drift_start():
     _, clean = _const_rollout(["channel=ideal"])
-    _, td = _const_rollout(["channel=lossy", "channel.noise_std=0.0", "channel.p_drop=0.0",
-                            "channel.max_delay=0", "channel.drift_start=0.4", "channel.drift_rate=0.001"])
+    _, td = _const_rollout(
+        [
+            "channel=lossy",
+            "channel.noise_std=0.0",
+            "channel.p_drop=0.0",
+            "channel.max_delay=0",
+            "channel.drift_start=0.4",
+            "channel.drift_rate=0.001",
+        ]
+    )
     bias = (td["y_meas"] - clean["y_meas"])[0]
     assert bias[:121].abs().max() < 1e-6
-    torch.testing.assert_close(bias[121:125], torch.tensor([1e-3, 2e-3, 3e-3, 4e-3]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        bias[121:125], torch.tensor([1e-3, 2e-3, 3e-3, 4e-3]), atol=1e-5, rtol=0
+    )
 
 
 def test_training_mix_draws_attack_per_episode():

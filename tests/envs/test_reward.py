@@ -26,7 +26,9 @@ def test_pro():
 
 
 def test_lya():
-    r = perf_reward("lya", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lya", kappa=10.0, lambda_i=0.1))
+    r = perf_reward(
+        "lya", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lya", kappa=10.0, lambda_i=0.1)
+    )
     v_prev = torch.tensor([0.09 + 0.1 * 0.25, 0.16 + 0.1 * 1.0])
     v = torch.tensor([0.25 + 0.1 * 1.0, 0.04 + 0.1 * 4.0])
     torch.testing.assert_close(r, 10 * (v_prev - v))
