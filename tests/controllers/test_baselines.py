@@ -26,7 +26,12 @@ LAST = 50  # the last 5 s (Ts = 0.1 s)
 # * lossy channel: 0.04 .. 0.07 for both: the channel's sensor drift reaches
 #   2e-4 * (300 - 90) = 0.042 at the end of the episode, invisible to the controllers (they
 #   track the biased measurement), plus measurement noise (sigma 0.01) fed through the loop.
+# * ideal channel, fixed PID (manual gains 1.0/0.5/0.05, and SIMC): ~1.5e-4 and ~9e-5, the
+#   integral's slow tail; fixed MPC: ~4e-7 (the nominal model has the true static gain K).
 BANDS = {
+    ("pid", "ideal"): 1e-3,
+    ("pid-simc", "ideal"): 1e-3,
+    ("mpc", "ideal"): 1e-5,
     ("adaptive", "ideal"): 1e-4,
     ("koopman", "ideal"): 3e-3,
     ("adaptive", "lossy"): 0.1,
@@ -49,7 +54,9 @@ def _rollout(env, steps: int = STEPS):
 
 @pytest.mark.parametrize("controller,channel", list(BANDS))
 def test_settles_on_reference_step(controller: str, channel: str) -> None:
-    cfg = load([f"channel={channel}", "attack=none", f"controller={controller}"])
+    extra = ["controller.tuning=simc"] if controller == "pid-simc" else []
+    name = controller.split("-")[0]
+    cfg = load([f"channel={channel}", "attack=none", f"controller={name}", *extra])
     env = make_env(cfg, B)
     td = _rollout(env)
     r, y = td["next", "ref", "r"], td["next", "plant", "y"]
