@@ -236,8 +236,12 @@ class MPCControllerConfig(ControllerConfig):
         _check(self.nu >= 1, "controller.nu", self.nu, "must be >= 1")
         _check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
         _check_box("w", self.w_init, self.w_min, self.w_max, 2, "w_y, w_du")
-        _check(self.w_min[0] > 0 and self.w_min[1] > 0, "controller.w_min", list(self.w_min),
-               "weights must be > 0")
+        _check(
+            self.w_min[0] > 0 and self.w_min[1] > 0,
+            "controller.w_min",
+            list(self.w_min),
+            "weights must be > 0",
+        )
         self._check_action_scale(2)
         _one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
 
@@ -257,16 +261,29 @@ class AdaptiveControllerConfig(ControllerConfig):
     dead_zone: float = 0.03  # RLS update only when |y_meas_k - y_meas_{k-1}| > dead_zone
 
     def __post_init__(self) -> None:
-        _check(0 < self.forgetting <= 1, "controller.forgetting", self.forgetting, "must be in (0, 1]")
+        _check(
+            0 < self.forgetting <= 1, "controller.forgetting", self.forgetting, "must be in (0, 1]"
+        )
         _check(self.p0 > 0, "controller.p0", self.p0, "must be > 0")
-        _check(len(self.theta0) == 2, "controller.theta0", list(self.theta0), "needs 2 numbers (a, b)")
-        _check(self.cl_time_constant > 0, "controller.cl_time_constant", self.cl_time_constant, "must be > 0")
+        _check(
+            len(self.theta0) == 2, "controller.theta0", list(self.theta0), "needs 2 numbers (a, b)"
+        )
+        _check(
+            self.cl_time_constant > 0,
+            "controller.cl_time_constant",
+            self.cl_time_constant,
+            "must be > 0",
+        )
         _check(self.cl_damping > 0, "controller.cl_damping", self.cl_damping, "must be > 0")
         _check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
         _check(self.gain_max > 0, "controller.gain_max", self.gain_max, "must be > 0")
         _check(self.dead_zone >= 0, "controller.dead_zone", self.dead_zone, "must be >= 0")
-        _check(len(self.action_scale) == 0, "controller.action_scale", list(self.action_scale),
-               "must be [] (the adaptive baseline has no learnable parameter)")
+        _check(
+            len(self.action_scale) == 0,
+            "controller.action_scale",
+            list(self.action_scale),
+            "must be [] (the adaptive baseline has no learnable parameter)",
+        )
 
 
 @dataclass
@@ -292,13 +309,25 @@ class KoopmanControllerConfig(ControllerConfig):
         _check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
         _check(self.nu >= 1, "controller.nu", self.nu, "must be >= 1")
         _check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
-        _check(len(self.w) == 2 and min(self.w) > 0, "controller.w", list(self.w),
-               "needs 2 positive weights (w_y, w_du)")
-        _check(len(self.id_u_range) == 0
-               or (len(self.id_u_range) == 2 and self.id_u_range[0] < self.id_u_range[1]),
-               "controller.id_u_range", list(self.id_u_range), "needs [] or [lo, hi] with lo < hi")
-        _check(len(self.action_scale) == 0, "controller.action_scale", list(self.action_scale),
-               "must be [] (the Koopman baseline has fixed weights)")
+        _check(
+            len(self.w) == 2 and min(self.w) > 0,
+            "controller.w",
+            list(self.w),
+            "needs 2 positive weights (w_y, w_du)",
+        )
+        _check(
+            len(self.id_u_range) == 0
+            or (len(self.id_u_range) == 2 and self.id_u_range[0] < self.id_u_range[1]),
+            "controller.id_u_range",
+            list(self.id_u_range),
+            "needs [] or [lo, hi] with lo < hi",
+        )
+        _check(
+            len(self.action_scale) == 0,
+            "controller.action_scale",
+            list(self.action_scale),
+            "must be [] (the Koopman baseline has fixed weights)",
+        )
 
 
 @dataclass
@@ -319,7 +348,17 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         _one_of("reward.name", self.name, REWARDS)
-        for k in ("alpha", "kappa", "lambda_i", "alpha_err", "beta_du", "gamma_u", "r_win", "r_fail", "e_max"):
+        for k in (
+            "alpha",
+            "kappa",
+            "lambda_i",
+            "alpha_err",
+            "beta_du",
+            "gamma_u",
+            "r_win",
+            "r_fail",
+            "e_max",
+        ):
             _finite(f"reward.{k}", getattr(self, k))
         _check(self.e_max > 0, "reward.e_max", self.e_max, "must be > 0")
         _check(self.i_max > 0, "reward.i_max", self.i_max, "must be > 0")
@@ -336,10 +375,20 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _check(self.num_envs >= 1, "train.num_envs", self.num_envs, "must be >= 1")
-        _check(len(self.attacks) >= 1, "train.attacks", list(self.attacks), "needs at least one of " + ", ".join(ATTACKS))
+        _check(
+            len(self.attacks) >= 1,
+            "train.attacks",
+            list(self.attacks),
+            "needs at least one of " + ", ".join(ATTACKS),
+        )
         for a in self.attacks:
             _one_of("train.attacks", a, ATTACKS)
-        _check(self.checkpoint_every >= 1, "train.checkpoint_every", self.checkpoint_every, "must be >= 1")
+        _check(
+            self.checkpoint_every >= 1,
+            "train.checkpoint_every",
+            self.checkpoint_every,
+            "must be >= 1",
+        )
 
 
 @dataclass
@@ -351,7 +400,12 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         _check(self.episodes >= 1, "eval.episodes", self.episodes, "must be >= 1")
-        _check(len(self.scenarios) >= 1, "eval.scenarios", list(self.scenarios), "needs at least one of " + ", ".join(ATTACKS))
+        _check(
+            len(self.scenarios) >= 1,
+            "eval.scenarios",
+            list(self.scenarios),
+            "needs at least one of " + ", ".join(ATTACKS),
+        )
         for s in self.scenarios:
             _one_of("eval.scenarios", s, ATTACKS)
 
@@ -404,8 +458,12 @@ class Config:
         _check(self.threads >= 1, "threads", self.threads, "must be >= 1")
         k_a = round(self.attack.start * self.episode.steps)
         k_b = round(self.attack.end * self.episode.steps)
-        _check(k_a < k_b, "attack.end", self.attack.end,
-               f"the attack window must hold at least one step of episode.steps={self.episode.steps}")
+        _check(
+            k_a < k_b,
+            "attack.end",
+            self.attack.end,
+            f"the attack window must hold at least one step of episode.steps={self.episode.steps}",
+        )
         _check_algo(self)
 
 
@@ -444,8 +502,12 @@ def _unit(prefix: str, obj: Any, *keys: str, closed: bool = True) -> None:
 
 
 def _check_hidden(key: str, hidden: list[int]) -> None:
-    _check(len(hidden) >= 1 and all(h >= 1 for h in hidden), key, list(hidden),
-           "needs at least one positive layer width")
+    _check(
+        len(hidden) >= 1 and all(h >= 1 for h in hidden),
+        key,
+        list(hidden),
+        "needs at least one positive layer width",
+    )
 
 
 @dataclass
@@ -471,17 +533,30 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     init_std: float = 0.5  # initial std of the Gaussian before the tanh (action units of 1)
     hidden: list[int] = field(default_factory=lambda: [64, 64])
+    time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     compile: bool = False  # torch.compile the update step
 
     def __post_init__(self) -> None:
-        _positive("algo", self, "frames_per_batch", "minibatch_size", "epochs", "lr",
-                  "clip_epsilon", "max_grad_norm", "init_std")
+        _positive(
+            "algo",
+            self,
+            "frames_per_batch",
+            "minibatch_size",
+            "epochs",
+            "lr",
+            "clip_epsilon",
+            "max_grad_norm",
+            "init_std",
+        )
         _unit("algo", self, "gamma", "gae_lambda")
         _check(self.entropy_coef >= 0, "algo.entropy_coef", self.entropy_coef, "must be >= 0")
         _check(self.critic_coef > 0, "algo.critic_coef", self.critic_coef, "must be > 0")
-        _check(self.frames_per_batch % self.minibatch_size == 0, "algo.minibatch_size",
-               self.minibatch_size,
-               f"must divide algo.frames_per_batch={self.frames_per_batch}")
+        _check(
+            self.frames_per_batch % self.minibatch_size == 0,
+            "algo.minibatch_size",
+            self.minibatch_size,
+            f"must divide algo.frames_per_batch={self.frames_per_batch}",
+        )
         _check_hidden("algo.hidden", self.hidden)
 
 
@@ -503,10 +578,14 @@ class DDPGConfig:
     batch_size: int = 256
     buffer_size: int = 200_000
     warmup_frames: int = 4800
-    lr_actor: float = 1e-3
-    lr_critic: float = 1e-3
+    lr_actor: float = 1e-4
+    lr_critic: float = 3e-4
     gamma: float = 0.99
     tau: float = 0.005  # SoftUpdate: target <- (1 - tau) target + tau online
+    loss_function: str = "l2"  # critic regression: l2 | smooth_l1 (Huber)
+    policy_delay: int = 1  # actor (and target) update every policy_delay critic updates
+    # actor loss += action_l2 * mean(a^2), a in [-1, 1]: a pull towards the fixed controller
+    action_l2: float = 1.0
     max_grad_norm: float = 1.0
     noise: str = "ou"  # ou | gaussian
     noise_sigma: float = 0.3
@@ -515,17 +594,37 @@ class DDPGConfig:
     ou_theta: float = 0.15
     ou_dt: float = 0.1
     hidden: list[int] = field(default_factory=lambda: [64, 64])
+    time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     checkpoint_buffer: bool = True  # save the replay buffer in checkpoint.pt (exact resume)
 
     def __post_init__(self) -> None:
-        _positive("algo", self, "frames_per_batch", "updates_per_batch", "batch_size",
-                  "buffer_size", "lr_actor", "lr_critic", "tau", "max_grad_norm",
-                  "noise_sigma", "ou_theta", "ou_dt")
+        _positive(
+            "algo",
+            self,
+            "frames_per_batch",
+            "updates_per_batch",
+            "batch_size",
+            "buffer_size",
+            "lr_actor",
+            "lr_critic",
+            "tau",
+            "max_grad_norm",
+            "noise_sigma",
+            "ou_theta",
+            "ou_dt",
+        )
         _check(self.warmup_frames >= 0, "algo.warmup_frames", self.warmup_frames, "must be >= 0")
         _unit("algo", self, "gamma", "tau", "noise_end", "noise_anneal")
         _one_of("algo.noise", self.noise, ("ou", "gaussian"))
-        _check(self.batch_size <= self.buffer_size, "algo.batch_size", self.batch_size,
-               f"must be <= algo.buffer_size={self.buffer_size}")
+        _one_of("algo.loss_function", self.loss_function, ("l2", "smooth_l1"))
+        _check(self.policy_delay >= 1, "algo.policy_delay", self.policy_delay, "must be >= 1")
+        _check(self.action_l2 >= 0, "algo.action_l2", self.action_l2, "must be >= 0")
+        _check(
+            self.batch_size <= self.buffer_size,
+            "algo.batch_size",
+            self.batch_size,
+            f"must be <= algo.buffer_size={self.buffer_size}",
+        )
         _check_hidden("algo.hidden", self.hidden)
 
 
@@ -542,10 +641,18 @@ def _check_algo(cfg: Config) -> None:
     t = cfg.train
     _check(t.total_frames > 0, "train.total_frames", t.total_frames, f"must be > 0 for algo={name}")
     fpb = algo.frames_per_batch
-    _check(fpb % t.num_envs == 0, "algo.frames_per_batch", fpb,
-           f"must be a multiple of train.num_envs={t.num_envs} (episodes run in lockstep)")
-    _check(t.total_frames >= fpb, "train.total_frames", t.total_frames,
-           f"must be >= algo.frames_per_batch={fpb}")
+    _check(
+        fpb % t.num_envs == 0,
+        "algo.frames_per_batch",
+        fpb,
+        f"must be a multiple of train.num_envs={t.num_envs} (episodes run in lockstep)",
+    )
+    _check(
+        t.total_frames >= fpb,
+        "train.total_frames",
+        t.total_frames,
+        f"must be >= algo.frames_per_batch={fpb}",
+    )
 
 
 def register_configs() -> None:
@@ -599,7 +706,9 @@ def to_object(cfg: DictConfig | Config) -> Config:
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 
-def compose(overrides: list[str] | tuple[str, ...] = (), *, return_hydra: bool = False) -> DictConfig:
+def compose(
+    overrides: list[str] | tuple[str, ...] = (), *, return_hydra: bool = False
+) -> DictConfig:
     """Compose ``conf/config.yaml`` with ``overrides`` outside a Hydra app (tests, scripts)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir

@@ -1,0 +1,368 @@
+"""Pieces shared by the PPO and DDPG trainers: env, networks, curves, progress, checkpoints."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.modules import MLP
+
+from cps_bench.config import Config
+from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.envs.factory import make_env
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+RESUME_SEED_STRIDE = 7919  # a resumed run reseeds its env with seed + stride * iteration
+
+
+@dataclass
+class TrainResult:
+    """What :func:`cps_bench.agents.train` hands to the entry point.
+
+    Args:
+        policy: deterministic actor, a ``TensorDictModule`` reading ``"observation"`` and
+            writing ``"action"`` (no exploration context needed).
+        norm_state: state dict of the controller wrapper's ``RunningNorm`` after training.
+        frames: frames collected (over all parallel episodes).
+        train_time_s: wall time of the training phase (this process, resumed part only).
+        cpu_pct: mean process CPU % over the training phase (100 % = all cores).
+        curves: ``"train/<name>" -> [(frames, value)]``.
+        policy_path: where ``policy.pt`` was written.
+    """
+
+    policy: nn.Module
+    norm_state: dict
+    frames: int
+    train_time_s: float
+    cpu_pct: float
+    curves: dict[str, list[tuple[int, float]]]
+    policy_path: Path
+
+
+# --------------------------------------------------------------------------- env
+
+
+def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
+    """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``.
+
+    Args:
+        cfg: validated config.
+        iteration: iteration a resumed run starts at; its env is seeded with
+            ``cfg.seed + RESUME_SEED_STRIDE * iteration`` so it does not replay the first
+            episodes of the run (a fresh run uses ``cfg.seed``).
+    """
+    seed = cfg.seed + RESUME_SEED_STRIDE * iteration
+    env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    env.append_transform(RewardSum())
+    return env
+
+
+def controller_of(env: TransformedEnv) -> ControllerWrapper:
+    """The controller wrapper inside ``env`` (its ``norm`` is saved with the policy)."""
+    for t in env.transform:
+        if isinstance(t, ControllerWrapper):
+            return t
+    raise ValueError("the env has no controller wrapper")
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch's global generator (policy sampling, minibatch order, replay sampling)."""
+    torch.manual_seed(seed)
+
+
+def end_at_time_limit(data: TensorDictBase) -> TensorDictBase:
+    """Mark the last step of every episode terminal: value targets do not bootstrap past it.
+
+    Episodes last exactly ``episode.steps`` steps and the observation carries ``s_k = k/N``,
+    so the time limit is part of the task (the return is a finite-horizon sum). The env
+    reports it as ``truncated``; bootstrapping there would use the value of ``s = 1``, a
+    state no transition starts from (pure extrapolation, which a Q critic can inflate up to
+    ``R_T / (1 - gamma)``). Sets ``("next", "terminated")`` to ``("next", "done")``.
+    """
+    data.set(("next", "terminated"), data.get(("next", "done")).clone())
+    return data
+
+
+# --------------------------------------------------------------------------- networks
+
+
+def make_mlp(in_dim: int, out_dim: int, hidden: list[int], activation: str) -> MLP:
+    """An MLP with ``hidden`` widths and ``activation`` (``tanh`` | ``relu``)."""
+    return MLP(
+        in_features=in_dim,
+        out_features=out_dim,
+        num_cells=list(hidden),
+        activation_class=ACTIVATIONS[activation],
+    )
+
+
+class BoundedMLP(nn.Module):
+    """``center + half_range * tanh(mlp(obs))``: an MLP squashed onto a box.
+
+    This is the deterministic policy of both algorithms: for PPO it is the deterministic
+    sample of the ``TanhNormal`` (the tanh of the Gaussian's mean, mapped on the action
+    bounds); for DDPG it is the actor itself.
+
+    Args:
+        mlp: maps the observation to the pre-tanh action.
+        low, high: action bounds ([act_dim]).
+    """
+
+    def __init__(self, mlp: nn.Module, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.mlp = mlp
+        self.register_buffer("center", ((high + low) / 2).detach().clone())
+        self.register_buffer("half_range", ((high - low) / 2).detach().clone())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.center + self.half_range * torch.tanh(self.mlp(obs))
+
+
+def deterministic_policy(mlp: nn.Module, low: torch.Tensor, high: torch.Tensor) -> TensorDictModule:
+    """``TensorDictModule(BoundedMLP)`` reading ``"observation"``, writing ``"action"``."""
+    return TensorDictModule(
+        BoundedMLP(mlp, low, high), in_keys=["observation"], out_keys=["action"]
+    )
+
+
+def save_policy(
+    path: Path,
+    policy: TensorDictModule,
+    *,
+    cfg: Config,
+    norm_state: dict,
+    hidden: list[int],
+    activation: str,
+) -> None:
+    """Write ``policy.pt``: plain tensors and containers, loadable with ``weights_only=True``."""
+    net: BoundedMLP = policy.module
+    blob = {
+        "format": 1,
+        "algo": cfg.algo.name,
+        "controller": cfg.controller.name,
+        "obs_dim": int(net.mlp.in_features),
+        "act_dim": int(net.center.numel()),
+        "hidden": [int(h) for h in hidden],
+        "activation": activation,
+        "low": (net.center - net.half_range).detach().clone(),
+        "high": (net.center + net.half_range).detach().clone(),
+        "actor": {k: v.detach().clone() for k, v in net.state_dict().items()},
+        "norm": {k: v.detach().clone() for k, v in norm_state.items()},
+    }
+    atomic_save(blob, path)
+
+
+def load_policy(path: Path, cfg: Config | None = None) -> tuple[TensorDictModule, dict]:
+    """Rebuild the deterministic actor saved by :func:`save_policy`.
+
+    Args:
+        path: ``policy.pt``.
+        cfg: if given, the stored algorithm and controller must match it.
+
+    Returns:
+        ``(policy, norm_state)``: the actor in eval mode, and the ``RunningNorm`` state to
+        load into the evaluation env's controller wrapper (then freeze it).
+    """
+    blob = torch.load(Path(path), weights_only=True)
+    if cfg is not None:
+        for key, want in (("algo", cfg.algo.name), ("controller", cfg.controller.name)):
+            if blob[key] != want:
+                raise ValueError(
+                    f"{path} holds a {key}={blob[key]!r} policy, the config asks {want!r}"
+                )
+    mlp = make_mlp(blob["obs_dim"], blob["act_dim"], blob["hidden"], blob["activation"])
+    policy = deterministic_policy(mlp, blob["low"], blob["high"])
+    policy.module.load_state_dict(blob["actor"])
+    policy.eval()
+    return policy, blob["norm"]
+
+
+# --------------------------------------------------------------------------- curves
+
+
+class EpisodeStats:
+    """Accumulates training-episode statistics from collected batches.
+
+    Per step: the measured error ``("ref","r") - "y_meas"`` and the true error
+    ``("ref","r") - ("plant","y")``; per finished episode: the return (``RewardSum``).
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.n_steps = 0
+        self.sums = defaultdict(float)
+        self.returns: list[torch.Tensor] = []
+        self.losses: dict[str, list[torch.Tensor]] = defaultdict(list)
+
+    def add_batch(self, data: TensorDictBase) -> None:
+        r = data.get(("ref", "r"))
+        e_meas = r - data.get("y_meas")
+        e_true = r - data.get(("plant", "y"))
+        self.n_steps += r.numel()
+        self.sums["abs_e_meas"] += e_meas.abs().sum().item()
+        self.sums["mse_meas"] += e_meas.square().sum().item()
+        self.sums["abs_e"] += e_true.abs().sum().item()
+        self.sums["mse"] += e_true.square().sum().item()
+        done = data.get(("next", "done")).squeeze(-1)
+        if done.any():
+            self.returns.append(data.get(("next", "episode_reward")).squeeze(-1)[done])
+
+    def add_losses(self, losses: dict[str, torch.Tensor]) -> None:
+        for k, v in losses.items():
+            self.losses[k].append(v.detach().reshape(-1))
+
+    @property
+    def episodes(self) -> int:
+        return sum(int(x.numel()) for x in self.returns)
+
+    def pop(self) -> dict[str, float]:
+        """Means since the last :meth:`pop` (keys without the ``train/`` prefix); resets."""
+        out: dict[str, float] = {}
+        if self.n_steps:
+            out.update({k: v / self.n_steps for k, v in self.sums.items()})
+        if self.returns:
+            out["episode_return"] = torch.cat(self.returns).mean().item()
+        for k, v in self.losses.items():
+            out[k] = torch.cat(v).float().mean().item()
+        self.reset()
+        return out
+
+
+class Curves:
+    """``"train/<name>" -> [(frames, value)]``, pushed to a tracker in batches.
+
+    Args:
+        tracker: a :class:`cps_bench.tracking.Tracker` or None.
+        curves: points to start from (a resumed run).
+    """
+
+    def __init__(self, tracker=None, curves: dict[str, list] | None = None):
+        self.tracker = tracker
+        self.curves: dict[str, list[tuple[int, float]]] = defaultdict(list)
+        for k, v in (curves or {}).items():
+            self.curves[k] = [(int(s), float(x)) for s, x in v]
+        self._sent = {k: len(v) for k, v in self.curves.items()}
+
+    def add(self, frames: int, metrics: dict[str, float]) -> None:
+        for k, v in metrics.items():
+            if v is not None and math.isfinite(v):
+                self.curves[f"train/{k}"].append((int(frames), float(v)))
+
+    def last(self, name: str) -> float | None:
+        pts = self.curves.get(f"train/{name}")
+        return pts[-1][1] if pts else None
+
+    def flush(self) -> None:
+        """Log the points not logged yet through ``tracker.log_metric_series``."""
+        if self.tracker is None:
+            return
+        new = {k: v[self._sent.get(k, 0) :] for k, v in self.curves.items()}
+        new = {k: v for k, v in new.items() if v}
+        if new:
+            self.tracker.log_metric_series(new)
+        self._sent = {k: len(v) for k, v in self.curves.items()}
+
+    def as_dict(self) -> dict[str, list[tuple[int, float]]]:
+        return {k: list(v) for k, v in self.curves.items()}
+
+
+# --------------------------------------------------------------------------- progress
+
+
+def progress_enabled(cfg: Config) -> bool:
+    """The bar shows unless ``CI=true``, stdout is not a TTY or ``train.progress=false``."""
+    if os.environ.get("CI", "").strip().lower() == "true":
+        return False
+    return bool(cfg.train.progress) and sys.stdout.isatty()
+
+
+class Progress:
+    """tqdm bar over collected frames with frames/s, ETA and the last mean return."""
+
+    def __init__(self, cfg: Config, *, initial: int, desc: str):
+        self.bar = None
+        if progress_enabled(cfg):
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=cfg.train.total_frames,
+                initial=initial,
+                unit="frames",
+                unit_scale=True,
+                desc=desc,
+                file=sys.stdout,
+                dynamic_ncols=True,
+            )
+
+    def update(self, frames: int, ret: float | None) -> None:
+        if self.bar is None:
+            return
+        if ret is not None:
+            self.bar.set_postfix(ret=f"{ret:.2f}", refresh=False)
+        self.bar.update(frames)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+class Rate:
+    """Frames per second between two calls of :meth:`tick`."""
+
+    def __init__(self) -> None:
+        self.t = time.perf_counter()
+        self.frames = 0
+
+    def add(self, frames: int) -> None:
+        self.frames += frames
+
+    def tick(self) -> float:
+        now = time.perf_counter()
+        fps = self.frames / max(now - self.t, 1e-9)
+        self.t, self.frames = now, 0
+        return fps
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    """``torch.save`` to a temporary file next to ``path``, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, cfg: Config) -> dict | None:
+    """The checkpoint of ``path`` if ``train.resume`` is set and it exists, else None."""
+    path = Path(path)
+    if not cfg.train.resume or not path.exists():
+        return None
+    ckpt = torch.load(path, weights_only=True)
+    if ckpt.get("algo") != cfg.algo.name:
+        raise ValueError(f"{path} is a {ckpt.get('algo')!r} checkpoint, not {cfg.algo.name!r}")
+    return ckpt
+
+
+def rng_state() -> dict:
+    """The global torch RNG state (the env keeps its own generator)."""
+    return {"torch": torch.get_rng_state()}
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])

@@ -1,0 +1,363 @@
+"""DDPG on the batched CPS env, in the style of TorchRL's ``sota-implementations/ddpg``.
+
+The actor acts in ``[-1, 1]^d`` (key ``"action_unit"``); exploration noise
+(Ornstein–Uhlenbeck by default, additive Gaussian with ``algo.noise=gaussian``) is added
+there, and a fixed affine map writes the env's ``"action"`` on the action bounds (``±Δ``),
+so the noise level is a fraction of each bound whatever Δ is. The critic reads
+``("observation", "action_unit")``. The deterministic policy is the actor without noise,
+``center + half_range * tanh(mlp(obs))``.
+
+Each iteration collects ``algo.frames_per_batch`` frames, stores them in a
+``LazyTensorStorage`` replay buffer and, once ``algo.warmup_frames`` are in, takes
+``algo.updates_per_batch`` gradient steps (critic, then actor, then a ``SoftUpdate`` of
+both target networks). The noise is annealed over ``algo.noise_anneal * total_frames``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import InitTracker
+from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, ValueOperator
+from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+
+from cps_bench.agents.common import (
+    Curves,
+    EpisodeStats,
+    Progress,
+    Rate,
+    TrainResult,
+    atomic_save,
+    controller_of,
+    deterministic_policy,
+    end_at_time_limit,
+    load_checkpoint,
+    make_mlp,
+    make_train_env,
+    rng_state,
+    save_policy,
+    seed_everything,
+    set_rng_state,
+)
+from cps_bench.config import Config, DDPGConfig
+from cps_bench.monitor import CPUMonitor
+
+ACTIVATION = "relu"
+UNIT_KEY = "action_unit"
+BUFFER_KEYS = [
+    "observation",
+    UNIT_KEY,
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+]
+
+
+class Affine(nn.Module):
+    """``center + half_range * x``: the actor's ``[-1, 1]`` output on the action bounds."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.register_buffer("center", (high + low) / 2)
+        self.register_buffer("half_range", (high - low) / 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.center + self.half_range * x
+
+
+def make_ddpg_models(env, algo: DDPGConfig):
+    """Actor in ``[-1, 1]`` (``TensorDictModule``), Q critic, and the actor's MLP.
+
+    Args:
+        env: the training env (for the observation and action specs).
+        algo: DDPG hyper-parameters (``hidden``).
+    """
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = env.action_spec_unbatched.shape[-1]
+    mlp = make_mlp(obs_dim, act_dim, algo.hidden, ACTIVATION)
+    last = [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
+    nn.init.uniform_(last.weight, -3e-3, 3e-3)  # start near a = 0: the fixed controller
+    nn.init.zeros_(last.bias)
+    actor = TensorDictModule(nn.Sequential(mlp, nn.Tanh()), ["observation"], [UNIT_KEY])
+    q_net = make_mlp(obs_dim + act_dim, 1, algo.hidden, ACTIVATION)
+    last = [m for m in q_net.modules() if isinstance(m, nn.Linear)][-1]
+    nn.init.uniform_(last.weight, -3e-3, 3e-3)
+    critic = ValueOperator(
+        q_net, in_keys=["observation", UNIT_KEY], out_keys=["state_action_value"]
+    )
+    return actor, critic, mlp
+
+
+def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
+    """``actor -> noise on [-1, 1] -> affine map to "action"`` and the noise module."""
+    act_dim = env.action_spec_unbatched.shape[-1]
+    unit_spec = Bounded(-1.0, 1.0, (act_dim,))
+    anneal = max(1, int(algo.noise_anneal * total_frames))
+    if algo.noise == "ou":
+        noise = OrnsteinUhlenbeckProcessModule(
+            spec=unit_spec,
+            eps_init=1.0,
+            eps_end=algo.noise_end,
+            annealing_num_steps=anneal,
+            theta=algo.ou_theta,
+            sigma=algo.noise_sigma,
+            dt=algo.ou_dt,
+            action_key=UNIT_KEY,
+        )
+    else:
+        noise = AdditiveGaussianModule(
+            spec=unit_spec,
+            sigma_init=1.0,
+            sigma_end=algo.noise_end,
+            annealing_num_steps=anneal,
+            std=algo.noise_sigma,
+            action_key=UNIT_KEY,
+            safe=True,
+        )
+    low, high = env.action_spec_unbatched.space.low, env.action_spec_unbatched.space.high
+    to_env = TensorDictModule(Affine(low, high), [UNIT_KEY], ["action"])
+    return TensorDictSequential(actor, noise, to_env), noise
+
+
+def make_loss(actor, critic, algo: DDPGConfig) -> tuple[DDPGLoss, SoftUpdate]:
+    """``DDPGLoss`` with target actor and critic (TD(0) targets) and their ``SoftUpdate``."""
+    loss = DDPGLoss(
+        actor, critic, loss_function=algo.loss_function, delay_actor=True, delay_value=True
+    )
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
+    return loss, SoftUpdate(loss, tau=algo.tau)
+
+
+def make_replay_buffer(algo: DDPGConfig) -> TensorDictReplayBuffer:
+    """Uniform replay over a ``LazyTensorStorage`` of ``algo.buffer_size`` transitions."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(algo.buffer_size), batch_size=algo.batch_size
+    )
+
+
+def ddpg_update(
+    loss_module: DDPGLoss,
+    optim_actor: torch.optim.Optimizer,
+    optim_critic: torch.optim.Optimizer,
+    target_updater: SoftUpdate,
+    batch: TensorDictBase,
+    max_grad_norm: float,
+    *,
+    update_actor: bool = True,
+    action_l2: float = 0.0,
+) -> torch.Tensor:
+    """A critic step, then (if ``update_actor``) an actor step and a soft target update.
+
+    Returns ``[loss_value, loss_actor]`` (``loss_actor`` is NaN when the actor is not updated).
+    """
+    loss_value, _ = loss_module.loss_value(batch)
+    loss_value.backward()
+    nn.utils.clip_grad_norm_(optim_critic.param_groups[0]["params"], max_grad_norm)
+    optim_critic.step()
+    optim_critic.zero_grad(set_to_none=True)
+    if not update_actor:
+        return torch.stack((loss_value.detach(), torch.full_like(loss_value, float("nan"))))
+    loss_actor, _ = loss_module.loss_actor(batch)
+    if action_l2 > 0:  # the actor shares its parameters with loss_module.actor_network_params
+        a = loss_module.actor_network(batch.select("observation"))[UNIT_KEY]
+        loss_actor = loss_actor + action_l2 * a.square().mean()
+    loss_actor.backward()
+    nn.utils.clip_grad_norm_(optim_actor.param_groups[0]["params"], max_grad_norm)
+    optim_actor.step()
+    optim_actor.zero_grad(set_to_none=True)
+    target_updater.step()
+    return torch.stack((loss_value, loss_actor)).detach()
+
+
+LOSS_NAMES = ("loss_value", "loss_actor")
+
+
+def train_ddpg(
+    cfg: Config, *, job_dir: Path, tracker=None, stop_after: int | None = None
+) -> TrainResult:
+    """Train RL-<controller> with DDPG; write ``policy.pt`` (and ``checkpoint.pt``) in ``job_dir``.
+
+    Args:
+        cfg: validated config with ``cfg.algo`` a :class:`DDPGConfig`.
+        job_dir: output folder.
+        tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves.
+        stop_after: stop after this many iterations of this call (tests: an interrupted run).
+    """
+    algo: DDPGConfig = cfg.algo
+    job_dir = Path(job_dir)
+    ckpt_path = job_dir / "checkpoint.pt"
+    ckpt = load_checkpoint(ckpt_path, cfg)
+    seed_everything(cfg.seed)
+    start_iter = ckpt["iteration"] if ckpt else 0
+    frames = ckpt["frames"] if ckpt else 0
+
+    # Create env (with InitTracker for the OU noise), models, loss, optimisers and buffer
+    env = make_train_env(cfg, iteration=start_iter)
+    env.append_transform(InitTracker())
+    wrapper = controller_of(env)
+    actor, critic, actor_mlp = make_ddpg_models(env, algo)
+    explore, noise = make_exploration(env, actor, algo, cfg.train.total_frames)
+    loss_module, target_updater = make_loss(actor, critic, algo)
+    optim_actor = torch.optim.Adam(
+        loss_module.actor_network_params.values(True, True), lr=algo.lr_actor
+    )
+    optim_critic = torch.optim.Adam(
+        loss_module.value_network_params.values(True, True), lr=algo.lr_critic
+    )
+    buffer = make_replay_buffer(algo)
+
+    # Restore a checkpoint
+    if ckpt:
+        loss_module.load_state_dict(ckpt["loss_module"])
+        optim_actor.load_state_dict(ckpt["optim_actor"])
+        optim_critic.load_state_dict(ckpt["optim_critic"])
+        noise.load_state_dict(ckpt["noise"])
+        wrapper.norm.load_state_dict(ckpt["norm"])
+        if "buffer" in ckpt:
+            buffer.load_state_dict(ckpt["buffer"])
+        set_rng_state(ckpt["rng"])
+    curves = Curves(tracker, ckpt["curves"] if ckpt else None)
+
+    # Create collector
+    remaining = cfg.train.total_frames - frames  # <= 0: a finished run was resumed
+    collector = None
+    if remaining > 0:
+        collector = Collector(
+            env,
+            explore,
+            frames_per_batch=algo.frames_per_batch,
+            total_frames=remaining,
+            trust_policy=True,
+            auto_register_policy_transforms=False,
+        )
+
+    stats, rate = EpisodeStats(), Rate()
+    bar = Progress(cfg, initial=frames, desc=f"ddpg/{cfg.controller.name}")
+    it = start_iter
+    n_updates = ckpt["updates"] if ckpt else 0
+    state = dict(
+        loss_module=loss_module,
+        optim_actor=optim_actor,
+        optim_critic=optim_critic,
+        noise=noise,
+        wrapper=wrapper,
+        buffer=buffer,
+        curves=curves,
+    )
+    t0 = time.perf_counter()
+    with CPUMonitor() as mon:
+        for data in collector if collector is not None else ():
+            n = data.numel()
+            frames += n
+            stats.add_batch(data)
+            rate.add(n)
+            if algo.time_limit_terminal:
+                data = end_at_time_limit(data)
+            buffer.extend(data.reshape(-1).select(*BUFFER_KEYS))
+            noise.step(n)
+
+            # Updates after the warm-up
+            if frames >= algo.warmup_frames:
+                losses = []
+                for _ in range(algo.updates_per_batch):
+                    n_updates += 1
+                    losses.append(
+                        ddpg_update(
+                            loss_module,
+                            optim_actor,
+                            optim_critic,
+                            target_updater,
+                            buffer.sample(),
+                            algo.max_grad_norm,
+                            update_actor=n_updates % algo.policy_delay == 0,
+                            action_l2=algo.action_l2,
+                        )
+                    )
+                losses = torch.stack(losses)
+                stats.add_losses({k: v[~v.isnan()] for k, v in zip(LOSS_NAMES, losses.unbind(-1))})
+            it += 1
+
+            # Log once per finished round of episodes
+            if stats.episodes:
+                metrics = stats.pop()
+                metrics.update(frames_per_s=rate.tick(), noise=_noise_level(noise))
+                curves.add(frames, metrics)
+                bar.update(0, curves.last("episode_return"))
+            bar.update(n, None)
+
+            # Checkpoint
+            if it % cfg.train.checkpoint_every == 0:
+                _save_checkpoint(ckpt_path, cfg, it, frames, n_updates, **state)
+                curves.flush()
+            if stop_after is not None and it - start_iter >= stop_after:
+                break
+    if collector is not None:
+        collector.shutdown()
+    bar.close()
+    train_time = time.perf_counter() - t0
+    if stop_after is None or frames >= cfg.train.total_frames:
+        _save_checkpoint(ckpt_path, cfg, it, frames, n_updates, **state)
+    curves.flush()
+
+    # Deterministic policy and policy.pt
+    spec = env.action_spec_unbatched
+    policy = deterministic_policy(actor_mlp, spec.space.low.clone(), spec.space.high.clone())
+    norm_state = {k: v.clone() for k, v in wrapper.norm.state_dict().items()}
+    policy_path = job_dir / "policy.pt"
+    save_policy(
+        policy_path,
+        policy,
+        cfg=cfg,
+        norm_state=norm_state,
+        hidden=algo.hidden,
+        activation=ACTIVATION,
+    )
+    return TrainResult(
+        policy, norm_state, frames, train_time, mon.mean_pct, curves.as_dict(), policy_path
+    )
+
+
+def _noise_level(noise) -> float:
+    level = noise.eps if hasattr(noise, "eps") else noise.sigma
+    return float(level)
+
+
+def _save_checkpoint(
+    path,
+    cfg,
+    it,
+    frames,
+    updates,
+    *,
+    loss_module,
+    optim_actor,
+    optim_critic,
+    noise,
+    wrapper,
+    buffer,
+    curves,
+) -> None:
+    ckpt = {
+        "algo": "ddpg",
+        "iteration": it,
+        "frames": frames,
+        "updates": updates,
+        "loss_module": loss_module.state_dict(),
+        "optim_actor": optim_actor.state_dict(),
+        "optim_critic": optim_critic.state_dict(),
+        "noise": noise.state_dict(),
+        "norm": wrapper.norm.state_dict(),
+        "rng": rng_state(),
+        "curves": curves.as_dict(),
+    }
+    if cfg.algo.checkpoint_buffer:
+        ckpt["buffer"] = buffer.state_dict()
+    atomic_save(ckpt, path)

@@ -1,0 +1,276 @@
+"""PPO on the batched CPS env, in the style of TorchRL's ``sota-implementations/ppo``.
+
+A batch is ``algo.frames_per_batch`` frames over ``train.num_envs`` lockstep episodes
+(default: one whole episode per env). GAE is computed once per batch; then ``algo.epochs``
+passes over it in minibatches of ``algo.minibatch_size``. The minibatches of an epoch are
+cut from the batch with one permutation and one ``split`` (no per-minibatch sampling from
+a replay buffer), which is where TorchRL loops otherwise lose most of their time on small
+minibatches.
+
+The actor is a ``ProbabilisticActor`` with a ``TanhNormal`` on the action bounds
+(``env.action_spec_unbatched``); its deterministic policy is :class:`BoundedMLP` on the
+same mean network (``high * tanh(loc)``), i.e. what the actor returns under
+``set_exploration_type(ExplorationType.DETERMINISTIC)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.envs import ExplorationType
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from cps_bench.agents.common import (
+    Curves,
+    EpisodeStats,
+    Progress,
+    Rate,
+    TrainResult,
+    atomic_save,
+    controller_of,
+    deterministic_policy,
+    end_at_time_limit,
+    load_checkpoint,
+    make_mlp,
+    make_train_env,
+    rng_state,
+    save_policy,
+    seed_everything,
+    set_rng_state,
+)
+from cps_bench.config import Config, PPOConfig
+from cps_bench.monitor import CPUMonitor
+
+ACTIVATION = "tanh"
+
+
+def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOperator, nn.Module]:
+    """Actor (tanh-Gaussian on the action bounds), critic, and the actor's mean network.
+
+    Args:
+        env: the training env (for the observation and action specs).
+        algo: PPO hyper-parameters (``hidden``, ``init_std``).
+    """
+    spec = env.action_spec_unbatched
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = spec.shape[-1]
+    loc_net = make_mlp(obs_dim, act_dim, algo.hidden, ACTIVATION)
+    for layer in loc_net.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.orthogonal_(layer.weight, math.sqrt(2))
+            layer.bias.data.zero_()
+    last = [m for m in loc_net.modules() if isinstance(m, nn.Linear)][-1]
+    nn.init.orthogonal_(last.weight, 0.01)  # start near a = 0: the fixed controller
+    scale = AddStateIndependentNormalScale(act_dim, init_value=math.log(algo.init_std))
+    actor = ProbabilisticActor(
+        TensorDictModule(nn.Sequential(loc_net, scale), ["observation"], ["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high, "tanh_loc": False},
+        return_log_prob=True,
+        default_interaction_type=ExplorationType.RANDOM,
+    )
+    value_net = make_mlp(obs_dim, 1, algo.hidden, ACTIVATION)
+    for layer in value_net.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.orthogonal_(layer.weight, math.sqrt(2))
+            layer.bias.data.zero_()
+    last = [m for m in value_net.modules() if isinstance(m, nn.Linear)][-1]
+    nn.init.orthogonal_(last.weight, 1.0)
+    critic = ValueOperator(value_net, in_keys=["observation"])
+    return actor, critic, loc_net
+
+
+def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
+    """``ClipPPOLoss`` (normalised advantages, entropy bonus) and its ``GAE`` estimator."""
+    adv = GAE(gamma=algo.gamma, lmbda=algo.gae_lambda, value_network=critic, average_gae=False)
+    loss = ClipPPOLoss(
+        actor_network=actor,
+        critic_network=critic,
+        clip_epsilon=algo.clip_epsilon,
+        entropy_coeff=algo.entropy_coef,
+        critic_coeff=algo.critic_coef,
+        loss_critic_type="l2",
+        normalize_advantage=True,
+    )
+    return loss, adv
+
+
+def make_collector(env, actor, algo: PPOConfig, frames: int) -> Collector:
+    """A single-process collector of ``frames`` frames in batches of ``frames_per_batch``."""
+    return Collector(
+        env,
+        actor,
+        frames_per_batch=algo.frames_per_batch,
+        total_frames=frames,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+    )
+
+
+def ppo_update(
+    loss_module: ClipPPOLoss,
+    optimizer: torch.optim.Optimizer,
+    minibatch: TensorDictBase,
+    max_grad_norm: float,
+) -> torch.Tensor:
+    """One gradient step on ``minibatch``; returns ``[objective, critic, entropy, grad norm]``."""
+    loss = loss_module(minibatch)
+    total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
+    total.backward()
+    gn = nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    return torch.stack(
+        (loss["loss_objective"], loss["loss_critic"], loss["loss_entropy"], gn)
+    ).detach()
+
+
+LOSS_NAMES = ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")
+
+
+def train_ppo(
+    cfg: Config, *, job_dir: Path, tracker=None, stop_after: int | None = None
+) -> TrainResult:
+    """Train RL-<controller> with PPO; write ``policy.pt`` (and ``checkpoint.pt``) in ``job_dir``.
+
+    Args:
+        cfg: validated config with ``cfg.algo`` a :class:`PPOConfig`.
+        job_dir: output folder.
+        tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves.
+        stop_after: stop after this many iterations of this call (tests: an interrupted run).
+    """
+    algo: PPOConfig = cfg.algo
+    job_dir = Path(job_dir)
+    ckpt_path = job_dir / "checkpoint.pt"
+    ckpt = load_checkpoint(ckpt_path, cfg)
+    seed_everything(cfg.seed)
+    start_iter = ckpt["iteration"] if ckpt else 0
+    frames = ckpt["frames"] if ckpt else 0
+
+    # Create env, models, loss and optimiser
+    env = make_train_env(cfg, iteration=start_iter)
+    wrapper = controller_of(env)
+    actor, critic, loc_net = make_ppo_models(env, algo)
+    loss_module, adv_module = make_loss(actor, critic, algo)
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=algo.lr, eps=1e-5, fused=True)
+    n_mb = algo.frames_per_batch // algo.minibatch_size
+    total_iters = math.ceil(cfg.train.total_frames / algo.frames_per_batch)
+    total_updates = total_iters * algo.epochs * n_mb
+
+    # Restore a checkpoint
+    if ckpt:
+        loss_module.load_state_dict(ckpt["loss_module"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        wrapper.norm.load_state_dict(ckpt["norm"])
+        set_rng_state(ckpt["rng"])
+    curves = Curves(tracker, ckpt["curves"] if ckpt else None)
+
+    # Create collector
+    remaining = cfg.train.total_frames - frames  # <= 0: a finished run was resumed
+    collector = make_collector(env, actor, algo, remaining) if remaining > 0 else None
+    update = ppo_update
+    if algo.compile:
+        update = torch.compile(ppo_update)
+
+    stats, rate = EpisodeStats(), Rate()
+    bar = Progress(cfg, initial=frames, desc=f"ppo/{cfg.controller.name}")
+    it = start_iter
+    t0 = time.perf_counter()
+    with CPUMonitor() as mon:
+        for data in collector if collector is not None else ():
+            frames += data.numel()
+            stats.add_batch(data)
+            rate.add(data.numel())
+
+            # Advantages once per batch, then epochs over one permutation each
+            alpha = 1.0 - (it * algo.epochs * n_mb) / total_updates if algo.anneal_lr else 1.0
+            for group in optimizer.param_groups:
+                group["lr"] = algo.lr * max(alpha, 0.0)
+            if algo.time_limit_terminal:
+                data = end_at_time_limit(data)
+            with torch.no_grad():
+                data = adv_module(data)
+            flat = data.reshape(-1).select(*_loss_keys(loss_module), strict=False)
+            losses = []
+            for _ in range(algo.epochs):
+                for mb in flat[torch.randperm(flat.shape[0])].split(algo.minibatch_size):
+                    losses.append(update(loss_module, optimizer, mb, algo.max_grad_norm))
+            losses = torch.stack(losses).mean(0)
+            it += 1
+
+            # Log
+            stats.add_losses(dict(zip(LOSS_NAMES, losses)))
+            metrics = stats.pop()
+            metrics.update(frames_per_s=rate.tick(), lr=algo.lr * max(alpha, 0.0))
+            curves.add(frames, metrics)
+            bar.update(data.numel(), curves.last("episode_return"))
+
+            # Checkpoint
+            if it % cfg.train.checkpoint_every == 0:
+                _save_checkpoint(
+                    ckpt_path, cfg, it, frames, loss_module, optimizer, wrapper, curves
+                )
+                curves.flush()
+            if stop_after is not None and it - start_iter >= stop_after:
+                break
+    if collector is not None:
+        collector.shutdown()
+    bar.close()
+    train_time = time.perf_counter() - t0
+    if stop_after is None or frames >= cfg.train.total_frames:
+        _save_checkpoint(ckpt_path, cfg, it, frames, loss_module, optimizer, wrapper, curves)
+    curves.flush()
+
+    # Deterministic policy and policy.pt
+    policy = deterministic_policy(loc_net, *_bounds(env))
+    norm_state = {k: v.clone() for k, v in wrapper.norm.state_dict().items()}
+    policy_path = job_dir / "policy.pt"
+    save_policy(
+        policy_path,
+        policy,
+        cfg=cfg,
+        norm_state=norm_state,
+        hidden=algo.hidden,
+        activation=ACTIVATION,
+    )
+    return TrainResult(
+        policy, norm_state, frames, train_time, mon.mean_pct, curves.as_dict(), policy_path
+    )
+
+
+def _bounds(env) -> tuple[torch.Tensor, torch.Tensor]:
+    spec = env.action_spec_unbatched
+    return spec.space.low.clone(), spec.space.high.clone()
+
+
+def _loss_keys(loss_module: ClipPPOLoss) -> list:
+    keys = list(loss_module.in_keys)
+    vk = loss_module.tensor_keys
+    return keys + [vk.advantage, vk.value_target, vk.value, vk.sample_log_prob]
+
+
+def _save_checkpoint(path, cfg, it, frames, loss_module, optimizer, wrapper, curves) -> None:
+    atomic_save(
+        {
+            "algo": "ppo",
+            "iteration": it,
+            "frames": frames,
+            "loss_module": loss_module.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "norm": wrapper.norm.state_dict(),
+            "rng": rng_state(),
+            "curves": curves.as_dict(),
+        },
+        path,
+    )

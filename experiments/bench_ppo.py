@@ -1,0 +1,160 @@
+"""End-to-end PPO env-steps/s: our TorchRL trainer against stable-baselines3's PPO.
+
+Same dynamics (RL-PID, lya reward, lossy channel, attack mix), same settings on both
+sides: 8 parallel envs, 2048 frames per batch (256 steps per env), 10 epochs, minibatch
+64, 2x64 tanh MLPs for actor and critic, lr 3e-4, gamma 0.99, GAE 0.95, clip 0.2, about
+50k frames, one torch thread. Ours steps one batched TorchRL env (``train`` from
+``cps_bench.agents``, learning-rate annealing off, no intermediate checkpoint); SB3 steps
+eight ``gymnasium.make("cps_bench/RLPID-v0")`` envs in a ``DummyVecEnv``. The time is the
+whole training call (collection + updates), median over ``--repeats``.
+
+    python experiments/bench_ppo.py --out experiments/results/bench_ppo.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+SETTINGS = {
+    "num_envs": 8,
+    "frames_per_batch": 2048,
+    "epochs": 10,
+    "minibatch_size": 64,
+    "hidden": [64, 64],
+    "total_frames": 49152,  # 24 batches
+    "lr": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_epsilon": 0.2,
+    "entropy_coef": 1e-3,
+    "critic_coef": 0.5,
+    "max_grad_norm": 0.5,
+}
+
+
+def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
+    """Wall time (s) of ``train`` with :data:`SETTINGS`."""
+    from cps_bench.agents import train
+    from cps_bench.config import load
+
+    s = SETTINGS
+    cfg = load(
+        [
+            "controller=pid",
+            "algo=ppo",
+            "reward=lya",
+            f"seed={seed}",
+            f"train.num_envs={s['num_envs']}",
+            f"train.total_frames={total_frames}",
+            "train.progress=false",
+            "train.checkpoint_every=100000",
+            f"algo.frames_per_batch={s['frames_per_batch']}",
+            f"algo.minibatch_size={s['minibatch_size']}",
+            f"algo.epochs={s['epochs']}",
+            f"algo.hidden={s['hidden']}",
+            f"algo.lr={s['lr']}",
+            "algo.anneal_lr=false",
+            f"algo.gamma={s['gamma']}",
+            f"algo.gae_lambda={s['gae_lambda']}",
+            f"algo.clip_epsilon={s['clip_epsilon']}",
+            f"algo.entropy_coef={s['entropy_coef']}",
+            f"algo.critic_coef={s['critic_coef']}",
+            f"algo.max_grad_norm={s['max_grad_norm']}",
+            f"algo.compile={str(compile).lower()}",
+        ]
+    )
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        res = train(cfg, job_dir=Path(d))
+        dt = time.perf_counter() - t0
+    assert res.frames == total_frames, res.frames
+    return dt
+
+
+def run_sb3(seed: int, total_frames: int) -> float:
+    """Wall time (s) of ``PPO.learn`` with :data:`SETTINGS` on the gymnasium adapter."""
+    import gymnasium
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import cps_bench.envs.gym  # noqa: F401  (registers cps_bench/RLPID-v0)
+
+    s = SETTINGS
+    venv = DummyVecEnv(
+        [
+            (lambda i=i: gymnasium.make("cps_bench/RLPID-v0", overrides=[f"seed={seed + i}"]))
+            for i in range(s["num_envs"])
+        ]
+    )
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=s["frames_per_batch"] // s["num_envs"],
+        batch_size=s["minibatch_size"],
+        n_epochs=s["epochs"],
+        learning_rate=s["lr"],
+        gamma=s["gamma"],
+        gae_lambda=s["gae_lambda"],
+        clip_range=s["clip_epsilon"],
+        ent_coef=s["entropy_coef"],
+        vf_coef=s["critic_coef"],
+        max_grad_norm=s["max_grad_norm"],
+        policy_kwargs={
+            "net_arch": {"pi": s["hidden"], "vf": s["hidden"]},
+            "activation_fn": torch.nn.Tanh,
+        },
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=total_frames)
+    dt = time.perf_counter() - t0
+    venv.close()
+    return dt
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--frames", type=int, default=SETTINGS["total_frames"])
+    p.add_argument("--compile", action="store_true", help="also time algo.compile=true")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    frames = args.frames
+    times: dict[str, list[float]] = {"torchrl": [], "sb3": []}
+    if args.compile:
+        times["torchrl_compile"] = []
+    for r in range(args.repeats):
+        times["torchrl"].append(run_torchrl(r, frames))
+        times["sb3"].append(run_sb3(r, frames))
+        if args.compile:
+            times["torchrl_compile"].append(run_torchrl(r, frames, compile=True))
+        print({k: round(v[-1], 2) for k, v in times.items()}, flush=True)
+    out = {f"{k}_steps_per_s": frames / statistics.median(v) for k, v in times.items()}
+    out["ratio_torchrl_over_sb3"] = out["torchrl_steps_per_s"] / out["sb3_steps_per_s"]
+    out.update(
+        settings={**SETTINGS, "total_frames": frames},
+        times_s=times,
+        repeats=args.repeats,
+        torch_threads=torch.get_num_threads(),
+        python=platform.python_version(),
+        torch=torch.__version__,
+        machine=platform.machine(),
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=1))
+    print(json.dumps({k: v for k, v in out.items() if k.endswith("_s") or "ratio" in k}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
