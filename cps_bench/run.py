@@ -10,10 +10,13 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
+import signal
 import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -162,6 +165,26 @@ def execute(
     return ev.rows[-1]
 
 
+@contextlib.contextmanager
+def sigterm_as_exit():
+    """Turn SIGTERM (a launcher's timeout, ``kill``) into ``SystemExit`` while a job runs.
+
+    The job's tracker then ends its MLflow run FAILED instead of leaving it RUNNING.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(dcfg: DictConfig) -> float:
     from hydra.types import RunMode
@@ -173,7 +196,8 @@ def main(dcfg: DictConfig) -> float:
     multirun = hc.mode == RunMode.MULTIRUN
     parent = parent_run_id(Path(hc.sweep.dir)) if multirun else None
     try:
-        row = execute(dcfg, job_dir, parent=parent, job_num=hc.job.num if multirun else None)
+        with sigterm_as_exit():
+            row = execute(dcfg, job_dir, parent=parent, job_num=hc.job.num if multirun else None)
     except ConfigError as exc:  # reached only when the precheck was bypassed
         print(f"error: {exc}", file=sys.stderr)
         if multirun:

@@ -183,3 +183,41 @@ def test_multirun_expansion():
     assert multirun and overrides == ["algo=none", "reward=exp,lin", "seed=0,1"]
     jobs = expand(overrides, multirun)
     assert len(jobs) == 4 and ["algo=none", "reward=lin", "seed=1"] in jobs
+
+
+def test_sigterm_marks_run_failed(tmp_path):
+    """A job terminated from outside (a launcher's timeout) leaves its run FAILED, not RUNNING."""
+    import signal
+    import time
+
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    env = {**os.environ, "CPS_BENCH_QUIET": "0", "CI": "true"}
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cps_bench.run",
+            "controller=koopman",
+            "algo=none",
+            "eval.episodes=64",
+            f"tracking.uri={uri}",
+            f"hydra.run.dir={tmp_path}/job",
+        ],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    for line in proc.stdout:  # wait until the run exists and the evaluation is under way
+        if "evaluating" in line:
+            break
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    client = MlflowClient(uri)
+    runs = client.search_runs([client.get_experiment_by_name("cps_bench").experiment_id])
+    assert [r.info.status for r in runs] == ["FAILED"]
