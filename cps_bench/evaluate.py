@@ -22,7 +22,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from cps_bench import kpi
 from cps_bench.config import Config
-from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.base import ControllerWrapper, controller_of
 from cps_bench.envs import make_env
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
@@ -57,14 +57,6 @@ class EvalResult:
     Ts: float
     window: tuple[int, int]  # attack window [k_a, k_b) in steps
     rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, "all" last
-
-
-def controller_of(env) -> ControllerWrapper:
-    """The controller wrapper inside an environment built by ``make_env``."""
-    for t in env.transform:
-        if isinstance(t, ControllerWrapper):
-            return t
-    raise ValueError("the environment has no controller wrapper")
 
 
 def _prepare(env, norm_state: dict | None) -> ControllerWrapper:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import random
 import signal
 import sys
 import threading
@@ -22,12 +21,12 @@ import traceback
 from pathlib import Path
 
 import hydra
-import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
+from cps_bench.envs.draws import seed_everything
 
 CRASH_ENV = "CPS_BENCH_CRASH_JOB"  # testing aid: a job whose number matches raises
 
@@ -43,12 +42,6 @@ def say(msg: str) -> None:
 
 def run_name(cfg: Config) -> str:
     return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}__s{cfg.seed}"
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
 
 
 def write_curves(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:

@@ -19,7 +19,6 @@ from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.modules import MLP
 
 from cps_bench.config import Config
-from cps_bench.controllers.base import ControllerWrapper
 from cps_bench.envs.factory import make_env
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -66,19 +65,6 @@ def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
     env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
     env.append_transform(RewardSum())
     return env
-
-
-def controller_of(env: TransformedEnv) -> ControllerWrapper:
-    """The controller wrapper inside ``env`` (its ``norm`` is saved with the policy)."""
-    for t in env.transform:
-        if isinstance(t, ControllerWrapper):
-            return t
-    raise ValueError("the env has no controller wrapper")
-
-
-def seed_everything(seed: int) -> None:
-    """Seed torch's global generator (policy sampling, minibatch order, replay sampling)."""
-    torch.manual_seed(seed)
 
 
 def end_at_time_limit(data: TensorDictBase) -> TensorDictBase:

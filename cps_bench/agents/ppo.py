@@ -36,7 +36,6 @@ from cps_bench.agents.common import (
     Rate,
     TrainResult,
     atomic_save,
-    controller_of,
     deterministic_policy,
     end_at_time_limit,
     load_checkpoint,
@@ -44,10 +43,11 @@ from cps_bench.agents.common import (
     make_train_env,
     rng_state,
     save_policy,
-    seed_everything,
     set_rng_state,
 )
 from cps_bench.config import Config, PPOConfig
+from cps_bench.controllers.base import controller_of
+from cps_bench.envs.draws import seed_everything
 from cps_bench.monitor import CPUMonitor
 
 ACTIVATION = "tanh"

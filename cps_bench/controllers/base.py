@@ -34,6 +34,14 @@ class _PlainState:
             super().__setattr__(name, value)
 
 
+def controller_of(env) -> ControllerWrapper:
+    """The controller wrapper inside an environment built by ``make_env``."""
+    for t in getattr(env, "transform", ()):
+        if isinstance(t, ControllerWrapper):
+            return t
+    raise ValueError("the environment has no controller wrapper")
+
+
 class RunningNorm(_PlainState, nn.Module):
     """Running mean/variance of a feature vector, frozen on demand.
 

@@ -11,6 +11,17 @@ from __future__ import annotations
 import torch
 
 
+def seed_everything(seed: int) -> None:
+    """Seed Python's, numpy's and torch's global generators (the env has its own, in Draws)."""
+    import random
+
+    import numpy as np
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
 class Draws:
     """Random numbers for the whole batch from one ``torch.Generator``.
 
@@ -47,9 +58,3 @@ class Draws:
         return torch.randint(
             0, high, shape, generator=self.generator, dtype=torch.int64, device=self.device
         )
-
-    def state(self) -> torch.Tensor:
-        return self.generator.get_state()
-
-    def set_state(self, state: torch.Tensor) -> None:
-        self.generator.set_state(state)

@@ -16,7 +16,7 @@ import torch
 from gymnasium import spaces
 
 from cps_bench.config import Config, load
-from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.base import controller_of
 from cps_bench.envs.factory import make_env
 
 ENV_IDS = {"cps_bench/RLPID-v0": "pid", "cps_bench/RLMPC-v0": "mpc"}
@@ -56,10 +56,7 @@ class CPSGymEnv(gymnasium.Env):
         self.cfg = cfg
         types = list(cfg.train.attacks) if attacks is None else list(attacks)
         self.env = make_env(cfg, 1, attacks=types)
-        wrappers = [t for t in self.env.transform if isinstance(t, ControllerWrapper)]
-        if not wrappers:
-            raise ValueError("the environment has no controller wrapper")
-        self.wrapper = w = wrappers[0]
+        self.wrapper = w = controller_of(self.env)
         spec = self.env.action_spec
         self._action_dtype = spec.dtype
         self.action_space = spaces.Box(
