@@ -1,0 +1,60 @@
+"""The pinned KPIs of the baselines and of two smoke training runs hold (tests/pins/).
+
+A refactor must not change results. The comparison is to a relative 1e-12 (absolute
+1e-12 near zero): only a different float summation order in a reduction could
+legitimately move the last bits. A change of results by design regenerates the pins
+(``python tests/pins/make_pins.py``) in a commit that says why.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from tests.pins.make_pins import BASELINES, PINS, TRAINED, baseline_pins, train_pins
+
+REL = ABS = 1e-12
+PINNED = json.loads(PINS.read_text())
+
+
+def _compare(got, want, path: str = "") -> list[str]:
+    if isinstance(want, dict):
+        assert isinstance(got, dict), path
+        bad = [] if set(got) == set(want) else [f"{path}: keys {sorted(got)} != {sorted(want)}"]
+        for k in want:
+            if k in got:
+                bad += _compare(got[k], want[k], f"{path}/{k}")
+        return bad
+    if isinstance(want, list):
+        if len(got) != len(want):
+            return [f"{path}: length {len(got)} != {len(want)}"]
+        return [
+            b for i, (g, w) in enumerate(zip(got, want)) for b in _compare(g, w, f"{path}[{i}]")
+        ]
+    if isinstance(want, float) and math.isnan(want):
+        return [] if math.isnan(got) else [f"{path}: {got!r} != nan"]
+    if isinstance(want, float):
+        ok = math.isclose(got, want, rel_tol=REL, abs_tol=ABS)
+        return [] if ok else [f"{path}: {got!r} != {want!r}"]
+    return [] if got == want else [f"{path}: {got!r} != {want!r}"]
+
+
+@pytest.mark.parametrize("controller", BASELINES)
+def test_baseline_kpis_are_pinned(controller):
+    bad = _compare(baseline_pins(controller), PINNED[f"baseline/{controller}"])
+    assert not bad, "\n".join(bad[:20])
+
+
+@pytest.mark.parametrize(("controller", "algo"), TRAINED)
+def test_smoke_training_is_pinned(controller, algo):
+    bad = _compare(train_pins(controller, algo), PINNED[f"train/{controller}_{algo}"])
+    assert not bad, "\n".join(bad[:20])
+
+
+def test_the_comparison_can_fail():
+    want = PINNED["baseline/pid"]
+    got = json.loads(json.dumps(want))
+    got["all"]["mse"] *= 1 + 1e-9
+    assert _compare(got, want) == [f"/all/mse: {got['all']['mse']!r} != {want['all']['mse']!r}"]
