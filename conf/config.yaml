@@ -12,31 +12,8 @@ defaults:
   - optional debug/algo@algo: ${debug}_${algo}  # algorithm part of a debug budget
   - experiment: null
 
-seed: 0
-
-episode:
-  steps: 300            # N = 30 s at Ts = 0.1 s
-  ref_times: [0.0, 5.0] # reference r = 1.0 for t < 5 s, then 2.0
-  ref_values: [1.0, 2.0]
-
-train:
-  total_frames: 96000 # budget of algo=ppo|ddpg (ignored by algo=none)
-  num_envs: 16
-  attacks: [none, drift, noise, dos, fdi]
-
-eval:
-  episodes: 8
-  scenarios: [none, drift, noise, dos, fdi]
-
-kpi:
-  pre_window: 5.0
-  post_delay: 3.0
-  e_tol: 0.1
-  mam_limits: [0.0, 4.0]
-
-tracking:
-  uri: ""               # empty: sqlite:///<repo>/mlruns/mlflow.db
-  experiment: cps_bench
+# Every value's default is in its schema (cps_bench/config.py and the registered modules);
+# `python -m cps_bench.run --cfg job` prints the composed config.
 
 hydra:
   callbacks:

@@ -1,4 +1,4 @@
-"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (SPEC §9–§10).
+"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (docs/model.md, Evaluation).
 
 Each scenario runs ``eval.episodes`` episodes in one batch with seeds that differ from
 the training seeds (``seed + eval.seed_offset``; the same for every scenario and every
@@ -21,19 +21,12 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from cps_bench import kpi
+from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
-from cps_bench.envs import make_env
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
-KPI_COLUMNS = (
-    "scenario",
-    *kpi.KPI_KEYS,
-    "step_time_max_ms",
-    "train_time_s",
-    "cpu_pct",
-    "mpc_fallbacks",
-)
+CSV_COLUMNS = ("scenario", *kpi.KPI_COLUMNS)  # the header of eval/kpis.csv
 PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
@@ -173,8 +166,7 @@ def evaluate(
                 f"({time.perf_counter() - t0:.1f} s)"
             )
     step_ms = time_controller(cfg, policy=policy, norm_state=norm_state, seed=seed)
-    N = cfg.episode.steps
-    window = (round(cfg.attack.start * N), round(cfg.attack.end * N))
+    window = cfg.attack.window(cfg.episode.steps)
     out = EvalResult(results, step_ms, cfg.plant.Ts, window)
     extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
     for res in results:
@@ -196,7 +188,7 @@ def _fmt(v) -> str:
 
 
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
-    """``trajectories.csv`` and ``kpis.csv`` of SPEC §10 into ``out_dir``."""
+    """``trajectories.csv`` and ``kpis.csv`` (docs/model.md, Outputs) into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
     with traj_path.open("w", newline="") as f:
@@ -229,9 +221,9 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                     )
     with kpi_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(KPI_COLUMNS)
+        w.writerow(CSV_COLUMNS)
         for row in result.rows:
-            w.writerow([_fmt(row[c]) for c in KPI_COLUMNS])
+            w.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
     return traj_path, kpi_path
 
 

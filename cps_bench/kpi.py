@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cps_bench.schemas import attack_window
+
 EPS = 1e-8
 """Guard against division by zero in ratio KPIs."""
 
@@ -35,6 +37,15 @@ KPI_KEYS: tuple[str, ...] = (
     "t_rec_s",
     "recovered",
 )
+
+KPI_COLUMNS: tuple[str, ...] = (
+    *KPI_KEYS,
+    "step_time_max_ms",
+    "train_time_s",
+    "cpu_pct",
+    "mpc_fallbacks",
+)
+"""The KPI columns of ``eval/kpis.csv`` (after ``scenario``): the KPIs, then the cost columns."""
 """Keys returned by :func:`episode_kpis`, in this order."""
 
 KPI_DIRECTION: dict[str, str] = {
@@ -124,8 +135,7 @@ def windows(
         raise ValueError(
             f"need 0 <= start < end <= 1 (fractions of the episode), got {start=}, {end=}"
         )
-    k_a = round(start * n)
-    k_b = round(end * n)
+    k_a, k_b = attack_window(start, end, n)
     if not k_a < k_b:
         raise ValueError(
             f"empty attack window [k_a={k_a}, k_b={k_b}) for N={n}, start={start}, end={end}"

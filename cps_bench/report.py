@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
+from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REGISTRIES, REWARDS
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
     BOOT_SEED,
     CI_LEVEL,
@@ -57,8 +58,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SCENARIOS = ("none", "drift", "noise", "dos", "fdi")
-BASELINES = ("pid", "mpc", "adaptive", "koopman")
 RESILIENCE_KPIS = ("rei", "mam")
 ERROR_KPIS = ("mse", "iae")
 OUTPUT_PATTERNS = (
@@ -70,11 +69,26 @@ OUTPUT_PATTERNS = (
     "error_bars.png",
 )
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
-_ORDER = {
-    "controller": BASELINES,
-    "algo": ("ppo", "ddpg", "none"),
-    "reward": ("exp", "pro", "lya", "lin", ""),
-}
+
+
+def order_of(group: str) -> tuple[str, ...]:
+    """The report's order of the options of ``group`` (the registry's; trained algorithms first)."""
+    if group == "algo":
+        return ALGOS.names(trains=True) + ALGOS.names(trains=False)
+    if group == "reward":
+        return (*REWARDS.names(), "")  # "" = a baseline's (no reward)
+    return REGISTRIES[group].names()
+
+
+def scenarios() -> tuple[str, ...]:
+    """The known evaluation scenarios, in the registry's order."""
+    return ATTACKS.names()
+
+
+def baselines() -> tuple[str, ...]:
+    return CONTROLLERS.names()
+
+
 LABELS = {
     "mse": "MSE",
     "iae": "IAE",
@@ -278,7 +292,7 @@ class Configuration:
 
 
 def _order(name: str, group: str) -> tuple[int, str]:
-    order = _ORDER[group]
+    order = order_of(group)
     return (order.index(name) if name in order else len(order), name)
 
 
@@ -303,7 +317,7 @@ def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
 def scenarios_of(configs: Sequence[Configuration]) -> list[str]:
     """``all``, then the known scenarios, then any other, as found in the jobs."""
     found = dict.fromkeys(s for c in configs for j in c.jobs for s in j.kpis)
-    known = [s for s in SCENARIOS if s in found]
+    known = [s for s in scenarios() if s in found]
     return ["all", *known, *(s for s in found if s not in known and s != "all")]
 
 

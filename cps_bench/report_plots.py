@@ -20,30 +20,31 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cps_bench.kpi import RADAR_KPIS  # noqa: E402
+from cps_bench.registry import CONTROLLERS, REWARDS  # noqa: E402
 from cps_bench.report import (  # noqa: E402
-    BASELINES,
-    SCENARIOS,
     Configuration,
     ReportResult,
     Table,
+    baselines,
     curve_band,
     kpi_label,
     normalise,
+    scenarios,
 )
 
-REWARD_COLORS = {"exp": "tab:blue", "pro": "tab:orange", "lya": "tab:green", "lin": "tab:red"}
-BASELINE_STYLES = {
-    "pid": {"color": "tab:gray", "ls": "--"},
-    "mpc": {"color": "tab:brown", "ls": "-."},
-    "adaptive": {"color": "tab:purple", "ls": ":"},
-    "koopman": {"color": "tab:olive", "ls": (0, (5, 1, 1, 1))},
-}
 RL_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:cyan")
 DPI = 120
 
 
+def baseline_style(controller: str) -> dict:
+    """Line style of a baseline (the controller's registered ``style``)."""
+    if controller in CONTROLLERS and CONTROLLERS[controller].meta.get("style"):
+        return dict(CONTROLLERS[controller].style)
+    return {"ls": "--"}
+
+
 def _color(name: str, i: int) -> str:
-    return REWARD_COLORS.get(name, f"C{i % 10}")
+    return REWARDS[name].color if name in REWARDS else f"C{i % 10}"
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ def dynamic_response(
             styles[tr.label] = {"color": RL_COLORS[n_rl % len(RL_COLORS)], "ls": "-", "lw": 1.8}
             n_rl += 1
         else:
-            styles[tr.label] = {**BASELINE_STYLES.get(tr.kind, {"ls": "--"}), "lw": 1.1}
+            styles[tr.label] = {**baseline_style(tr.kind), "lw": 1.1}
     for i, sc in enumerate(scen):
         ax = axes[i // ncols][i % ncols]
         t, r, attack = refs[sc]
@@ -300,7 +301,7 @@ def radars(out: Path, configs: Sequence[Configuration], tab: Table, res: ReportR
 def dynamic_figure(out: Path, configs: Sequence[Configuration], res: ReportResult) -> None:
     by_label = {c.label: c for c in configs}
     picks = [(lab, "rl") for lab in (res.best_rl_mpc, res.best_rl_pid) if lab]
-    picks += [(f"{b}/none", b) for b in BASELINES if f"{b}/none" in by_label]
+    picks += [(f"{b}/none", b) for b in baselines() if f"{b}/none" in by_label]
     traces, refs = [], {}
     for label, kind in picks:
         job = next((j for j in by_label[label].jobs if j.traj), None)
@@ -313,7 +314,8 @@ def dynamic_figure(out: Path, configs: Sequence[Configuration], res: ReportResul
     if not traces:
         res.notes.append("dynamic_response.png not drawn: no eval/trajectories.csv to plot")
         return
-    order = [s for s in SCENARIOS if s in refs] + [s for s in refs if s not in SCENARIOS]
+    known = scenarios()
+    order = [s for s in known if s in refs] + [s for s in refs if s not in known]
     path = out / "dynamic_response.png"
     dynamic_response(
         path,

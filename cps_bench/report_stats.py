@@ -10,16 +10,8 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from cps_bench.kpi import KPI_DIRECTION, KPI_KEYS, RADAR_KPIS
+from cps_bench.kpi import KPI_COLUMNS, KPI_DIRECTION, RADAR_KPIS
 
-KPI_COLUMNS: tuple[str, ...] = (
-    *KPI_KEYS,
-    "step_time_max_ms",
-    "train_time_s",
-    "cpu_pct",
-    "mpc_fallbacks",
-)
-"""KPI columns of ``eval/kpis.csv`` (without ``scenario``), as ``evaluate.KPI_COLUMNS``."""
 N_BOOT = 2000
 
 Table = dict[str, dict[str, float]]

@@ -92,7 +92,7 @@ def execute(
         policy = norm_state = None
         train_time_s, cpu_pct = 0.0, float("nan")
         if cfg.algo.name != "none":
-            from cps_bench.agents import train
+            from cps_bench.training import train
 
             say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
             result = train(cfg, job_dir=job_dir, tracker=tr)

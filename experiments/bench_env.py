@@ -20,10 +20,10 @@ import time
 
 import torch
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law
-from cps_bench.envs import make_env
-from cps_bench.envs.reward import perf_reward, terminal_reward
+from cps_bench.envs.rewards import perf_reward, terminal_reward
 
 
 def make_raw_step(env):

@@ -42,8 +42,8 @@ SETTINGS = {
 
 def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
     """Wall time (s) of ``train`` with :data:`SETTINGS`."""
-    from cps_bench.agents import train
     from cps_bench.config import load
+    from cps_bench.training import train
 
     s = SETTINGS
     cfg = load(

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.agents import load_policy, train
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import controller_of
-from cps_bench.envs import make_env
+from cps_bench.training import load_policy, train
 
 
 @torch.no_grad()

@@ -13,7 +13,7 @@ import pytest
 
 from cps_bench import kpi
 from cps_bench.cli import expand, precheck, split_args
-from cps_bench.evaluate import KPI_COLUMNS
+from cps_bench.evaluate import CSV_COLUMNS as KPI_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -1,5 +1,4 @@
-# No learning: evaluate the controller as configured.
+# algo=none: schema and defaults in cps_bench/agents/none.py.
 defaults:
   - none_schema
   - _self_
-name: none

@@ -1,11 +1,6 @@
-# Attack parameters, SPEC §3. Every option carries them all; name selects the type a single run applies.
+# attack=none: the attack type of a single run (cps_bench/envs/attacks/none.py; parameters and
+# defaults in the schemas there and in cps_bench/config.py AttackConfig, model in docs/model.md).
 defaults:
   - attack_schema
   - _self_
 name: none
-start: 0.5       # k_a as a fraction of the episode
-end: 0.7         # k_b
-target: sensor   # sensor | actuator
-rate: 0.1        # drift: bias slope (units/s)
-gain: 20.0       # noise: std = gain * channel.noise_std
-bias: 0.5        # fdi: injected offset

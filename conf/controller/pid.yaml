@@ -1,13 +1,4 @@
-# RL-PID / fixed PID, SPEC §5
+# controller=pid: schema and defaults in cps_bench/controllers/pid.py (model in docs/model.md).
 defaults:
   - pid_schema
   - _self_
-name: pid
-tuning: manual                # manual: gains_init | simc: SIMC gains from the nominal model
-gains_init: [1.0, 0.5, 0.05]  # Kp, Ki, Kd
-gains_min: [0.0, 0.0, 0.0]
-gains_max: [10.0, 10.0, 2.0]
-action_scale: [0.1, 0.1, 0.02]  # Delta: the agent's gain increment per step is in [-Delta, Delta]
-alpha_d: 0.2
-i_max: 10.0
-simc_tau_c: 1.0

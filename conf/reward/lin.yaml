@@ -1,15 +1,4 @@
-# Reward, SPEC §8: r = r_perf - beta_du |u_k - u_{k-1}| - gamma_u u_k^2, terminal reward at the last step
+# reward=lin: schema, defaults and r_perf in cps_bench/envs/rewards/lin.py (model in docs/model.md).
 defaults:
-  - reward_schema
+  - lin_schema
   - _self_
-name: lin
-alpha: 2.0       # exp
-kappa: 10.0      # pro, lya
-lambda_i: 0.1    # lya
-alpha_err: 1.0   # lin
-beta_du: 0.1
-gamma_u: 1.0e-3
-r_win: 10.0
-r_fail: -10.0
-e_max: 0.5
-i_max: 10.0

@@ -1,4 +1,4 @@
-"""Pieces shared by the PPO and DDPG trainers: env, networks, curves, progress, checkpoints."""
+"""Pieces shared by the PPO and DDPG trainers: networks, curves, progress, checkpoints."""
 
 from __future__ import annotations
 
@@ -9,20 +9,18 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.modules import MLP
 
-from cps_bench.config import Config
-from cps_bench.envs.factory import make_env
+if TYPE_CHECKING:
+    from cps_bench.config import Config
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
-RESUME_SEED_STRIDE = 7919  # a resumed run reseeds its env with seed + stride * iteration
 
 
 @dataclass
@@ -49,22 +47,7 @@ class TrainResult:
     policy_path: Path
 
 
-# --------------------------------------------------------------------------- env
-
-
-def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
-    """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``.
-
-    Args:
-        cfg: validated config.
-        iteration: iteration a resumed run starts at; its env is seeded with
-            ``cfg.seed + RESUME_SEED_STRIDE * iteration`` so it does not replay the first
-            episodes of the run (a fresh run uses ``cfg.seed``).
-    """
-    seed = cfg.seed + RESUME_SEED_STRIDE * iteration
-    env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
-    env.append_transform(RewardSum())
-    return env
+# --------------------------------------------------------------------------- data
 
 
 def end_at_time_limit(data: TensorDictBase) -> TensorDictBase:

@@ -16,7 +16,10 @@ both target networks). The noise is annealed over ``algo.noise_anneal * total_fr
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
@@ -39,15 +42,87 @@ from cps_bench.agents.common import (
     end_at_time_limit,
     load_checkpoint,
     make_mlp,
-    make_train_env,
     rng_state,
     save_policy,
     set_rng_state,
 )
-from cps_bench.config import Config, DDPGConfig
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
 from cps_bench.monitor import CPUMonitor
+from cps_bench.registry import ALGOS
+from cps_bench.schemas import CollectorAlgoConfig, check, hidden_layers, one_of, positive, unit
+
+if TYPE_CHECKING:
+    from cps_bench.config import Config
+
+
+@dataclass
+class DDPGConfig(CollectorAlgoConfig):
+    """DDPG hyper-parameters (``algo=ddpg``, cps_bench/agents/ddpg.py).
+
+    Each collector batch (``frames_per_batch`` over all ``train.num_envs`` episodes) is
+    followed by ``updates_per_batch`` gradient steps on ``batch_size`` transitions sampled
+    from the replay buffer, once ``warmup_frames`` have been collected. Exploration noise
+    (``noise=ou`` or ``gaussian``) acts on the actor's output in [-1, 1] before it is scaled
+    to the action bounds, and is annealed from ``noise_sigma`` to ``noise_sigma *
+    noise_end`` over ``noise_anneal`` (a fraction of ``train.total_frames``).
+    """
+
+    name: str = "ddpg"
+    frames_per_batch: int = 320
+    updates_per_batch: int = 8
+    batch_size: int = 256
+    buffer_size: int = 200_000
+    warmup_frames: int = 4800
+    lr_actor: float = 1e-4
+    lr_critic: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005  # SoftUpdate: target <- (1 - tau) target + tau online
+    loss_function: str = "l2"  # critic regression: l2 | smooth_l1 (Huber)
+    policy_delay: int = 1  # actor (and target) update every policy_delay critic updates
+    # actor loss += action_l2 * mean(a^2), a in [-1, 1]: a pull towards the fixed controller
+    action_l2: float = 1.0
+    max_grad_norm: float = 1.0
+    noise: str = "ou"  # ou | gaussian
+    noise_sigma: float = 0.3
+    noise_end: float = 0.1  # final noise as a fraction of noise_sigma
+    noise_anneal: float = 0.8
+    ou_theta: float = 0.15
+    ou_dt: float = 0.1
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
+    checkpoint_buffer: bool = True  # save the replay buffer in checkpoint.pt (exact resume)
+
+    def __post_init__(self) -> None:
+        positive(
+            "algo",
+            self,
+            "frames_per_batch",
+            "updates_per_batch",
+            "batch_size",
+            "buffer_size",
+            "lr_actor",
+            "lr_critic",
+            "tau",
+            "max_grad_norm",
+            "noise_sigma",
+            "ou_theta",
+            "ou_dt",
+        )
+        check(self.warmup_frames >= 0, "algo.warmup_frames", self.warmup_frames, "must be >= 0")
+        unit("algo", self, "gamma", "tau", "noise_end", "noise_anneal")
+        one_of("algo.noise", self.noise, ("ou", "gaussian"))
+        one_of("algo.loss_function", self.loss_function, ("l2", "smooth_l1"))
+        check(self.policy_delay >= 1, "algo.policy_delay", self.policy_delay, "must be >= 1")
+        check(self.action_l2 >= 0, "algo.action_l2", self.action_l2, "must be >= 0")
+        check(
+            self.batch_size <= self.buffer_size,
+            "algo.batch_size",
+            self.batch_size,
+            f"must be <= algo.buffer_size={self.buffer_size}",
+        )
+        hidden_layers("algo.hidden", self.hidden)
+
 
 ACTIVATION = "relu"
 UNIT_KEY = "action_unit"
@@ -181,13 +256,19 @@ LOSS_NAMES = ("loss_value", "loss_actor")
 
 
 def train_ddpg(
-    cfg: Config, *, job_dir: Path, tracker=None, stop_after: int | None = None
+    cfg: Config,
+    *,
+    job_dir: Path,
+    make_env: Callable,
+    tracker=None,
+    stop_after: int | None = None,
 ) -> TrainResult:
     """Train RL-<controller> with DDPG; write ``policy.pt`` (and ``checkpoint.pt``) in ``job_dir``.
 
     Args:
         cfg: validated config with ``cfg.algo`` a :class:`DDPGConfig`.
         job_dir: output folder.
+        make_env: ``make_env(iteration=i)``, the training env of a run resumed at iteration ``i``.
         tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves.
         stop_after: stop after this many iterations of this call (tests: an interrupted run).
     """
@@ -200,7 +281,7 @@ def train_ddpg(
     frames = ckpt["frames"] if ckpt else 0
 
     # Create env (with InitTracker for the OU noise), models, loss, optimisers and buffer
-    env = make_train_env(cfg, iteration=start_iter)
+    env = make_env(iteration=start_iter)
     env.append_transform(InitTracker())
     wrapper = controller_of(env)
     actor, critic, actor_mlp = make_ddpg_models(env, algo)
@@ -361,3 +442,6 @@ def _save_checkpoint(
     if cfg.algo.checkpoint_buffer:
         ckpt["buffer"] = buffer.state_dict()
     atomic_save(ckpt, path)
+
+
+ALGOS.register("ddpg", schema=DDPGConfig, impl=train_ddpg, order=20, trains=True)

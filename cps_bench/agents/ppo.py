@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
@@ -40,15 +43,69 @@ from cps_bench.agents.common import (
     end_at_time_limit,
     load_checkpoint,
     make_mlp,
-    make_train_env,
     rng_state,
     save_policy,
     set_rng_state,
 )
-from cps_bench.config import Config, PPOConfig
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
 from cps_bench.monitor import CPUMonitor
+from cps_bench.registry import ALGOS
+from cps_bench.schemas import CollectorAlgoConfig, check, hidden_layers, positive, unit
+
+if TYPE_CHECKING:
+    from cps_bench.config import Config
+
+
+@dataclass
+class PPOConfig(CollectorAlgoConfig):
+    """PPO hyper-parameters (``algo=ppo``, cps_bench/agents/ppo.py).
+
+    ``frames_per_batch`` is one collector batch over all ``train.num_envs`` episodes; the
+    default 4800 = 16 envs x 300 steps, so every batch holds whole episodes. It must be a
+    multiple of ``train.num_envs`` and of ``minibatch_size``.
+    """
+
+    name: str = "ppo"
+    frames_per_batch: int = 4800
+    minibatch_size: int = 1200
+    epochs: int = 10
+    lr: float = 3e-4
+    anneal_lr: bool = True  # linear decay to 0 over the budget
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coef: float = 1e-3
+    critic_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    init_std: float = 0.5  # initial std of the Gaussian before the tanh (action units of 1)
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
+    compile: bool = False  # torch.compile the update step
+
+    def __post_init__(self) -> None:
+        positive(
+            "algo",
+            self,
+            "frames_per_batch",
+            "minibatch_size",
+            "epochs",
+            "lr",
+            "clip_epsilon",
+            "max_grad_norm",
+            "init_std",
+        )
+        unit("algo", self, "gamma", "gae_lambda")
+        check(self.entropy_coef >= 0, "algo.entropy_coef", self.entropy_coef, "must be >= 0")
+        check(self.critic_coef > 0, "algo.critic_coef", self.critic_coef, "must be > 0")
+        check(
+            self.frames_per_batch % self.minibatch_size == 0,
+            "algo.minibatch_size",
+            self.minibatch_size,
+            f"must divide algo.frames_per_batch={self.frames_per_batch}",
+        )
+        hidden_layers("algo.hidden", self.hidden)
+
 
 ACTIVATION = "tanh"
 
@@ -140,13 +197,19 @@ LOSS_NAMES = ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")
 
 
 def train_ppo(
-    cfg: Config, *, job_dir: Path, tracker=None, stop_after: int | None = None
+    cfg: Config,
+    *,
+    job_dir: Path,
+    make_env: Callable,
+    tracker=None,
+    stop_after: int | None = None,
 ) -> TrainResult:
     """Train RL-<controller> with PPO; write ``policy.pt`` (and ``checkpoint.pt``) in ``job_dir``.
 
     Args:
         cfg: validated config with ``cfg.algo`` a :class:`PPOConfig`.
         job_dir: output folder.
+        make_env: ``make_env(iteration=i)``, the training env of a run resumed at iteration ``i``.
         tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves.
         stop_after: stop after this many iterations of this call (tests: an interrupted run).
     """
@@ -159,7 +222,7 @@ def train_ppo(
     frames = ckpt["frames"] if ckpt else 0
 
     # Create env, models, loss and optimiser
-    env = make_train_env(cfg, iteration=start_iter)
+    env = make_env(iteration=start_iter)
     wrapper = controller_of(env)
     actor, critic, loc_net = make_ppo_models(env, algo)
     loss_module, adv_module = make_loss(actor, critic, algo)
@@ -274,3 +337,6 @@ def _save_checkpoint(path, cfg, it, frames, loss_module, optimizer, wrapper, cur
         },
         path,
     )
+
+
+ALGOS.register("ppo", schema=PPOConfig, impl=train_ppo, order=10, trains=True)

@@ -1,4 +1,4 @@
-"""The adaptive baseline (SPEC §7): indirect self-tuning regulator as a controller wrapper.
+"""``controller=adaptive``: the adaptive baseline, indirect self-tuning regulator as a controller wrapper.
 
 Every step, recursive least squares with forgetting identifies ``(a, b)`` of
 ``y_k = a y_{k-1} + b u_{k-1}`` from the measurement and the controller's own previous input;
@@ -8,13 +8,51 @@ the PI gains then follow by certainty-equivalence pole placement and the project
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import torch
 from tensordict import TensorDictBase
 
-from cps_bench.config import AdaptiveControllerConfig
 from cps_bench.controllers.adaptive import BatchedRLS, pole_placement_pi
-from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.pid import pid_law
+from cps_bench.registry import CONTROLLERS
+from cps_bench.schemas import ControllerConfig, check
+
+
+@dataclass
+class AdaptiveControllerConfig(ControllerConfig):
+    """Indirect self-tuning regulator (RLS + pole-placement PI), docs/model.md."""
+
+    name: str = "adaptive"
+    forgetting: float = 0.99
+    p0: float = 100.0  # initial RLS covariance scale
+    theta0: list[float] = field(default_factory=lambda: [0.9, 0.1])  # initial (a, b) guess
+    cl_time_constant: float = 1.0  # desired closed-loop time constant (s)
+    cl_damping: float = 1.0
+    i_max: float = 10.0
+    gain_max: float = 10.0  # designed kp, ki are clamped to [0, gain_max]
+    dead_zone: float = 0.03  # RLS update only when |y_meas_k - y_meas_{k-1}| > dead_zone
+
+    def __post_init__(self) -> None:
+        check(
+            0 < self.forgetting <= 1, "controller.forgetting", self.forgetting, "must be in (0, 1]"
+        )
+        check(self.p0 > 0, "controller.p0", self.p0, "must be > 0")
+        check(
+            len(self.theta0) == 2, "controller.theta0", list(self.theta0), "needs 2 numbers (a, b)"
+        )
+        check(
+            self.cl_time_constant > 0,
+            "controller.cl_time_constant",
+            self.cl_time_constant,
+            "must be > 0",
+        )
+        check(self.cl_damping > 0, "controller.cl_damping", self.cl_damping, "must be > 0")
+        check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
+        check(self.gain_max > 0, "controller.gain_max", self.gain_max, "must be > 0")
+        check(self.dead_zone >= 0, "controller.dead_zone", self.dead_zone, "must be >= 0")
+        self._check_no_action("the adaptive baseline has no learnable parameter")
 
 
 class AdaptiveWrapper(ControllerWrapper):
@@ -57,7 +95,7 @@ class AdaptiveWrapper(ControllerWrapper):
 
     Example:
         >>> from cps_bench.config import load
-        >>> from cps_bench.envs import make_env
+        >>> from cps_bench.assembly import make_env
         >>> env = make_env(load(["controller=adaptive", "channel=ideal"]), 2)
         >>> env.rollout(50)["next", "controller", "params"].shape
         torch.Size([2, 50, 3])
@@ -141,3 +179,17 @@ class AdaptiveWrapper(ControllerWrapper):
         self.integ = torch.where(mask, 0.0, self.integ)
         self.y_prev = torch.where(mask, td.get("y_meas"), self.y_prev)
         self.has_prev = self.has_prev & ~mask
+
+    @classmethod
+    def from_config(cls, ctx: BuildContext) -> AdaptiveWrapper:
+        return cls(ctx.cfg.controller, Ts=ctx.cfg.plant.Ts, **ctx.bounds)
+
+
+CONTROLLERS.register(
+    "adaptive",
+    schema=AdaptiveControllerConfig,
+    impl=AdaptiveWrapper.from_config,
+    order=30,
+    tunable=False,
+    style={"color": "tab:purple", "ls": ":"},
+)

@@ -11,12 +11,40 @@ zero action.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import Transform
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What a registered controller's builder receives from the assembly.
+
+    Args:
+        cfg: the full validated config (``cfg.controller`` is the controller's schema).
+        num_envs: batch size.
+        dtype: floating dtype.
+        open_loop_env: ``open_loop_env(num_envs, *, seed, dtype)`` builds the configured
+            plant and channel without attack, controller or reward (the input is the plant
+            input ``u``), for controllers that identify a model before they run.
+    """
+
+    cfg: Any
+    num_envs: int
+    dtype: torch.dtype
+    open_loop_env: Callable[..., Any]
+
+    @property
+    def bounds(self) -> dict:
+        """``u_min``, ``u_max``, ``num_envs``, ``dtype``: the keyword arguments every wrapper takes."""
+        p = self.cfg.plant
+        return dict(u_min=p.u_min, u_max=p.u_max, num_envs=self.num_envs, dtype=self.dtype)
 
 
 class _PlainState:

@@ -1,20 +1,22 @@
-"""The Koopman baseline (SPEC §7): EDMD with control identified through the channel, then MPC.
+"""``controller=koopman``: the Koopman baseline, EDMD with control identified through the channel, then MPC.
 
 At construction an identification environment (same plant, channel and config, no attack,
 its own seed) is driven by random multi-level inputs; the measured triples
 ``(y_meas_k, u_k, y_meas_{k+1})`` are fitted by :func:`~cps_bench.controllers.koopman.fit_edmdc`.
-Every step, the wrapper lifts ``y_meas`` and solves the MPC QP of SPEC §6 on the lifted linear
-model with fixed weights.
+Every step, the wrapper lifts ``y_meas`` and solves the MPC QP (docs/model.md,
+Controllers) on the lifted linear model with fixed weights.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from cps_bench.config import Config, KoopmanControllerConfig, MPCControllerConfig
-from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.koopman import (
     Y_RANGE,
     KoopmanModel,
@@ -22,13 +24,55 @@ from cps_bench.controllers.koopman import (
     fit_edmdc,
     lift,
 )
-from cps_bench.controllers.mpc import solve_mpc
+from cps_bench.controllers.mpc import MPCControllerConfig, solve_mpc
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.registry import CONTROLLERS
+from cps_bench.schemas import ControllerConfig, check
+
+
+@dataclass
+class KoopmanControllerConfig(ControllerConfig):
+    """EDMD-with-control model and MPC on the lifted model (docs/model.md, Controllers)."""
+
+    name: str = "koopman"
+    n_features: int = 6  # lifted dimension (polynomial + RBF features of y_meas)
+    id_steps: int = 2000  # excitation samples collected through the channel
+    id_episodes: int = 8
+    ridge: float = 1e-6
+    ny: int = 20
+    nu: int = 5
+    w: list[float] = field(default_factory=lambda: [1.0, 0.1])
+    # excitation input range [lo, hi]; [] = [u_min, min(u_max, 4 / K)] (y over the lifting range)
+    id_u_range: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        check(self.n_features >= 1, "controller.n_features", self.n_features, "must be >= 1")
+        check(self.id_steps >= 50, "controller.id_steps", self.id_steps, "must be >= 50")
+        check(self.id_episodes >= 1, "controller.id_episodes", self.id_episodes, "must be >= 1")
+        check(self.ridge >= 0, "controller.ridge", self.ridge, "must be >= 0")
+        check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
+        check(self.nu >= 1, "controller.nu", self.nu, "must be >= 1")
+        check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
+        check(
+            len(self.w) == 2 and min(self.w) > 0,
+            "controller.w",
+            list(self.w),
+            "needs 2 positive weights (w_y, w_du)",
+        )
+        check(
+            len(self.id_u_range) == 0
+            or (len(self.id_u_range) == 2 and self.id_u_range[0] < self.id_u_range[1]),
+            "controller.id_u_range",
+            list(self.id_u_range),
+            "needs [] or [lo, hi] with lo < hi",
+        )
+        self._check_no_action("the Koopman baseline has fixed weights")
+
 
 ID_SEED_OFFSET = 7919  # the identification experiment's seed is cfg.seed + this
 
 
-def excitation_range(cfg: Config) -> tuple[float, float]:
+def excitation_range(cfg) -> tuple[float, float]:
     """Input range of the identification experiment.
 
     ``controller.id_u_range`` when given, else ``[u_min, min(u_max, 4 / K)]``: inputs whose
@@ -51,7 +95,7 @@ def excitation_range(cfg: Config) -> tuple[float, float]:
 
 
 def collect_id_data(
-    cfg: Config, *, episodes: int, steps: int, seed: int
+    cfg, *, episodes: int, steps: int, seed: int, open_loop_env: Callable
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Excitation data measured through the configured channel (no attack).
 
@@ -65,22 +109,20 @@ def collect_id_data(
         episodes: parallel identification episodes.
         steps: total number of samples over all episodes.
         seed: seed of the inputs and of the environment.
+        open_loop_env: builds the plant and channel without attack, controller or reward
+            (:attr:`~cps_bench.controllers.base.BuildContext.open_loop_env`).
 
     Returns:
         ``(Y, U, Y_next)``, each a flat float64 array of ``steps`` samples: the measurement,
         the input as it entered the plant (after saturation) and the next measurement.
     """
-    from cps_bench.envs.factory import make_env  # here: envs import the controllers
-
     E = int(episodes)
     n_env = [steps // E + (i < steps % E) for i in range(E)]
     T = max(n_env)
     lo, hi = excitation_range(cfg)
     rng = np.random.default_rng(seed)
     U = np.stack([excitation_inputs(T, u_min=lo, u_max=hi, rng=rng) for _ in range(E)])
-    env = make_env(
-        cfg, E, controller=False, reward=False, attacks=["none"], seed=seed, dtype=torch.float64
-    )
+    env = open_loop_env(E, seed=seed, dtype=torch.float64)
     n_ep = cfg.episode.steps
     Y, U_app, Y_next = np.empty((E, T)), np.empty((E, T)), np.empty((E, T))
     td = env.reset()
@@ -98,11 +140,15 @@ def collect_id_data(
     return Y[keep], U_app[keep], Y_next[keep]
 
 
-def identify(cfg: Config) -> KoopmanModel:
+def identify(cfg, open_loop_env: Callable) -> KoopmanModel:
     """The EDMDc model of ``cfg.controller`` fitted on :func:`collect_id_data` (deterministic)."""
     c = cfg.controller
     Y, U, Y_next = collect_id_data(
-        cfg, episodes=c.id_episodes, steps=c.id_steps, seed=cfg.seed + ID_SEED_OFFSET
+        cfg,
+        episodes=c.id_episodes,
+        steps=c.id_steps,
+        seed=cfg.seed + ID_SEED_OFFSET,
+        open_loop_env=open_loop_env,
     )
     return fit_edmdc(Y, U, Y_next, n_features=c.n_features, ridge=c.ridge)
 
@@ -113,7 +159,7 @@ class KoopmanWrapper(ControllerWrapper):
     Identification (once, at construction): :func:`identify`, i.e. ``id_steps`` samples
     from ``id_episodes`` episodes of the configured plant and channel without attack, seeded
     with ``cfg.seed + 7919``; same seed, same model. Control at step ``k``: ``z_0 =
-    lift(y_meas_k)``, the condensed QP of SPEC §6 for ``z+ = A z + B u``, ``y = C z``
+    lift(y_meas_k)``, the condensed MPC QP for ``z+ = A z + B u``, ``y = C z``
     (:class:`~cps_bench.controllers.mpc_qp.MPCQP`, horizons ``ny``, ``nu``) with
     ``u_{-1} = u_{k-1}`` and weights ``w``; apply ``u_0*``. A failed or inaccurate solve
     holds ``u_{k-1}`` and is counted in ``fallbacks``.
@@ -124,13 +170,14 @@ class KoopmanWrapper(ControllerWrapper):
     Args:
         c: Koopman parameters.
         cfg: the full config (the identification experiment needs plant, channel, seed).
+        open_loop_env: builds the identification environment (see :func:`collect_id_data`).
         u_min, u_max: input bounds.
         num_envs: batch size.
         dtype: floating dtype.
 
     Example:
         >>> from cps_bench.config import load
-        >>> from cps_bench.envs import make_env
+        >>> from cps_bench.assembly import make_env
         >>> env = make_env(load(["controller=koopman", "controller.id_steps=400"]), 2)
         >>> env.rollout(20)["next", "controller", "u"].shape
         torch.Size([2, 20])
@@ -142,7 +189,8 @@ class KoopmanWrapper(ControllerWrapper):
         self,
         c: KoopmanControllerConfig,
         *,
-        cfg: Config,
+        cfg,
+        open_loop_env: Callable,
         u_min: float,
         u_max: float,
         num_envs: int,
@@ -157,7 +205,7 @@ class KoopmanWrapper(ControllerWrapper):
             dtype=dtype,
         )
         self.cfg = c
-        self.model = identify(cfg)
+        self.model = identify(cfg, open_loop_env)
         self.qp = MPCQP(
             self.model.A, self.model.B, self.model.C, ny=c.ny, nu=c.nu, u_min=u_min, u_max=u_max
         )
@@ -179,3 +227,17 @@ class KoopmanWrapper(ControllerWrapper):
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         pass  # the weights are fixed; u_{k-1} is reset by the base class
+
+    @classmethod
+    def from_config(cls, ctx: BuildContext) -> KoopmanWrapper:
+        return cls(ctx.cfg.controller, cfg=ctx.cfg, open_loop_env=ctx.open_loop_env, **ctx.bounds)
+
+
+CONTROLLERS.register(
+    "koopman",
+    schema=KoopmanControllerConfig,
+    impl=KoopmanWrapper.from_config,
+    order=40,
+    tunable=False,
+    style={"color": "tab:olive", "ls": (0, (5, 1, 1, 1))},
+)

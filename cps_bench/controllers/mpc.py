@@ -1,14 +1,46 @@
-"""RL-MPC (SPEC §6): the action increments the MPC weights, the QP acts on ``y_meas``."""
+"""``controller=mpc``: RL-MPC, the action increments the MPC weights, the QP acts on ``y_meas``."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from cps_bench.config import MPCControllerConfig
-from cps_bench.controllers.base import ControllerWrapper
+from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.registry import CONTROLLERS
+from cps_bench.schemas import ControllerConfig, box, check, one_of
+
+
+@dataclass
+class MPCControllerConfig(ControllerConfig):
+    """RL-MPC / fixed MPC (docs/model.md, Controllers)."""
+
+    name: str = "mpc"
+    ny: int = 20
+    nu: int = 5
+    w_init: list[float] = field(default_factory=lambda: [1.0, 0.1])
+    w_min: list[float] = field(default_factory=lambda: [0.1, 0.01])
+    w_max: list[float] = field(default_factory=lambda: [100.0, 10.0])
+    action_scale: list[float] = field(default_factory=lambda: [1.0, 0.1])
+    i_max: float = 10.0  # clamp of the running error integral used by reward=lya
+    solver: str = "fast"  # fast (batched exact QP) | clarabel (direct) | cvxpy (reference)
+
+    def __post_init__(self) -> None:
+        check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
+        check(self.nu >= 1, "controller.nu", self.nu, "must be >= 1")
+        check(self.nu <= self.ny, "controller.nu", self.nu, f"must be <= controller.ny={self.ny}")
+        box("w", self.w_init, self.w_min, self.w_max, 2, "w_y, w_du")
+        check(
+            self.w_min[0] > 0 and self.w_min[1] > 0,
+            "controller.w_min",
+            list(self.w_min),
+            "weights must be > 0",
+        )
+        self._check_action_scale(2)
+        one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
 
 
 def solve_mpc(
@@ -41,7 +73,7 @@ def solve_mpc(
 
 
 class MPCWrapper(ControllerWrapper):
-    """RL-MPC: ``W_{k+1} = clip(W_k + a_k, W_min, W_max)``, then the QP of SPEC §6.
+    """RL-MPC: ``W_{k+1} = clip(W_k + a_k, W_min, W_max)``, then the QP (docs/model.md, Controllers).
 
     The MPC predicts with the nominal model ``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` from
     ``x̂ = y_meas`` and applies ``u_0*``. A failed or inaccurate solve holds ``u_{k-1}``
@@ -97,3 +129,18 @@ class MPCWrapper(ControllerWrapper):
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         self.params = torch.where(mask.unsqueeze(-1), self.w_init, self.params)
+
+    @classmethod
+    def from_config(cls, ctx: BuildContext) -> MPCWrapper:
+        p = ctx.cfg.plant
+        return cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+
+
+CONTROLLERS.register(
+    "mpc",
+    schema=MPCControllerConfig,
+    impl=MPCWrapper.from_config,
+    order=20,
+    tunable=True,
+    style={"color": "tab:brown", "ls": "-."},
+)

@@ -1,8 +1,15 @@
-"""The PID law of SPEC §5, vectorised over the batch, and SIMC tuning."""
+"""``controller=pid``: the PID law vectorised over the batch, SIMC tuning and the RL-PID wrapper."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import torch
+from tensordict import TensorDictBase
+
+from cps_bench.controllers.base import BuildContext, ControllerWrapper
+from cps_bench.registry import CONTROLLERS
+from cps_bench.schemas import ControllerConfig, box, check, one_of
 
 
 def pid_law(
@@ -52,3 +59,120 @@ def simc_gains(K: float, tau: float, *, theta: float, tau_c: float) -> tuple[flo
     kc = tau / (K * (tau_c + theta))
     tau_i = min(tau, 4.0 * (tau_c + theta))
     return kc, kc / tau_i, 0.0
+
+
+@dataclass
+class PIDControllerConfig(ControllerConfig):
+    """RL-PID / fixed PID (docs/model.md, Controllers)."""
+
+    name: str = "pid"
+    tuning: str = "manual"  # manual (gains_init) | simc (from the nominal model)
+    gains_init: list[float] = field(default_factory=lambda: [1.0, 0.5, 0.05])
+    gains_min: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    gains_max: list[float] = field(default_factory=lambda: [10.0, 10.0, 2.0])
+    action_scale: list[float] = field(default_factory=lambda: [0.1, 0.1, 0.02])
+    alpha_d: float = 0.2
+    i_max: float = 10.0
+    simc_tau_c: float = 1.0  # SIMC closed-loop time constant (s)
+
+    def __post_init__(self) -> None:
+        one_of("controller.tuning", self.tuning, ("manual", "simc"))
+        box("gains", self.gains_init, self.gains_min, self.gains_max, 3, "Kp, Ki, Kd")
+        self._check_action_scale(3)
+        check(0 < self.alpha_d <= 1, "controller.alpha_d", self.alpha_d, "must be in (0, 1]")
+        check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
+        check(self.simc_tau_c > 0, "controller.simc_tau_c", self.simc_tau_c, "must be > 0")
+
+
+class PIDWrapper(ControllerWrapper):
+    """RL-PID (docs/model.md, Controllers): the action increments the gains, the PID law acts on ``y_meas``.
+
+    ``K_k = clip(K_{k-1} + a_k, K_min, K_max)``, then ``u_k`` from :func:`pid_law`.
+    The observation is ``[z (4, normalised), K_p, K_i, K_d (scaled to [0, 1]), s_k]``.
+    Gains, integral and derivative state reset per episode; the derivative starts
+    from ``e_{-1} = e_0`` (no derivative kick at the first step).
+
+    Args:
+        cfg: PID parameters; with ``tuning=simc`` the starting gains come from SIMC on
+            the nominal model.
+        Ts, K, tau_mean: sampling time and nominal plant (for SIMC).
+        u_min, u_max: input bounds.
+        num_envs: batch size.
+    """
+
+    param_names = ("kp", "ki", "kd")
+
+    def __init__(
+        self,
+        cfg: PIDControllerConfig,
+        *,
+        Ts: float,
+        K: float,
+        tau_mean: float,
+        u_min: float,
+        u_max: float,
+        num_envs: int,
+        dtype: torch.dtype = torch.float32,
+    ):
+        super().__init__(
+            action_scale=list(cfg.action_scale),
+            Ts=Ts,
+            u_min=u_min,
+            u_max=u_max,
+            num_envs=num_envs,
+            dtype=dtype,
+        )
+        self.cfg = cfg
+        init = list(cfg.gains_init)
+        if cfg.tuning == "simc":
+            init = list(simc_gains(K, tau_mean, theta=Ts, tau_c=cfg.simc_tau_c))
+        self.register_buffer("param_low", torch.tensor(cfg.gains_min, dtype=dtype))
+        self.register_buffer("param_high", torch.tensor(cfg.gains_max, dtype=dtype))
+        self.gains_init = torch.tensor(init, dtype=dtype).clamp(self.param_low, self.param_high)
+        B = num_envs
+        self.params = self.gains_init.expand(B, 3).clone()
+        self.integ = torch.zeros(B, dtype=dtype)
+        self.deriv = torch.zeros(B, dtype=dtype)
+        self.e_prev = torch.zeros(B, dtype=dtype)
+
+    def control(self, e, y_meas, r, action):
+        if action is not None:
+            self.params = torch.clamp(self.params + action, self.param_low, self.param_high)
+        cfg = self.cfg
+        u, self.integ, self.deriv = pid_law(
+            e,
+            self.e_prev,
+            self.integ,
+            self.deriv,
+            self.params,
+            Ts=self.Ts,
+            alpha_d=cfg.alpha_d,
+            i_max=cfg.i_max,
+            u_min=self.u_min,
+            u_max=self.u_max,
+        )
+        self.e_prev = e
+        return u
+
+    def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
+        m = mask.unsqueeze(-1)
+        self.params = torch.where(m, self.gains_init, self.params)
+        self.integ = torch.where(mask, 0.0, self.integ)
+        self.deriv = torch.where(mask, 0.0, self.deriv)
+        e0 = td.get(("ref", "r")) - td.get("y_meas")
+        self.e_prev = torch.where(mask, e0, self.e_prev)
+
+    @classmethod
+    def from_config(cls, ctx: BuildContext) -> PIDWrapper:
+        p = ctx.cfg.plant
+        return cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+
+
+CONTROLLERS.register(
+    "pid",
+    schema=PIDControllerConfig,
+    impl=PIDWrapper.from_config,
+    order=10,
+    tunable=True,
+    style={"color": "tab:gray", "ls": "--"},
+)

@@ -1,9 +1,7 @@
-"""Batched CPS environment: LPV plant, lossy channel, attacks, controller wrappers, reward."""
+"""The batched CPS environment's parts: LPV plant, lossy channel, attacks, rewards.
 
-from cps_bench.envs.attacks import ATTACK_IDS, Attack
-from cps_bench.envs.channel import CPSChannel
-from cps_bench.envs.draws import Draws
-from cps_bench.envs.factory import make_env
-from cps_bench.envs.plant import LPVPlant
-
-__all__ = ["ATTACK_IDS", "Attack", "CPSChannel", "Draws", "LPVPlant", "make_env"]
+The modules here do not import the controllers; the environment is assembled from them
+(and from the configured controller wrapper) by :func:`cps_bench.assembly.make_env`.
+Attack types live in :mod:`cps_bench.envs.attacks` and reward shapes in
+:mod:`cps_bench.envs.rewards`, one registered module each.
+"""

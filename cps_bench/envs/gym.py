@@ -15,9 +15,9 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from cps_bench.assembly import make_env
 from cps_bench.config import Config, load
 from cps_bench.controllers.base import controller_of
-from cps_bench.envs.factory import make_env
 
 ENV_IDS = {"cps_bench/RLPID-v0": "pid", "cps_bench/RLMPC-v0": "mpc"}
 

@@ -6,11 +6,11 @@ import pytest
 import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from cps_bench.agents import TrainResult, load_policy, train
-from cps_bench.agents.common import Curves, make_train_env, progress_enabled
+from cps_bench.agents.common import Curves, progress_enabled
 from cps_bench.agents.ppo import make_ppo_models
+from cps_bench.assembly import make_env
 from cps_bench.config import ConfigError, load
-from cps_bench.envs import make_env
+from cps_bench.training import TrainResult, load_policy, make_train_env, train
 
 PAIRS = [("pid", "ppo"), ("pid", "ddpg"), ("mpc", "ppo"), ("mpc", "ddpg")]
 TIMING_CURVES = {"train/frames_per_s"}  # wall-clock dependent

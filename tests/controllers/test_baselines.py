@@ -7,11 +7,11 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from cps_bench.assembly import make_env, open_loop_env
 from cps_bench.config import load
 from cps_bench.controllers.adaptive import pole_placement_pi
 from cps_bench.controllers.adaptive_wrapper import AdaptiveWrapper
 from cps_bench.controllers.koopman_wrapper import KoopmanWrapper, collect_id_data, identify
-from cps_bench.envs import make_env
 
 B = 4
 STEPS = 300
@@ -119,8 +119,10 @@ def test_adaptive_resets_per_episode() -> None:
 @pytest.mark.parametrize("channel", ["ideal", "lossy"])
 def test_koopman_one_step_prediction_held_out(channel: str) -> None:
     cfg = load([f"channel={channel}", "controller=koopman"])
-    model = identify(cfg)
-    Y, U, Y_next = collect_id_data(cfg, episodes=4, steps=1200, seed=cfg.seed + 12345)
+    model = identify(cfg, open_loop_env(cfg))
+    Y, U, Y_next = collect_id_data(
+        cfg, episodes=4, steps=1200, seed=cfg.seed + 12345, open_loop_env=open_loop_env(cfg)
+    )
     assert Y.shape == U.shape == Y_next.shape == (1200,)
     assert U.min() >= 0.0 and U.max() <= 4.0 / 1.5  # default excitation range: y within [0, 4]
     rmse = np.sqrt(np.mean((model.predict_one(Y, U) - Y_next) ** 2))
@@ -136,10 +138,15 @@ def test_koopman_one_step_prediction_held_out(channel: str) -> None:
 
 
 def test_koopman_same_seed_same_model() -> None:
-    m1 = identify(load(["controller=koopman"]))
+    m1 = _identify(["controller=koopman"])
     m2 = _wrapper(make_env(load(["controller=koopman"]), 2)).model
-    m3 = identify(load(["controller=koopman", "seed=1"]))
+    m3 = _identify(["controller=koopman", "seed=1"])
     np.testing.assert_array_equal(m1.A, m2.A)
     np.testing.assert_array_equal(m1.B, m2.B)
     assert not np.array_equal(m1.A, m3.A)
     assert m1.A.shape == (6, 6) and m1.spectral_radius() < 1.01
+
+
+def _identify(overrides):
+    cfg = load(overrides)
+    return identify(cfg, open_loop_env(cfg))

@@ -3,9 +3,9 @@ from __future__ import annotations
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.mpc import solve_mpc
-from cps_bench.envs import make_env
 
 
 def test_specs_batched_and_single():

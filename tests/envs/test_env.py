@@ -6,8 +6,9 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.config import ATTACKS, load
-from cps_bench.envs import make_env
+from cps_bench.assembly import make_env
+from cps_bench.config import load
+from cps_bench.registry import ATTACKS
 from tests.oracle import ScriptedDraws, make_streams, oracle_episode
 
 T = 120  # steps simulated in the oracle comparisons

@@ -9,8 +9,8 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import cps_bench.envs.gym  # noqa: F401  (registers the ids)
+from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs import make_env
 from cps_bench.envs.gym import CPSGymEnv
 
 IDS = ["cps_bench/RLPID-v0", "cps_bench/RLMPC-v0"]

@@ -5,9 +5,10 @@ import math
 import pytest
 import torch
 
-from cps_bench.config import RewardConfig, load
-from cps_bench.envs import make_env
-from cps_bench.envs.reward import perf_reward, terminal_reward
+from cps_bench.assembly import make_env
+from cps_bench.config import load
+from cps_bench.envs.rewards import perf_reward, terminal_reward
+from cps_bench.registry import REWARDS
 
 E = torch.tensor([0.5, -0.2])
 E_PREV = torch.tensor([0.3, 0.4])
@@ -16,18 +17,18 @@ INTEG_PREV = torch.tensor([0.5, -1.0])
 
 
 def test_exp():
-    r = perf_reward("exp", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="exp", alpha=2.0))
+    r = perf_reward("exp", E, E_PREV, INTEG, INTEG_PREV, REWARDS["exp"].schema(alpha=2.0))
     torch.testing.assert_close(r, torch.tensor([-(math.e - 1), -(math.exp(0.4) - 1)]))
 
 
 def test_pro():
-    r = perf_reward("pro", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="pro", kappa=10.0))
+    r = perf_reward("pro", E, E_PREV, INTEG, INTEG_PREV, REWARDS["pro"].schema(kappa=10.0))
     torch.testing.assert_close(r, torch.tensor([10 * (0.09 - 0.25), 10 * (0.16 - 0.04)]))
 
 
 def test_lya():
     r = perf_reward(
-        "lya", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lya", kappa=10.0, lambda_i=0.1)
+        "lya", E, E_PREV, INTEG, INTEG_PREV, REWARDS["lya"].schema(kappa=10.0, lambda_i=0.1)
     )
     v_prev = torch.tensor([0.09 + 0.1 * 0.25, 0.16 + 0.1 * 1.0])
     v = torch.tensor([0.25 + 0.1 * 1.0, 0.04 + 0.1 * 4.0])
@@ -35,17 +36,17 @@ def test_lya():
 
 
 def test_lin():
-    r = perf_reward("lin", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lin", alpha_err=1.5))
+    r = perf_reward("lin", E, E_PREV, INTEG, INTEG_PREV, REWARDS["lin"].schema(alpha_err=1.5))
     torch.testing.assert_close(r, torch.tensor([-0.75, -0.3]))
 
 
 def test_terminal_reward_interpolates():
-    cfg = RewardConfig(r_win=10.0, r_fail=-10.0, e_max=0.5)
+    cfg = REWARDS["lya"].schema(r_win=10.0, r_fail=-10.0, e_max=0.5)
     r = terminal_reward(torch.tensor([0.0, 0.25, -0.5, 2.0]), cfg)
     torch.testing.assert_close(r, torch.tensor([10.0, 0.0, -10.0, -10.0]))
 
 
-@pytest.mark.parametrize("mode", ["exp", "pro", "lya", "lin"])
+@pytest.mark.parametrize("mode", REWARDS.names())
 def test_reward_transform_step_by_step(mode):
     """The env's reward equals the formula on the logged signals, terminal step included."""
     cfg = load(["channel=ideal", f"reward={mode}", "episode.steps=20", "controller=pid"])

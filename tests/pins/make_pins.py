@@ -54,10 +54,10 @@ def baseline_pins(controller: str) -> dict:
 
 
 def train_pins(controller: str, algo: str) -> dict:
-    from cps_bench.agents import train
     from cps_bench.config import load
     from cps_bench.envs.draws import seed_everything
     from cps_bench.evaluate import evaluate
+    from cps_bench.training import train
 
     cfg = load([f"controller={controller}", f"algo={algo}", "debug=smoke"])
     seed_everything(cfg.seed)

@@ -1,18 +1,27 @@
-"""``make_env``: the one place where the environment is assembled."""
+"""``make_env``: the one place where plant, channel, attack, controller and reward meet.
+
+This module sits above :mod:`cps_bench.envs` and :mod:`cps_bench.controllers`; neither
+imports it. A controller that identifies a model first (Koopman) gets the plant and
+channel through :attr:`~cps_bench.controllers.base.BuildContext.open_loop_env`, which is
+built here.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from omegaconf import DictConfig
 from torchrl.envs import Compose, TransformedEnv
 
 from cps_bench.config import Config, to_object
+from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.envs.attacks import Attack
 from cps_bench.envs.channel import CPSChannel
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.plant import LPVPlant
+from cps_bench.envs.rewards import Reward
+from cps_bench.registry import CONTROLLERS
 
 
 def make_env(
@@ -66,13 +75,26 @@ def make_env(
         ),
     ]
     if controller:
-        from cps_bench.controllers.wrappers import make_controller
-
-        transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype, draws=draws))
+        transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype))
     if reward:
-        from cps_bench.envs.reward import Reward
-
         transforms.append(Reward(cfg.reward, Ts=cfg.plant.Ts, num_envs=num_envs, dtype=dtype))
     env = TransformedEnv(plant, Compose(*transforms))
     env.draws = draws
     return env
+
+
+def open_loop_env(cfg: Config) -> Callable[..., TransformedEnv]:
+    """``f(num_envs, *, seed, dtype)``: the plant and channel of ``cfg``, no attack, input ``u``."""
+
+    def build(num_envs: int, *, seed: int, dtype: torch.dtype = torch.float32):
+        return make_env(
+            cfg, num_envs, attacks=["none"], seed=seed, controller=False, reward=False, dtype=dtype
+        )
+
+    return build
+
+
+def make_controller(cfg: Config, *, num_envs: int, dtype=torch.float32) -> ControllerWrapper:
+    """The registered wrapper of ``cfg.controller`` (its ``name`` selects the entry)."""
+    entry = CONTROLLERS[cfg.controller.name]
+    return entry.impl(BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg)))

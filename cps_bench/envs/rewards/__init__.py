@@ -1,4 +1,13 @@
-"""Reward transform of SPEC §8: four shapes, effort regularisers, terminal reward."""
+"""The reward transform: a registered shape ``r_perf``, effort regularisers, terminal reward.
+
+Each reward shape is one module of this package that registers itself in
+:data:`cps_bench.registry.REWARDS` with its schema (a :class:`RewardConfig` subclass with
+the shape's own parameters) and ``r_perf`` as a function::
+
+    r_perf(e, e_prev, integ, integ_prev, cfg) -> tensor
+
+The model is in docs/model.md (Rewards).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +17,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
-from cps_bench.config import RewardConfig
+from cps_bench.registry import REWARDS
+from cps_bench.schemas import RewardConfig
 
 
 def perf_reward(
@@ -19,18 +29,9 @@ def perf_reward(
     integ_prev: torch.Tensor,
     cfg: RewardConfig,
 ) -> torch.Tensor:
-    """``r_perf`` for the transition that moved the measured error from ``e_prev`` to ``e``."""
-    if mode == "exp":
-        return -(torch.exp(cfg.alpha * e.abs()) - 1.0)
-    if mode == "pro":
-        return cfg.kappa * (e_prev * e_prev - e * e)
-    if mode == "lya":
-        v_prev = e_prev * e_prev + cfg.lambda_i * integ_prev * integ_prev
-        v = e * e + cfg.lambda_i * integ * integ
-        return cfg.kappa * (v_prev - v)
-    if mode == "lin":
-        return -cfg.alpha_err * e.abs()
-    raise ValueError(f"reward.name={mode!r} is not allowed: one of exp, pro, lya, lin")
+    """``r_perf`` of the registered shape ``mode`` for the move from ``e_prev`` to ``e``."""
+    REWARDS.check("reward.name", mode)
+    return REWARDS[mode].impl(e, e_prev, integ, integ_prev, cfg)
 
 
 def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
@@ -45,11 +46,12 @@ class Reward(Transform):
     The reward of the step that applies ``u_k`` is computed from the measured errors
     before (``e_k = r_k - y_meas_k``) and after it (``e_{k+1}``), so the action is
     credited with the error it produces. ``u_k`` is the controller's command
-    (``("controller", "u")``, or the raw action without a wrapper). For ``lya`` the
-    integral ``I_k = clip(I_{k-1} + e_k Ts, ±i_max)`` of the measured error is kept here.
+    (``("controller", "u")``, or the raw action without a wrapper). The integral
+    ``I_k = clip(I_{k-1} + e_k Ts, ±i_max)`` of the measured error is kept here (``lya``
+    uses it).
 
     Args:
-        cfg: reward parameters (``cfg.name`` selects the shape).
+        cfg: reward parameters (``cfg.name`` selects the registered shape).
         Ts: sampling time.
         num_envs: batch size.
         dtype: floating dtype.
@@ -57,7 +59,9 @@ class Reward(Transform):
 
     def __init__(self, cfg: RewardConfig, *, Ts: float, num_envs: int, dtype=torch.float32):
         super().__init__(in_keys=["y_meas"], out_keys=["reward"])
+        REWARDS.check("reward.name", cfg.name)
         self.cfg = cfg
+        self.perf = REWARDS[cfg.name].impl
         self.Ts = Ts
         self.num_envs = num_envs
         self.st = SimpleNamespace(
@@ -80,7 +84,7 @@ class Reward(Transform):
         e = self._error(next_tensordict)
         integ = (st.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
         u = self._command(tensordict, next_tensordict)
-        r = perf_reward(cfg.name, e, e_prev, integ, st.integ, cfg)
+        r = self.perf(e, e_prev, integ, st.integ, cfg)
         r = r - cfg.beta_du * (u - st.u_prev).abs() - cfg.gamma_u * u * u
         last = next_tensordict.get("truncated").reshape(self.num_envs)
         if bool(last.any()):

@@ -1,0 +1,16 @@
+"""``algo=none``: no training; the controller runs as configured (a zero action)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cps_bench.registry import ALGOS
+from cps_bench.schemas import AlgoConfig
+
+
+@dataclass
+class NoAlgoConfig(AlgoConfig):
+    name: str = "none"
+
+
+ALGOS.register("none", schema=NoAlgoConfig, impl=None, order=0, trains=False)

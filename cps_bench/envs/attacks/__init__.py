@@ -1,0 +1,226 @@
+"""Cyber-attacks as a TorchRL transform, on the sensor or the actuator path.
+
+Each attack type is one module of this package that registers itself in
+:data:`cps_bench.registry.ATTACKS` with its parameter schema (the fields it adds under
+``attack.``) and an :class:`AttackEffect` subclass; :class:`Attack` applies the effect of
+each episode's type inside the window. The model is in docs/model.md (Attacks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.data import Bounded, Categorical, Composite
+from torchrl.envs import Transform
+
+from cps_bench.envs.draws import Draws
+from cps_bench.registry import ATTACKS
+from cps_bench.schemas import AttackParams
+
+
+@dataclass(frozen=True)
+class AttackContext:
+    """What an effect may use besides its own parameters.
+
+    Args:
+        k_a, k_b: the attack window ``[k_a, k_b)`` in steps.
+        Ts: sampling time.
+        noise_std: σ_n of the channel.
+        num_envs: batch size.
+        draws: the environment's source of randomness.
+    """
+
+    k_a: int
+    k_b: int
+    Ts: float
+    noise_std: float
+    num_envs: int
+    draws: Draws
+
+
+class AttackEffect(nn.Module):
+    """One attack type acting on the episodes of the batch that carry it.
+
+    Subclasses implement :meth:`begin` (per-episode set-up at a reset) and :meth:`apply`
+    (the corrupted value inside the window). State that lives across steps is kept in
+    registered buffers, so it is part of the environment's ``state_dict``.
+
+    Args:
+        params: the type's parameters (its registered schema).
+        ctx: window, sampling time, channel noise, batch size and randomness.
+    """
+
+    corrupts: ClassVar[bool] = True  # False: the type never marks the window active
+
+    def __init__(self, params: AttackParams, ctx: AttackContext):
+        super().__init__()
+        self.params = params
+        self.ctx = ctx
+        self.k_a = ctx.k_a
+        self.dtype = ctx.draws.dtype
+
+    def begin(self, mine: torch.Tensor, reset: torch.Tensor | None) -> None:
+        """At a reset: ``mine`` marks the episodes ([B] bool) that now carry this type."""
+
+    def apply(
+        self,
+        out: torch.Tensor,
+        *,
+        value: torch.Tensor,
+        k: torch.Tensor,
+        window: torch.Tensor,
+        at_start: torch.Tensor,
+    ) -> torch.Tensor:
+        """``out`` with this type's effect on its episodes inside ``window`` ([B] each).
+
+        ``value`` is the uncorrupted value, ``at_start`` marks the episodes at ``k = k_a``.
+        An episode carries one type, so an additive effect is zero on the others.
+        """
+        return out
+
+
+class Attack(Transform):
+    """Corrupts the measurement (or the input) inside the window ``[k_a, k_b)``.
+
+    Each episode carries one attack type: fixed (``types`` of length one) or drawn
+    uniformly from ``types`` at every reset (the training mix). The types' effects are
+    applied in the registry's order, each on its own episodes.
+
+    With ``target="sensor"`` it rewrites ``"y_meas"`` after the channel; with
+    ``target="actuator"`` it rewrites the plant input (``"action"`` on the inverse
+    path). Either way it writes the ground truth ``("attack", "active")`` and
+    ``("attack", "id")`` (the type's position in the registry) for the step of the
+    observation.
+
+    Args:
+        cfg: attack parameters (window, target, every type's magnitudes).
+        types: attack types to use; one is drawn per episode.
+        n_steps: episode length N.
+        Ts: sampling time.
+        noise_std: σ_n of the channel (the noise attack scales it by ``cfg.gain``).
+        num_envs: batch size.
+        draws: source of randomness.
+    """
+
+    def __init__(
+        self,
+        cfg,
+        *,
+        types: list[str] | tuple[str, ...],
+        n_steps: int,
+        Ts: float,
+        noise_std: float,
+        num_envs: int,
+        draws: Draws,
+    ):
+        actuator = cfg.target == "actuator"
+        super().__init__(
+            in_keys=["y_meas"],
+            out_keys=["y_meas"],
+            in_keys_inv=["action"] if actuator else [],
+            out_keys_inv=["action"] if actuator else [],
+        )
+        unknown = [t for t in types if t not in ATTACKS]
+        if unknown or not types:
+            raise ValueError(
+                f"attack types {list(types)} must be a non-empty subset of {ATTACKS.names()}"
+            )
+        self.actuator = actuator
+        self.draws = draws
+        self.num_envs = B = int(num_envs)
+        self.k_a, self.k_b = cfg.window(n_steps)
+        self.types = tuple(types)
+        self.n_types = len(ATTACKS.names())
+        ctx = AttackContext(self.k_a, self.k_b, float(Ts), float(noise_std), B, draws)
+        order = [n for n in ATTACKS.names() if n in self.types]
+        self.effect_ids = [ATTACKS.index(n) for n in order]
+        self.effects = nn.ModuleList(ATTACKS[n].impl(cfg.params(n), ctx) for n in order)
+        self.register_buffer("_type_ids", torch.tensor([ATTACKS.index(t) for t in self.types]))
+        self.register_buffer("ids", torch.zeros(B, dtype=torch.int64))
+        self.register_buffer("attacked", torch.zeros(B, dtype=torch.bool))
+        self._set_ids(torch.full((B,), int(self._type_ids[0]), dtype=torch.int64), None)
+
+    def _set_ids(self, ids: torch.Tensor, reset: torch.Tensor | None) -> None:
+        """Per-episode attack ids; each effect sets up its own episodes."""
+        self.ids = ids
+        attacked = torch.zeros_like(self.attacked)
+        for i, eff in zip(self.effect_ids, self.effects):
+            mine = ids == i
+            eff.begin(mine, reset)
+            if eff.corrupts:
+                attacked = attacked | mine
+        self.attacked = attacked
+
+    @property
+    def attack_id(self) -> torch.Tensor:
+        return self.ids
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        B = observation_spec.shape
+        observation_spec["attack"] = Composite(
+            active=Categorical(2, B, dtype=torch.bool),
+            id=Bounded(0, self.n_types - 1, B, dtype=torch.int64),
+            shape=B,
+        )
+        return observation_spec
+
+    def corrupt(self, k: torch.Tensor, value: torch.Tensor, mask: torch.Tensor | None = None):
+        """The attacked version of ``value`` at step ``k``, and the active flag."""
+        window = (k >= self.k_a) & (k < self.k_b)
+        at_start = k == self.k_a
+        if mask is not None:
+            at_start = at_start & mask
+        out = value
+        for eff in self.effects:
+            out = eff.apply(out, value=value, k=k, window=window, at_start=at_start)
+        return out, window & self.attacked
+
+    def _flags(self, td: TensorDictBase, k: torch.Tensor, active: torch.Tensor | None = None):
+        if active is None:
+            active = (k >= self.k_a) & (k < self.k_b) & self.attacked
+        td.set(("attack", "active"), active)
+        td.set(("attack", "id"), self.ids)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        k = next_tensordict.get(("plant", "k"))
+        if self.actuator:
+            self._flags(next_tensordict, k)
+            return next_tensordict
+        y, active = self.corrupt(k, next_tensordict.get("y_meas"))
+        next_tensordict.set("y_meas", y)
+        self._flags(next_tensordict, k, active)
+        return next_tensordict
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not self.actuator:
+            return tensordict
+        k = tensordict.get(("plant", "k"))
+        u = tensordict.get("action")
+        u_att, _ = self.corrupt(k, u.reshape(self.num_envs))
+        tensordict.set("action", u_att.reshape(u.shape))
+        return tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = None if mask is None else mask.reshape(self.num_envs)
+        if len(self.types) > 1:
+            pick = self.draws.integers("attack.type", len(self.types), (self.num_envs,))
+            new_ids = self._type_ids[pick]
+        else:
+            new_ids = self._type_ids[0].expand(self.num_envs)
+        ids = new_ids.clone() if mask is None else torch.where(mask, new_ids, self.ids)
+        self._set_ids(ids, mask)
+        k = tensordict_reset.get(("plant", "k"))
+        if self.actuator:
+            self._flags(tensordict_reset, k)
+            return tensordict_reset
+        y, active = self.corrupt(k, tensordict_reset.get("y_meas"), mask)
+        tensordict_reset.set("y_meas", y)
+        self._flags(tensordict_reset, k, active)
+        return tensordict_reset

@@ -1,0 +1,27 @@
+"""``attack=dos``: denial of service, the value transmitted at ``k_a`` is held."""
+
+from __future__ import annotations
+
+import torch
+
+from cps_bench.envs.attacks import AttackEffect
+from cps_bench.registry import ATTACKS
+
+
+class DoS(AttackEffect):
+    """Holds the value of step ``k_a`` for the whole window."""
+
+    def __init__(self, params, ctx):
+        super().__init__(params, ctx)
+        self.register_buffer("mine", torch.zeros(ctx.num_envs, dtype=torch.bool))
+        self.register_buffer("hold", torch.zeros(ctx.num_envs, dtype=self.dtype))
+
+    def begin(self, mine, reset):
+        self.mine = mine
+
+    def apply(self, out, *, value, k, window, at_start):
+        self.hold = torch.where(at_start, value, self.hold)
+        return torch.where(window & self.mine, self.hold, out)
+
+
+ATTACKS.register("dos", impl=DoS, order=30)

@@ -1,0 +1,15 @@
+"""``attack=none``: no attack (the window is never active)."""
+
+from __future__ import annotations
+
+from cps_bench.envs.attacks import AttackEffect
+from cps_bench.registry import ATTACKS
+
+
+class NoAttack(AttackEffect):
+    """Leaves the value alone; ``("attack", "active")`` stays false."""
+
+    corrupts = False
+
+
+ATTACKS.register("none", impl=NoAttack, order=0)

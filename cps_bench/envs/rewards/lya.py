@@ -1,0 +1,31 @@
+"""``reward=lya``: Lyapunov decrease, ``r_perf = κ (V_k - V_{k+1})``, ``V = e² + λ_I I²``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from cps_bench.registry import REWARDS
+from cps_bench.schemas import RewardConfig, finite
+
+
+@dataclass
+class LyaRewardConfig(RewardConfig):
+    name: str = "lya"
+    kappa: float = 10.0
+    lambda_i: float = 0.1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        finite("reward.kappa", self.kappa)
+        finite("reward.lambda_i", self.lambda_i)
+
+
+def lya_reward(e, e_prev, integ, integ_prev, cfg: LyaRewardConfig) -> torch.Tensor:
+    v_prev = e_prev * e_prev + cfg.lambda_i * integ_prev * integ_prev
+    v = e * e + cfg.lambda_i * integ * integ
+    return cfg.kappa * (v_prev - v)
+
+
+REWARDS.register("lya", schema=LyaRewardConfig, impl=lya_reward, order=30, color="tab:green")

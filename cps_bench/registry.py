@@ -1,0 +1,162 @@
+"""Registries of the pluggable components: attacks, rewards, controllers, algorithms.
+
+Each component is one module that registers itself, in the spirit of gymnasium's
+``register`` and Hydra's ConfigStore::
+
+    from cps_bench.registry import ATTACKS
+
+    ATTACKS.register("replay", schema=ReplayParams, impl=ReplayAttack, order=50)
+
+A registry knows the package its built-in modules live in and imports every module of
+it the first time it is asked for its names (``pkgutil`` discovery, so a new module is
+found without being listed anywhere). Everything that needs the list of choices reads
+it here: the config validation and its ConfigStore options, the default training mix
+and evaluation suite, the experiment grids (through the ``cps_bench.choices``
+resolver), the report's ordering and colours and the tests' parametrisations.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from cps_bench.schemas import ConfigError
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One registered component.
+
+    Args:
+        name: the option's name (``attack=<name>``, ``reward=<name>``, ...).
+        schema: its config dataclass (checks in ``__post_init__``).
+        impl: the implementation (a class or a function; what it is depends on the kind).
+        order: position in every listing (ties keep the registration order).
+        meta: kind-specific facts, e.g. a reward's ``color``, whether a controller is
+            ``tunable`` (has learnable parameters), whether an attack ``corrupts``.
+    """
+
+    name: str
+    schema: type | None
+    impl: Any
+    order: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getattr__(self, key: str) -> Any:
+        try:
+            return self.__dict__["meta"][key]
+        except KeyError:
+            raise AttributeError(key) from None
+
+
+class Registry:
+    """Name → :class:`Entry` for one kind of component.
+
+    Args:
+        kind: the config group (``attack``, ``reward``, ``controller``, ``algo``).
+        package: the package whose modules register the built-ins.
+    """
+
+    def __init__(self, kind: str, package: str):
+        self.kind = kind
+        self.package = package
+        self._entries: dict[str, Entry] = {}
+        self._loaded = False
+        self.version = 0  # bumped by every change, so dependants can rebuild
+
+    def register(
+        self,
+        name: str,
+        *,
+        schema: type | None = None,
+        impl: Any = None,
+        order: float | None = None,
+        **meta,
+    ) -> Entry:
+        """Add ``name``; registering the same name twice is an error (unregister first)."""
+        if name in self._entries:
+            raise ValueError(f"{self.kind} {name!r} is already registered")
+        order = float(len(self._entries) * 10 + 1000) if order is None else float(order)
+        entry = Entry(name, schema, impl, order, dict(meta))
+        self._entries[name] = entry
+        self.version += 1
+        return entry
+
+    def unregister(self, name: str) -> None:
+        del self._entries[name]
+        self.version += 1
+
+    def load(self) -> None:
+        """Import every module of the built-in package once (they register themselves)."""
+        if self._loaded:
+            return
+        self._loaded = True
+        pkg = importlib.import_module(self.package)
+        for info in pkgutil.iter_modules(pkg.__path__):
+            if not info.name.startswith("_"):
+                importlib.import_module(f"{self.package}.{info.name}")
+
+    def _sorted(self) -> list[Entry]:
+        self.load()
+        keys = {n: i for i, n in enumerate(self._entries)}
+        return sorted(self._entries.values(), key=lambda e: (e.order, keys[e.name]))
+
+    def names(self, **where: Any) -> tuple[str, ...]:
+        """Registered names in order; ``where`` keeps those whose meta matches."""
+        return tuple(
+            e.name for e in self._sorted() if all(e.meta.get(k) == v for k, v in where.items())
+        )
+
+    def entries(self) -> list[Entry]:
+        return self._sorted()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names())
+
+    def __contains__(self, name: object) -> bool:
+        self.load()
+        return name in self._entries
+
+    def __getitem__(self, name: str) -> Entry:
+        self.load()
+        try:
+            return self._entries[name]
+        except KeyError:
+            raise KeyError(
+                f"{self.kind} {name!r} is not registered; one of {self.names()}"
+            ) from None
+
+    def check(self, key: str, value: Any) -> None:
+        """Raise the one-line :class:`ConfigError` unless ``value`` is a registered name."""
+        if value not in self:
+            raise ConfigError(key, value, "one of " + ", ".join(self.names()))
+
+    def index(self, name: str) -> int:
+        """Position of ``name`` in :meth:`names` (the attack id written to the tensordict)."""
+        return self.names().index(name)
+
+
+ATTACKS = Registry("attack", "cps_bench.envs.attacks")
+REWARDS = Registry("reward", "cps_bench.envs.rewards")
+CONTROLLERS = Registry("controller", "cps_bench.controllers")
+ALGOS = Registry("algo", "cps_bench.agents")
+
+REGISTRIES: dict[str, Registry] = {r.kind: r for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS)}
+
+
+def load_all() -> None:
+    """Import every built-in component (idempotent)."""
+    for reg in REGISTRIES.values():
+        reg.load()
+
+
+def choices(kind: str, *where: str) -> str:
+    """``"a,b,c"``: the registered names of ``kind`` for a sweep grid.
+
+    ``where`` are meta flags that must be true, e.g. ``choices("controller", "tunable")``.
+    Registered as the OmegaConf resolver ``${cps_bench.choices:controller,tunable}``.
+    """
+    return ",".join(REGISTRIES[kind].names(**{w: True for w in where}))

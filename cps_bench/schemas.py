@@ -1,0 +1,185 @@
+"""The bottom of the configuration: the error type, the checks and the base schemas.
+
+Every registered component (attack, reward, controller, algorithm) declares its config
+schema as a dataclass deriving from one of the bases here, with its range checks in
+``__post_init__`` next to its fields. A violation raises :class:`ConfigError`, whose
+message is one line naming the key and what is allowed. This module imports nothing of
+the project, so every layer can use it (the model is described in docs/model.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import MISSING
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range or inconsistent; the message names the key."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        self.key = key
+        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+
+
+def check(ok: bool, key: str, value: Any, allowed: str) -> None:
+    """Raise ``ConfigError(key, value, allowed)`` unless ``ok``."""
+    if not ok:
+        raise ConfigError(key, value, allowed)
+
+
+def finite(key: str, value: float) -> None:
+    check(math.isfinite(value), key, value, "must be a finite number")
+
+
+def one_of(key: str, value: str, options: tuple[str, ...] | list[str]) -> None:
+    check(value in options, key, value, "one of " + ", ".join(options))
+
+
+def positive(prefix: str, obj: Any, *keys: str) -> None:
+    """Each ``obj.<key>`` is > 0 (keys reported as ``<prefix>.<key>``)."""
+    for k in keys:
+        v = getattr(obj, k)
+        check(v > 0, f"{prefix}.{k}", v, "must be > 0")
+
+
+def unit(prefix: str, obj: Any, *keys: str) -> None:
+    """Each ``obj.<key>`` lies in [0, 1]."""
+    for k in keys:
+        v = getattr(obj, k)
+        check(0.0 <= v <= 1.0, f"{prefix}.{k}", v, "must be in [0, 1]")
+
+
+def hidden_layers(key: str, hidden: list[int]) -> None:
+    check(
+        len(hidden) >= 1 and all(h >= 1 for h in hidden),
+        key,
+        list(hidden),
+        "needs at least one positive layer width",
+    )
+
+
+def box(prefix: str, init: list, lo: list, hi: list, n: int, names: str) -> None:
+    """``<prefix>_init/_min/_max`` are ``n`` numbers with ``min < max`` and init inside."""
+    for key, v in (("_init", init), ("_min", lo), ("_max", hi)):
+        check(len(v) == n, f"controller.{prefix}{key}", list(v), f"needs {n} numbers ({names})")
+    for i in range(n):
+        check(
+            lo[i] < hi[i],
+            f"controller.{prefix}_min",
+            list(lo),
+            f"each bound must be < controller.{prefix}_max={list(hi)}",
+        )
+        check(
+            lo[i] <= init[i] <= hi[i],
+            f"controller.{prefix}_init",
+            list(init),
+            f"must lie within [{prefix}_min, {prefix}_max] = [{list(lo)}, {list(hi)}]",
+        )
+
+
+def attack_window(start: float, end: float, n_steps: int) -> tuple[int, int]:
+    """The attack window ``[k_a, k_b)`` in steps: ``k_a = round(start N)``, ``k_b = round(end N)``."""
+    return round(start * n_steps), round(end * n_steps)
+
+
+# --------------------------------------------------------------------------- base schemas
+
+
+@dataclass
+class AttackParams:
+    """Base of an attack type's parameters (the fields it adds under ``attack.``).
+
+    The parameters of every registered attack type sit side by side in the ``attack``
+    node, because a training episode draws its type from a mix (``train.attacks``) and
+    each type needs its own magnitudes.
+    """
+
+
+@dataclass
+class RewardConfig:
+    """Fields shared by every reward option: effort regularisers and the terminal reward.
+
+    ``r_k = r_perf - beta_du |u_k - u_{k-1}| - gamma_u u_k²``, plus
+    ``R_T = r_fail + (r_win - r_fail) max(0, 1 - min(1, |e_T| / e_max))`` at the last step;
+    ``i_max`` clamps the running error integral that ``lya`` uses (docs/model.md, Rewards).
+    """
+
+    name: str = MISSING
+    beta_du: float = 0.1
+    gamma_u: float = 1e-3
+    r_win: float = 10.0
+    r_fail: float = -10.0
+    e_max: float = 0.5
+    i_max: float = 10.0
+
+    def __post_init__(self) -> None:
+        for k in ("beta_du", "gamma_u", "r_win", "r_fail", "e_max"):
+            finite(f"reward.{k}", getattr(self, k))
+        check(self.e_max > 0, "reward.e_max", self.e_max, "must be > 0")
+        check(self.i_max > 0, "reward.i_max", self.i_max, "must be > 0")
+
+
+@dataclass
+class ControllerConfig:
+    """Fields shared by every controller option."""
+
+    name: str = MISSING
+    action_scale: list[float] = field(default_factory=list)
+
+    def _check_action_scale(self, n: int) -> None:
+        check(
+            len(self.action_scale) == n and all(a >= 0 for a in self.action_scale),
+            "controller.action_scale",
+            list(self.action_scale),
+            f"needs {n} non-negative numbers",
+        )
+
+    def _check_no_action(self, what: str) -> None:
+        check(
+            len(self.action_scale) == 0,
+            "controller.action_scale",
+            list(self.action_scale),
+            f"must be [] ({what})",
+        )
+
+
+@dataclass
+class AlgoConfig:
+    """Fields shared by every algorithm option."""
+
+    name: str = MISSING
+
+    def check_budget(self, train: Any) -> None:
+        """Cross-checks against ``cfg.train`` (needs both nodes; runs after both are built)."""
+
+
+class CollectorAlgoConfig(AlgoConfig):
+    """An algorithm that trains from collector batches of ``frames_per_batch`` frames.
+
+    Subclasses are dataclasses that declare ``frames_per_batch``; the budget checks
+    against ``cfg.train`` are here.
+    """
+
+    def check_budget(self, train: Any) -> None:
+        fpb = self.frames_per_batch
+        check(
+            train.total_frames > 0,
+            "train.total_frames",
+            train.total_frames,
+            f"must be > 0 for algo={self.name}",
+        )
+        check(
+            fpb % train.num_envs == 0,
+            "algo.frames_per_batch",
+            fpb,
+            f"must be a multiple of train.num_envs={train.num_envs} (episodes run in lockstep)",
+        )
+        check(
+            train.total_frames >= fpb,
+            "train.total_frames",
+            train.total_frames,
+            f"must be >= algo.frames_per_batch={fpb}",
+        )

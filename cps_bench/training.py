@@ -1,0 +1,101 @@
+"""Training of the RL controllers on the batched env (the algorithm parts are in cps_bench.agents).
+
+The entry point calls :func:`train` and, for evaluation, :func:`load_policy`::
+
+    result = train(cfg, job_dir=job_dir, tracker=tracker)   # writes job_dir/policy.pt
+    policy, norm_state = load_policy(result.policy_path, cfg)
+
+The policy is deterministic (PPO: the tanh of the Gaussian mean on the action bounds, the
+``ExplorationType.DETERMINISTIC`` action of the trained actor; DDPG: the actor without
+noise). It reads ``"observation"`` and writes ``"action"``; call it under
+``torch.no_grad()``, no exploration context is needed. Before evaluating, load
+``norm_state`` into the evaluation env's controller wrapper and freeze it::
+
+    wrapper.norm.load_state_dict(norm_state)
+    wrapper.freeze_norm(True)
+
+Checkpoints (``job_dir/checkpoint.pt``, every ``train.checkpoint_every`` iterations and at
+the end) hold networks, optimisers, target networks, counters, the torch RNG state, the
+observation-norm statistics, the curves and (DDPG, ``algo.checkpoint_buffer``) the replay
+buffer. ``train.resume=true`` continues from it up to ``train.total_frames``. The env
+state is not saved: a resumed run starts fresh episodes from an env seeded with
+``seed + RESUME_SEED_STRIDE * iteration``, so it is reproducible but not bit-identical to an
+uninterrupted run.
+
+Budget: ``train.total_frames`` defaults to 96 000 frames (conf/config.yaml), 16 envs; one
+default run takes about 15-30 s on one core (RL-PID/PPO ~15 s, RL-MPC/DDPG ~25 s). Both
+trainers treat the episode's time limit as terminal (``algo.time_limit_terminal``, see
+:func:`cps_bench.agents.common.end_at_time_limit`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import RewardSum, TransformedEnv
+
+from cps_bench.agents.common import TrainResult
+from cps_bench.agents.common import load_policy as _load_policy
+from cps_bench.assembly import make_env
+from cps_bench.config import Config, to_object
+from cps_bench.registry import ALGOS
+
+__all__ = ["RESUME_SEED_STRIDE", "TrainResult", "load_policy", "make_train_env", "train"]
+
+RESUME_SEED_STRIDE = 7919  # a resumed run reseeds its env with seed + stride * iteration
+
+
+def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
+    """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``.
+
+    Args:
+        cfg: validated config.
+        iteration: iteration a resumed run starts at; its env is seeded with
+            ``cfg.seed + RESUME_SEED_STRIDE * iteration`` so it does not replay the first
+            episodes of the run (a fresh run uses ``cfg.seed``).
+    """
+    seed = cfg.seed + RESUME_SEED_STRIDE * iteration
+    env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    env.append_transform(RewardSum())
+    return env
+
+
+def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None, **kwargs) -> TrainResult:
+    """Train ``cfg.controller`` with the registered ``cfg.algo``; write ``job_dir/policy.pt``.
+
+    Args:
+        cfg: the config (validated here if it is a ``DictConfig``); ``algo`` is a registered
+            algorithm that trains (not ``none``).
+        job_dir: output folder (created if needed); holds ``policy.pt`` and
+            ``checkpoint.pt``.
+        tracker: optional :class:`cps_bench.tracking.Tracker`; the ``train/*`` curves are
+            logged through ``log_metric_series`` at each checkpoint and at the end.
+        kwargs: passed to the algorithm's trainer.
+
+    Returns:
+        :class:`TrainResult`.
+    """
+    cfg = to_object(cfg)
+    job_dir = Path(job_dir)
+    job_dir.mkdir(parents=True, exist_ok=True)
+    entry = ALGOS[cfg.algo.name]
+    if not entry.trains:
+        trains = ", ".join(ALGOS.names(trains=True))
+        raise ValueError(f"algo={cfg.algo.name!r} is not allowed: train needs one of {trains}")
+
+    def env_at(iteration: int = 0) -> TransformedEnv:
+        return make_train_env(cfg, iteration=iteration)
+
+    return entry.impl(cfg, job_dir=job_dir, make_env=env_at, tracker=tracker, **kwargs)
+
+
+def load_policy(path: Path, cfg: Config) -> tuple[torch.nn.Module, dict]:
+    """``(deterministic actor, norm_state)`` from ``policy.pt`` (``weights_only=True``).
+
+    Args:
+        path: the ``policy.pt`` written by :func:`train`.
+        cfg: the run's config; the stored algorithm and controller must match it.
+    """
+    return _load_policy(Path(path), cfg)
