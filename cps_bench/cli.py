@@ -8,10 +8,17 @@ and validates it, so a bad value stops the whole command before any work.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import re
 from pathlib import Path
 
-from cps_bench.config import CONF_DIR, ConfigError, compose, to_object
+from omegaconf import DictConfig, OmegaConf
+
+from cps_bench.config import CONF_DIR, Config, ConfigError, compose, to_object
+
+RESUME_KEY = "sweep.resume"
+SWEEP_FILE = "sweep.json"
 
 _VALUE_FLAGS = {
     "--config-name",
@@ -40,7 +47,17 @@ _INFO_FLAGS = {
 
 
 def _options(group: str) -> list[str]:
-    return sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
+    """The options of a config group: files under ``conf/`` and plugins' (``hydra/launcher``)."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    try:
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            loader = GlobalHydra.instance().config_loader()
+            return sorted(set(loader.get_group_options(group)))
+    except Exception:
+        return sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
 
 
 def _one_line(exc: BaseException) -> str:
@@ -91,6 +108,50 @@ def split_args(argv: list[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, info
 
 
+def _hydra_groups(argv: list[str]) -> list[str]:
+    """The ``hydra/<group>=<option>`` choices of the command line (launcher, sweeper)."""
+    return [a for a in argv if a.startswith("hydra/") and "=" in a]
+
+
+def _unknown_keys(node: DictConfig, schema: type, prefix: str = "") -> list[str]:
+    """Keys of ``node`` that its dataclass ``schema`` does not declare (``+key=...`` typos)."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    bad = []
+    for key in node:
+        path = f"{prefix}{key}"
+        if key not in fields:
+            bad.append(path)
+            continue
+        sub = OmegaConf.get_type(node, key)
+        if dataclasses.is_dataclass(sub) and isinstance(node[key], DictConfig):
+            bad += _unknown_keys(node[key], sub, f"{path}.")
+    return bad
+
+
+def check_job(cfg: DictConfig) -> str | None:
+    """The one-line error of one composed job, or None."""
+    bad = _unknown_keys(cfg, Config)
+    if bad:
+        key = bad[0]
+        allowed = ", ".join(sorted(f.name for f in dataclasses.fields(Config)))
+        parent = key.rsplit(".", 1)[0] if "." in key else ""
+        where = f"keys of {parent}" if parent else f"the top-level keys are {allowed}"
+        value = OmegaConf.select(cfg, key)
+        return f"{key}={value} is not allowed: not a configuration key ({where})"
+    to_object(cfg)
+    return None
+
+
+def check_tracking(cfg: DictConfig) -> str | None:
+    """The one-line error when the job's tracking store is unusable, or None."""
+    from cps_bench import tracking
+
+    if not cfg.tracking.enabled:
+        return None
+    why = tracking.check_uri(cfg.tracking.uri)
+    return None if why is None else f"tracking.uri={cfg.tracking.uri} is not allowed: {why}"
+
+
 def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
     """Every job's overrides (a single one unless ``multirun``).
 
@@ -117,17 +178,84 @@ def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
     return expand_grids(overrides, grids or None, params)
 
 
-def precheck(argv: list[str]) -> str | None:
-    """The one-line error for the first bad job of the command line, or None."""
+def precheck(argv: list[str], *, store: bool = True) -> str | None:
+    """The one-line error for the first bad job of the command line, or None.
+
+    Checks every job's values and keys, the ``hydra/<group>`` choices and, with
+    ``store``, that the tracking store can be used (scheme, writable path, server up).
+    """
     overrides, multirun, info = split_args(argv)
     if info:
         return None
     try:
+        if _hydra_groups(argv):
+            compose(_hydra_groups(argv), return_hydra=True)
         jobs = expand(overrides, multirun)
+        uris: dict[str, DictConfig] = {}
         for job in jobs:
-            to_object(compose(job))
+            cfg = compose(job)
+            err = check_job(cfg)
+            if err is not None:
+                return err
+            uris.setdefault(f"{cfg.tracking.uri}|{cfg.tracking.enabled}", cfg)
     except ConfigError as exc:
         return str(exc)
     except Exception as exc:  # Hydra's composition and override-parser errors
         return _one_line(exc)
+    if store:
+        for cfg in uris.values():
+            err = check_tracking(cfg)
+            if err is not None:
+                return err
     return None
+
+
+def _sweep_key(overrides: list[str]) -> list[str]:
+    return sorted(o for o in overrides if not o.split("=", 1)[0].lstrip("+~").startswith("sweep."))
+
+
+def previous_sweep(overrides: list[str], root: Path) -> Path | None:
+    """The latest sweep directory under ``root`` started by the same command line."""
+    key = _sweep_key(overrides)
+    found = []
+    for path in root.glob(f"*/*/{SWEEP_FILE}"):
+        try:
+            info = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if _sweep_key(info.get("overrides", [])) == key:
+            found.append((info.get("started", 0.0), path.parent))
+    return max(found)[1] if found else None
+
+
+def prepare(argv: list[str]) -> tuple[list[str], str | None]:
+    """The command line for Hydra and its one-line error (None if it is good).
+
+    ``sweep.resume=true`` is the launcher's option, not the job's: it is taken off the
+    command line and, unless ``hydra.sweep.dir`` is given, replaced by the directory of
+    the latest sweep of the same command under ``multirun/`` (its finished jobs are
+    skipped by the jobs themselves).
+    """
+    resume, rest = False, []
+    for a in argv:
+        if a.split("=", 1)[0] == RESUME_KEY:
+            value = a.split("=", 1)[1].lower() if "=" in a else ""
+            if value not in ("true", "false"):
+                return argv, f"{a} is not allowed: {RESUME_KEY} is true or false"
+            resume = value == "true"
+        else:
+            rest.append(a)
+    err = precheck(rest)
+    if err is not None or not resume:
+        return rest, err
+    overrides, multirun, _ = split_args(rest)
+    if not multirun:
+        return rest, f"{RESUME_KEY}=true is not allowed: it resumes a sweep (add -m)"
+    if any(a.startswith("hydra.sweep.dir=") for a in rest):
+        return rest, None
+    prev = previous_sweep(overrides, Path("multirun"))
+    if prev is None:
+        print(f"[cps_bench] {RESUME_KEY}=true: no earlier sweep of this command in multirun/")
+        return rest, None
+    print(f"[cps_bench] resuming the sweep in {prev}", flush=True)
+    return [*rest, f"hydra.sweep.dir={prev}"], None

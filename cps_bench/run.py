@@ -18,17 +18,18 @@ import sys
 import threading
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from cps_bench import jobs
 from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
 from cps_bench.envs.draws import seed_everything
-
-CRASH_ENV = "CPS_BENCH_CRASH_JOB"  # testing aid: a job whose number matches raises
 
 
 def _quiet() -> bool:
@@ -55,83 +56,133 @@ def write_curves(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path
     return path
 
 
-def execute(
-    dcfg: DictConfig, job_dir: Path, *, parent: str | None = None, job_num: int | None = None
-) -> dict:
-    """Run one job into ``job_dir``; return the ``all`` KPI row."""
-    from cps_bench import tracking
-    from cps_bench.evaluate import evaluate, format_table, write_csvs
+@dataclass
+class Trained:
+    """What the training phase hands to the evaluation (nothing for ``algo=none``)."""
+
+    policy: Any = None
+    norm_state: dict | None = None
+    train_time_s: float = 0.0
+    cpu_pct: float = float("nan")
+
+
+def job_tags(cfg: Config, job_dir: Path, chash: str) -> dict[str, str]:
+    """Tags of a job's run: what it compares, where it ran (host, pid), its config hash."""
+    return {
+        "controller": cfg.controller.name,
+        "algo": cfg.algo.name,
+        "reward": cfg.reward.name,
+        "seed": str(cfg.seed),
+        "job_dir": str(job_dir),
+        "config_hash": chash,
+        **jobs.process_identity(),
+    }
+
+
+def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
+    """Train the agent of ``cfg.algo`` (no-op for ``algo=none``); log policy and curves."""
+    if cfg.algo.name == "none":
+        return Trained()
+    from cps_bench.agents import train
+
+    say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
+    result = train(cfg, job_dir=job_dir, tracker=tr)
+    tr.log_artifact(result.policy_path)
+    tr.log_artifact(write_curves(result.curves, job_dir / "train" / "curves.csv"), "train")
+    return Trained(result.policy, result.norm_state, result.train_time_s, result.cpu_pct)
+
+
+def evaluate_phase(cfg: Config, trained: Trained):
+    """The evaluation suite on the trained (or configured) controller."""
+    from cps_bench.evaluate import evaluate
     from cps_bench.monitor import CPUMonitor
+
+    say(
+        f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
+        f"({cfg.eval.episodes} episodes each)"
+    )
+    with CPUMonitor() as mon:
+        ev = evaluate(
+            cfg,
+            policy=trained.policy,
+            norm_state=trained.norm_state,
+            train_time_s=trained.train_time_s,
+            cpu_pct=trained.cpu_pct,
+            progress=say,
+        )
+    if cfg.algo.name == "none":  # no training phase: cpu_pct of the evaluation
+        for row in ev.rows:
+            row["cpu_pct"] = mon.mean_pct
+    return ev
+
+
+def kpi_line(row: dict) -> str:
+    """The ``all`` KPIs in one line (the description of the job's MLflow run)."""
+    keys = ("mse", "iae", "rei", "mam", "t_rec_s", "step_time_max_ms", "train_time_s")
+    return "all: " + ", ".join(f"{k}={row[k]:.3g}" for k in keys if k in row)
+
+
+def log_results(tr, ev, job_dir: Path, name: str) -> None:
+    """Files of the evaluation into ``job_dir``, their numbers and copies into the run."""
+    from cps_bench.evaluate import format_table, write_csvs
     from cps_bench.plots import plot_run
+
+    traj_path, kpi_path = write_csvs(ev, job_dir / "eval")
+    figures = plot_run(ev, job_dir / "plots", name)
+    say(format_table(ev.rows))
+    tr.log_metrics(
+        {
+            f"kpi/{row['scenario']}/{k}": float(v)
+            for row in ev.rows
+            for k, v in row.items()
+            if k != "scenario"
+        }
+    )
+    tr.set_tags({"mlflow.note.content": kpi_line(ev.rows[-1])})
+    tr.log_artifact(traj_path, "eval")
+    tr.log_artifact(kpi_path, "eval")
+    for fig in figures:
+        tr.log_artifact(fig, "plots")
+    if (job_dir / ".hydra").is_dir():
+        tr.log_artifacts(job_dir / ".hydra", "config")
+
+
+def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> dict:
+    """Run one job into ``job_dir``; return the ``all`` KPI row.
+
+    ``<job_dir>/job.json`` follows the job (RUNNING, then FINISHED with its numbers);
+    a job whose tracking store went away finishes all the same and lists in it what was
+    not logged (``python -m cps_bench.sync`` logs it later).
+    """
+    from cps_bench import tracking
 
     cfg = to_object(dcfg)
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     name = run_name(cfg)
     uri = cfg.tracking.uri or tracking.default_uri()
-    params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
-    tags = {
-        "controller": cfg.controller.name,
-        "algo": cfg.algo.name,
-        "reward": cfg.reward.name,
-        "seed": str(cfg.seed),
-        "job_dir": str(job_dir),
-        "pid": str(os.getpid()),
-    }
+    chash = jobs.config_hash(dcfg)
+    t_job = time.perf_counter()
+    jobs.write_state(job_dir, status="RUNNING", name=name, config_hash=chash, started=time.time(),
+                     uri=uri, experiment=cfg.tracking.experiment, parent_run_id=parent,
+                     **jobs.process_identity())  # fmt: skip
     say(f"[cps_bench] {name} -> {job_dir}")
+    params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
     with tracking.Tracker(
         uri,
         cfg.tracking.experiment,
         name,
         params=params,
-        tags=tags,
+        tags=job_tags(cfg, job_dir, chash),
         parent_run_id=parent,
         enabled=cfg.tracking.enabled,
     ) as tr:
-        t_job = time.perf_counter()
-        policy = norm_state = None
-        train_time_s, cpu_pct = 0.0, float("nan")
-        if cfg.algo.name != "none":
-            from cps_bench.agents import train
-
-            say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
-            result = train(cfg, job_dir=job_dir, tracker=tr)
-            policy, norm_state = result.policy, result.norm_state
-            train_time_s, cpu_pct = result.train_time_s, result.cpu_pct
-            tr.log_artifact(result.policy_path)
-            tr.log_artifact(write_curves(result.curves, job_dir / "train" / "curves.csv"), "train")
-        if job_num is not None and os.environ.get(CRASH_ENV) == str(job_num):
-            raise RuntimeError(f"forced crash of job {job_num} ({CRASH_ENV})")
+        jobs.write_state(job_dir, run_id=tr.run_id)
+        trained = train_phase(cfg, job_dir, tr)
         t_eval = time.perf_counter()
-        say(
-            f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
-            f"({cfg.eval.episodes} episodes each)"
-        )
-        with CPUMonitor() as mon:
-            ev = evaluate(
-                cfg,
-                policy=policy,
-                norm_state=norm_state,
-                train_time_s=train_time_s,
-                cpu_pct=cpu_pct,
-                progress=say,
-            )
-        if cfg.algo.name == "none":  # no training phase: cpu_pct of the evaluation (SPEC §9)
-            for row in ev.rows:
-                row["cpu_pct"] = mon.mean_pct
-        eval_dir = job_dir / "eval"
-        traj_path, kpi_path = write_csvs(ev, eval_dir)
-        figures = plot_run(ev, job_dir / "plots", name)
-        say(format_table(ev.rows))
-        tr.log_metrics(
-            {
-                f"kpi/{row['scenario']}/{k}": float(v)
-                for row in ev.rows
-                for k, v in row.items()
-                if k != "scenario"
-            }
-        )
+        ev = evaluate_phase(cfg, trained)
         eval_s = time.perf_counter() - t_eval
+        log_results(tr, ev, job_dir, name)
         tr.log_metrics(
             {
                 "job/wall_time_s": time.perf_counter() - t_job,
@@ -139,23 +190,29 @@ def execute(
                 "job/tracking_overhead_s": tr.overhead_s,
             }
         )
-        tr.log_artifact(traj_path, "eval")
-        tr.log_artifact(kpi_path, "eval")
-        for fig in figures:
-            tr.log_artifact(fig, "plots")
-        hydra_dir = job_dir / ".hydra"
-        if hydra_dir.is_dir():
-            tr.log_artifacts(hydra_dir, "config")
         if tr.run_id:
             say(f"[cps_bench] MLflow run {tr.run_id} in {uri}")
     timing = {
         "wall_time_s": time.perf_counter() - t_job,
-        "train_time_s": train_time_s,
+        "train_time_s": trained.train_time_s,
         "eval_time_s": eval_s,
         "tracking_overhead_s": tr.overhead_s,
     }
     (job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
+    _finish_state(job_dir, tr, ev.rows[-1], timing["wall_time_s"])
     return ev.rows[-1]
+
+
+def _finish_state(job_dir: Path, tr, row: dict, wall_s: float) -> None:
+    not_logged = list(tr.not_logged)
+    if not_logged:
+        say(
+            f"[cps_bench] tracking store unreachable: not logged: {'; '.join(not_logged)} "
+            f"(files kept in {job_dir}; log them later with python -m cps_bench.sync)"
+        )
+    jobs.write_state(job_dir, status="FINISHED", ended=time.time(), duration_s=wall_s,
+                     mse=float(row["mse"]), run_id=tr.run_id, not_logged=not_logged,
+                     synced=not not_logged)  # fmt: skip
 
 
 @contextlib.contextmanager
@@ -178,31 +235,43 @@ def sigterm_as_exit():
         signal.signal(signal.SIGTERM, previous)
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
-def main(dcfg: DictConfig) -> float:
-    from hydra.types import RunMode
+def finished_before(dcfg: DictConfig, job_dir: Path, parent: str | None) -> dict | None:
+    """The earlier FINISHED run of this very configuration in this sweep, if any."""
+    from cps_bench import tracking
 
+    chash = jobs.config_hash(dcfg)
+    state = jobs.read_state(job_dir) or {}
+    ok_on_disk = state.get("status") in jobs.DONE and state.get("config_hash") == chash
+    if not dcfg.tracking.enabled or parent is None:
+        return state if ok_on_disk and (job_dir / "eval" / "kpis.csv").is_file() else None
+    uri = dcfg.tracking.uri or tracking.default_uri()
+    return tracking.find_finished(uri, dcfg.tracking.experiment, parent, chash)
+
+
+def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) -> float:
+    """One job of a multirun: skipped when it already FINISHED, never fatal to the sweep."""
     from cps_bench.sweep import parent_run_id
 
-    hc = HydraConfig.get()
-    job_dir = Path(hc.runtime.output_dir)
-    multirun = hc.mode == RunMode.MULTIRUN
-    parent = parent_run_id(Path(hc.sweep.dir)) if multirun else None
+    parent = parent_run_id(sweep_dir)
+    done = finished_before(dcfg, job_dir, parent)
+    if done is not None:
+        print(f"[cps_bench] job {job_num} ({job_dir.name}) already FINISHED: skipped", flush=True)
+        jobs.write_state(job_dir, status="SKIPPED", ended=time.time(), mse=done.get("mse"))
+        return float(done.get("mse", float("nan")))
+    (job_dir / "error.txt").unlink(missing_ok=True)
     try:
         with sigterm_as_exit():
-            row = execute(dcfg, job_dir, parent=parent, job_num=hc.job.num if multirun else None)
+            row = execute(dcfg, job_dir, parent=parent)
     except ConfigError as exc:  # reached only when the precheck was bypassed
         print(f"error: {exc}", file=sys.stderr)
-        if multirun:
-            return float("nan")
-        sys.exit(2)
+        jobs.write_state(job_dir, status="FAILED", ended=time.time(), error=str(exc))
+        return float("nan")
     except Exception as exc:
-        if not multirun:
-            raise
         # one crashed job must not stop the sweep: its MLflow run is already FAILED
         (job_dir / "error.txt").write_text(traceback.format_exc())
+        jobs.write_state(job_dir, status="FAILED", ended=time.time(), error=repr(exc))
         print(
-            f"error: job {hc.job.num} ({job_dir.name}) failed: {exc!r}; "
+            f"error: job {job_num} ({job_dir.name}) failed: {exc!r}; "
             f"traceback in {job_dir / 'error.txt'}",
             file=sys.stderr,
             flush=True,
@@ -211,18 +280,37 @@ def main(dcfg: DictConfig) -> float:
     return float(row["mse"])
 
 
-def cli() -> None:
-    """Check the command line (one-line errors), then hand over to Hydra."""
-    from cps_bench.cli import precheck
-    from cps_bench.sweep import STATE
+@hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
+def main(dcfg: DictConfig) -> float:
+    from hydra.types import RunMode
 
-    err = precheck(sys.argv[1:])
+    hc = HydraConfig.get()
+    job_dir = Path(hc.runtime.output_dir)
+    if hc.mode == RunMode.MULTIRUN:
+        return sweep_job(dcfg, job_dir, hc.job.num, Path(hc.sweep.dir))
+    try:
+        with sigterm_as_exit():
+            row = execute(dcfg, job_dir)
+    except ConfigError as exc:  # reached only when the precheck was bypassed
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    return float(row["mse"])
+
+
+def cli() -> None:
+    """Check the command line (one-line errors), then hand over to Hydra.
+
+    A multirun's exit status is set by its callback (:class:`cps_bench.sweep.SweepCallback`):
+    non-zero when a job failed or the report could not be built.
+    """
+    from cps_bench.cli import prepare
+
+    argv, err = prepare(sys.argv[1:])
     if err is not None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    sys.argv = [sys.argv[0], *argv]
     main()
-    if STATE["failed"]:
-        sys.exit(1)
 
 
 if __name__ == "__main__":

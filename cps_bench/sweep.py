@@ -1,28 +1,35 @@
-"""Hydra callback for multiruns: one MLflow parent run per sweep, the report at the end.
+"""Hydra callback for multiruns: one MLflow parent run per sweep, progress, the report.
 
 In the launching process, before any job starts, it creates the tracking store (so
-parallel jobs never race on a fresh sqlite database's migration) and a parent run; the
-jobs nest their runs under it (the id travels in an environment variable and in
-``<sweep dir>/parent_run_id`` for launchers that start jobs elsewhere). At the end it
-builds the report from the jobs that finished, logs it to the parent, and ends the
-parent FINISHED, or FAILED when a job failed.
+parallel jobs never race on a fresh sqlite database's migration), ends as KILLED the
+runs left RUNNING on this host by dead processes, and creates a parent run — or, for a
+sweep directory that already has one (a resumed sweep), opens it again. The jobs nest
+their runs under it (the id travels in an environment variable and in
+``<sweep dir>/parent_run_id`` for launchers that start jobs elsewhere). While the jobs
+run, :class:`~cps_bench.progress.SweepProgress` shows counts, ETA and the best job. At
+the end it ends the sweep's orphans (runs still RUNNING) as KILLED, builds the report
+from the jobs that finished, logs it to the parent, and ends the parent FINISHED, or
+FAILED when a job failed; then the process exits with status 1 if anything failed.
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import time
 import traceback
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 PARENT_RUN_ENV = "CPS_BENCH_PARENT_RUN_ID"
 PARENT_FILE = "parent_run_id"
-STATE = {"failed": False}  # read by cps_bench.run.cli to set the exit code
+SWEEP_FILE = "sweep.json"
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}  # UI: model training
 
 
 def job_dirs(sweep_dir: Path) -> list[Path]:
@@ -40,45 +47,119 @@ def parent_run_id(sweep_dir: Path | None) -> str | None:
     return None
 
 
+def count_jobs(config: DictConfig) -> int:
+    """How many jobs the sweep launches (command line crossed with the sweeper's grids)."""
+    from hydra_plugins.cps_bench_sweeper.grids import expand_grids
+
+    sweeper = config.hydra.sweeper
+    task = list(config.hydra.overrides.task)
+    params = sweeper.get("params")
+    params = OmegaConf.to_container(params) if OmegaConf.is_config(params) else dict(params or {})
+    grids = [dict(g) for g in (sweeper.get("grids") or [])]
+    return len(expand_grids(task, grids or None, params))
+
+
+def parallelism(config: DictConfig) -> int:
+    """Jobs the launcher runs at once (for the ETA)."""
+    launcher = config.hydra.launcher
+    n = launcher.get("n_jobs") or launcher.get("array_parallelism") or 1
+    return (os.cpu_count() or 1) if int(n) < 0 else int(n)
+
+
+def parent_name(experiment: str, total: int) -> str:
+    """A parent run name a person reads: experiment, date and job count."""
+    return f"{experiment} sweep {datetime.now():%Y-%m-%d %H:%M} ({total} jobs)"
+
+
 class SweepCallback(Callback):
-    """Parent MLflow run, report and exit status of a multirun (see the module docstring)."""
+    """Parent MLflow run, progress, report and exit status of a multirun (see the module)."""
 
     def __init__(self) -> None:
         self.parent: str | None = None
         self.uri: str | None = None
+        self.experiment = "cps_bench"
         self.t0 = 0.0
+        self.progress = None
+        self._ended = False
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from cps_bench import tracking
+        from cps_bench.progress import SweepProgress
 
         self.t0 = time.perf_counter()
-        STATE["failed"] = False
         sweep_dir = Path(str(config.hydra.sweep.dir))
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        if not config.tracking.enabled:
-            return
+        total = count_jobs(config)
+        if config.tracking.enabled:
+            self._start_parent(config, sweep_dir, total)
+        info = {
+            "overrides": list(config.hydra.overrides.task),
+            "parent_run_id": self.parent,
+            "uri": self.uri,
+            "experiment": self.experiment,
+            "jobs": total,
+            "started": time.time(),
+        }
+        (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
+        self.progress = SweepProgress(
+            sweep_dir, total, parallel=parallelism(config), on_update=self._log_progress
+        ).start()
+        atexit.register(self._abandoned, config)
+
+    def _start_parent(self, config: DictConfig, sweep_dir: Path, total: int) -> None:
+        from cps_bench import jobs, tracking
+
         self.uri = config.tracking.uri or tracking.default_uri()
+        self.experiment = config.tracking.experiment
         tracking.init_store(self.uri)
-        overrides = " ".join(config.hydra.overrides.task)
-        name = f"sweep__{sweep_dir.parent.name}_{sweep_dir.name}"
-        self.parent = tracking.start_parent(
-            self.uri,
-            config.tracking.experiment,
-            name,
-            params={"sweep_dir": str(sweep_dir), "overrides": overrides or "(none)"},
-        )
+        tracking.experiment_id(self.uri, self.experiment, EXPERIMENT_KIND)
+        for name, reason in tracking.end_orphans(self.uri, self.experiment):
+            print(f"[cps_bench] ended run {name} as KILLED: {reason}", flush=True)
+        old = parent_run_id_file(sweep_dir)
+        if old is not None and tracking.reopen_run(self.uri, old):
+            self.parent = old
+            print(f"[cps_bench] resuming sweep parent run {old} in {self.uri}", flush=True)
+        else:
+            self.parent = tracking.start_parent(
+                self.uri,
+                self.experiment,
+                parent_name(self.experiment, total),
+                params={
+                    "sweep_dir": str(sweep_dir),
+                    "overrides": " ".join(config.hydra.overrides.task) or "(none)",
+                },
+                tags={**jobs.process_identity(), "jobs": str(total)},
+            )
+            print(f"[cps_bench] sweep parent run {self.parent} in {self.uri}", flush=True)
         os.environ[PARENT_RUN_ENV] = self.parent
         (sweep_dir / PARENT_FILE).write_text(self.parent)
-        print(f"[cps_bench] sweep parent run {self.parent} in {self.uri}", flush=True)
 
-    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+    def _log_progress(self, snap) -> None:
         from cps_bench import tracking
 
+        if self.parent is not None:
+            tracking.log_to_run(self.uri, self.parent, metrics=snap.metrics(), step=snap.ended)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        if not self.finish(config):
+            raise SystemExit(1)
+
+    def _abandoned(self, config: DictConfig) -> None:
+        """At exit after the launcher itself failed (e.g. a worker was SIGKILLed)."""
+        if not self._ended:
+            print("[cps_bench] the launcher stopped before the sweep's end", flush=True)
+            self.finish(config)
+
+    def finish(self, config: DictConfig) -> bool:
+        """End the sweep: orphans, report, parent status, summary line; True if all went well."""
+
+        self._ended = True
+        if self.progress is not None:
+            self.progress.stop()
         sweep_dir = Path(str(config.hydra.sweep.dir))
-        jobs = job_dirs(sweep_dir)
-        failed = [j for j in jobs if not (j / "eval" / "kpis.csv").is_file()]
+        jobs_ = job_dirs(sweep_dir)
+        failed = [j for j in jobs_ if not (j / "eval" / "kpis.csv").is_file()]
         wall = time.perf_counter() - self.t0
-        summary = summarise(jobs, wall)
+        summary = summarise(jobs_, wall)
         (sweep_dir / "report").mkdir(exist_ok=True)
         (sweep_dir / "report" / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
         report_ok = True
@@ -89,27 +170,48 @@ class SweepCallback(Callback):
         except Exception:  # the sweep's results stay; say what went wrong
             report_ok = False
             traceback.print_exc()
+        ok = not failed and report_ok
         if self.parent is not None:
-            tracking.log_to_run(
-                self.uri,
-                self.parent,
-                metrics={
-                    "sweep/wall_time_s": wall,
-                    "sweep/jobs": len(jobs),
-                    "sweep/failed": len(failed),
-                    "sweep/tracking_overhead_s": summary["tracking_overhead_s"],
-                },
-            )
-            status = "FINISHED" if not failed and report_ok else "FAILED"
-            tracking.end_run(self.uri, self.parent, status)
-        STATE["failed"] = bool(failed) or not report_ok
+            ok = self._end_parent(summary, len(jobs_), len(failed), ok) and ok
         print(
-            f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs) - len(failed)}/{len(jobs)} "
+            f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs_) - len(failed)}/{len(jobs_)} "
             f"jobs finished"
             + (f"; failed: {', '.join(j.name for j in failed)}" if failed else "")
             + f"; report in {sweep_dir / 'report'}",
             flush=True,
         )
+        return ok
+
+    def _end_parent(self, summary: dict, n_jobs: int, n_failed: int, ok: bool) -> bool:
+        from cps_bench import tracking
+
+        try:
+            for name, reason in tracking.end_orphans(self.uri, self.experiment, self.parent):
+                print(f"[cps_bench] ended run {name} as KILLED: {reason}", flush=True)
+            metrics = {
+                "sweep/wall_time_s": summary["wall_time_s"],
+                "sweep/jobs": n_jobs,
+                "sweep/failed": n_failed,
+                "sweep/tracking_overhead_s": summary["tracking_overhead_s"],
+            }
+            tracking.log_to_run(self.uri, self.parent, metrics=metrics)
+            tracking.end_run(self.uri, self.parent, "FINISHED" if ok else "FAILED")
+        except Exception as exc:
+            if not tracking.is_outage(exc):
+                raise
+            print(
+                f"[cps_bench] tracking store {self.uri} unreachable at the end of the sweep: "
+                f"the parent run stays open; python -m cps_bench.sync <sweep dir> ends it",
+                flush=True,
+            )
+            return False
+        return True
+
+
+def parent_run_id_file(sweep_dir: Path) -> str | None:
+    """The parent run id recorded in a sweep directory (a resumed sweep), or None."""
+    path = sweep_dir / PARENT_FILE
+    return (path.read_text().strip() or None) if path.is_file() else None
 
 
 def summarise(jobs: list[Path], wall: float) -> dict:

@@ -15,8 +15,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import re
 import time
+import urllib.parse
+import urllib.request
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
@@ -88,10 +91,33 @@ def _resolve_uri(uri: str | None) -> str:
     return uri
 
 
+# MLflow's HTTP client retries 7 times with exponential backoff (minutes against a dead
+# server); a job rather notes what it could not log and goes on (see Tracker).
+_HTTP_DEFAULTS = {
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "2",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "30",
+}
+
+
 def _client(uri: str) -> MlflowClient:
     from mlflow.tracking import MlflowClient
 
+    for key, value in _HTTP_DEFAULTS.items():
+        os.environ.setdefault(key, value)
     return MlflowClient(tracking_uri=uri)
+
+
+def is_outage(exc: BaseException) -> bool:
+    """Whether ``exc`` says the tracking server could not be reached (not a bad request)."""
+    if isinstance(exc, ConnectionError | TimeoutError):
+        return True
+    text = f"{type(exc).__name__}: {exc}"
+    return any(
+        s in text
+        for s in ("Max retries exceeded", "Connection refused", "failed with exception",
+                  "ConnectionError", "RemoteDisconnected", "Read timed out")
+    )  # fmt: skip
 
 
 def init_store(uri: str | None) -> None:
@@ -104,6 +130,139 @@ def init_store(uri: str | None) -> None:
         uri: tracking URI (None: :func:`default_uri`).
     """
     _client(_resolve_uri(uri)).search_experiments(max_results=1)
+
+
+SCHEMES = ("sqlite", "http", "https", "file")
+REACH_TIMEOUT_S = 3.0
+
+
+def _first_existing(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _check_path(path: Path) -> str | None:
+    if path.exists():
+        return None if os.access(path, os.W_OK) else f"{path} is not writable"
+    base = _first_existing(path.parent)
+    if not base.is_dir():
+        return f"{base} is not a folder"
+    return None if os.access(base, os.W_OK) else f"{base} is not writable"
+
+
+def check_uri(uri: str, timeout_s: float = REACH_TIMEOUT_S) -> str | None:
+    """Why the store at ``uri`` cannot be used (scheme, writable path, server reachable), or None.
+
+    Fast (a file check, or one HTTP request of at most ``timeout_s``): run it before any work.
+    """
+    uri = uri or default_uri()
+    scheme = urllib.parse.urlparse(uri).scheme
+    if scheme not in SCHEMES:
+        return (
+            f"the scheme must be sqlite:///<file>, http(s)://<host>:<port> or file:///<folder> "
+            f"(empty: {default_uri()})"
+        )
+    if scheme == "sqlite":
+        db = _sqlite_path(uri)
+        return None if db is None else _check_path(db)
+    if scheme == "file":
+        return _check_path(Path(urllib.parse.urlparse(uri).path))
+    url = uri.rstrip("/") + "/health"
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    try:
+        with opener.open(url, timeout=timeout_s) as resp:
+            if resp.status == 200:
+                return None
+            return f"{url} answered HTTP {resp.status}, not an MLflow server"
+    except (TimeoutError, OSError) as exc:
+        reason = getattr(exc, "reason", exc)
+        return f"no MLflow server answers at {uri} within {timeout_s:g} s ({reason})"
+
+
+def find_finished(uri: str, experiment: str, parent: str, chash: str) -> dict | None:
+    """A FINISHED run under ``parent`` with configuration hash ``chash``: ``{run_id, mse}``."""
+    client = _client(_resolve_uri(uri))
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    runs = client.search_runs(
+        [exp.experiment_id],
+        filter_string=f"tags.{PARENT_RUN_TAG} = '{parent}' and tags.config_hash = '{chash}' "
+        "and attributes.status = 'FINISHED'",
+        max_results=1,
+    )
+    if not runs:
+        return None
+    mse = runs[0].data.metrics.get("kpi/all/mse", float("nan"))
+    return {"run_id": runs[0].info.run_id, "mse": mse}
+
+
+KILLED_REASON_TAG = "cps_bench.killed_reason"
+
+
+def end_orphans(uri: str, experiment: str, parent: str | None = None) -> list[tuple[str, str]]:
+    """End as KILLED the runs still RUNNING whose process is gone; ``[(run name, reason)]``.
+
+    A run is an orphan when its process (tags ``host``, ``pid``) is gone from this host, or,
+    with ``parent``, when it is a child of that (ended) sweep, wherever it ran. Each gets the
+    tag ``cps_bench.killed_reason``.
+    """
+    from cps_bench.jobs import process_alive
+
+    client = _client(_resolve_uri(uri))
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    running = client.search_runs([exp.experiment_id], "attributes.status = 'RUNNING'")
+    ended = []
+    for run in running:
+        tags = run.data.tags
+        where = f"host {tags.get('host', '?')}, pid {tags.get('pid', '?')}"
+        alive = process_alive(tags.get("host"), tags.get("pid"), tags.get("pid_started"))
+        if parent is not None and tags.get(PARENT_RUN_TAG) == parent and run.info.run_id != parent:
+            reason = f"its sweep ended while it was RUNNING: its job process ({where}) died"
+        elif alive is False and "pid" in tags:
+            reason = f"its process ({where}) is gone: killed (SIGKILL, out of memory, node lost)"
+        else:
+            continue
+        _log_tags(client, run.info.run_id, {KILLED_REASON_TAG: reason})
+        client.set_terminated(run.info.run_id, "KILLED")
+        ended.append((run.info.run_name, reason))
+    return ended
+
+
+def reopen_run(uri: str, run_id: str) -> bool:
+    """Set an existing run RUNNING again (a resumed sweep's parent); False if it is gone.
+
+    The run's ``host``/``pid`` tags become the calling process's (it owns the run now).
+    """
+    from mlflow.exceptions import MlflowException
+
+    from cps_bench.jobs import process_identity
+
+    client = _client(_resolve_uri(uri))
+    try:
+        run = client.get_run(run_id)
+    except MlflowException:
+        return False
+    if run.info.lifecycle_stage == "deleted":
+        return False
+    _log_tags(client, run_id, process_identity())
+    if KILLED_REASON_TAG in run.data.tags:
+        client.delete_tag(run_id, KILLED_REASON_TAG)
+    client.update_run(run_id, status="RUNNING")
+    return True
+
+
+def experiment_id(uri: str, experiment: str, tags: Mapping[str, str] | None = None) -> str:
+    """Get or create ``experiment``; set its ``tags`` (e.g. the UI's experiment kind)."""
+    uri = _resolve_uri(uri)
+    client = _client(uri)
+    exp_id = _experiment_id(client, uri, experiment)
+    for k, v in (tags or {}).items():
+        client.set_experiment_tag(exp_id, k, v)
+    return exp_id
 
 
 def _experiment_id(client: MlflowClient, uri: str, name: str) -> str:
@@ -241,7 +400,11 @@ def _create_run(
 
 
 def start_parent(
-    uri: str | None, experiment: str, run_name: str, params: Mapping[str, Any] | None = None
+    uri: str | None,
+    experiment: str,
+    run_name: str,
+    params: Mapping[str, Any] | None = None,
+    tags: Mapping[str, Any] | None = None,
 ) -> str:
     """Create a (sweep) parent run and leave it RUNNING; close it with :func:`end_run`.
 
@@ -250,12 +413,13 @@ def start_parent(
         experiment: experiment name (created if missing).
         run_name: name of the parent run.
         params: nested params, flattened with :func:`flatten`.
+        tags: run tags.
 
     Returns:
         The run id, to pass as ``parent_run_id`` to child :class:`Tracker` s.
     """
     uri = _resolve_uri(uri)
-    return _create_run(_client(uri), uri, experiment, run_name, params, None, None)
+    return _create_run(_client(uri), uri, experiment, run_name, params, tags, None)
 
 
 def end_run(uri: str | None, run_id: str, status: str = "FINISHED") -> None:
@@ -279,8 +443,9 @@ def log_to_run(
     tags: Mapping[str, Any] | None = None,
     artifacts_dir: str | Path | None = None,
     artifact_path: str | None = None,
+    step: int = 0,
 ) -> None:
-    """Log metrics (step 0), tags and a folder of artifacts to an existing run.
+    """Log metrics (at ``step``), tags and a folder of artifacts to an existing run.
 
     Used e.g. to attach a sweep report to the sweep's parent run; the run's status is not touched.
 
@@ -298,7 +463,7 @@ def log_to_run(
     client.get_run(run_id)  # raises MlflowException for an unknown run
     if metrics:
         ts = _now_ms()
-        objs = [Metric(sanitize_key(k), float(v), ts, 0) for k, v in metrics.items()]
+        objs = [Metric(sanitize_key(k), float(v), ts, int(step)) for k, v in metrics.items()]
         for chunk in _chunks(objs, MAX_METRICS_PER_BATCH):
             client.log_batch(run_id, metrics=chunk)
     if tags:
@@ -333,6 +498,8 @@ class Tracker:
             ``import mlflow`` is excluded and reported as ``import_s``).
         import_s: time the first ``__enter__`` spent importing mlflow (~0 once imported).
         status: final run status after exit (None before).
+        not_logged: what could not be logged because the tracking server went away (the
+            tracker then stops calling it; the job goes on, ``cps_bench.sync`` logs it later).
     """
 
     def __init__(
@@ -356,8 +523,11 @@ class Tracker:
         self.overhead_s = 0.0
         self.import_s = 0.0
         self.status: str | None = None
+        self.not_logged: list[str] = []
         self._client: MlflowClient | None = None
         self._run_id: str | None = None
+        self._entered = False
+        self._lost = False
 
     # ------------------------------------------------------------------ helpers
     @contextlib.contextmanager
@@ -372,6 +542,23 @@ class Tracker:
     def active(self) -> bool:
         """True between a successful ``__enter__`` and ``__exit__`` of an enabled tracker."""
         return self.enabled and self._run_id is not None and self.status is None
+
+    def _call(self, what: str, fn, *args: Any) -> None:
+        """``fn(*args)`` against the store; on an outage note ``what`` and stop calling it."""
+        if not (self.enabled and self._entered and self.status is None):
+            return
+        if self._lost or self._run_id is None:
+            self.not_logged.append(what)
+            return
+        with self._timed():
+            try:
+                fn(*args)
+            except Exception as exc:
+                if not is_outage(exc):
+                    raise
+                self._lost = True
+                self.not_logged.append(what)
+                log.warning("tracking store %s unreachable (%s): logging stops", self.uri, exc)
 
     @property
     def run_id(self) -> str | None:
@@ -396,18 +583,26 @@ class Tracker:
         import mlflow.tracking  # noqa: F401  (one-off per process; kept out of overhead_s)
 
         self.import_s = time.perf_counter() - t0
+        self._entered = True
         with self._timed():
             self.uri = _resolve_uri(self.uri)
             self._client = _client(self.uri)
-            self._run_id = _create_run(
-                self._client,
-                self.uri,
-                self.experiment,
-                self.run_name,
-                self.params,
-                self.tags,
-                self.parent_run_id,
-            )
+            try:
+                self._run_id = _create_run(
+                    self._client,
+                    self.uri,
+                    self.experiment,
+                    self.run_name,
+                    self.params,
+                    self.tags,
+                    self.parent_run_id,
+                )
+            except Exception as exc:
+                if not is_outage(exc):
+                    raise
+                self._lost = True
+                self.not_logged.append("the run (params, tags)")
+                log.warning("tracking store %s unreachable (%s): no run", self.uri, exc)
         return self
 
     def __exit__(
@@ -416,6 +611,9 @@ class Tracker:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        if self.enabled and self._entered and self._run_id is None and self.status is None:
+            self.status = "FAILED" if exc_type is not None else "FINISHED"
+            return
         if not self.active:
             return
         failed = exc_type is not None
@@ -425,10 +623,13 @@ class Tracker:
         with self._timed():
             try:
                 self._client.set_terminated(self._run_id, status)
-            except Exception:
-                if not failed:
+            except Exception as exc:
+                if is_outage(exc):
+                    self.not_logged.append(f"the run's end status {status}")
+                elif not failed:
                     raise
-                log.exception("could not mark MLflow run %s as FAILED", self._run_id)
+                else:
+                    log.exception("could not mark MLflow run %s as FAILED", self._run_id)
             finally:
                 self.status = status
 
@@ -439,10 +640,7 @@ class Tracker:
         Args:
             params: nested mapping.
         """
-        if not self.active:
-            return
-        with self._timed():
-            _log_params(self._client, self._run_id, params)
+        self._call("params", lambda: _log_params(self._client, self._run_id, params))
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Set run tags (values as strings, cut to 8000 characters).
@@ -450,10 +648,8 @@ class Tracker:
         Args:
             tags: ``{name: value}``.
         """
-        if not self.active or not tags:
-            return
-        with self._timed():
-            _log_tags(self._client, self._run_id, tags)
+        if tags:
+            self._call(f"tags {', '.join(tags)}", _log_tags, self._client, self._run_id, tags)
 
     def _log_metric_objs(self, items: Iterable[tuple[str, float, int]]) -> None:
         from mlflow.entities import Metric
@@ -470,11 +666,12 @@ class Tracker:
             metrics: ``{name: value}``; values are converted with ``float``.
             step: step of all values (default 0).
         """
-        if not self.active or not metrics:
+        if not metrics:
             return
         s = 0 if step is None else int(step)
-        with self._timed():
-            self._log_metric_objs((k, v, s) for k, v in metrics.items())
+        items = [(k, v, s) for k, v in metrics.items()]
+        what = f"{len(items)} metrics ({next(iter(metrics))}, ...)"
+        self._call(what, self._log_metric_objs, items)
 
     def log_metric_series(self, name_to_values: Mapping[str, Iterable[tuple[int, float]]]) -> None:
         """Log whole curves, in batches of <= 1000 points per call.
@@ -482,12 +679,10 @@ class Tracker:
         Args:
             name_to_values: ``{name: [(step, value), ...]}``.
         """
-        if not self.active or not name_to_values:
+        if not name_to_values:
             return
-        with self._timed():
-            self._log_metric_objs(
-                (k, v, s) for k, series in name_to_values.items() for s, v in series
-            )
+        items = [(k, v, s) for k, series in name_to_values.items() for s, v in series]
+        self._call(f"curves {', '.join(name_to_values)}", self._log_metric_objs, items)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         """Copy a file into the run's artifacts.
@@ -496,10 +691,11 @@ class Tracker:
             path: local file.
             artifact_path: sub-folder inside the run's artifact root.
         """
-        if not self.active:
-            return
-        with self._timed():
-            self._client.log_artifact(self._run_id, str(path), artifact_path)
+        client = self._client
+        self._call(
+            f"artifact {Path(path).name}",
+            lambda: client.log_artifact(self._run_id, str(path), artifact_path),
+        )
 
     def log_artifacts(self, dir: str | Path, artifact_path: str | None = None) -> None:
         """Copy a folder's content into the run's artifacts.
@@ -508,7 +704,8 @@ class Tracker:
             dir: local folder.
             artifact_path: sub-folder inside the run's artifact root.
         """
-        if not self.active:
-            return
-        with self._timed():
-            self._client.log_artifacts(self._run_id, str(dir), artifact_path)
+        client = self._client
+        self._call(
+            f"artifacts {Path(dir).name}/",
+            lambda: client.log_artifacts(self._run_id, str(dir), artifact_path),
+        )

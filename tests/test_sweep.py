@@ -15,8 +15,14 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
+CRASH_JOB_1 = (
+    "+hydra.callbacks.crash._target_=tests.hooks.CrashJob",
+    "+hydra.callbacks.crash.job=1",
+)
+
+
 def sweep(*args: str, cwd: Path, env_extra: dict | None = None, timeout: int = 600):
-    env = {**os.environ, "CI": "true", **(env_extra or {})}
+    env = {**os.environ, "CI": "true", "PYTHONPATH": str(REPO), **(env_extra or {})}
     return subprocess.run(
         [sys.executable, "-m", "cps_bench.run", "-m", *args],
         cwd=cwd,
@@ -38,21 +44,26 @@ def runs_by_status(uri: str, experiment: str = "cps_bench"):
     return client, parents, children
 
 
-def test_crashed_job_fails_alone(tmp_path):
+def test_crashed_job_fails_alone_then_resume_reruns_only_it(tmp_path):
+    """A crashed job fails alone; ``sweep.resume=true`` reruns it alone, under the same parent."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    proc = sweep(
-        "controller=pid,mpc,adaptive",
-        "algo=none",
-        "eval.episodes=1",
-        f"tracking.uri={uri}",
-        f"hydra.sweep.dir={tmp_path}/sweep",
-        cwd=tmp_path,
-        env_extra={"CPS_BENCH_CRASH_JOB": "1"},
-    )
+    args = ("controller=pid,mpc,adaptive", "algo=none", "eval.episodes=1", f"tracking.uri={uri}")
+    proc = sweep(*args, *CRASH_JOB_1, cwd=tmp_path)
     assert proc.returncode == 1, proc.stderr[-2000:]
-    assert "job 1" in proc.stderr and "forced crash" in proc.stderr
+    assert "job 1" in proc.stderr and "forced crash of job 1" in proc.stderr
+    # progress: one line per change under CI=true, with counts, ETA and the best job
+    progress = [ln for ln in proc.stdout.splitlines() if ln.startswith("[cps_bench] sweep ")]
+    assert any("ETA 0:0" in ln for ln in progress), progress
+    assert "3/3 jobs (2 done, 1 failed, 0 running)" in progress[-2], progress
+    assert "best all.mse=" in progress[-2]
+    assert "2/3 jobs finished; failed: 1_mpc_none_lya_s0" in progress[-1]
     client, parents, children = runs_by_status(uri)
     assert len(parents) == 1 and parents[0].info.status == "FAILED"
+    assert parents[0].info.run_name.startswith("cps_bench sweep ")
+    assert parents[0].info.run_name.endswith(" (3 jobs)")
+    assert (
+        parents[0].data.metrics["sweep/done"] == 2 and parents[0].data.metrics["sweep/failed"] == 1
+    )
     status = {r.info.run_name: r.info.status for r in children}
     assert status == {
         "pid__none__lya__s0": "FINISHED",
@@ -60,11 +71,28 @@ def test_crashed_job_fails_alone(tmp_path):
         "adaptive__none__lya__s0": "FINISHED",
     }
     assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
-    job1 = next((tmp_path / "sweep").glob("1_*"))
+    assert all(r.data.tags["pid"].isdigit() and r.data.tags["host"] for r in children)
+    pid_run = next(r for r in children if r.info.run_name == "pid__none__lya__s0")
+    assert pid_run.data.tags["mlflow.note.content"].startswith("all: mse=")
+    (sweep_dir,) = (tmp_path / "multirun").glob("*/*")
+    job1 = next(sweep_dir.glob("1_*"))
     assert (job1 / "error.txt").is_file() and not (job1 / "eval" / "kpis.csv").exists()
-    report = tmp_path / "sweep" / "report"
-    text = (report / "kpis.csv").read_text()
+    text = (sweep_dir / "report" / "kpis.csv").read_text()
     assert "pid" in text and "adaptive" in text and "mpc,none" not in text
+
+    proc = sweep(*args, "sweep.resume=true", cwd=tmp_path)  # no sweep dir given: found
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"resuming the sweep in multirun/{sweep_dir.parent.name}/{sweep_dir.name}" in proc.stdout
+    assert proc.stdout.count("already FINISHED: skipped") == 2
+    assert "3/3 jobs finished" in proc.stdout
+    client, parents, children = runs_by_status(uri)
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    finished = sorted(r.info.run_name for r in children if r.info.status == "FINISHED")
+    assert finished == ["adaptive__none__lya__s0", "mpc__none__lya__s0", "pid__none__lya__s0"]
+    assert len(children) == 4  # the failed attempt stays, FAILED
+    assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
+    assert not (job1 / "error.txt").exists()
+    assert "mpc,none" in (sweep_dir / "report" / "kpis.csv").read_text()
 
 
 def test_joblib_two_jobs_in_parallel(tmp_path):

@@ -1,0 +1,87 @@
+"""The state of one sweep job on disk: ``<job dir>/job.json``.
+
+A job writes it when it starts (``RUNNING``, with its host, pid and configuration hash)
+and when it ends (``FINISHED``, ``SKIPPED``, ``FAILED``; duration, ``all.mse``, MLflow
+run id, what could not be logged). The launching process reads these files for the
+sweep's progress line, the end-of-sweep clean-up and ``python -m cps_bench.sync``; they
+work the same for every launcher (in-process, joblib, submitit, SLURM), since every
+launcher shares the sweep directory with its jobs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import psutil
+from omegaconf import DictConfig, OmegaConf
+
+JOB_FILE = "job.json"
+DONE = ("FINISHED", "SKIPPED")
+ENDED = ("FINISHED", "SKIPPED", "FAILED")
+_NOT_HASHED = ("tracking",)  # where a run is logged does not change what it computes
+
+
+def config_hash(dcfg: DictConfig | dict) -> str:
+    """A stable hash of a job's composed configuration (``tracking`` left out)."""
+    data = OmegaConf.to_container(dcfg, resolve=True) if OmegaConf.is_config(dcfg) else dcfg
+    data = {k: v for k, v in dict(data).items() if k not in _NOT_HASHED and k != "hydra"}
+    text = json.dumps(data, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def process_identity() -> dict[str, str]:
+    """``host``, ``pid`` and the process start time (tells a reused pid apart)."""
+    return {
+        "host": socket.gethostname(),
+        "pid": str(os.getpid()),
+        "pid_started": f"{psutil.Process().create_time():.3f}",
+    }
+
+
+def process_alive(host: str | None, pid: str | None, started: str | None = None) -> bool | None:
+    """Whether the process that wrote these tags still runs (None: it is on another host)."""
+    if host != socket.gethostname():
+        return None
+    try:
+        proc = psutil.Process(int(pid or -1))
+        if proc.status() == psutil.STATUS_ZOMBIE:
+            return False
+        return started is None or abs(proc.create_time() - float(started)) < 1.0
+    except (psutil.Error, ValueError):
+        return False
+
+
+def write_state(job_dir: Path, **fields: Any) -> dict:
+    """Merge ``fields`` into ``<job_dir>/job.json`` (written atomically); return the state."""
+    state = read_state(job_dir) or {}
+    state.update(fields, updated=time.time())
+    job_dir.mkdir(parents=True, exist_ok=True)
+    tmp = job_dir / f".{JOB_FILE}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(state, indent=2, default=str))
+    os.replace(tmp, job_dir / JOB_FILE)
+    return state
+
+
+def read_state(job_dir: Path) -> dict | None:
+    """The job's state, or None when it has not started (or the file is unreadable)."""
+    path = job_dir / JOB_FILE
+    with contextlib.suppress(OSError, ValueError):
+        return json.loads(path.read_text())
+    return None
+
+
+def states(sweep_dir: Path) -> dict[str, dict]:
+    """``{job dir name: state}`` of every job of a sweep that has started."""
+    out = {}
+    for path in sorted(sweep_dir.glob(f"*/{JOB_FILE}")):
+        state = read_state(path.parent)
+        if state is not None:
+            out[path.parent.name] = state
+    return out
