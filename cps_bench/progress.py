@@ -83,7 +83,8 @@ def snapshot(sweep_dir: Path, total: int, t0: float, parallel: int = 1) -> Snaps
     remaining = max(0, total - done - failed)
     eta = math.nan
     if durations:
-        eta = remaining * (sum(durations) / len(durations)) / max(1, parallel, running)
+        at_once = max(1, min(max(parallel, running), remaining))
+        eta = remaining * (sum(durations) / len(durations)) / at_once
     if remaining == 0:
         eta = 0.0
     return Snapshot(total, done, failed, running, time.time() - t0, eta, *best)

@@ -82,6 +82,11 @@ class SweepCallback(Callback):
         self.progress = None
         self._ended = False
 
+    def __getstate__(self) -> dict:
+        # launchers that pickle themselves (submitit) carry their callbacks to the jobs;
+        # the progress thread stays in the launching process
+        return {**self.__dict__, "progress": None}
+
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from cps_bench.progress import SweepProgress
 
@@ -152,6 +157,8 @@ class SweepCallback(Callback):
     def finish(self, config: DictConfig) -> bool:
         """End the sweep: orphans, report, parent status, summary line; True if all went well."""
 
+        from cps_bench import tracking
+
         self._ended = True
         if self.progress is not None:
             self.progress.stop()
@@ -162,16 +169,28 @@ class SweepCallback(Callback):
         summary = summarise(jobs_, wall)
         (sweep_dir / "report").mkdir(exist_ok=True)
         (sweep_dir / "report" / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
+        reachable = self.parent is not None and tracking.check_uri(self.uri) is None
         report_ok = True
         try:
             from cps_bench.report import build_report
 
-            build_report(sweep_dir, tracking_uri=self.uri, parent_run_id=self.parent)
+            if reachable:
+                build_report(sweep_dir, tracking_uri=self.uri, parent_run_id=self.parent)
+            else:
+                build_report(sweep_dir)
         except Exception:  # the sweep's results stay; say what went wrong
             report_ok = False
             traceback.print_exc()
         ok = not failed and report_ok
-        if self.parent is not None:
+        if self.parent is not None and not reachable:
+            print(
+                f"[cps_bench] tracking store {self.uri} unreachable at the end of the sweep: "
+                f"not logged: the report, the parent's end status; files kept in {sweep_dir}; "
+                f"log them with: python -m cps_bench.sync {sweep_dir}",
+                flush=True,
+            )
+            ok = False
+        elif self.parent is not None:
             ok = self._end_parent(summary, len(jobs_), len(failed), ok) and ok
         print(
             f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs_) - len(failed)}/{len(jobs_)} "

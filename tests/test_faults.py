@@ -1,0 +1,204 @@
+"""Faults end in one line and lose nothing: bad stores, bad keys, a killed job, a server outage."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.test_sweep import REPO, runs_by_status
+
+ENV = {"CI": "true", "PYTHONPATH": str(REPO), "CPS_BENCH_QUIET": "1"}
+
+
+def cli(*args: str, cwd: Path, timeout: int = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "cps_bench.run", *args],
+        cwd=cwd,
+        env={**os.environ, **ENV},
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def one_error_line(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stdout + proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
+    return lines[0]
+
+
+def test_bad_tracking_stores_one_line_before_any_work(tmp_path):
+    (tmp_path / "afile").write_text("not a folder")
+    cases = [
+        ("ftp://nowhere/x", "tracking.uri=ftp://nowhere/x is not allowed: the scheme must be"),
+        (
+            f"sqlite:///{tmp_path}/afile/mlflow.db",
+            f"is not allowed: {tmp_path}/afile is not a folder",
+        ),
+        ("http://127.0.0.1:9/", "no MLflow server answers at http://127.0.0.1:9/ within 3 s"),
+    ]
+    for uri, expected in cases:
+        t0 = time.perf_counter()
+        proc = cli(
+            "algo=none", f"tracking.uri={uri}", f"hydra.run.dir={tmp_path}/job", cwd=tmp_path
+        )
+        elapsed = time.perf_counter() - t0
+        line = one_error_line(proc)
+        assert expected in line and f"tracking.uri={uri}" in line, line
+        assert elapsed < 30, elapsed  # no 120 s of retries
+        assert not (tmp_path / "job").exists()
+    proc = cli("-m", "controller=pid,mpc", "tracking.uri=ftp://x/y", cwd=tmp_path)
+    assert "tracking.uri=ftp://x/y is not allowed" in one_error_line(proc)
+    assert not (tmp_path / "multirun").exists()
+
+
+def test_unknown_keys_and_launchers_one_line(tmp_path):
+    line = one_error_line(cli("+unknown_key=1", cwd=tmp_path))
+    assert line.startswith("error: unknown_key=1 is not allowed: not a configuration key"), line
+    assert "algo" in line and "tracking" in line  # names what is allowed
+    line = one_error_line(cli("+plant.Tss=1", cwd=tmp_path))
+    assert line.startswith("error: plant.Tss=1 is not allowed: not a configuration key"), line
+    line = one_error_line(cli("-m", "hydra/launcher=nonexistent", "algo=none", cwd=tmp_path))
+    assert line.startswith("error: hydra/launcher=nonexistent is not an option: one of "), line
+    assert "joblib" in line and "slurm" in line and "submitit_local" in line, line
+    line = one_error_line(cli("-m", "sweep.resume=maybe", cwd=tmp_path))
+    assert line == "error: sweep.resume=maybe is not allowed: sweep.resume is true or false"
+    assert not (tmp_path / "outputs").exists() and not (tmp_path / "multirun").exists()
+
+
+def _wait_for(pred, timeout: float, what: str, proc=None):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        value = pred()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"the sweep ended before {what}: {proc.stdout.read()[-3000:]}")
+        time.sleep(0.2)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def _job_state(sweep_dir: Path, prefix: str) -> dict | None:
+    for path in sweep_dir.glob(f"{prefix}_*/job.json"):
+        try:
+            return json.loads(path.read_text())
+        except ValueError:
+            return None
+    return None
+
+
+@pytest.mark.slow
+def test_sigkill_mid_training_ends_run_killed(tmp_path):
+    """A job killed by SIGKILL while it trains: after the sweep its run is KILLED, not RUNNING."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    sweep_dir = tmp_path / "sweep"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cps_bench.run", "-m", "algo=ppo", "controller=pid,mpc",
+         "debug=smoke", "train.total_frames=20000", "hydra/launcher=joblib",
+         "hydra.launcher.n_jobs=2", f"tracking.uri={uri}", f"hydra.sweep.dir={sweep_dir}"],
+        cwd=tmp_path, env={**os.environ, **ENV}, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        state = _wait_for(
+            lambda: (s := _job_state(sweep_dir, "0")) and s.get("run_id") and s,
+            300, "job 0 to start", proc,
+        )  # fmt: skip
+        _wait_for(lambda: list(sweep_dir.glob("0_*/train/*")), 300, "training output", proc)
+        os.kill(int(state["pid"]), signal.SIGKILL)
+        out, _ = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0, out[-3000:]
+    assert "ended run pid__ppo__lya__s0 as KILLED" in out, out[-3000:]
+    client, parents, children = runs_by_status(uri)
+    assert [p.info.status for p in parents] == ["FAILED"]
+    status = {r.info.run_name: r.info.status for r in children}
+    assert status["pid__ppo__lya__s0"] == "KILLED", status
+    assert "RUNNING" not in status.values(), status
+    killed = next(r for r in children if r.info.run_name == "pid__ppo__lya__s0")
+    assert f"pid {state['pid']}" in killed.data.tags["cps_bench.killed_reason"]
+
+
+def _mlflow_server(tmp_path: Path, port: int) -> subprocess.Popen:
+    server = subprocess.Popen(
+        [str(Path(sys.executable).parent / "mlflow"), "server", "--host", "127.0.0.1",
+         "--port", str(port), "--backend-store-uri", f"sqlite:///{tmp_path}/server.db",
+         "--default-artifact-root", str(tmp_path / "server_artifacts"), "--workers", "1"],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: stop it and its workers together
+    )  # fmt: skip
+    from cps_bench.tracking import check_uri
+
+    _wait_for(lambda: check_uri(f"http://127.0.0.1:{port}") is None, 120, "mlflow server")
+    return server
+
+
+def _stop(server: subprocess.Popen) -> None:
+    os.killpg(server.pid, signal.SIGTERM)
+    try:
+        server.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait(timeout=20)
+
+
+@pytest.mark.slow
+def test_server_outage_during_sweep_then_sync(tmp_path):
+    """The server stops during a two-job sweep: jobs finish, files stay; sync logs them once."""
+    from tests.test_sweep import _free_port
+
+    port = _free_port()
+    uri = f"http://127.0.0.1:{port}"
+    sweep_dir = tmp_path / "sweep"
+    server = _mlflow_server(tmp_path, port)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cps_bench.run", "-m", "controller=pid,mpc", "algo=none",
+             "eval.episodes=4", f"tracking.uri={uri}", f"hydra.sweep.dir={sweep_dir}"],
+            cwd=tmp_path, env={**os.environ, **ENV}, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        _wait_for(lambda: (s := _job_state(sweep_dir, "0")) and s.get("run_id"), 300, "job 0", proc)
+        _stop(server)
+        out, _ = proc.communicate(timeout=600)
+        assert proc.returncode == 1, out[-3000:]
+        assert "Traceback" not in out, out[-3000:]
+        assert "not logged:" in out and "python -m cps_bench.sync" in out, out[-3000:]
+        for prefix in ("0", "1"):
+            state = _job_state(sweep_dir, prefix)
+            assert state["status"] == "FINISHED" and state["not_logged"], state
+            assert next(sweep_dir.glob(f"{prefix}_*/eval/kpis.csv")).is_file()
+        server = _mlflow_server(tmp_path, port)
+        for attempt in range(2):  # idempotent
+            sync = subprocess.run(
+                [sys.executable, "-m", "cps_bench.sync", str(sweep_dir)],
+                cwd=tmp_path, env={**os.environ, **ENV}, capture_output=True, text=True,
+                timeout=300,
+            )  # fmt: skip
+            assert sync.returncode == 0, sync.stderr[-3000:]
+            expected = "2 jobs synced, 0 already" if attempt == 0 else "0 jobs synced, 2 already"
+            assert expected in sync.stdout, sync.stdout
+            client, parents, children = runs_by_status(uri)
+            assert [p.info.status for p in parents] == ["FINISHED"]
+            names = sorted(r.info.run_name for r in children)
+            assert names == ["mpc__none__lya__s0", "pid__none__lya__s0"], names
+            for run in children:
+                assert run.info.status == "FINISHED"
+                assert run.data.tags["mlflow.parentRunId"] == parents[0].info.run_id
+                assert len(client.get_metric_history(run.info.run_id, "kpi/all/mse")) == 1
+                assert run.data.tags["mlflow.note.content"].startswith("all: mse=")
+                arts = {a.path for a in client.list_artifacts(run.info.run_id, "eval")}
+                assert "eval/kpis.csv" in arts
+    finally:
+        _stop(server)
