@@ -1,11 +1,18 @@
-"""Env-steps/s of ``make_env``'s environment against the same step as one raw torch function.
+"""Env-steps/s of ``make_env``'s environment against a plain numpy kernel and a raw torch step.
 
 The full environment (LPV plant → lossy channel → attack mix → RL-PID wrapper → lya
-reward) is stepped with random actions through ``step_and_maybe_reset``; the raw kernel
-calls the very same component computations (``CPSChannel.measure``, ``Attack.corrupt``,
-``pid_law``, ``perf_reward``, the running normaliser) on plain tensors, without
-TensorDicts or TorchRL's step machinery. Both run side by side in this process; the
-table gives the median over timing blocks and the ratio raw/full (the TorchRL overhead).
+reward) is stepped with random actions through ``step_and_maybe_reset``. Beside it, in
+the same process and interleaved:
+
+* ``numpy``: ``experiments/numpy_env.py``'s ``CPSKernel``, the same arithmetic written as
+  plain numpy (float64, draws per step), what a user without TorchRL would write; the
+  comparison the environment is measured against;
+* ``raw``: one torch function calling the very same component computations
+  (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, ``perf_reward``, the running
+  normaliser) on plain tensors, without TensorDicts or TorchRL's step machinery.
+
+The table gives the median over timing blocks, the full env's speed over the numpy
+kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw step's.
 
     python experiments/bench_env.py --out experiments/results/bench_env.json
 """
@@ -16,7 +23,9 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 
@@ -24,6 +33,9 @@ from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law
 from cps_bench.envs import make_env
 from cps_bench.envs.reward import perf_reward, terminal_reward
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.numpy_env import CPSKernel  # noqa: E402
 
 
 def make_raw_step(env):
@@ -117,24 +129,40 @@ def bench(num_envs: int, min_time: float, cfg) -> dict:
         _, _, state["y"] = raw(actions[j & 7], state["y"])
         j += 1
 
-    for f in (full, raw_fn):  # warm-up
+    kern = CPSKernel(cfg, num_envs, list(cfg.train.attacks))
+    kern.reset()
+    np_actions = [a.numpy().astype(float) for a in actions]
+    m = 0
+
+    def np_fn():
+        nonlocal m
+        _, _, last = kern.step(np_actions[m & 7])
+        m += 1
+        if last:
+            kern.reset()
+
+    for f in (full, raw_fn, np_fn):  # warm-up
         for _ in range(20):
             f()
     t0 = time.perf_counter()
     full()
     per = max(time.perf_counter() - t0, 1e-6)
     n_steps = max(5, min(2000, int(min_time / 5 / per)))
-    full_t, raw_t = [], []
-    for _ in range(5):  # interleave so machine noise hits both alike
+    full_t, raw_t, np_t = [], [], []
+    for _ in range(5):  # interleave so machine noise hits all alike
         full_t += time_blocks(full, n_steps, 1)
         raw_t += time_blocks(raw_fn, n_steps, 1)
-    f_med, r_med = statistics.median(full_t), statistics.median(raw_t)
+        np_t += time_blocks(np_fn, n_steps, 1)
+    f_med, r_med, n_med = (statistics.median(t) for t in (full_t, raw_t, np_t))
     return {
         "num_envs": num_envs,
         "full_steps_per_s": num_envs / f_med,
+        "numpy_steps_per_s": num_envs / n_med,
         "raw_steps_per_s": num_envs / r_med,
         "full_ms_per_step": f_med * 1e3,
+        "numpy_ms_per_step": n_med * 1e3,
         "raw_ms_per_step": r_med * 1e3,
+        "full_over_numpy_speed": n_med / f_med,
         "overhead_ratio": f_med / r_med,
     }
 
@@ -142,7 +170,7 @@ def bench(num_envs: int, min_time: float, cfg) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="experiments/results/bench_env.json")
-    ap.add_argument("--sizes", default="1,64,1024,4096,16384")
+    ap.add_argument("--sizes", default="16,4096")
     ap.add_argument("--min-time", type=float, default=1.0, help="seconds per variant and size")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
     args = ap.parse_args()
@@ -150,14 +178,17 @@ def main() -> None:
     cfg = load(["controller=pid", "reward=lya", "channel=lossy"])
     rows = []
     print(
-        f"{'num_envs':>9} {'full steps/s':>14} {'raw steps/s':>14} {'full ms':>9} {'raw ms':>9} {'full/raw':>9}"
+        f"{'num_envs':>9} {'full steps/s':>14} {'numpy steps/s':>14} {'raw steps/s':>14}"
+        f" {'full ms':>9} {'numpy ms':>9} {'full/numpy':>11} {'full/raw t':>11}"
     )
     for n in [int(s) for s in args.sizes.split(",")]:
         row = bench(n, args.min_time, cfg)
         rows.append(row)
         print(
-            f"{n:>9} {row['full_steps_per_s']:>14,.0f} {row['raw_steps_per_s']:>14,.0f} "
-            f"{row['full_ms_per_step']:>9.3f} {row['raw_ms_per_step']:>9.3f} {row['overhead_ratio']:>9.2f}",
+            f"{n:>9} {row['full_steps_per_s']:>14,.0f} {row['numpy_steps_per_s']:>14,.0f}"
+            f" {row['raw_steps_per_s']:>14,.0f} {row['full_ms_per_step']:>9.3f}"
+            f" {row['numpy_ms_per_step']:>9.3f} {row['full_over_numpy_speed']:>11.2f}"
+            f" {row['overhead_ratio']:>11.2f}",
             flush=True,
         )
     result = {

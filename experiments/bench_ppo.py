@@ -1,14 +1,23 @@
 """End-to-end PPO env-steps/s: our TorchRL trainer against stable-baselines3's PPO.
 
-Same dynamics (RL-PID, lya reward, lossy channel, attack mix), same settings on both
-sides: 8 parallel envs, 2048 frames per batch (256 steps per env), 10 epochs, minibatch
+Same dynamics (RL-PID, lya reward, lossy channel, attack mix), same settings on every
+side: 8 parallel envs, 2048 frames per batch (256 steps per env), 10 epochs, minibatch
 64, 2x64 tanh MLPs for actor and critic, lr 3e-4, gamma 0.99, GAE 0.95, clip 0.2, about
-50k frames, one torch thread. Ours steps one batched TorchRL env (``train`` from
-``cps_bench.agents``, learning-rate annealing off, no intermediate checkpoint); SB3 steps
-eight ``gymnasium.make("cps_bench/RLPID-v0")`` envs in a ``DummyVecEnv``. The time is the
-whole training call (collection + updates), median over ``--repeats``.
+50k frames, one torch thread, the episode's time limit terminal. Variants, run side by
+side in this process (interleaved per repeat), medians over ``--repeats``:
 
-    python experiments/bench_ppo.py --out experiments/results/bench_ppo.json
+* ``torchrl``: ours, one batched TorchRL env (``train`` from ``cps_bench.agents``,
+  learning-rate annealing off, no intermediate checkpoint);
+* ``sb3_numpy``: SB3 on what its user would write, eight ``NumpyRLPIDEnv`` (the same
+  dynamics in plain numpy, ``experiments/numpy_env.py``) in a ``DummyVecEnv``: **the fair
+  comparison**;
+* ``sb3_numpy_vec``: SB3 on one batched numpy ``VecEnv`` (all eight episodes per call);
+* ``sb3_adapter``: SB3 on eight ``gymnasium.make("cps_bench/RLPID-v0")`` (batch-1 copies
+  of our TorchRL env through the gymnasium adapter) in a ``DummyVecEnv``.
+
+The time is the whole training call (collection + updates).
+
+    python experiments/bench_ppo.py --repeats 2 --out experiments/results/bench_ppo.json
 """
 
 from __future__ import annotations
@@ -17,11 +26,14 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
 
 SETTINGS = {
     "num_envs": 8,
@@ -38,6 +50,7 @@ SETTINGS = {
     "critic_coef": 0.5,
     "max_grad_norm": 0.5,
 }
+VARIANTS = ("torchrl", "sb3_numpy", "sb3_numpy_vec", "sb3_adapter")
 
 
 def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
@@ -79,21 +92,36 @@ def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
     return dt
 
 
-def run_sb3(seed: int, total_frames: int) -> float:
-    """Wall time (s) of ``PPO.learn`` with :data:`SETTINGS` on the gymnasium adapter."""
-    import gymnasium
-    from stable_baselines3 import PPO
+def make_sb3_venv(kind: str, seed: int, n: int):
+    """The SB3 side's vectorised env: ``numpy`` | ``numpy_vec`` | ``adapter`` (see the top)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from cps_bench.config import load
+    from experiments.numpy_env import NumpyRLPIDEnv, make_vec_env
+
+    cfg = load(["controller=pid", "reward=lya", f"seed={seed}"])
+    if kind == "numpy":
+        return DummyVecEnv([(lambda i=i: NumpyRLPIDEnv(cfg, seed=seed + i)) for i in range(n)])
+    if kind == "numpy_vec":
+        return make_vec_env(cfg, n, seed=seed)
+    import gymnasium
 
     import cps_bench.envs.gym  # noqa: F401  (registers cps_bench/RLPID-v0)
 
-    s = SETTINGS
-    venv = DummyVecEnv(
+    return DummyVecEnv(
         [
             (lambda i=i: gymnasium.make("cps_bench/RLPID-v0", overrides=[f"seed={seed + i}"]))
-            for i in range(s["num_envs"])
+            for i in range(n)
         ]
     )
+
+
+def run_sb3(seed: int, total_frames: int, kind: str = "numpy") -> float:
+    """Wall time (s) of ``PPO.learn`` with :data:`SETTINGS` on the ``kind`` env."""
+    from stable_baselines3 import PPO
+
+    s = SETTINGS
+    venv = make_sb3_venv(kind, seed, s["num_envs"])
     model = PPO(
         "MlpPolicy",
         venv,
@@ -128,20 +156,35 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--frames", type=int, default=SETTINGS["total_frames"])
     p.add_argument("--compile", action="store_true", help="also time algo.compile=true")
+    p.add_argument(
+        "--variants",
+        default=",".join(VARIANTS),
+        help=f"comma-separated subset of {','.join(VARIANTS)}",
+    )
     args = p.parse_args()
+    variants = [v for v in args.variants.split(",") if v]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        sys.exit(f"error: --variants={bad[0]} is not allowed: one of {', '.join(VARIANTS)}")
+    if args.compile:
+        variants.append("torchrl_compile")
     torch.set_num_threads(1)
     frames = args.frames
-    times: dict[str, list[float]] = {"torchrl": [], "sb3": []}
-    if args.compile:
-        times["torchrl_compile"] = []
+    times: dict[str, list[float]] = {v: [] for v in variants}
     for r in range(args.repeats):
-        times["torchrl"].append(run_torchrl(r, frames))
-        times["sb3"].append(run_sb3(r, frames))
-        if args.compile:
-            times["torchrl_compile"].append(run_torchrl(r, frames, compile=True))
+        for v in variants:
+            if v.startswith("torchrl"):
+                times[v].append(run_torchrl(r, frames, compile=v == "torchrl_compile"))
+            else:
+                times[v].append(run_sb3(r, frames, kind=v.removeprefix("sb3_")))
         print({k: round(v[-1], 2) for k, v in times.items()}, flush=True)
     out = {f"{k}_steps_per_s": frames / statistics.median(v) for k, v in times.items()}
-    out["ratio_torchrl_over_sb3"] = out["torchrl_steps_per_s"] / out["sb3_steps_per_s"]
+    if "torchrl" in times:
+        for v in times:
+            if v.startswith("sb3"):
+                out[f"ratio_torchrl_over_{v}"] = (
+                    out["torchrl_steps_per_s"] / out[f"{v}_steps_per_s"]
+                )
     out.update(
         settings={**SETTINGS, "total_frames": frames},
         times_s=times,
@@ -154,6 +197,7 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1))
     print(json.dumps({k: v for k, v in out.items() if k.endswith("_s") or "ratio" in k}, indent=1))
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
