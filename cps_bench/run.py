@@ -245,7 +245,12 @@ def finished_before(dcfg: DictConfig, job_dir: Path, parent: str | None) -> dict
     if not dcfg.tracking.enabled or parent is None:
         return state if ok_on_disk and (job_dir / "eval" / "kpis.csv").is_file() else None
     uri = dcfg.tracking.uri or tracking.default_uri()
-    return tracking.find_finished(uri, dcfg.tracking.experiment, parent, chash)
+    try:
+        return tracking.find_finished(uri, dcfg.tracking.experiment, parent, chash)
+    except Exception as exc:
+        if not tracking.is_outage(exc):
+            raise
+        return None  # the store is away: run the job (its files will be synced later)
 
 
 def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) -> float:

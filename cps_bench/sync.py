@@ -67,7 +67,6 @@ def _artifacts(job_dir: Path) -> list[tuple[Path, str | None, str]]:
 def _find_or_create_run(client, uri: str, state: dict, job_dir: Path, parent: str | None) -> str:
     from mlflow.exceptions import MlflowException
 
-    from cps_bench.config import to_object
     from cps_bench.run import job_tags
 
     rid = state.get("run_id")
@@ -77,8 +76,7 @@ def _find_or_create_run(client, uri: str, state: dict, job_dir: Path, parent: st
             return rid
         except MlflowException:
             pass
-    dcfg = OmegaConf.load(job_dir / ".hydra" / "config.yaml")
-    cfg = to_object(dcfg)
+    cfg = OmegaConf.load(job_dir / ".hydra" / "config.yaml")  # the job's composed config
     exp_id = tracking.experiment_id(uri, cfg.tracking.experiment)
     found = client.search_runs(
         [exp_id], filter_string=f"tags.job_dir = '{job_dir}'", max_results=50
@@ -89,7 +87,7 @@ def _find_or_create_run(client, uri: str, state: dict, job_dir: Path, parent: st
     tags = {**job_tags(cfg, job_dir, state.get("config_hash", "")), "cps_bench.synced_later": "1"}
     for k in ("host", "pid", "pid_started"):
         tags[k] = str(state.get(k, tags[k]))
-    params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
+    params = tracking.flatten(OmegaConf.to_container(cfg, resolve=True))
     with tracking.Tracker(uri, cfg.tracking.experiment, state.get("name", job_dir.name),
                           params=params, tags=tags, parent_run_id=parent) as tr:  # fmt: skip
         rid = tr.run_id

@@ -145,9 +145,12 @@ def _mlflow_server(tmp_path: Path, port: int) -> subprocess.Popen:
 
 
 def _stop(server: subprocess.Popen) -> None:
-    os.killpg(server.pid, signal.SIGTERM)
+    """Stop the server and its workers (its process group), if still there."""
     try:
+        os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=20)
+    except ProcessLookupError:
+        return
     except subprocess.TimeoutExpired:
         os.killpg(server.pid, signal.SIGKILL)
         server.wait(timeout=20)
