@@ -5,13 +5,19 @@ All per-step arrays have the time axis last: shape ``[N]`` for one episode or ``
 ``[E]`` for 2-D input. The error is ``e = r - y`` with ``y`` the TRUE (not the attacked, measured)
 plant output. ``episode_kpis`` averages the per-episode values over episodes.
 
-Attack windows (in steps, ``N`` = episode length, ``Ts`` = sampling time):
+Attack windows (in steps, ``N`` = episode length, ``Ts`` = sampling time), per episode:
 
-* attack ``[k_a, k_b)`` with ``k_a = round(start * N)``, ``k_b = round(end * N)``;
+* attack ``[k_a, k_b)``, the episode's own window (drawn per episode with
+  ``attack.timing=random``; ``k_a = round(start * N)``, ``k_b = round(end * N)`` for fixed
+  fractions, :func:`windows`);
 * pre-attack ``[max(0, k_a - round(pre_window / Ts)), k_a)``;
-* post-attack ``[k_b + round(post_delay / Ts), N)``.
+* post-attack ``[k_b + round(post_delay / Ts), N)``;
+* recovery ``[k_b, N)`` (where :func:`recovery` looks for the return into tolerance);
+* from the attack on ``[k_a, N)`` (the window of :func:`rei`).
 
-``round`` is Python's built-in (round half to even).
+:func:`episode_kpis` takes either the fractions ``start, end`` (one window for every episode)
+or the per-episode arrays ``k_a, k_b`` and computes every windowed KPI of an episode on that
+episode's own windows. ``round`` is Python's built-in (round half to even).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ KPI_KEYS: tuple[str, ...] = (
     "mam",
     "mam_mean",
     "rei",
+    "rei_rel",
     "t_rec_s",
     "recovered",
 )
@@ -49,6 +56,7 @@ KPI_DIRECTION: dict[str, str] = {
     "mam": "max",
     "mam_mean": "max",
     "rei": "max",
+    "rei_rel": "max",
     "recovered": "max",
     "t_rec_s": "min",
 }
@@ -89,6 +97,16 @@ class Windows:
         """Episode length ``N`` the windows were built for."""
         return self.post[1]
 
+    @property
+    def attack(self) -> tuple[int, int]:
+        """The attack window ``[k_a, k_b)``."""
+        return self.k_a, self.k_b
+
+    @property
+    def recovery(self) -> tuple[int, int]:
+        """The recovery window ``[k_b, N)``."""
+        return self.k_b, self.n_steps
+
 
 def windows(
     n_steps: int,
@@ -98,13 +116,49 @@ def windows(
     pre_window: float = 5.0,
     post_delay: float = 3.0,
 ) -> Windows:
-    """Build the attack / pre / post windows of an episode.
+    """The windows of an attack given as fractions of the episode.
 
     Args:
         n_steps: episode length ``N`` in steps.
         Ts: sampling time in seconds.
         start: attack start as a fraction of the episode (``k_a = round(start * N)``).
         end: attack end as a fraction of the episode (``k_b = round(end * N)``).
+        pre_window: length of the pre-attack window in seconds (clipped at step 0).
+        post_delay: delay after the attack end before the post window starts, in seconds.
+
+    Raises:
+        ValueError: if a parameter is out of range or a window would be empty or inverted.
+    """
+    if not 0.0 <= start < end <= 1.0:
+        raise ValueError(
+            f"need 0 <= start < end <= 1 (fractions of the episode), got {start=}, {end=}"
+        )
+    if int(n_steps) != n_steps or n_steps <= 0:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    n = int(n_steps)
+    k_a, k_b = round(start * n), round(end * n)
+    if not k_a < k_b:
+        raise ValueError(
+            f"empty attack window [k_a={k_a}, k_b={k_b}) for N={n}, start={start}, end={end}"
+        )
+    return windows_at(n, Ts, k_a, k_b, pre_window=pre_window, post_delay=post_delay)
+
+
+def windows_at(
+    n_steps: int,
+    Ts: float,
+    k_a: int,
+    k_b: int,
+    pre_window: float = 5.0,
+    post_delay: float = 3.0,
+) -> Windows:
+    """The windows of an attack given in steps ``[k_a, k_b)`` (one episode's own window).
+
+    Args:
+        n_steps: episode length ``N`` in steps.
+        Ts: sampling time in seconds.
+        k_a: first attacked step.
+        k_b: first step after the attack.
         pre_window: length of the pre-attack window in seconds (clipped at step 0).
         post_delay: delay after the attack end before the post window starts, in seconds.
 
@@ -120,16 +174,9 @@ def windows(
         raise ValueError(f"pre_window must be > 0 s, got {pre_window!r}")
     if not post_delay >= 0:
         raise ValueError(f"post_delay must be >= 0 s, got {post_delay!r}")
-    if not 0.0 <= start < end <= 1.0:
-        raise ValueError(
-            f"need 0 <= start < end <= 1 (fractions of the episode), got {start=}, {end=}"
-        )
-    k_a = round(start * n)
-    k_b = round(end * n)
-    if not k_a < k_b:
-        raise ValueError(
-            f"empty attack window [k_a={k_a}, k_b={k_b}) for N={n}, start={start}, end={end}"
-        )
+    if int(k_a) != k_a or int(k_b) != k_b or not 0 <= k_a < k_b <= n:
+        raise ValueError(f"need integers 0 <= k_a < k_b <= N={n}, got k_a={k_a!r}, k_b={k_b!r}")
+    k_a, k_b = int(k_a), int(k_b)
     pre_lo = max(0, k_a - round(pre_window / Ts))
     if not pre_lo < k_a:
         raise ValueError(
@@ -267,22 +314,44 @@ def mam_mean(y: np.ndarray, limits: tuple[float, float] = (0.0, 4.0)) -> float |
     return _out(np.mean(_mam_norm(y, limits), axis=-1))
 
 
-def rei(e: np.ndarray, w: Windows, e_tol: float = 0.1) -> float | np.ndarray:
-    """Resilience index: tracking quality from the attack start on relative to before it.
-
-    ``Q_k = exp(-|e_k| / e_tol)``;
-    ``rei = clip(mean_{k in [k_a, N)} Q_k / max(eps, mean_{k in pre} Q_k), 0, 1)``.
-
-    Args:
-        e: tracking error, shape ``[N]`` or ``[E, N]``.
-        w: episode windows (from :func:`windows`).
-        e_tol: error tolerance scale (> 0).
-    """
+def _quality(e: np.ndarray, w: Windows, e_tol: float) -> np.ndarray:
     if not e_tol > 0:
         raise ValueError(f"e_tol must be > 0, got {e_tol!r}")
     e = _arr(e, "e")
     _check_len(e, w, "e")
-    q = np.exp(-np.abs(e) / float(e_tol))
+    return np.exp(-np.abs(e) / float(e_tol))
+
+
+def rei(e: np.ndarray, w: Windows, e_tol: float = 0.1) -> float | np.ndarray:
+    """Resilience index (absolute): mean tracking quality from the attack start on.
+
+    ``Q_k = exp(-|e_k| / e_tol)`` on the true error; ``rei = mean_{k in [k_a, N)} Q_k``: the
+    area under the quality curve over the attack and the recovery, against the target
+    quality 1 (the "resilience triangle" reading). A loop that tracks badly everywhere
+    scores low, whatever it did before the attack.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        w: episode windows (from :func:`windows` or :func:`windows_at`).
+        e_tol: error tolerance scale (> 0).
+    """
+    q = _quality(e, w, e_tol)
+    return _out(np.mean(q[..., w.k_a :], axis=-1))
+
+
+def rei_rel(e: np.ndarray, w: Windows, e_tol: float = 0.1) -> float | np.ndarray:
+    """Resilience index relative to the pre-attack quality (the former ``rei``).
+
+    ``clip(mean_{k in [k_a, N)} Q_k / max(eps, mean_{k in pre} Q_k), 0, 1)``, ``Q_k`` as in
+    :func:`rei`. A ratio to the controller's own quality before the attack, so a loop that
+    tracks badly everywhere can score high.
+
+    Args:
+        e: tracking error, shape ``[N]`` or ``[E, N]``.
+        w: episode windows (from :func:`windows` or :func:`windows_at`).
+        e_tol: error tolerance scale (> 0).
+    """
+    q = _quality(e, w, e_tol)
     q_pre = np.mean(q[..., w.pre[0] : w.pre[1]], axis=-1)
     q_att = np.mean(q[..., w.k_a :], axis=-1)
     return _out(np.clip(q_att / np.maximum(EPS, q_pre), 0.0, 1.0))
@@ -327,14 +396,51 @@ def recovery(
     return _out(t_rec), _out(found.astype(np.float64))
 
 
+def episode_windows(
+    n_steps: int,
+    Ts: float,
+    *,
+    start: float | None = None,
+    end: float | None = None,
+    k_a: np.ndarray | int | None = None,
+    k_b: np.ndarray | int | None = None,
+    n_episodes: int = 1,
+    pre_window: float = 5.0,
+    post_delay: float = 3.0,
+) -> list[Windows]:
+    """One :class:`Windows` per episode, from fractions (the same for all) or per-episode steps.
+
+    Give either ``start`` and ``end`` (fractions of the episode) or ``k_a`` and ``k_b``
+    (integers or arrays of shape ``[E]``, one window per episode).
+    """
+    fractions = start is not None or end is not None
+    steps = k_a is not None or k_b is not None
+    given = (start, end) if fractions else (k_a, k_b)
+    if fractions == steps or any(v is None for v in given):
+        raise ValueError("give either start and end (fractions) or k_a and k_b (steps)")
+    if fractions:
+        w = windows(n_steps, Ts, start, end, pre_window=pre_window, post_delay=post_delay)
+        return [w] * int(n_episodes)
+    ka, kb = np.broadcast_arrays(np.atleast_1d(np.asarray(k_a)), np.atleast_1d(np.asarray(k_b)))
+    if ka.ndim != 1 or (ka.size != n_episodes and ka.size != 1):
+        raise ValueError(f"k_a, k_b need shape [{n_episodes}] (one per episode), got {ka.shape}")
+    ka, kb = np.broadcast_to(ka, (n_episodes,)), np.broadcast_to(kb, (n_episodes,))
+    return [
+        windows_at(n_steps, Ts, int(a), int(b), pre_window=pre_window, post_delay=post_delay)
+        for a, b in zip(ka, kb, strict=True)
+    ]
+
+
 def episode_kpis(
     r: np.ndarray,
     y: np.ndarray,
     u: np.ndarray,
     *,
     Ts: float,
-    start: float,
-    end: float,
+    start: float | None = None,
+    end: float | None = None,
+    k_a: np.ndarray | int | None = None,
+    k_b: np.ndarray | int | None = None,
     pre_window: float = 5.0,
     post_delay: float = 3.0,
     e_tol: float = 0.1,
@@ -342,16 +448,18 @@ def episode_kpis(
 ) -> dict[str, float]:
     """All KPIs of :data:`KPI_KEYS`, each averaged over episodes.
 
+    Every windowed KPI of an episode is computed on that episode's own windows.
+
     Args:
         r: reference, shape ``[E, N]`` (or ``[N]`` for one episode; broadcast against ``y``).
         y: TRUE plant output, shape ``[E, N]`` or ``[N]``.
         u: applied input, shape ``[E, N]`` or ``[N]``.
         Ts: sampling time in seconds.
-        start: attack start as a fraction of the episode.
-        end: attack end as a fraction of the episode.
+        start, end: attack window as fractions of the episode, the same for every episode.
+        k_a, k_b: or the attack window in steps per episode (arrays ``[E]`` or integers).
         pre_window: pre-attack window length in seconds.
         post_delay: post-attack window delay in seconds.
-        e_tol: error tolerance for ``rei`` and recovery.
+        e_tol: error tolerance for ``rei``, ``rei_rel`` and recovery.
         mam_limits: ``(P_min, P_max)`` for ``mam`` / ``mam_mean``.
 
     Returns:
@@ -366,19 +474,30 @@ def episode_kpis(
         raise ValueError(f"r {r2.shape} and y {y2.shape} do not broadcast") from exc
     if u2.shape != y2.shape:
         raise ValueError(f"u has shape {u2.shape}, expected {y2.shape} like y")
-    w = windows(y2.shape[-1], Ts, start, end, pre_window=pre_window, post_delay=post_delay)
+    E, N = y2.shape
+    ws = episode_windows(
+        N, Ts, start=start, end=end, k_a=k_a, k_b=k_b, n_episodes=E,
+        pre_window=pre_window, post_delay=post_delay,
+    )  # fmt: skip
     e = r2 - y2
-    t_rec, rec = recovery(e, w, Ts, e_tol)
-    per_episode = {
-        "mse": mse(e),
-        "iae": iae(e, Ts),
-        "du": du(u2),
-        "adc": adc(e, w),
-        "adc_ratio": adc_ratio(e, w),
-        "mam": mam(y2, mam_limits),
-        "mam_mean": mam_mean(y2, mam_limits),
-        "rei": rei(e, w, e_tol),
-        "t_rec_s": t_rec,
-        "recovered": rec,
-    }
+    per_episode = {k: np.empty(E) for k in KPI_KEYS}
+    for i, w in enumerate(ws):
+        t_rec, rec = recovery(e[i], w, Ts, e_tol)
+        values = {
+            "adc": adc(e[i], w),
+            "adc_ratio": adc_ratio(e[i], w),
+            "rei": rei(e[i], w, e_tol),
+            "rei_rel": rei_rel(e[i], w, e_tol),
+            "t_rec_s": t_rec,
+            "recovered": rec,
+        }
+        for k, v in values.items():
+            per_episode[k][i] = v
+    per_episode.update(
+        mse=mse(e),
+        iae=iae(e, Ts),
+        du=du(u2),
+        mam=mam(y2, mam_limits),
+        mam_mean=mam_mean(y2, mam_limits),
+    )
     return {k: float(np.mean(per_episode[k])) for k in KPI_KEYS}

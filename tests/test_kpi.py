@@ -164,26 +164,57 @@ def test_mam_vectorised_and_bad_limits():
 # ----------------------------------------------------------------------------- REI
 
 
-def test_rei():
+def test_rei_rel():
     w = kpi.windows(**WA)  # pre [4, 8), from attack start [8, 20): 12 steps
     e = np.zeros(20)
     e[:4] = 5.0  # before the pre window: ignored
     e[8:14] = 0.1 * math.log(2.0)  # Q = 0.5 on 6 of 12 steps, Q = 1 on the rest
-    assert kpi.rei(e, w, 0.1) == pytest.approx(0.75)
+    assert kpi.rei_rel(e, w, 0.1) == pytest.approx(0.75)
     # better after than before -> ratio 2, clipped to 1
     e = np.zeros(20)
     e[4:8] = 0.1 * math.log(2.0)
-    assert kpi.rei(e, w, 0.1) == pytest.approx(1.0)
+    assert kpi.rei_rel(e, w, 0.1) == pytest.approx(1.0)
     # e_tol scales Q: e = 0.2 ln 2 with e_tol = 0.2 gives Q = 0.5 as well
     e = np.zeros(20)
     e[8:14] = 0.2 * math.log(2.0)
-    assert kpi.rei(e, w, 0.2) == pytest.approx(0.75)
+    assert kpi.rei_rel(e, w, 0.2) == pytest.approx(0.75)
 
 
-def test_rei_eps_guard():
+def test_rei_rel_eps_guard():
     w = kpi.windows(**WA)
     e = np.full(20, 1e4)  # Q underflows to 0 everywhere: 0 / eps = 0, no nan
+    assert kpi.rei_rel(e, w, 0.1) == 0.0
     assert kpi.rei(e, w, 0.1) == 0.0
+
+
+def test_rei_absolute():
+    w = kpi.windows(**WA)  # from the attack start: [8, 20), 12 steps
+    e = np.zeros(20)
+    e[:8] = 5.0  # before the attack: ignored by rei (not by rei_rel)
+    e[8:14] = 0.1 * math.log(2.0)  # Q = 0.5 on 6 of 12 steps, 1 on the rest
+    assert kpi.rei(e, w, 0.1) == pytest.approx(0.75)
+    e = np.zeros(20)
+    e[4:8] = 0.1 * math.log(2.0)  # a worse pre window does not lift rei above 1 ...
+    assert kpi.rei(e, w, 0.1) == pytest.approx(1.0)
+    e[8:] = 0.1 * math.log(4.0)  # ... and Q = 1/4 from the attack on is 1/4, whatever before
+    assert kpi.rei(e, w, 0.1) == pytest.approx(0.25)
+
+
+def test_rei_bad_everywhere_low_good_and_recovering_high():
+    w = kpi.windows(**WB)  # N = 40, k_a = 10, k_b = 20, pre [6, 10)
+    # tracks badly everywhere: |e| = 0.3 at every step -> Q = e^-3 everywhere
+    bad = np.full(40, 0.3)
+    assert kpi.rei(bad, w, 0.1) == pytest.approx(math.exp(-3.0))  # 0.0498
+    assert kpi.rei_rel(bad, w, 0.1) == pytest.approx(1.0)  # the ratio calls it perfect
+    # tracks well, hit during the attack (|e| = 0.3 on [10, 20)), recovers at once after
+    good = np.zeros(40)
+    good[10:20] = 0.3
+    # rei = (10 e^-3 + 20) / 30 = 0.6833
+    assert kpi.rei(good, w, 0.1) == pytest.approx((10 * math.exp(-3.0) + 20) / 30)
+    assert kpi.rei_rel(good, w, 0.1) == pytest.approx((10 * math.exp(-3.0) + 20) / 30)
+    assert kpi.rei(good, w, 0.1) > 13 * kpi.rei(bad, w, 0.1)
+    with pytest.raises(ValueError, match="e_tol"):
+        kpi.rei(good, w, 0.0)
 
 
 # ----------------------------------------------------------------------------- recovery
@@ -259,9 +290,10 @@ def test_episode_kpis_two_episodes():
     assert tuple(out) == kpi.KPI_KEYS
     assert all(isinstance(v, float) for v in out.values())
     # episode 1 (perfect): mse 0, iae 0, du 0, adc 1, adc_ratio 0, mam 0.75, mam_mean 0.75,
-    #   rei 1, t_rec 0, recovered 1
+    #   rei 1, rei_rel 1, t_rec 0, recovered 1
     # episode 2: mse 20*4/40 = 2, iae 20*2*0.5 = 20, du 1, adc 0, adc_ratio 0, mam 0.25,
-    #   mam_mean (20*0.75 + 20*0.25)/40 = 0.5, rei (10 + 20 e^-20)/30, t_rec 10, recovered 0
+    #   mam_mean (20*0.75 + 20*0.25)/40 = 0.5, rei = rei_rel (pre quality 1) = (10 + 20 e^-20)/30,
+    #   t_rec 10, recovered 0
     rei2 = (10.0 + 20.0 * math.exp(-20.0)) / 30.0
     expected = {
         "mse": 1.0,
@@ -272,6 +304,7 @@ def test_episode_kpis_two_episodes():
         "mam": 0.5,
         "mam_mean": 0.625,
         "rei": (1.0 + rei2) / 2.0,
+        "rei_rel": (1.0 + rei2) / 2.0,
         "t_rec_s": 5.0,
         "recovered": 0.5,
     }
@@ -298,6 +331,7 @@ def test_constants():
         "mam",
         "mam_mean",
         "rei",
+        "rei_rel",
         "t_rec_s",
         "recovered",
     )
@@ -306,3 +340,58 @@ def test_constants():
         assert kpi.KPI_DIRECTION[k] in ("min", "max")
     assert kpi.KPI_DIRECTION["t_rec_s"] == "min" and kpi.KPI_DIRECTION["rei"] == "max"
     assert kpi.KPI_DIRECTION["cpu_pct"] == "min"
+
+
+# ----------------------------------------------------------------------------- per-episode windows
+
+
+def test_windows_at_and_properties():
+    w = kpi.windows_at(40, 0.5, 10, 20, pre_window=2.0, post_delay=1.0)
+    assert w == kpi.windows(**WB)
+    assert w.attack == (10, 20) and w.recovery == (20, 40)
+    for k_a, k_b, match in ((20, 10, "k_a < k_b"), (10, 41, "k_a < k_b"), (2.5, 20, "integers")):
+        with pytest.raises(ValueError, match=match):
+            kpi.windows_at(40, 0.5, k_a, k_b)
+
+
+def test_episode_kpis_per_episode_windows_by_hand():
+    """Three episodes with their own windows; every windowed KPI uses its episode's window."""
+    n, Ts = 40, 0.5  # pre_window 2 s = 4 steps, post_delay 1 s = 2 steps
+    k_a, k_b = np.array([8, 12, 20]), np.array([12, 20, 26])
+    r = np.zeros((3, n))
+    y = np.zeros((3, n))
+    for i in range(3):  # e = -0.3 exactly inside the episode's own attack window
+        y[i, k_a[i] : k_b[i]] = 0.3
+    u = np.zeros((3, n))
+    out = kpi.episode_kpis(
+        r, y, u, Ts=Ts, k_a=k_a, k_b=k_b, pre_window=2.0, post_delay=1.0, e_tol=0.1
+    )
+    q = math.exp(-3.0)
+    # rei_i = ((k_b - k_a) q + (N - k_b)) / (N - k_a): (4q + 28)/32, (8q + 20)/28, (6q + 14)/20
+    rei = [(4 * q + 28) / 32, (8 * q + 20) / 28, (6 * q + 14) / 20]
+    assert out["rei"] == pytest.approx(np.mean(rei), abs=1e-12)
+    assert out["rei_rel"] == pytest.approx(np.mean(rei), abs=1e-12)  # pre quality 1
+    # every episode is back in tolerance at its own k_b: t_rec 0, recovered 1
+    assert out["t_rec_s"] == 0.0 and out["recovered"] == 1.0
+    # mse (4 + 8 + 6) * 0.09 / 40 / 3
+    assert out["mse"] == pytest.approx(18 * 0.09 / 120)
+    # one common window [8, 12) would see episode 2 and 3 as not recovering in time
+    fixed = kpi.episode_kpis(r, y, u, Ts=Ts, start=0.2, end=0.3, pre_window=2.0, post_delay=1.0)
+    # (ep 2 holds in tolerance from 20 = k_b + 8, ep 3 from 26 = k_b + 14)
+    assert fixed["t_rec_s"] == pytest.approx((0 + 8 + 14) * Ts / 3)
+    # literal adc: own windows see post = 0 -> 1; the common post [14, 40) sees ep 2 and 3's attack
+    assert out["adc"] == 1.0 and fixed["adc"] == pytest.approx(1 / 3)
+
+
+def test_episode_windows_arguments():
+    ws = kpi.episode_windows(40, 0.5, k_a=[10, 12], k_b=20, n_episodes=2)
+    assert [w.attack for w in ws] == [(10, 20), (12, 20)]
+    assert (
+        kpi.episode_windows(40, 0.5, start=0.25, end=0.5, n_episodes=3)
+        == [kpi.windows(40, 0.5, 0.25, 0.5)] * 3
+    )
+    for kwargs in (dict(), dict(start=0.25, end=0.5, k_a=1, k_b=2), dict(start=0.25)):
+        with pytest.raises(ValueError, match="either"):
+            kpi.episode_windows(40, 0.5, n_episodes=2, **kwargs)
+    with pytest.raises(ValueError, match="one per episode"):
+        kpi.episode_windows(40, 0.5, k_a=[10, 11, 12], k_b=[20, 21, 22], n_episodes=2)

@@ -45,6 +45,7 @@ def _base(controller: str, algo: str, reward: str) -> dict[str, float]:
         "mam": mam,
         "mam_mean": mam,
         "rei": rei,
+        "rei_rel": rei,
         "t_rec_s": 3.0 * mse,
         "recovered": 1.0,
         "step_time_max_ms": 1.0,  # constant across the sweep: its radar axis maps to 1
@@ -75,7 +76,7 @@ def _write_job(
         w.writerow(["scenario", *report.KPI_COLUMNS])
         for i, sc in enumerate((*SCEN, "all")):
             s = 1.0 if sc == "all" else 0.8 + 0.1 * i
-            w.writerow([sc, *(repr(v * factor * s) for v in base.values())])
+            w.writerow([sc, *(repr(base[k] * factor * s) for k in report.KPI_COLUMNS)])
     if traj:
         e = _abs_e(report.config_label(controller, algo, reward), seed)
         with (d / "eval" / "trajectories.csv").open("w", newline="") as f:
@@ -157,8 +158,8 @@ def _table(sweep: Path) -> report.Table:
 # --------------------------------------------------------------------------- statistics
 
 
-def test_kpi_columns_match_spec():
-    spec = "mse, iae, du, adc, adc_ratio, mam, mam_mean, rei, t_rec_s, recovered, "
+def test_kpi_columns():
+    spec = "mse, iae, du, adc, adc_ratio, mam, mam_mean, rei, rei_rel, t_rec_s, recovered, "
     spec += "step_time_max_ms, train_time_s, cpu_pct, mpc_fallbacks"
     assert tuple(spec.split(", ")) == report.KPI_COLUMNS
 
