@@ -4,8 +4,9 @@
 or :func:`build_report`. A *job* is any directory below the sweep dir (any depth) holding
 ``eval/kpis.csv`` (SPEC §10); a directory with ``.hydra/config.yaml`` but no ``eval/kpis.csv``
 is a crashed job: skipped and listed. A *configuration* is ``controller/algo/reward`` for trained
-runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there); the
-seeds of a configuration are its replicates.
+runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there; the PID
+with ``controller.tuning=simc`` is ``pid_simc/none``); the seeds of a configuration are its
+replicates.
 
 Output (default ``<sweep dir>/report/``):
 
@@ -18,7 +19,12 @@ Output (default ``<sweep dir>/report/``):
   rank, NaN ranks last; empty for a KPI without a direction, e.g. ``mpc_fallbacks``).
   NaN is written ``nan``.
 * ``kpis.md`` — summary, the best configurations, KPI table (``all``, mean ± CI half-width),
-  ranks, per-scenario means, mean |e|, skipped jobs.
+  ranks, per-scenario means, mean |e|, "does learning help?" and the paper's claims, skipped
+  jobs.
+* ``paired.csv`` — each trained configuration against its fixed start and the strongest
+  baseline of its kind, paired over seeds (:mod:`cps_bench.report_paired`).
+* ``claims.md`` — the paper's claims as holds / does not hold / undecided, with the statistic
+  and CI behind each verdict (:mod:`cps_bench.report_claims`).
 * ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
   (controller, algo); ``dynamic_response.png``; ``error_bars.png``.
 """
@@ -37,6 +43,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cps_bench import report_claims, report_paired
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
     BOOT_SEED,
@@ -58,7 +65,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SCENARIOS = ("none", "drift", "noise", "dos", "fdi")
-BASELINES = ("pid", "mpc", "adaptive", "koopman")
+BASELINES = ("pid", "pid_simc", "mpc", "adaptive", "koopman")
+"""Baseline controllers in report order; ``pid_simc`` is the PID with SIMC gains."""
 RESILIENCE_KPIS = ("rei", "mam")
 ERROR_KPIS = ("mse", "iae")
 OUTPUT_PATTERNS = (
@@ -68,6 +76,8 @@ OUTPUT_PATTERNS = (
     "training_curves_*.png",
     "dynamic_response.png",
     "error_bars.png",
+    "paired.csv",
+    "claims.md",
 )
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
 _ORDER = {
@@ -221,6 +231,8 @@ def load_job(job_dir: Path) -> Job:
     algo = str(_cfg_get(cfg, "algo.name", "none") or "none")
     if not controller:
         raise ValueError("controller.name missing in .hydra/config.yaml")
+    if controller == "pid" and algo == "none" and _cfg_get(cfg, "controller.tuning") == "simc":
+        controller = "pid_simc"  # the SIMC-tuned fixed PID, a baseline of its own
     reward = "" if algo == "none" else str(_cfg_get(cfg, "reward.name", "") or "")
     seed = _int(_cfg_get(cfg, "seed", 0))
     job = Job(job_dir, controller, algo, reward, seed, kpis)
@@ -363,6 +375,7 @@ class ReportResult:
     best_rl_pid: str | None
     notes: list[str] = field(default_factory=list)
     radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
+    claims: dict[int, str] = field(default_factory=dict)  # claim number -> verdict
     n_boot: int = N_BOOT
 
     def summary(self) -> str:
@@ -376,6 +389,8 @@ class ReportResult:
             f"best RL-MPC by MSE: {self.best_rl_mpc}; best RL-PID by MSE: {self.best_rl_pid}",
         ]
         lines += [f"skipped {d}: {why}" for d, why in self.skipped]
+        if self.claims:
+            lines.append("paper claims: " + ", ".join(f"({n}) {v}" for n, v in self.claims.items()))
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -426,8 +441,9 @@ def write_kpis_md(
     configs: Sequence[Configuration],
     stats: Mapping,
     errs: Mapping,
+    sections: Sequence[str] = (),
 ) -> Path:
-    """The readable ``kpis.md``."""
+    """The readable ``kpis.md``; ``sections`` (markdown lines) go before the skipped jobs."""
     lines = [f"# Sweep report: `{sweep_dir}`", ""]
     n_tr = sum("/none" not in lab for lab in res.configurations)
     lines.append(
@@ -511,6 +527,7 @@ def write_kpis_md(
             rows = [[f"`{lab}`", *(_num(x) for x in v)] for lab, v in errs.items()]
             lines += _md_table(["configuration", "mean |e|", "std (samples)", "std (seeds)"], rows)
             lines.append("")
+    lines += list(sections)
     if res.skipped:
         lines += ["## Skipped jobs", ""]
         lines += [f"* `{d}`: {why}" for d, why in res.skipped]
@@ -595,7 +612,13 @@ def build_report(
                 res.notes.append(f"figure {name} failed: {type(exc).__name__}: {exc}")
         if not trained:
             res.notes.append("only baselines in the sweep: no radar or training-curve figures")
-    res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs))
+    paired = report_paired.paired_table(configs, n_boot=n_boot, seed=seed)
+    claims = report_claims.evaluate_claims(configs, n_boot, seed)
+    res.files.append(report_paired.write_paired_csv(out / "paired.csv", paired))
+    res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot))
+    res.claims = {c.number: c.verdict for c in claims}
+    sections = report_paired.paired_md(paired, n_boot) + report_claims.claims_md(claims, n_boot)
+    res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs, sections))
     if tracking_uri is not None and parent_run_id is not None:
         _log_report(tracking_uri, parent_run_id, res)
     return res

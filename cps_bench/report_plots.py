@@ -34,6 +34,7 @@ from cps_bench.report import (  # noqa: E402
 REWARD_COLORS = {"exp": "tab:blue", "pro": "tab:orange", "lya": "tab:green", "lin": "tab:red"}
 BASELINE_STYLES = {
     "pid": {"color": "tab:gray", "ls": "--"},
+    "pid_simc": {"color": "black", "ls": "--"},
     "mpc": {"color": "tab:brown", "ls": "-."},
     "adaptive": {"color": "tab:purple", "ls": ":"},
     "koopman": {"color": "tab:olive", "ls": (0, (5, 1, 1, 1))},

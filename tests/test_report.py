@@ -233,6 +233,7 @@ def test_files_and_summary(built, sweep):
     assert built.out_dir == out
     names = {p.name for p in built.files}
     expected = {"kpis.csv", "kpis.md", "dynamic_response.png", "error_bars.png"}
+    expected |= {"paired.csv", "claims.md"}
     for c in CONTROLLERS:
         for a in ALGOS:
             expected |= {f"radar_{c}_{a}.png", f"training_curves_{c}_{a}.png"}
@@ -336,7 +337,14 @@ def test_only_baselines_single_seed(tmp_path):
     assert not (tmp_path / "out" / "radar_pid_ppo.png").exists()
     assert (tmp_path / "out" / "mine.txt").is_file()
     names = {p.name for p in res.files}
-    assert names == {"kpis.csv", "kpis.md", "dynamic_response.png", "error_bars.png"}
+    assert names == {
+        "kpis.csv",
+        "kpis.md",
+        "dynamic_response.png",
+        "error_bars.png",
+        "paired.csv",
+        "claims.md",
+    }
     assert res.radars == {} and res.best_rl_mpc is None and res.best_rl_pid is None
     assert res.best_error == "pid/none" and res.best_resilience == "mpc/none"
     assert any("only baselines" in n for n in res.notes)
