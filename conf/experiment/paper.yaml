@@ -1,15 +1,20 @@
 # @package _global_
-# The paper's study: RL-PID and RL-MPC x PPO and DDPG x the four rewards (48 trained
-# runs), plus the four baselines (12 runs), x seeds 0, 1, 2, at the default budgets.
+# The paper's study: RL-PID and RL-MPC x PPO and DDPG x the four rewards (80 trained runs),
+# plus five baselines (fixed PID with manual and with SIMC gains, fixed MPC, adaptive,
+# Koopman; 25 runs), x seeds 0-4, at the default budgets; 16 evaluation episodes per scenario.
 #   python -m cps_bench.run -m experiment=paper hydra/launcher=joblib
 defaults:
   - override /hydra/sweeper: grids
 
+eval:
+  episodes: 16
+
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin", seed: "0,1,2"}
-      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2"}
+      - {controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin", seed: "0,1,2,3,4"}
+      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2,3,4"}
+      - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/paper/${now:%Y-%m-%d_%H-%M-%S}
 
