@@ -313,10 +313,11 @@ def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
 
 
 def scenarios_of(configs: Sequence[Configuration]) -> list[str]:
-    """``all``, then the known scenarios, then any other, as found in the jobs."""
+    """``all``, ``all_heldout``, then the known scenarios, then any other, as found."""
     found = dict.fromkeys(s for c in configs for j in c.jobs for s in j.kpis)
     known = [s for s in SCENARIOS if s in found]
-    return ["all", *known, *(s for s in found if s not in known and s != "all")]
+    head = ["all", *([HELDOUT_ROW] if HELDOUT_ROW in found else [])]
+    return [*head, *known, *(s for s in found if s not in known and s not in head)]
 
 
 def summarise(
@@ -432,6 +433,33 @@ def write_kpis_csv(path: Path, configs: Sequence[Configuration], stats: Mapping)
 def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+HELDOUT_ROW = "all_heldout"
+"""The ``kpis.csv`` row with the mean over the held-out scenarios (``all`` = in-distribution)."""
+
+
+def heldout_md(stats: Mapping) -> list[str]:
+    """In-distribution (``all``) and held-out (``all_heldout``) KPIs side by side."""
+    if HELDOUT_ROW not in stats or "all" not in stats:
+        return []
+    keys = ("mse", "rei", "t_rec_s", "recovered")
+    lines = ["## In-distribution vs held-out attacks (mean over seeds)", ""]
+    lines.append(
+        "`all`: mean over the evaluation scenarios (the training attacks at their nominal "
+        "magnitudes, random timing); `all_heldout`: mean over the held-out scenarios, never in "
+        "`train.attacks`."
+    )
+    lines.append("")
+    t_in, t_out = mean_table(stats["all"]), mean_table(stats[HELDOUT_ROW])
+    header = ["configuration"]
+    header += [f"{kpi_label(k)} {row}" for k in keys for row in ("all", HELDOUT_ROW)]
+    rows = [
+        [f"`{lab}`", *(_num(t[lab][k]) for k in keys for t in (t_in, t_out))]
+        for lab in t_in
+        if lab in t_out
+    ]
+    return [*lines, *_md_table(header, rows), ""]
 
 
 def write_kpis_md(
@@ -617,7 +645,8 @@ def build_report(
     res.files.append(report_paired.write_paired_csv(out / "paired.csv", paired))
     res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot))
     res.claims = {c.number: c.verdict for c in claims}
-    sections = report_paired.paired_md(paired, n_boot) + report_claims.claims_md(claims, n_boot)
+    sections = heldout_md(stats) + report_paired.paired_md(paired, n_boot)
+    sections += report_claims.claims_md(claims, n_boot)
     res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs, sections))
     if tracking_uri is not None and parent_run_id is not None:
         _log_report(tracking_uri, parent_run_id, res)

@@ -221,6 +221,9 @@ def test_report_writes_paired_csv_and_claims_md(tmp_path):
     md = (out / "kpis.md").read_text()
     assert "## Does learning help? (paired over seeds)" in md
     assert "## The paper's claims, tested" in md
+    assert "## In-distribution vs held-out attacks" in md
+    # pid/none: MSE 0.5 in-distribution, 1.0 held out; ReI 0.5 in both
+    assert "| `pid/none` | 0.5 | 1 | 0.5 | 0.5 |" in md
     assert res.claims == {
         1: "undecided",
         2: "does not hold",
