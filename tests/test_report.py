@@ -45,6 +45,7 @@ def _base(controller: str, algo: str, reward: str) -> dict[str, float]:
         "mam": mam,
         "mam_mean": mam,
         "rei": rei,
+        "rei_rel": rei,
         "t_rec_s": 3.0 * mse,
         "recovered": 1.0,
         "step_time_max_ms": 1.0,  # constant across the sweep: its radar axis maps to 1
@@ -75,7 +76,7 @@ def _write_job(
         w.writerow(["scenario", *report.KPI_COLUMNS])
         for i, sc in enumerate((*SCEN, "all")):
             s = 1.0 if sc == "all" else 0.8 + 0.1 * i
-            w.writerow([sc, *(repr(v * factor * s) for v in base.values())])
+            w.writerow([sc, *(repr(base[k] * factor * s) for k in report.KPI_COLUMNS)])
     if traj:
         e = _abs_e(report.config_label(controller, algo, reward), seed)
         with (d / "eval" / "trajectories.csv").open("w", newline="") as f:
@@ -157,8 +158,8 @@ def _table(sweep: Path) -> report.Table:
 # --------------------------------------------------------------------------- statistics
 
 
-def test_kpi_columns_match_spec():
-    spec = "mse, iae, du, adc, adc_ratio, mam, mam_mean, rei, t_rec_s, recovered, "
+def test_kpi_columns():
+    spec = "mse, iae, du, adc, adc_ratio, mam, mam_mean, rei, rei_rel, t_rec_s, recovered, "
     spec += "step_time_max_ms, train_time_s, cpu_pct, mpc_fallbacks"
     assert tuple(spec.split(", ")) == report.KPI_COLUMNS
 
@@ -232,6 +233,7 @@ def test_files_and_summary(built, sweep):
     assert built.out_dir == out
     names = {p.name for p in built.files}
     expected = {"kpis.csv", "kpis.md", "dynamic_response.png", "error_bars.png"}
+    expected |= {"paired.csv", "claims.md"}
     for c in CONTROLLERS:
         for a in ALGOS:
             expected |= {f"radar_{c}_{a}.png", f"training_curves_{c}_{a}.png"}
@@ -335,7 +337,14 @@ def test_only_baselines_single_seed(tmp_path):
     assert not (tmp_path / "out" / "radar_pid_ppo.png").exists()
     assert (tmp_path / "out" / "mine.txt").is_file()
     names = {p.name for p in res.files}
-    assert names == {"kpis.csv", "kpis.md", "dynamic_response.png", "error_bars.png"}
+    assert names == {
+        "kpis.csv",
+        "kpis.md",
+        "dynamic_response.png",
+        "error_bars.png",
+        "paired.csv",
+        "claims.md",
+    }
     assert res.radars == {} and res.best_rl_mpc is None and res.best_rl_pid is None
     assert res.best_error == "pid/none" and res.best_resilience == "mpc/none"
     assert any("only baselines" in n for n in res.notes)
