@@ -8,6 +8,7 @@ defaults:
   - controller: pid
   - algo: none
   - reward: lya
+  - detector: none
   - debug: null
   - optional debug/algo@algo: ${debug}_${algo}  # algorithm part of a debug budget
   - experiment: null

@@ -21,6 +21,8 @@ ATTACKS = ("none", "drift", "noise", "dos", "fdi")
 CONTROLLERS = ("pid", "mpc", "adaptive", "koopman")
 ALGOS = ("none", "ppo", "ddpg")
 REWARDS = ("exp", "pro", "lya", "lin")
+DETECTORS = ("none", "chi2", "cusum")
+RESPONSES = ("none", "model")
 
 
 class ConfigError(ValueError):
@@ -365,6 +367,49 @@ class RewardConfig:
 
 
 @dataclass
+class DetectorConfig:
+    """Residual attack detector on the measurement path and its response (docs: README "Detection").
+
+    ``threshold`` and ``sigma`` are calibrated per run on attack-free episodes (training
+    seeds) for the target false-alarm rate ``far`` (alarm onsets per step); a positive
+    value given by the user is used as is.
+    """
+
+    name: str = "none"  # none | chi2 | cusum
+    response: str = "none"  # none | model: the controller sees the model estimate on alarm
+    far: float = 1e-3  # target false-alarm onsets per step (x 600 = per minute at Ts = 0.1 s)
+    window: int = 10  # chi2: residuals summed over the last `window` steps
+    drift: float = 0.25  # cusum: drift parameter nu (half the shift to detect, in units of z)
+    hold: int = 10  # the alarm stays on for `hold` steps after the last exceedance
+    calib_episodes: int = 64  # attack-free episodes of the calibration (training seeds)
+    threshold: float = 0.0  # 0: calibrate for `far`
+    sigma: float = 0.0  # residual noise std; 0: calibrate (robust, from the same episodes)
+
+    def __post_init__(self) -> None:
+        _one_of("detector.name", self.name, DETECTORS)
+        _one_of("detector.response", self.response, RESPONSES)
+        for k in ("far", "drift", "threshold", "sigma"):
+            _finite(f"detector.{k}", getattr(self, k))
+        _check(0.0 < self.far < 1.0, "detector.far", self.far, "must be in (0, 1)")
+        _check(self.window >= 1, "detector.window", self.window, "must be >= 1")
+        _check(self.drift >= 0, "detector.drift", self.drift, "must be >= 0")
+        _check(self.hold >= 1, "detector.hold", self.hold, "must be >= 1")
+        _check(
+            self.calib_episodes >= 1, "detector.calib_episodes", self.calib_episodes, "must be >= 1"
+        )
+        _check(
+            self.threshold >= 0, "detector.threshold", self.threshold, "must be >= 0 (0: calibrate)"
+        )
+        _check(self.sigma >= 0, "detector.sigma", self.sigma, "must be >= 0 (0: calibrate)")
+        _check(
+            self.name != "none" or self.response == "none",
+            "detector.response",
+            self.response,
+            "needs a detector (detector=chi2 or detector=cusum)",
+        )
+
+
+@dataclass
 class TrainConfig:
     total_frames: int = 0
     num_envs: int = 16
@@ -450,6 +495,7 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     kpi: KPIConfig = field(default_factory=KPIConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
     debug: Any = None
     threads: int = 1  # torch intra-op threads per job
 
@@ -663,6 +709,7 @@ def register_configs() -> None:
     cs.store(group="channel", name="channel_schema", node=ChannelConfig)
     cs.store(group="attack", name="attack_schema", node=AttackConfig)
     cs.store(group="reward", name="reward_schema", node=RewardConfig)
+    cs.store(group="detector", name="detector_schema", node=DetectorConfig)
     for name, schema in CONTROLLER_SCHEMAS.items():
         cs.store(group="controller", name=f"{name}_schema", node=schema)
     cs.store(group="algo", name="none_schema", node=NoAlgoConfig)

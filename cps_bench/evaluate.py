@@ -20,7 +20,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from cps_bench import kpi
+from cps_bench import kpi, kpi_detection
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
 from cps_bench.envs import make_env
@@ -33,7 +33,9 @@ KPI_COLUMNS = (
     "train_time_s",
     "cpu_pct",
     "mpc_fallbacks",
+    *kpi_detection.DETECTION_KEYS,
 )
+DETECTOR_FIELDS = ("alarm", "det_stat")  # trajectories.csv, after the parameters
 PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
@@ -44,10 +46,11 @@ class ScenarioResult:
     """Trajectories ``[E, N]`` of one scenario and its KPIs."""
 
     scenario: str
-    arrays: dict[str, np.ndarray]  # r, y, y_meas, u, tau, attack, params [E, N, P]
+    arrays: dict[str, np.ndarray]  # r, y, y_meas, u, tau, attack, params [E, N, P], alarm, det_stat
     param_names: tuple[str, ...]
     kpis: dict[str, float]
     fallbacks: int = 0
+    detection: dict[str, float] = field(default_factory=kpi_detection.no_detector)
 
 
 @dataclass
@@ -67,7 +70,8 @@ def _prepare(env, norm_state: dict | None) -> ControllerWrapper:
     return ctrl
 
 
-def _zero_policy(env) -> Policy:
+def zero_policy(env) -> Policy:
+    """The policy of a baseline: the zero action (parameters stay at their start)."""
     zeros = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
 
     def policy(td: TensorDictBase) -> TensorDictBase:
@@ -85,9 +89,12 @@ def run_scenario(
     E, N = cfg.eval.episodes, cfg.episode.steps
     env = make_env(cfg, E, attacks=[scenario], seed=seed)
     ctrl = _prepare(env, norm_state)
-    act = policy if policy is not None else _zero_policy(env)
+    act = policy if policy is not None else zero_policy(env)
     fallbacks0 = getattr(ctrl, "fallbacks", 0)
     cols: dict[str, list[torch.Tensor]] = {k: [] for k in (*TRAJ_FIELDS, "params")}
+    detector = cfg.detector.name != "none"
+    if detector:
+        cols.update(alarm=[], det_stat=[])
     td = env.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(N):
@@ -96,7 +103,11 @@ def run_scenario(
             nxt = td.get("next")
             cols["r"].append(td.get(("ref", "r")))
             cols["y"].append(td.get(("plant", "y")))
-            cols["y_meas"].append(td.get("y_meas"))
+            # the measurement as received (the controller may see the detector's estimate)
+            cols["y_meas"].append(td.get(("detector", "y_raw")) if detector else td.get("y_meas"))
+            if detector:
+                cols["alarm"].append(td.get(("detector", "alarm")))
+                cols["det_stat"].append(td.get(("detector", "stat")))
             cols["tau"].append(td.get(("plant", "tau")))
             cols["attack"].append(td.get(("attack", "active")))
             cols["u"].append(nxt.get(("plant", "u")))
@@ -117,7 +128,12 @@ def run_scenario(
         mam_limits=tuple(cfg.kpi.mam_limits),
     )
     fallbacks = int(getattr(ctrl, "fallbacks", 0) - fallbacks0)
-    return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks)
+    det = (
+        kpi_detection.detection_kpis(arrays["alarm"] > 0, arrays["attack"] > 0, cfg.plant.Ts)
+        if detector
+        else kpi_detection.no_detector()
+    )
+    return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks, det)
 
 
 @torch.no_grad()
@@ -127,7 +143,7 @@ def time_controller(
     """Max over one episode at batch size 1 of policy forward + control law, in ms."""
     env = make_env(cfg, 1, attacks=list(cfg.eval.scenarios), seed=seed)
     ctrl = _prepare(env, norm_state)
-    act = policy if policy is not None else _zero_policy(env)
+    act = policy if policy is not None else zero_policy(env)
     steps = cfg.eval.timing_steps or cfg.episode.steps
     td = env.reset()
     worst = 0
@@ -179,12 +195,19 @@ def evaluate(
     extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
     for res in results:
         out.rows.append(
-            {"scenario": res.scenario, **res.kpis, **extra, "mpc_fallbacks": res.fallbacks}
+            {
+                "scenario": res.scenario,
+                **res.kpis,
+                **extra,
+                "mpc_fallbacks": res.fallbacks,
+                **res.detection,
+            }
         )
     all_row = {"scenario": "all"}
     for key in kpi.KPI_KEYS:
         all_row[key] = float(np.mean([r.kpis[key] for r in results]))
     all_row.update(extra, mpc_fallbacks=sum(r.fallbacks for r in results))
+    all_row.update(kpi_detection.mean_rows([r.detection for r in results]))
     out.rows.append(all_row)
     return out
 
@@ -201,7 +224,9 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
     traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
     with traj_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["scenario", "episode", "k", "t", *TRAJ_FIELDS, *PARAM_COLUMNS])
+        w.writerow(
+            ["scenario", "episode", "k", "t", *TRAJ_FIELDS, *PARAM_COLUMNS, *DETECTOR_FIELDS]
+        )
         for res in result.scenarios:
             a = res.arrays
             E, N = a["y"].shape
@@ -212,6 +237,11 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                         repr(float(a["params"][e, k, idx[p]])) if p in idx else ""
                         for p in PARAM_COLUMNS
                     ]
+                    det = (
+                        [int(a["alarm"][e, k]), repr(float(a["det_stat"][e, k]))]
+                        if "alarm" in a
+                        else ["", ""]
+                    )
                     w.writerow(
                         [
                             res.scenario,
@@ -225,6 +255,7 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                             repr(float(a["tau"][e, k])),
                             int(a["attack"][e, k]),
                             *params,
+                            *det,
                         ]
                     )
     with kpi_path.open("w", newline="") as f:
@@ -249,6 +280,8 @@ def format_table(rows: list[dict]) -> str:
         "step_time_max_ms": "step_ms",
         "mpc_fallbacks": "fallbacks",
     }
+    if any(np.isfinite(r.get("false_alarms_per_min", np.nan)) for r in rows):
+        cols.update(det_rate="det_rate", false_alarms_per_min="fa_per_min", det_delay_s="delay_s")
     lines = [f"{'scenario':<9}" + "".join(f"{h:>11}" for h in cols.values())]
     for r in rows:
         cells = [f"{r['scenario']:<9}"]

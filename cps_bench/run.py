@@ -60,6 +60,7 @@ def execute(
 ) -> dict:
     """Run one job into ``job_dir``; return the ``all`` KPI row."""
     from cps_bench import tracking
+    from cps_bench.detection import calibrate_run
     from cps_bench.evaluate import evaluate, format_table, write_csvs
     from cps_bench.monitor import CPUMonitor
     from cps_bench.plots import plot_run
@@ -89,6 +90,7 @@ def execute(
         enabled=cfg.tracking.enabled,
     ) as tr:
         t_job = time.perf_counter()
+        cfg = calibrate_run(cfg, job_dir, tr, say)  # detector threshold (no-op without one)
         policy = norm_state = None
         train_time_s, cpu_pct = 0.0, float("nan")
         if cfg.algo.name != "none":

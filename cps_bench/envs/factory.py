@@ -11,6 +11,7 @@ from torchrl.envs import Compose, TransformedEnv
 from cps_bench.config import Config, to_object
 from cps_bench.envs.attacks import Attack
 from cps_bench.envs.channel import CPSChannel
+from cps_bench.envs.detector import make_detector
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.plant import LPVPlant
 
@@ -25,8 +26,9 @@ def make_env(
     reward: bool = True,
     dtype: torch.dtype = torch.float32,
     draws: Draws | None = None,
+    detector: dict | None = None,
 ) -> TransformedEnv:
-    """Build plant → channel → attack → controller wrapper → reward for ``cfg``.
+    """Build plant → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
 
     Args:
         cfg: the composed config (validated here if it is a ``DictConfig``).
@@ -39,6 +41,9 @@ def make_env(
         reward: add the reward transform.
         dtype: floating dtype of every tensor.
         draws: source of randomness (tests inject a scripted one).
+        detector: keyword overrides of the detector (``threshold``, ``sigma``), e.g. for
+            its calibration; the detector (``cfg.detector``, before the controller) is
+            only added with the controller wrapper.
 
     Example:
         >>> from cps_bench.config import load
@@ -65,6 +70,8 @@ def make_env(
             draws=draws,
         ),
     ]
+    if controller and cfg.detector.name != "none":
+        transforms.append(make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {})))
     if controller:
         from cps_bench.controllers.wrappers import make_controller
 

@@ -1,0 +1,7 @@
+# detector=none: residual attack detection on the measurement path (README "Detection");
+# the other values (far, window, drift, hold, response, ...) are the schema defaults
+defaults:
+  - detector_schema
+  - _self_
+
+name: none
