@@ -17,15 +17,20 @@ from tests.pins.make_pins import BASELINES, PINS, TRAINED, baseline_pins, train_
 
 REL = ABS = 1e-12
 PINNED = json.loads(PINS.read_text())
+# KPIs renamed by design since the pins were taken: the former ratio ReI is ``rei_rel``
+# (``rei`` is now the absolute index). KPIs added since (detection, ``rei``) are not pinned.
+RENAMED = {"rei": "rei_rel"}
 
 
 def _compare(got, want, path: str = "") -> list[str]:
     if isinstance(want, dict):
         assert isinstance(got, dict), path
-        bad = [] if set(got) == set(want) else [f"{path}: keys {sorted(got)} != {sorted(want)}"]
-        for k in want:
-            if k in got:
-                bad += _compare(got[k], want[k], f"{path}/{k}")
+        names = {k: RENAMED.get(k, k) if RENAMED.get(k, k) in got else k for k in want}
+        missing = sorted(k for k, n in names.items() if n not in got)
+        bad = [f"{path}: pinned keys missing {missing}"] if missing else []
+        for k, n in names.items():
+            if n in got:
+                bad += _compare(got[n], want[k], f"{path}/{n}")
         return bad
     if isinstance(want, list):
         if len(got) != len(want):
