@@ -155,6 +155,7 @@ def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> di
     not logged (``python -m cps_bench.sync`` logs it later).
     """
     from cps_bench import tracking
+    from cps_bench.detection import calibrate_run
 
     cfg = to_object(dcfg)
     torch.set_num_threads(cfg.threads)
@@ -178,6 +179,7 @@ def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> di
         enabled=cfg.tracking.enabled,
     ) as tr:
         jobs.write_state(job_dir, run_id=tr.run_id)
+        cfg = calibrate_run(cfg, job_dir, tr, say)  # detector threshold (no-op without one)
         trained = train_phase(cfg, job_dir, tr)
         t_eval = time.perf_counter()
         ev = evaluate_phase(cfg, trained)
