@@ -6,7 +6,7 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-slow lint format bench smoke sweep ui clean
+.PHONY: help venv test test-slow test-all lint format bench smoke sweep ui clean
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-10s\033[0m %s\n", $$1, $$2}'
@@ -20,10 +20,13 @@ $(VENV): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev,bench]'
 	@touch $(VENV)
 
-test: $(VENV) ## run the fast test suite (includes a smoke sweep)
+test: $(VENV) ## run the fast test suite (no sweeps, no servers; < 5 min)
 	$(BIN)/pytest -q -m "not slow"
 
-test-slow: $(VENV) ## run every test, the slow ones too
+test-slow: $(VENV) ## run the slow tests only (sweeps, MLflow server, SLURM cluster, browser)
+	$(BIN)/pytest -q -m slow
+
+test-all: $(VENV) ## run every test
 	$(BIN)/pytest -q
 
 lint: $(VENV) ## ruff check and format check
@@ -48,8 +51,8 @@ bench: $(VENV) ## run the benchmarks (JSON under experiments/results/)
 	$(PYTHON) experiments/bench_mpc.py --out experiments/results/bench_mpc.json
 
 UI_PORT ?= 5000
-ui: $(VENV) ## the MLflow UI on http://127.0.0.1:$(UI_PORT) for the store in mlruns/
-	$(BIN)/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlruns/mlflow.db --host 127.0.0.1 --port $(UI_PORT)
+ui: $(VENV) ## the MLflow UI for mlruns/, opened on the latest sweep's runs with their KPI columns
+	$(PYTHON) -m cps_bench.ui --port $(UI_PORT)
 
 clean: ## remove caches and Hydra outputs (keeps mlruns/)
 	rm -rf outputs multirun .pytest_cache .ruff_cache

@@ -36,43 +36,50 @@ def one_error_line(proc: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
-def test_bad_tracking_stores_one_line_before_any_work(tmp_path):
+def test_bad_tracking_stores_named_in_one_line(tmp_path):
+    from cps_bench.cli import prepare
+
     (tmp_path / "afile").write_text("not a folder")
     cases = [
-        ("ftp://nowhere/x", "tracking.uri=ftp://nowhere/x is not allowed: the scheme must be"),
-        (
-            f"sqlite:///{tmp_path}/afile/mlflow.db",
-            f"is not allowed: {tmp_path}/afile is not a folder",
-        ),
+        ("ftp://nowhere/x", "the scheme must be sqlite:///<file>, http(s)://<host>:<port> or"),
+        (f"sqlite:///{tmp_path}/afile/mlflow.db", f"{tmp_path}/afile is not a folder"),
         ("http://127.0.0.1:9/", "no MLflow server answers at http://127.0.0.1:9/ within 3 s"),
     ]
-    for uri, expected in cases:
+    for uri, why in cases:
         t0 = time.perf_counter()
-        proc = cli(
-            "algo=none", f"tracking.uri={uri}", f"hydra.run.dir={tmp_path}/job", cwd=tmp_path
-        )
-        elapsed = time.perf_counter() - t0
-        line = one_error_line(proc)
-        assert expected in line and f"tracking.uri={uri}" in line, line
-        assert elapsed < 30, elapsed  # no 120 s of retries
-        assert not (tmp_path / "job").exists()
-    proc = cli("-m", "controller=pid,mpc", "tracking.uri=ftp://x/y", cwd=tmp_path)
-    assert "tracking.uri=ftp://x/y is not allowed" in one_error_line(proc)
-    assert not (tmp_path / "multirun").exists()
+        _, err = prepare(["algo=none", f"tracking.uri={uri}"])
+        assert err.startswith(f"tracking.uri={uri} is not allowed: {why}"), err
+        assert time.perf_counter() - t0 < 15  # not MLflow's minutes of retries
+    _, err = prepare(["-m", "controller=pid,mpc", "tracking.uri=ftp://x/y"])
+    assert err.startswith("tracking.uri=ftp://x/y is not allowed: the scheme must be")
+    assert prepare(["algo=none", "tracking.enabled=false", "tracking.uri=ftp://x/y"])[1] is None
 
 
-def test_unknown_keys_and_launchers_one_line(tmp_path):
-    line = one_error_line(cli("+unknown_key=1", cwd=tmp_path))
-    assert line.startswith("error: unknown_key=1 is not allowed: not a configuration key"), line
-    assert "algo" in line and "tracking" in line  # names what is allowed
-    line = one_error_line(cli("+plant.Tss=1", cwd=tmp_path))
-    assert line.startswith("error: plant.Tss=1 is not allowed: not a configuration key"), line
-    line = one_error_line(cli("-m", "hydra/launcher=nonexistent", "algo=none", cwd=tmp_path))
-    assert line.startswith("error: hydra/launcher=nonexistent is not an option: one of "), line
-    assert "joblib" in line and "slurm" in line and "submitit_local" in line, line
-    line = one_error_line(cli("-m", "sweep.resume=maybe", cwd=tmp_path))
-    assert line == "error: sweep.resume=maybe is not allowed: sweep.resume is true or false"
-    assert not (tmp_path / "outputs").exists() and not (tmp_path / "multirun").exists()
+def test_unknown_keys_and_launchers_named_in_one_line():
+    from cps_bench.cli import prepare
+
+    err = prepare(["+unknown_key=1"])[1]
+    assert err.startswith("unknown_key=1 is not allowed: not a configuration key"), err
+    assert "algo" in err and "tracking" in err  # names what is allowed
+    err = prepare(["+plant.Tss=1"])[1]
+    assert err.startswith("plant.Tss=1 is not allowed: not a configuration key"), err
+    err = prepare(["-m", "hydra/launcher=nonexistent", "algo=none"])[1]
+    assert err.startswith("hydra/launcher=nonexistent is not an option: one of "), err
+    assert "joblib" in err and "slurm" in err and "submitit_local" in err, err
+    err = prepare(["-m", "sweep.resume=maybe"])[1]
+    assert err == "sweep.resume=maybe is not allowed: sweep.resume is true or false"
+    assert prepare(["sweep.resume=true"])[1].startswith("sweep.resume=true is not allowed")
+
+
+def test_bad_input_exits_2_with_one_line_and_no_run(tmp_path):
+    for args, start in [
+        (["tracking.uri=ftp://nowhere/x"], "error: tracking.uri=ftp://nowhere/x is not allowed"),
+        (["-m", "hydra/launcher=nonexistent"], "error: hydra/launcher=nonexistent is not an"),
+    ]:
+        line = one_error_line(cli(*args, f"hydra.run.dir={tmp_path}/job", cwd=tmp_path))
+        assert line.startswith(start), line
+    assert not (tmp_path / "job").exists() and not (tmp_path / "multirun").exists()
+    assert not list(tmp_path.rglob("*.db"))  # no store: no RUNNING run anywhere
 
 
 def _wait_for(pred, timeout: float, what: str, proc=None):
