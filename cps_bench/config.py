@@ -380,7 +380,9 @@ class DetectorConfig:
     far: float = 1e-3  # target false-alarm onsets per step (x 600 = per minute at Ts = 0.1 s)
     window: int = 10  # chi2: residuals summed over the last `window` steps
     drift: float = 0.25  # cusum: drift parameter nu (half the shift to detect, in units of z)
-    hold: int = 10  # the alarm stays on for `hold` steps after the last exceedance
+    hold: int = 10  # the alarm clears after `hold` consistent steps in a row
+    clear: float = 4.0  # while the alarm is on, a step with |z| < clear is consistent
+    gain: float = 0.5  # observer gain L of the trusted estimate: x = p + L (y_meas - p)
     calib_episodes: int = 64  # attack-free episodes of the calibration (training seeds)
     threshold: float = 0.0  # 0: calibrate for `far`
     sigma: float = 0.0  # residual noise std; 0: calibrate (robust, from the same episodes)
@@ -394,6 +396,8 @@ class DetectorConfig:
         _check(self.window >= 1, "detector.window", self.window, "must be >= 1")
         _check(self.drift >= 0, "detector.drift", self.drift, "must be >= 0")
         _check(self.hold >= 1, "detector.hold", self.hold, "must be >= 1")
+        _check(self.clear > 0, "detector.clear", self.clear, "must be > 0")
+        _check(0 < self.gain <= 1, "detector.gain", self.gain, "must be in (0, 1]")
         _check(
             self.calib_episodes >= 1, "detector.calib_episodes", self.calib_episodes, "must be >= 1"
         )

@@ -33,8 +33,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from cps_bench import kpi_detection
 from cps_bench.config import Config
 from cps_bench.envs import make_env
-from cps_bench.envs.detector import stat_step
-from cps_bench.evaluate import zero_policy
+from cps_bench.envs.detector import alarm_step, stat_state
 
 CALIBRATION_FILE = "detector_calibration.json"
 
@@ -88,8 +87,13 @@ def record(
         seed=seed,
         detector={"threshold": threshold, "sigma": sigma},
     )
+    zeros = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
+
+    def policy(td):
+        return td.set("action", zeros)
+
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.rollout(cfg.episode.steps, zero_policy(env), break_when_any_done=False)
+        td = env.rollout(cfg.episode.steps, policy, break_when_any_done=False)
     nxt = td.get("next")
     out = {k: nxt.get(("detector", k)).double().numpy() for k in ("residual", "z", "stat")}
     out["alarm"] = nxt.get(("detector", "alarm")).numpy()
@@ -98,25 +102,27 @@ def record(
 
 
 def offline_alarms(
-    kind: str, z: np.ndarray, thresholds: np.ndarray, *, drift: float, window: int, hold: int
+    kind: str,
+    z: np.ndarray,
+    thresholds: np.ndarray,
+    *,
+    drift: float,
+    window: int,
+    hold: int,
+    clear: float,
 ) -> np.ndarray:
     """The alarm level ``[H, E, N]`` of the detector replayed on ``z`` ``[E, N]``, per threshold."""
     H = len(thresholds)
     E, N = z.shape
     zt = torch.from_numpy(np.ascontiguousarray(z, dtype=np.float64))
     h = torch.as_tensor(np.asarray(thresholds, dtype=np.float64)).reshape(H, 1)
-    zeros = torch.zeros(H, E, dtype=torch.float64)
-    if kind == "cusum":
-        state = {"g_pos": zeros, "g_neg": zeros.clone()}
-    else:
-        state = {"buf": torch.zeros(window, H, E, dtype=torch.float64), "pos": torch.tensor(0)}
-    count = torch.zeros(H, E, dtype=torch.int64)
+    st = stat_state(kind, (H, E), window)
     alarm = torch.zeros(H, E, N, dtype=torch.bool)
     for k in range(N):
-        zk = zt[:, k].expand(H, E)
-        _, over = stat_step(kind, zk, state, drift=drift, threshold=h)
-        count = torch.where(over, hold, (count - 1).clamp(min=0))
-        alarm[:, :, k] = count > 0
+        alarm_step(
+            kind, zt[:, k].expand(H, E), st, drift=drift, threshold=h, hold=hold, clear=clear
+        )
+        alarm[:, :, k] = st["alarm"]
     return alarm.numpy()
 
 
@@ -136,7 +142,7 @@ def candidate_thresholds(stat: np.ndarray, n: int = 160) -> np.ndarray:
 def _pick_threshold(cfg: Config, z: np.ndarray, stat: np.ndarray) -> tuple[float, float]:
     d = cfg.detector
     grid = candidate_thresholds(stat)
-    alarms = offline_alarms(d.name, z, grid, drift=d.drift, window=d.window, hold=d.hold)
+    alarms = offline_alarms(d.name, z, grid, **_params(d))
     rate = onset_rate(alarms)
     ok = np.flatnonzero(rate <= d.far)
     i = int(ok[0]) if ok.size else len(grid) - 1
@@ -177,13 +183,17 @@ def calibrate(cfg: Config) -> Calibration:
 
 
 def _params(d) -> dict:
-    return {"drift": d.drift, "window": d.window, "hold": d.hold}
+    return {"drift": d.drift, "window": d.window, "hold": d.hold, "clear": d.clear}
 
 
 def measured_far(cfg: Config, episodes: int, *, seed: int) -> float:
     """Alarm onsets per step of the calibrated detector in closed loop, attack-free."""
     rec = record(cfg, episodes, seed=seed)
     return float(kpi_detection.onsets(rec["alarm"]).mean())
+
+
+ROC_FACTORS = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
+"""Thresholds of the ROC-style sweeps, as multiples of the calibrated one."""
 
 
 def threshold_sweep(
@@ -196,12 +206,23 @@ def threshold_sweep(
     drift: float,
     window: int,
     hold: int,
+    clear: float,
 ) -> list[dict[str, float]]:
     """Detection KPIs of the detector replayed on recorded ``z`` for each threshold."""
-    alarms = offline_alarms(kind, z, thresholds, drift=drift, window=window, hold=hold)
+    alarms = offline_alarms(kind, z, thresholds, drift=drift, window=window, hold=hold, clear=clear)
     return [
         {"threshold": float(h), **kpi_detection.detection_kpis(a, attack, Ts)}
         for h, a in zip(thresholds, alarms)
+    ]
+
+
+def roc_rows(cfg: Config, scenario: str, z: np.ndarray, attack: np.ndarray) -> list[dict]:
+    """:func:`threshold_sweep` over :data:`ROC_FACTORS` × the run's threshold, for ``roc.csv``."""
+    d = cfg.detector
+    grid = np.asarray(ROC_FACTORS) * d.threshold
+    rows = threshold_sweep(d.name, z, attack, grid, Ts=cfg.plant.Ts, **_params(d))
+    return [
+        {"scenario": scenario, "factor": f, **row} for f, row in zip(ROC_FACTORS, rows, strict=True)
     ]
 
 
@@ -233,3 +254,7 @@ def calibrate_run(cfg: Config, job_dir: Path, tracker=None, say=print) -> Config
         )
         tracker.log_artifact(path)
     return cal.apply(cfg)
+
+
+ROC_COLUMNS = ("scenario", "factor", "threshold", *kpi_detection.DETECTION_KEYS)
+"""Columns of ``eval/roc.csv``."""

@@ -23,6 +23,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from cps_bench import kpi, kpi_detection
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
+from cps_bench.detection import ROC_COLUMNS, roc_rows
 from cps_bench.envs import make_env
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
@@ -51,6 +52,7 @@ class ScenarioResult:
     kpis: dict[str, float]
     fallbacks: int = 0
     detection: dict[str, float] = field(default_factory=kpi_detection.no_detector)
+    roc: list[dict] = field(default_factory=list)  # detection KPIs over thresholds
 
 
 @dataclass
@@ -94,7 +96,7 @@ def run_scenario(
     cols: dict[str, list[torch.Tensor]] = {k: [] for k in (*TRAJ_FIELDS, "params")}
     detector = cfg.detector.name != "none"
     if detector:
-        cols.update(alarm=[], det_stat=[])
+        cols.update(alarm=[], det_stat=[], det_z=[])
     td = env.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(N):
@@ -108,6 +110,7 @@ def run_scenario(
             if detector:
                 cols["alarm"].append(td.get(("detector", "alarm")))
                 cols["det_stat"].append(td.get(("detector", "stat")))
+                cols["det_z"].append(td.get(("detector", "z")))
             cols["tau"].append(td.get(("plant", "tau")))
             cols["attack"].append(td.get(("attack", "active")))
             cols["u"].append(nxt.get(("plant", "u")))
@@ -128,12 +131,12 @@ def run_scenario(
         mam_limits=tuple(cfg.kpi.mam_limits),
     )
     fallbacks = int(getattr(ctrl, "fallbacks", 0) - fallbacks0)
-    det = (
-        kpi_detection.detection_kpis(arrays["alarm"] > 0, arrays["attack"] > 0, cfg.plant.Ts)
-        if detector
-        else kpi_detection.no_detector()
-    )
-    return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks, det)
+    det, roc = kpi_detection.no_detector(), []
+    if detector:
+        flag = arrays["attack"] > 0
+        det = kpi_detection.detection_kpis(arrays["alarm"] > 0, flag, cfg.plant.Ts)
+        roc = roc_rows(cfg, scenario, arrays["det_z"], flag)
+    return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks, det, roc)
 
 
 @torch.no_grad()
@@ -218,9 +221,24 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def write_roc(result: EvalResult, out_dir: Path) -> Path | None:
+    """``roc.csv``: detection KPIs per scenario over a range of thresholds (runs with a detector)."""
+    rows = [row for res in result.scenarios for row in res.roc]
+    if not rows:
+        return None
+    path = out_dir / "roc.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(ROC_COLUMNS)
+        for row in rows:
+            w.writerow([_fmt(row[c]) for c in ROC_COLUMNS])
+    return path
+
+
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
-    """``trajectories.csv`` and ``kpis.csv`` of SPEC §10 into ``out_dir``."""
+    """``trajectories.csv`` and ``kpis.csv`` of SPEC §10 (and ``roc.csv``) into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    write_roc(result, out_dir)
     traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
     with traj_path.open("w", newline="") as f:
         w = csv.writer(f)

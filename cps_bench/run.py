@@ -143,6 +143,8 @@ def execute(
         )
         tr.log_artifact(traj_path, "eval")
         tr.log_artifact(kpi_path, "eval")
+        if (eval_dir / "roc.csv").is_file():
+            tr.log_artifact(eval_dir / "roc.csv", "eval")
         for fig in figures:
             tr.log_artifact(fig, "plots")
         hydra_dir = job_dir / ".hydra"

@@ -16,11 +16,13 @@ Every step ``k``:
    ``max_delay · Ts/(τ̄ - σ_τ)`` (see :func:`model_error_bound`): ``z_k = ρ_k/s_k``;
 3. statistic: ``chi2`` ``S_k = Σ z²`` over the last ``window`` steps; ``cusum`` the
    two-sided Page test ``g⁺ = max(0, g⁺ + z - ν)``, ``g⁻ = max(0, g⁻ - z - ν)``,
-   ``S_k = max(g⁺, g⁻)``, both reset to 0 when ``S_k`` exceeds the threshold ``h``;
-4. alarm: on for ``hold`` steps after the last exceedance ``S_k > h``;
-5. estimate: ``x̂_k = y_meas_k`` while the measurement is trusted (no alarm, a new
-   packet), else the model's prediction ``p_k`` (open loop from the last trusted
-   estimate);
+   ``S_k = max(g⁺, g⁻)``;
+4. alarm: raised when ``S_k > h``; while it is on the statistic rests and a step with
+   ``|z_k| < clear`` (the measurement agrees with the open-loop estimate) is
+   consistent; ``hold`` consistent steps in a row clear it;
+5. estimate: while the measurement is trusted (no alarm, a new packet) the observer
+   ``x̂_k = p_k + L ρ_k`` (gain ``L``, ``detector.gain``), else the model's prediction
+   ``x̂_k = p_k`` (open loop from the last trusted estimate);
 6. response ``model``: while the alarm is on, ``y_meas`` (what the controller, the
    observation and the reward read) is replaced by ``x̂_k``; ``none``: unchanged.
 
@@ -55,35 +57,58 @@ def model_error_bound(plant: PlantConfig, max_delay: int = 0) -> float:
     return mismatch + max_delay * Ts / (tm - ts)
 
 
-def stat_step(
+def stat_state(kind: str, shape: tuple[int, ...], window: int, dtype=torch.float64) -> dict:
+    """A fresh state for :func:`alarm_step` (statistic, alarm level, consistent-step count)."""
+    z = torch.zeros(shape, dtype=dtype)
+    st = {
+        "alarm": torch.zeros(shape, dtype=torch.bool),
+        "calm": torch.zeros(shape, dtype=torch.int64),
+    }
+    if kind == "cusum":
+        st.update(g_pos=z, g_neg=z.clone())
+    else:
+        st.update(buf=torch.zeros((window, *shape), dtype=dtype), pos=0)
+    return st
+
+
+def alarm_step(
     kind: str,
     z: torch.Tensor,
-    state: dict[str, torch.Tensor],
+    st: dict,
     *,
     drift: float,
     threshold: float | torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Advance the statistic by one residual ``z``; return ``(S_k, exceeded)``.
+    hold: int,
+    clear: float,
+) -> torch.Tensor:
+    """Advance statistic and alarm by one normalised residual ``z``; return ``S_k``.
 
-    ``state`` holds ``g_pos, g_neg`` (cusum) or ``buf`` ([window, ...]) and ``pos`` (chi2)
-    and is updated in place (its tensors are replaced). Shared by the transform and by
-    the offline threshold sweeps (:mod:`cps_bench.detection`), where ``z`` and
-    ``threshold`` carry an extra leading axis of thresholds.
+    Without an alarm the statistic runs; ``S_k > h`` raises the alarm. While the alarm is
+    on, a step with ``|z| < clear`` is consistent; ``hold`` consistent steps in a row
+    clear it, and the statistic restarts from 0. ``st`` (from :func:`stat_state`) is
+    updated (its tensors replaced). Shared by the transform and the offline threshold
+    sweeps (:mod:`cps_bench.detection`), where tensors carry a leading threshold axis.
     """
     if kind == "cusum":
-        g_pos = (state["g_pos"] + z - drift).clamp(min=0.0)
-        g_neg = (state["g_neg"] - z - drift).clamp(min=0.0)
+        g_pos = (st["g_pos"] + z - drift).clamp(min=0.0)
+        g_neg = (st["g_neg"] - z - drift).clamp(min=0.0)
         s = torch.maximum(g_pos, g_neg)
-        over = s > threshold
-        state["g_pos"] = torch.where(over, 0.0, g_pos)
-        state["g_neg"] = torch.where(over, 0.0, g_neg)
-        return s, over
-    buf = state["buf"].clone()
-    pos = int(state["pos"])
-    buf[pos] = z * z
-    state["buf"], state["pos"] = buf, torch.tensor((pos + 1) % buf.shape[0])
-    s = buf.sum(0)
-    return s, s > threshold
+    else:
+        buf, pos = st["buf"].clone(), st["pos"]
+        buf[pos] = z * z
+        st["pos"] = (pos + 1) % buf.shape[0]
+        s = buf.sum(0)
+    was = st["alarm"]
+    calm = torch.where(was & (z.abs() < clear), st["calm"] + 1, 0)
+    alarm = torch.where(was, calm < hold, s > threshold)
+    st["alarm"], st["calm"] = alarm, calm
+    # the statistic rests while the alarm is on and restarts when it clears
+    if kind == "cusum":
+        st["g_pos"] = torch.where(alarm, 0.0, g_pos)
+        st["g_neg"] = torch.where(alarm, 0.0, g_neg)
+    else:
+        st["buf"] = torch.where(alarm, 0.0, buf)
+    return s
 
 
 class Detector(Transform):
@@ -135,12 +160,9 @@ class Detector(Transform):
         self.delta = model_error_bound(plant, max_delay)
         self.replace = cfg.response == "model"
         z = torch.zeros(B, dtype=dtype)
-        for name in ("x_hat", "y_prev", "u_prev", "g_pos", "g_neg"):
+        for name in ("x_hat", "y_prev", "u_prev", "stat"):
             self.register_buffer(name, z.clone())
-        self.register_buffer("buf", torch.zeros(cfg.window, B, dtype=dtype))
-        self.register_buffer("pos", torch.zeros((), dtype=torch.int64))
-        self.register_buffer("count", torch.zeros(B, dtype=torch.int64))
-        self.register_buffer("stat", z.clone())
+        self.st = stat_state(self.kind, (B,), cfg.window, dtype=dtype)
 
     # -- specs -------------------------------------------------------------------------------
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -162,15 +184,6 @@ class Detector(Transform):
         self.u_prev = u.clamp(self.u_min, self.u_max).to(self.dtype)  # the command sent
         return tensordict
 
-    def _state(self) -> dict[str, torch.Tensor]:
-        if self.kind == "cusum":
-            return {"g_pos": self.g_pos, "g_neg": self.g_neg}
-        return {"buf": self.buf, "pos": self.pos}
-
-    def _set_state(self, st: dict[str, torch.Tensor]) -> None:
-        for k, v in st.items():
-            setattr(self, k, v)
-
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         y = next_tensordict.get("y_meas")
         u = self.u_prev
@@ -179,13 +192,19 @@ class Detector(Transform):
         res = torch.where(fresh, y - pred, 0.0)
         scale = (self.sigma**2 + (self.delta * (self.K * u - self.x_hat)).square()).sqrt()
         z = res / scale
-        st = self._state()
-        s, over = stat_step(self.kind, z, st, drift=self.cfg.drift, threshold=self.threshold)
-        self._set_state(st)
-        self.count = torch.where(over, self.cfg.hold, (self.count - 1).clamp(min=0))
-        alarm = self.count > 0
+        c = self.cfg
+        s = alarm_step(
+            self.kind,
+            z,
+            self.st,
+            drift=c.drift,
+            threshold=self.threshold,
+            hold=c.hold,
+            clear=c.clear,
+        )
+        alarm = self.st["alarm"]
         trusted = ~alarm & fresh
-        self.x_hat = torch.where(trusted, y, pred)
+        self.x_hat = torch.where(trusted, pred + self.cfg.gain * res, pred)
         self.y_prev, self.stat = y, s
         return self._write(next_tensordict, y, res, z, s, alarm)
 
@@ -212,12 +231,15 @@ class Detector(Transform):
         y = tensordict_reset.get("y_meas")
         self.x_hat = torch.where(m, y, self.x_hat)
         self.y_prev = torch.where(m, y, self.y_prev)
-        for name in ("u_prev", "g_pos", "g_neg", "stat"):
+        for name in ("u_prev", "stat"):
             setattr(self, name, torch.where(m, 0.0, getattr(self, name)))
-        self.buf = torch.where(m, 0.0, self.buf)
-        self.count = torch.where(m, 0, self.count)
+        fresh = stat_state(self.kind, (self.num_envs,), self.cfg.window, dtype=self.dtype)
+        for k, v in self.st.items():
+            if isinstance(v, torch.Tensor):
+                mk = m if v.dim() == 1 else m.unsqueeze(0)
+                self.st[k] = torch.where(mk, fresh[k], v)
         zero = torch.zeros_like(y)
-        return self._write(tensordict_reset, y, zero, zero, self.stat, self.count > 0)
+        return self._write(tensordict_reset, y, zero, zero, self.stat, self.st["alarm"])
 
 
 def make_detector(
