@@ -25,6 +25,8 @@ Output (default ``<sweep dir>/report/``):
   baseline of its kind, paired over seeds (:mod:`cps_bench.report_paired`).
 * ``claims.md`` — the paper's claims as holds / does not hold / undecided, with the statistic
   and CI behind each verdict (:mod:`cps_bench.report_claims`).
+* ``detection.csv``, ``roc_<detector>.png`` and a "Detection" section of ``kpis.md`` when the
+  sweep has runs with a detector: each against its twin without (:mod:`cps_bench.report_detection`).
 * ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
   (controller, algo); ``dynamic_response.png``; ``error_bars.png``.
 """
@@ -43,7 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cps_bench import report_claims, report_paired
+from cps_bench import report_claims, report_detection, report_paired
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
     BOOT_SEED,
@@ -71,6 +73,8 @@ RESILIENCE_KPIS = ("rei", "mam")
 ERROR_KPIS = ("mse", "iae")
 OUTPUT_PATTERNS = (
     "kpis.csv",
+    "detection.csv",
+    "roc_*.png",
     "kpis.md",
     "radar_*.png",
     "training_curves_*.png",
@@ -233,6 +237,11 @@ def load_job(job_dir: Path) -> Job:
         raise ValueError("controller.name missing in .hydra/config.yaml")
     if controller == "pid" and algo == "none" and _cfg_get(cfg, "controller.tuning") == "simc":
         controller = "pid_simc"  # the SIMC-tuned fixed PID, a baseline of its own
+    detector = str(_cfg_get(cfg, "detector.name", "none") or "none")
+    if (
+        detector != "none"
+    ):  # with a detector: a configuration of its own, "<controller>+cusum-model"
+        controller += f"+{detector}-{_cfg_get(cfg, 'detector.response', 'none')}"
     reward = "" if algo == "none" else str(_cfg_get(cfg, "reward.name", "") or "")
     seed = _int(_cfg_get(cfg, "seed", 0))
     job = Job(job_dir, controller, algo, reward, seed, kpis)
@@ -647,6 +656,9 @@ def build_report(
     res.claims = {c.number: c.verdict for c in claims}
     sections = heldout_md(stats) + report_paired.paired_md(paired, n_boot)
     sections += report_claims.claims_md(claims, n_boot)
+    det_files, det_md = report_detection.write(out, configs, n_boot, seed)
+    res.files += det_files
+    sections += det_md
     res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs, sections))
     if tracking_uri is not None and parent_run_id is not None:
         _log_report(tracking_uri, parent_run_id, res)
