@@ -82,6 +82,13 @@ class SweepCallback(Callback):
         self.progress = None
         self._ended = False
 
+    def __getstate__(self) -> dict:
+        # process launchers (joblib/loky, submitit) pickle the callbacks with each job:
+        # the progress thread stays in the launching process
+        state = self.__dict__.copy()
+        state["progress"] = None
+        return state
+
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from cps_bench.progress import SweepProgress
 
