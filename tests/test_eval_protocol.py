@@ -1,0 +1,176 @@
+"""The evaluation protocol behind the KPI tables.
+
+* evaluation meets other random draws than training (asserted on the draws: plant τ,
+  channel noise and dropout, attack noise), the same for every controller;
+* the observation normaliser is frozen at the training statistics during evaluation;
+* a policy loaded from ``policy.pt`` in a new process reproduces the in-process KPIs exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from cps_bench.agents import train
+from cps_bench.config import load
+from cps_bench.controllers.base import RunningNorm
+from cps_bench.envs import Draws
+from cps_bench.evaluate import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+TIMING = {"step_time_max_ms", "train_time_s", "cpu_pct"}  # wall-clock columns
+FLOAT_STREAMS = ("plant.xi", "channel.noise", "channel.drop", "attack.noise")
+
+
+def smoke(*extra: str):
+    return load(["controller=pid", "algo=ppo", "debug=smoke", "eval.timing_steps=5", *extra])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(1)
+    cfg = smoke()
+    return cfg, train(cfg, job_dir=tmp_path_factory.mktemp("ppo"))
+
+
+class _Log:
+    """Every draw of every Draws instance: ``[(name, tensor)]`` per instance."""
+
+    def __init__(self, monkeypatch):
+        self.by_instance: dict[int, list[tuple[str, torch.Tensor]]] = {}
+        for method in ("uniform", "normal"):
+            orig = getattr(Draws, method)
+
+            def patched(draws, name, shape, _orig=orig):
+                out = _orig(draws, name, shape)
+                self.by_instance.setdefault(id(draws), []).append((name, out.clone()))
+                return out
+
+            monkeypatch.setattr(Draws, method, patched)
+
+    def take(self) -> dict[str, list[torch.Tensor]]:
+        """The draws so far per stream name (over all instances); clears the log."""
+        out: dict[str, list[torch.Tensor]] = {}
+        for log in self.by_instance.values():
+            for name, value in log:
+                out.setdefault(name, []).append(value)
+        self.by_instance = {}
+        return out
+
+
+def _as_rows(draws: dict[str, list[torch.Tensor]], name: str) -> set[tuple[float, ...]]:
+    return {tuple(v.tolist()) for v in draws.get(name, [])}
+
+
+def test_evaluation_draws_are_disjoint_from_training_draws(monkeypatch, tmp_path):
+    """The per-call draw vectors (same batch size in both phases) never coincide."""
+    torch.set_num_threads(1)
+    log = _Log(monkeypatch)
+    cfg = smoke("train.total_frames=2400", "train.num_envs=4", "eval.episodes=4")
+    res = train(cfg, job_dir=tmp_path)
+    train_draws = log.take()
+    evaluate(cfg, policy=res.policy, norm_state=res.norm_state)
+    eval_draws = log.take()
+    for name in ("plant.xi", "channel.noise", "channel.drop"):
+        tr, ev = _as_rows(train_draws, name), _as_rows(eval_draws, name)
+        # plant.xi: one vector per reset; every scenario meets the same plants (paired)
+        assert len(tr) >= 3 and len(ev) >= 2, name
+        assert not tr & ev, f"{name}: {len(tr & ev)} evaluation draws were training draws"
+    # the evaluation plants: every episode's tau differs from every training episode's tau
+    p = cfg.plant
+
+    def taus(draws):
+        return {p.tau_mean + p.tau_std * (2 * x - 1) for v in draws["plant.xi"] for x in v.tolist()}
+
+    tau_train, tau_eval = taus(train_draws), taus(eval_draws)
+    assert len(tau_train) >= 12 and len(tau_eval) >= 4 and not tau_train & tau_eval
+
+
+def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
+    """Paired comparisons: the fixed PID and the fixed MPC meet the same plants and channel."""
+    log = _Log(monkeypatch)
+    evaluate(smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
+                   "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    pid = log.take()
+    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.start=0.2",
+                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    mpc = log.take()
+    for name in FLOAT_STREAMS:
+        assert [v.tolist() for v in pid.get(name, [])] == [v.tolist() for v in mpc.get(name, [])]
+    assert len(pid["plant.xi"]) == 6  # one reset per scenario (5) and the timing episode
+
+
+def test_evaluation_depends_on_the_seed_not_on_the_training_run(trained):
+    """Evaluation draws follow the run's seed: another seed gives other KPIs."""
+    cfg, res = trained
+    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows[-1]
+    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).rows[-1]
+    assert a["mse"] != c["mse"]
+
+
+def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
+    """Every observation the policy sees is (z - mean) / std of the training statistics."""
+    cfg, res = trained
+    norm = RunningNorm(4)
+    norm.load_state_dict(res.norm_state)
+    mean = norm.mean.float()
+    std = norm.std.float()
+    assert float(norm.count) > cfg.train.total_frames  # every training step and reset
+    seen = []
+
+    def policy(td):
+        seen.append(td.select("observation", "y_meas", ("ref", "r"), ("controller", "u")).clone())
+        return res.policy(td)
+
+    before = {k: v.clone() for k, v in res.norm_state.items()}
+    evaluate(cfg, policy=policy, norm_state=res.norm_state)
+    assert len(seen) == (len(cfg.eval.scenarios) * cfg.episode.steps + cfg.eval.timing_steps + 5)
+    for td in seen:
+        y, r, u = td["y_meas"], td["ref", "r"], td["controller", "u"]
+        z = torch.stack((y, r, r - y, u), -1)
+        want = ((z - mean) / std).clamp(-10, 10)
+        torch.testing.assert_close(td["observation"][:, :4], want, atol=1e-5, rtol=1e-5)
+    for k, v in res.norm_state.items():
+        assert torch.equal(v, before[k]), k
+
+
+_CHILD = """
+import json, sys, torch
+torch.set_num_threads(1)
+from cps_bench.agents import load_policy
+from cps_bench.config import load
+from cps_bench.evaluate import evaluate
+cfg = load(json.loads(sys.argv[1]))
+policy, norm_state = load_policy(sys.argv[2], cfg)
+rows = evaluate(cfg, policy=policy, norm_state=norm_state).rows
+print(json.dumps(rows))
+"""
+
+
+def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
+    cfg, res = trained
+    here = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows
+    overrides = ["controller=pid", "algo=ppo", "debug=smoke", "eval.timing_steps=5"]
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, json.dumps(overrides), str(res.policy_path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONHASHSEED": "0"},
+        timeout=300,
+        check=True,
+    )
+    there = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(there) == len(here) == 6
+    for a, b in zip(here, there):
+        for key, value in a.items():
+            if key in TIMING:
+                continue
+            assert b[key] == value or (value != value and b[key] != b[key]), (a["scenario"], key)
+    assert here[-1]["mse"] > 0
