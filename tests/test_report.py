@@ -375,7 +375,6 @@ def test_cli(tmp_path, capsys):
 
 
 def test_logs_to_parent_run(tmp_path):
-    pytest.importorskip("mlflow")
     from mlflow.tracking import MlflowClient
 
     from cps_bench import tracking

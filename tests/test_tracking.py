@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mlflow
+import omegaconf
 import pytest
+from mlflow.tracking import MlflowClient
 
 from cps_bench import tracking
 from cps_bench.tracking import Tracker
-
-mlflow = pytest.importorskip("mlflow")
-from mlflow.tracking import MlflowClient  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,6 @@ def test_flatten():
 
 
 def test_flatten_omegaconf():
-    omegaconf = pytest.importorskip("omegaconf")
     cfg = omegaconf.OmegaConf.create({"a": {"b": 2, "l": [1, {"q": 3}]}, "r": "${a.b}"})
     assert tracking.flatten(cfg) == {"a.b": "2", "a.l": "[1, {'q': 3}]", "r": "2"}
 
