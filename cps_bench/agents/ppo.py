@@ -7,9 +7,16 @@ cut from the batch with one permutation and one ``split`` (no per-minibatch samp
 a replay buffer), which is where TorchRL loops otherwise lose most of their time on small
 minibatches.
 
-The actor is a ``ProbabilisticActor`` with a ``TanhNormal`` on the action bounds
-(``env.action_spec_unbatched``); its deterministic policy is :class:`BoundedMLP` on the
-same mean network (``high * tanh(loc)``), i.e. what the actor returns under
+The policy is a tanh-squashed Gaussian on the action bounds (``env.action_spec_unbatched``):
+the ``ProbabilisticActor`` samples the pre-tanh Gaussian ``z ~ N(loc, scale)`` (key
+``"action_latent"``, an ``IndependentNormal``: analytic log-prob and entropy) and a fixed
+map writes ``"action" = center + half_range * tanh(z)``. ``ClipPPOLoss`` works on ``z``: the
+tanh's Jacobian depends on the stored sample only, so the probability ratio (and the
+clipped objective) is the one of the ``TanhNormal`` on the action, without building the
+transformed distribution every minibatch; the entropy bonus is the Gaussian's analytic
+entropy (the ``TanhNormal`` has none, its Monte-Carlo estimate cost a sample and a
+log-prob per minibatch). The deterministic policy is :class:`BoundedMLP` on the same mean
+network (``center + half_range * tanh(loc)``), i.e. what the policy returns under
 ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
 """
 
@@ -20,12 +27,12 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import ExplorationType
-from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -51,18 +58,40 @@ from cps_bench.envs.draws import seed_everything
 from cps_bench.monitor import CPUMonitor
 
 ACTIVATION = "tanh"
+LATENT_KEY = "action_latent"  # the pre-tanh Gaussian sample
+
+
+class TanhSquash(nn.Module):
+    """``center + half_range * tanh(z)``: the pre-tanh sample on the action bounds."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.register_buffer("center", ((high + low) / 2).detach().clone())
+        self.register_buffer("half_range", ((high - low) / 2).detach().clone())
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.center + self.half_range * torch.tanh(z)
+
+
+def make_policy(env, actor: ProbabilisticActor) -> TensorDictSequential:
+    """The collection policy: ``actor`` (samples ``z``), then ``"action"`` on the bounds."""
+    low, high = _bounds(env)
+    return TensorDictSequential(
+        actor, TensorDictModule(TanhSquash(low, high), [LATENT_KEY], ["action"])
+    )
 
 
 def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOperator, nn.Module]:
-    """Actor (tanh-Gaussian on the action bounds), critic, and the actor's mean network.
+    """Actor (Gaussian on the pre-tanh action ``z``), critic, and the actor's mean network.
+
+    :func:`make_policy` puts the actor on the action bounds for collection.
 
     Args:
         env: the training env (for the observation and action specs).
         algo: PPO hyper-parameters (``hidden``, ``init_std``).
     """
-    spec = env.action_spec_unbatched
     obs_dim = env.observation_spec["observation"].shape[-1]
-    act_dim = spec.shape[-1]
+    act_dim = env.action_spec_unbatched.shape[-1]
     loc_net = make_mlp(obs_dim, act_dim, algo.hidden, ACTIVATION)
     for layer in loc_net.modules():
         if isinstance(layer, nn.Linear):
@@ -74,9 +103,8 @@ def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOper
     actor = ProbabilisticActor(
         TensorDictModule(nn.Sequential(loc_net, scale), ["observation"], ["loc", "scale"]),
         in_keys=["loc", "scale"],
-        spec=spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": spec.space.low, "high": spec.space.high, "tanh_loc": False},
+        out_keys=[LATENT_KEY],
+        distribution_class=IndependentNormal,
         return_log_prob=True,
         default_interaction_type=ExplorationType.RANDOM,
     )
@@ -91,10 +119,55 @@ def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOper
     return actor, critic, loc_net
 
 
+class GaussianClipPPOLoss(ClipPPOLoss):
+    """``ClipPPOLoss`` with a tensor-level forward for a Gaussian actor and a value critic.
+
+    The objective, keys, parameters and state dict are ``ClipPPOLoss``'s (advantages
+    standardised by its own helper, the clipped surrogate on ``log π(z) - log π_old(z)``,
+    ``-entropy_coeff`` times the analytic entropy, ``critic_coeff`` times the squared error
+    of the value); only the path is shorter: the actor's and the critic's networks are
+    called on the observation tensor, and the Gaussian's log-prob and entropy are written
+    out, instead of building the distribution and the intermediate TensorDicts per
+    minibatch. It needs an actor whose first module maps ``"observation"`` to
+    ``(loc, scale)`` with an ``IndependentNormal`` on top, a critic reading
+    ``"observation"`` and ``loss_critic_type="l2"`` (``make_loss`` builds exactly that; the
+    tests hold it to the parent's forward). Outputs: ``loss_objective``, ``loss_critic``,
+    ``loss_entropy``, ``entropy``, ``clip_fraction``.
+    """
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self.tensor_keys
+        obs = tensordict.get("observation")
+        z = tensordict.get(keys.action)
+        adv = tensordict.get(keys.advantage)
+        adv = self._maybe_normalize_advantage(adv, tensordict, update_norm=False)
+        loc, scale = self.actor_network.module[0].module(obs)
+        log_scale = scale.log()
+        dz = (z - loc) / scale
+        log_prob = (-0.5 * dz * dz - log_scale - _HALF_LOG_2PI).sum(-1)
+        log_weight = (log_prob - tensordict.get(keys.sample_log_prob)).unsqueeze(-1)
+        low, high = self._clip_bounds
+        log_weight_clip = log_weight.clamp(low, high)
+        gain = torch.minimum(log_weight.exp() * adv, log_weight_clip.exp() * adv)
+        entropy = (log_scale + (0.5 + _HALF_LOG_2PI)).sum(-1)
+        value = self.critic_network.module(obs)
+        err = tensordict.get(keys.value_target) - value
+        return TensorDict(
+            loss_objective=-gain.mean(),
+            loss_critic=self.critic_coeff * (err * err).mean(),
+            loss_entropy=-self.entropy_coeff * entropy.mean(),
+            entropy=entropy.detach().mean(),
+            clip_fraction=(log_weight_clip != log_weight).float().mean(),
+        )
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
 def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
-    """``ClipPPOLoss`` (normalised advantages, entropy bonus) and its ``GAE`` estimator."""
+    """The PPO loss (normalised advantages, entropy bonus) and its ``GAE`` estimator."""
     adv = GAE(gamma=algo.gamma, lmbda=algo.gae_lambda, value_network=critic, average_gae=False)
-    loss = ClipPPOLoss(
+    loss = GaussianClipPPOLoss(
         actor_network=actor,
         critic_network=critic,
         clip_epsilon=algo.clip_epsilon,
@@ -102,15 +175,17 @@ def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
         critic_coeff=algo.critic_coef,
         loss_critic_type="l2",
         normalize_advantage=True,
+        functional=False,  # no parameter swapping per call (no target networks here)
+        log_explained_variance=False,  # not logged
     )
     return loss, adv
 
 
-def make_collector(env, actor, algo: PPOConfig, frames: int) -> Collector:
+def make_collector(env, policy, algo: PPOConfig, frames: int) -> Collector:
     """A single-process collector of ``frames`` frames in batches of ``frames_per_batch``."""
     return Collector(
         env,
-        actor,
+        policy,
         frames_per_batch=algo.frames_per_batch,
         total_frames=frames,
         trust_policy=True,
@@ -128,7 +203,7 @@ def ppo_update(
     loss = loss_module(minibatch)
     total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
     total.backward()
-    gn = nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
+    gn = nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], max_grad_norm)
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)
     return torch.stack(
@@ -178,7 +253,8 @@ def train_ppo(
 
     # Create collector
     remaining = cfg.train.total_frames - frames  # <= 0: a finished run was resumed
-    collector = make_collector(env, actor, algo, remaining) if remaining > 0 else None
+    policy = make_policy(env, actor)
+    collector = make_collector(env, policy, algo, remaining) if remaining > 0 else None
     update = ppo_update
     if algo.compile:
         update = torch.compile(ppo_update)

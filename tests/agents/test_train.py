@@ -8,7 +8,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from cps_bench.agents import TrainResult, load_policy, train
 from cps_bench.agents.common import Curves, make_train_env, progress_enabled
-from cps_bench.agents.ppo import make_ppo_models
+from cps_bench.agents.ppo import make_policy, make_ppo_models
 from cps_bench.config import ConfigError, load
 from cps_bench.envs import make_env
 
@@ -138,7 +138,7 @@ def test_ppo_deterministic_policy_is_the_actor_mode():
     td = env.reset()
     td["observation"] = torch.randn_like(td["observation"]) * 3
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        a_actor = actor(td.clone())["action"]
+        a_actor = make_policy(env, actor)(td.clone())["action"]
     with torch.no_grad():
         a_det = det(td.clone())["action"]
     torch.testing.assert_close(a_det, a_actor)
