@@ -28,10 +28,11 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import ExplorationType
+from torchrl.envs.utils import exploration_type
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -59,26 +60,45 @@ from cps_bench.monitor import CPUMonitor
 
 ACTIVATION = "tanh"
 LATENT_KEY = "action_latent"  # the pre-tanh Gaussian sample
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-class TanhSquash(nn.Module):
-    """``center + half_range * tanh(z)``: the pre-tanh sample on the action bounds."""
+class TanhGaussianSampler(nn.Module):
+    """Collection: ``z ~ N(loc, scale)``, its log-prob, and ``center + half_range * tanh(z)``.
 
-    def __init__(self, low: torch.Tensor, high: torch.Tensor):
+    What the ``ProbabilisticActor`` with its ``IndependentNormal`` samples and logs, written
+    out on tensors (no distribution object per step). Under
+    ``set_exploration_type(DETERMINISTIC)`` (or ``MODE``/``MEAN``) ``z`` is the mean.
+
+    Args:
+        loc_scale: maps the observation to ``(loc, scale)`` (the actor's first module).
+        low, high: action bounds.
+    """
+
+    def __init__(self, loc_scale: nn.Module, low: torch.Tensor, high: torch.Tensor):
         super().__init__()
+        self.loc_scale = loc_scale
         self.register_buffer("center", ((high + low) / 2).detach().clone())
         self.register_buffer("half_range", ((high - low) / 2).detach().clone())
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self.center + self.half_range * torch.tanh(z)
+    def forward(self, obs: torch.Tensor):
+        loc, scale = self.loc_scale(obs)
+        if exploration_type() in (ExplorationType.RANDOM, None):
+            noise = torch.randn_like(loc)
+            z = loc + scale * noise
+        else:
+            noise = torch.zeros_like(loc)
+            z = loc
+        log_prob = (-0.5 * noise * noise - scale.log() - _HALF_LOG_2PI).sum(-1)
+        return z, log_prob, self.center + self.half_range * torch.tanh(z)
 
 
-def make_policy(env, actor: ProbabilisticActor) -> TensorDictSequential:
-    """The collection policy: ``actor`` (samples ``z``), then ``"action"`` on the bounds."""
+def make_policy(env, actor: ProbabilisticActor) -> TensorDictModule:
+    """The collection policy on ``actor``'s networks: writes ``z``, its log-prob, ``"action"``."""
     low, high = _bounds(env)
-    return TensorDictSequential(
-        actor, TensorDictModule(TanhSquash(low, high), [LATENT_KEY], ["action"])
-    )
+    sampler = TanhGaussianSampler(actor.module[0].module, low, high)
+    keys = [LATENT_KEY, f"{LATENT_KEY}_log_prob", "action"]
+    return TensorDictModule(sampler, in_keys=["observation"], out_keys=keys)
 
 
 def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOperator, nn.Module]:
@@ -159,9 +179,6 @@ class GaussianClipPPOLoss(ClipPPOLoss):
             entropy=entropy.detach().mean(),
             clip_fraction=(log_weight_clip != log_weight).float().mean(),
         )
-
-
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:

@@ -7,6 +7,8 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs import ExplorationType
+from torchrl.envs.utils import set_exploration_type
 from torchrl.modules import TanhNormal
 from torchrl.objectives import ClipPPOLoss
 
@@ -56,7 +58,8 @@ def test_latent_ratio_is_the_tanh_normal_ratio(setup):
     env, actor, _, td = setup
     spec = env.action_spec_unbatched
     low, high = spec.space.low, spec.space.high
-    loc, scale = td["loc"], td["scale"]
+    with torch.no_grad():
+        loc, scale = actor.module[0].module(td["observation"])
     loc2, scale2 = loc + 0.1, scale * 1.2
     action = td["action"]
     tn1 = TanhNormal(loc, scale, low=low, high=high, tanh_loc=False)
@@ -71,7 +74,21 @@ def test_latent_ratio_is_the_tanh_normal_ratio(setup):
     torch.testing.assert_close(lhs, rhs, rtol=1e-3, atol=1e-3)
     half = (high - low) / 2
     torch.testing.assert_close(action, (high + low) / 2 + half * torch.tanh(z))
-    lp = td[f"{LATENT_KEY}_log_prob"]
-    ref = n1.log_prob(z).sum(-1)
-    torch.testing.assert_close(lp, ref)
-    assert math.isfinite(float(lp.sum()))
+    assert math.isfinite(float(td[f"{LATENT_KEY}_log_prob"].sum()))
+
+
+def test_collection_policy_samples_the_actor_distribution(setup):
+    """make_policy's sample and log-prob are those of the ProbabilisticActor's distribution."""
+    env, actor, _, td = setup
+    obs = td["observation"][:4].repeat_interleave(2000, 0)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        out = make_policy(env, actor)(TensorDict({"observation": obs}, [obs.shape[0]]))
+        dist = actor.get_dist(out.clone())
+    z = out[LATENT_KEY]
+    torch.testing.assert_close(
+        out[f"{LATENT_KEY}_log_prob"], dist.log_prob(z), rtol=1e-5, atol=1e-5
+    )
+    mean = z.reshape(4, 2000, -1).mean(1)
+    std = z.reshape(4, 2000, -1).std(1)
+    torch.testing.assert_close(mean, dist.mean.reshape(4, 2000, -1)[:, 0], rtol=0, atol=0.05)
+    torch.testing.assert_close(std, dist.stddev.reshape(4, 2000, -1)[:, 0], rtol=0.1, atol=0)
