@@ -185,6 +185,7 @@ def test_multirun_expansion():
     assert len(jobs) == 4 and ["algo=none", "reward=lin", "seed=1"] in jobs
 
 
+@pytest.mark.slow
 def test_sigterm_marks_run_failed(tmp_path):
     """A job terminated from outside (a launcher's timeout) leaves its run FAILED, not RUNNING."""
     import signal
@@ -217,7 +218,7 @@ def test_sigterm_marks_run_failed(tmp_path):
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)
-    assert proc.returncode != 0
+    assert proc.returncode == 128 + signal.SIGTERM  # exit status 143: ended by the signal
     client = MlflowClient(uri)
     runs = client.search_runs([client.get_experiment_by_name("cps_bench").experiment_id])
     assert [r.info.status for r in runs] == ["FAILED"]

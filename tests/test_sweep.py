@@ -1,4 +1,7 @@
-"""Multirun sweeps through the real CLI: parent run, crashed jobs, launchers, remote store."""
+"""Multirun sweeps through the real CLI: parent run, crashed jobs, resume, launchers, remote store.
+
+All slow (subprocess sweeps): ``make test-slow`` runs them.
+"""
 
 from __future__ import annotations
 
@@ -44,6 +47,7 @@ def runs_by_status(uri: str, experiment: str = "cps_bench"):
     return client, parents, children
 
 
+@pytest.mark.slow
 def test_crashed_job_fails_alone_then_resume_reruns_only_it(tmp_path):
     """A crashed job fails alone; ``sweep.resume=true`` reruns it alone, under the same parent."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
@@ -95,6 +99,7 @@ def test_crashed_job_fails_alone_then_resume_reruns_only_it(tmp_path):
     assert "mpc,none" in (sweep_dir / "report" / "kpis.csv").read_text()
 
 
+@pytest.mark.slow
 def test_joblib_two_jobs_in_parallel(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     proc = sweep(
@@ -115,6 +120,7 @@ def test_joblib_two_jobs_in_parallel(tmp_path):
     assert len(pids) == 2  # two worker processes
 
 
+@pytest.mark.slow
 def test_submitit_local_two_jobs(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     proc = sweep(
@@ -140,6 +146,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_sweep_against_mlflow_server(tmp_path):
     port = _free_port()
     server = subprocess.Popen(
@@ -196,6 +203,7 @@ def test_sweep_against_mlflow_server(tmp_path):
             os.killpg(server.pid, signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_smoke_card_sweep(tmp_path):
     """The card's command at the smoke budget: 8 trained jobs under one parent, the report."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
