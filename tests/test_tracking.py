@@ -217,3 +217,30 @@ def test_log_to_run(store, tmp_path):
     tracking.end_run(uri, parent)
     with pytest.raises(mlflow.exceptions.MlflowException):
         tracking.log_to_run(uri, "0" * 32, metrics={"x": 1.0})
+
+
+def test_end_orphans(store):
+    uri, _ = store
+    from cps_bench import jobs
+
+    me = jobs.process_identity()
+    dead = {**me, "pid": "999999", "pid_started": "1.0"}
+    parent = tracking.start_parent(uri, "exp-orphans", "sweep", tags=me)
+    live = tracking.Tracker(uri, "exp-orphans", "live", tags=me, parent_run_id=parent).__enter__()
+    gone = tracking.Tracker(uri, "exp-orphans", "gone", tags=dead, parent_run_id=parent).__enter__()
+    other = tracking.Tracker(uri, "exp-orphans", "remote", tags={**dead, "host": "elsewhere"})
+    other.__enter__()
+    ended = tracking.end_orphans(uri, "exp-orphans")
+    assert [name for name, _ in ended] == ["gone"]
+    assert "pid 999999" in ended[0][1]
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(uri)
+    assert client.get_run(gone.run_id).info.status == "KILLED"
+    assert "is gone" in client.get_run(gone.run_id).data.tags[tracking.KILLED_REASON_TAG]
+    assert client.get_run(live.run_id).info.status == "RUNNING"
+    assert client.get_run(other.run_id).info.status == "RUNNING"  # another host: unknown
+    ended = tracking.end_orphans(uri, "exp-orphans", parent)  # the sweep is over: its children go
+    assert [name for name, _ in ended] == ["live"]
+    assert client.get_run(parent).info.status == "RUNNING"  # the parent is ended by its sweep
+    assert client.get_run(other.run_id).info.status == "RUNNING"
