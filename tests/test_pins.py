@@ -25,7 +25,10 @@ RENAMED = {"rei": "rei_rel"}
 def _compare(got, want, path: str = "") -> list[str]:
     if isinstance(want, dict):
         assert isinstance(got, dict), path
-        names = {k: RENAMED.get(k, k) if RENAMED.get(k, k) in got else k for k in want}
+        # a pin taken before a rename compares its old key with the new name
+        names = {
+            k: RENAMED[k] if RENAMED.get(k) in got and RENAMED[k] not in want else k for k in want
+        }
         missing = sorted(k for k, n in names.items() if n not in got)
         bad = [f"{path}: pinned keys missing {missing}"] if missing else []
         for k, n in names.items():
