@@ -9,6 +9,11 @@ from types import TracebackType
 import psutil
 
 
+def _cpu_seconds(proc: psutil.Process) -> float:
+    t = proc.cpu_times()
+    return t.user + t.system
+
+
 class CPUMonitor:
     """Context manager sampling this process's CPU usage while its block runs.
 
@@ -22,6 +27,8 @@ class CPUMonitor:
             covers (so the short final sample does not skew it); 0.0 if nothing was sampled.
         max_pct: largest sample.
         elapsed_s: wall time of the block in seconds.
+        cpu_s: CPU seconds (user + system, all threads) the process used during the block;
+            unlike ``mean_pct`` it does not depend on what else runs on the machine.
 
     Args:
         interval: sampling period in seconds (default 0.5 s, i.e. 2 Hz; must be <= 1 s).
@@ -41,6 +48,8 @@ class CPUMonitor:
         self.samples: list[float] = []
         self._durations: list[float] = []
         self.elapsed_s = 0.0
+        self.cpu_s = 0.0
+        self._cpu0 = 0.0
         self._proc: psutil.Process | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -67,9 +76,10 @@ class CPUMonitor:
         """Start sampling (also done by ``__enter__``); resets previous results."""
         if self._thread is not None:
             raise RuntimeError("CPUMonitor is already running")
-        self.samples, self._durations, self.elapsed_s = [], [], 0.0
+        self.samples, self._durations, self.elapsed_s, self.cpu_s = [], [], 0.0, 0.0
         # own Process object: psutil keeps the last-call state per object
         self._proc = psutil.Process()
+        self._cpu0 = _cpu_seconds(self._proc)
         self._proc.cpu_percent(interval=None)  # prime; the first call always returns 0.0
         self._t0 = self._t_last = time.perf_counter()
         self._stop.clear()
@@ -86,6 +96,7 @@ class CPUMonitor:
         self._thread = None
         self._sample()
         self.elapsed_s = time.perf_counter() - self._t0
+        self.cpu_s = _cpu_seconds(self._proc) - self._cpu0
 
     def __enter__(self) -> CPUMonitor:
         return self.start()

@@ -64,6 +64,7 @@ class Trained:
     norm_state: dict | None = None
     train_time_s: float = 0.0
     cpu_pct: float = float("nan")
+    train_cpu_s: float = 0.0  # CPU seconds of the training process (all its threads)
 
 
 def job_tags(cfg: Config, job_dir: Path, chash: str) -> dict[str, str]:
@@ -85,11 +86,14 @@ def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
         return Trained()
     from cps_bench.agents import train
 
+    from cps_bench.monitor import CPUMonitor
+
     say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
-    result = train(cfg, job_dir=job_dir, tracker=tr)
+    with CPUMonitor(interval=1.0) as mon:
+        result = train(cfg, job_dir=job_dir, tracker=tr)
     tr.log_artifact(result.policy_path)
     tr.log_artifact(write_curves(result.curves, job_dir / "train" / "curves.csv"), "train")
-    return Trained(result.policy, result.norm_state, result.train_time_s, result.cpu_pct)
+    return Trained(result.policy, result.norm_state, result.train_time_s, result.cpu_pct, mon.cpu_s)
 
 
 def evaluate_phase(cfg: Config, trained: Trained):
@@ -197,6 +201,7 @@ def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> di
     timing = {
         "wall_time_s": time.perf_counter() - t_job,
         "train_time_s": trained.train_time_s,
+        "train_cpu_s": trained.train_cpu_s,
         "eval_time_s": eval_s,
         "tracking_overhead_s": tr.overhead_s,
     }

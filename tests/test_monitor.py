@@ -55,3 +55,15 @@ def test_interval_validation_and_restart():
     with mon:  # reusable; results reset
         pass
     assert first >= 2 and len(mon.samples) == 1
+
+
+def test_cpu_seconds_count_work_not_waiting():
+    with CPUMonitor(interval=0.25) as busy:
+        t_end = time.process_time() + 0.4  # 0.4 CPU seconds of work, however loaded the machine
+        while time.process_time() < t_end:
+            pass
+    with CPUMonitor(interval=0.25) as idle:
+        time.sleep(0.5)
+    assert busy.cpu_s == pytest.approx(0.4, abs=0.05)
+    assert busy.cpu_s <= busy.elapsed_s + 0.05
+    assert idle.cpu_s < 0.05
