@@ -85,7 +85,6 @@ def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
     if cfg.algo.name == "none":
         return Trained()
     from cps_bench.agents import train
-
     from cps_bench.monitor import CPUMonitor
 
     say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
