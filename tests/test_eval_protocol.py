@@ -40,27 +40,26 @@ def trained(tmp_path_factory):
 
 
 class _Log:
-    """Every draw of every Draws instance: ``[(name, tensor)]`` per instance."""
+    """Every draw of every Draws instance, in call order: ``[(name, tensor)]``."""
 
     def __init__(self, monkeypatch):
-        self.by_instance: dict[int, list[tuple[str, torch.Tensor]]] = {}
+        self.calls: list[tuple[str, torch.Tensor]] = []
         for method in ("uniform", "normal"):
             orig = getattr(Draws, method)
 
             def patched(draws, name, shape, _orig=orig):
                 out = _orig(draws, name, shape)
-                self.by_instance.setdefault(id(draws), []).append((name, out.clone()))
+                self.calls.append((name, out.clone()))
                 return out
 
             monkeypatch.setattr(Draws, method, patched)
 
     def take(self) -> dict[str, list[torch.Tensor]]:
-        """The draws so far per stream name (over all instances); clears the log."""
+        """The draws so far per stream name; clears the log."""
         out: dict[str, list[torch.Tensor]] = {}
-        for log in self.by_instance.values():
-            for name, value in log:
-                out.setdefault(name, []).append(value)
-        self.by_instance = {}
+        for name, value in self.calls:
+            out.setdefault(name, []).append(value)
+        self.calls = []
         return out
 
 
