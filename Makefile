@@ -6,7 +6,7 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-slow lint format bench smoke sweep ui clean
+.PHONY: help venv test test-slow lint format bench smoke sweep ui clean mutate
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-10s\033[0m %s\n", $$1, $$2}'
@@ -46,6 +46,13 @@ bench: $(VENV) ## run the benchmarks (JSON under experiments/results/)
 	mkdir -p experiments/results
 	$(PYTHON) experiments/bench_env.py --out experiments/results/bench_env.json
 	$(PYTHON) experiments/bench_mpc.py --out experiments/results/bench_mpc.json
+
+MUTATE_JOBS ?= 1
+MUTANTS ?=
+mutate: $(VENV) ## mutation testing of the core with mutmut (hours; not in CI); MUTANTS='cps_bench.kpi.*' limits it
+	$(BIN)/pip install -q 'mutmut>=3.8,<4'
+	$(BIN)/mutmut run --max-children $(MUTATE_JOBS) $(MUTANTS)
+	$(PYTHON) experiments/mutation_scores.py --out experiments/results/mutation.json
 
 UI_PORT ?= 5000
 ui: $(VENV) ## the MLflow UI on http://127.0.0.1:$(UI_PORT) for the store in mlruns/
