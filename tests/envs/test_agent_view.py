@@ -214,3 +214,32 @@ def test_reference_follows_the_configured_schedule():
         td = env.step(td)["next"]
         rs.append(td["ref", "r"].item())
     assert rs[:10] == [0.5] * 10 and rs[10:25] == [-1.0] * 15 and rs[25:] == [3.0] * 6
+
+
+# ----------------------------------------------------------------------- attack window
+
+
+@pytest.mark.parametrize("target", ["sensor", "actuator"])
+def test_attack_acts_exactly_in_its_window(target):
+    """FDI with start 0.2, end 0.4 of 50 steps: active for k in [10, 20), nowhere else."""
+    cfg = load(
+        ["channel=ideal", "episode.steps=50", "attack.start=0.2", "attack.end=0.4",
+         "attack.bias=0.5", f"attack.target={target}"]
+    )  # fmt: skip
+    env = make_env(cfg, 2, attacks=["fdi"], controller=False, reward=False)
+    clean = make_env(cfg, 2, attacks=["none"], controller=False, reward=False)
+    td, tc = env.reset(), clean.reset()
+    active, shift = [], []
+    for _ in range(50):
+        active.append(bool(td["attack", "active"][0]))
+        if target == "sensor":
+            shift.append(float(td["y_meas"][0] - td["plant", "y"][0]))
+        for t in (td, tc):
+            t.set("action", torch.full((2, 1), 2.0))
+        td, tc = env.step(td)["next"], clean.step(tc)["next"]
+        if target == "actuator":
+            shift.append(float(td["plant", "u"][0] - tc["plant", "u"][0]))
+    assert [k for k, a in enumerate(active) if a] == list(range(10, 20))
+    # the measurement at step k (sensor) or the input applied at step k (actuator)
+    assert [k for k, s in enumerate(shift) if abs(s) > 1e-6] == list(range(10, 20))
+    assert shift[10] == pytest.approx(0.5)
