@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -173,3 +174,24 @@ def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
                 continue
             assert b[key] == value or (value != value and b[key] != b[key]), (a["scenario"], key)
     assert here[-1]["mse"] > 0
+
+
+def test_kpis_are_computed_on_the_true_output():
+    """Under a sensor attack the KPIs score the plant's true output, not what was measured."""
+    cfg = smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
+                "kpi.pre_window=1.0", "kpi.post_delay=1.0", "attack.bias=0.5")  # fmt: skip
+    ev = evaluate(cfg)
+    for res in ev.scenarios:
+        e = res.arrays["r"] - res.arrays["y"]
+        assert res.kpis["mse"] == pytest.approx(float(np.mean(e**2)), rel=1e-12)
+        assert res.kpis["iae"] == pytest.approx(float(np.abs(e).sum(-1).mean()) * 0.1, rel=1e-12)
+    fdi = next(r for r in ev.scenarios if r.scenario == "fdi")
+    e_meas = fdi.arrays["r"] - fdi.arrays["y_meas"]
+    assert abs(float(np.mean(e_meas**2)) - fdi.kpis["mse"]) > 0.01
+    # the logged y is the plant's: y_{k+1} = (1 - Ts/tau) y_k + Ts K / tau u_k
+    a = fdi.arrays
+    p = cfg.plant
+    pred = (1 - p.Ts / a["tau"][:, :-1]) * a["y"][:, :-1] + p.Ts * p.K / a["tau"][:, :-1] * a["u"][
+        :, :-1
+    ]
+    np.testing.assert_allclose(a["y"][:, 1:], pred, atol=1e-5)
