@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -127,20 +128,64 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
     return TensorDictSequential(actor, noise, to_env), noise
 
 
+class ForeachSoftUpdate(SoftUpdate):
+    """``SoftUpdate`` with one ``torch._foreach_lerp_`` over cached parameter lists.
+
+    The same ``target.lerp_(source, 1 - eps)`` per parameter as ``SoftUpdate._step``,
+    without walking the parameter TensorDicts at every update.
+    """
+
+    _pairs: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+
+    def step(self) -> None:
+        if self._pairs is None:
+            if not self.initialized:
+                self.init_()
+            for name in self._target_names:
+                getattr(self.loss_module, name)
+            src = [p.data for p in self._sources.values(True, True)]
+            tgt = [
+                self._targets.get((f"target_{key[0]}", *key[1:])).data
+                for key in self._sources.keys(True, True)
+            ]
+            self._pairs = (src, tgt)
+        src, tgt = self._pairs
+        torch._foreach_lerp_(tgt, src, 1 - self.eps)
+
+
+def anneal_noise(noise: nn.Module, frames: int) -> None:
+    """``noise.step(frames)`` of TorchRL's OU / Gaussian modules without its per-frame loop.
+
+    TorchRL subtracts ``(init - end) / annealing_num_steps`` from the level once per frame
+    (floored at ``end``) with float32 tensor ops, a few microseconds each; the same float32
+    arithmetic on numpy scalars gives the same bits (tested) for a fraction of the cost.
+    """
+    name = "eps" if hasattr(noise, "eps") else "sigma"
+    level, end = getattr(noise, name), getattr(noise, f"{name}_end")
+    delta = (getattr(noise, f"{name}_init") - end) / noise.annealing_num_steps  # as TorchRL
+    x, d, e = np.float32(level.item()), np.float32(delta.item()), np.float32(end.item())
+    for _ in range(frames):
+        x = max(e, np.float32(x - d))
+        if x == e:
+            break
+    level.data.fill_(float(x))
+
+
 def make_loss(actor, critic, algo: DDPGConfig) -> tuple[DDPGLoss, SoftUpdate]:
-    """``DDPGLoss`` with target actor and critic (TD(0) targets) and their ``SoftUpdate``."""
+    """``DDPGLoss`` with target actor and critic (TD(0) targets) and their soft update."""
     loss = DDPGLoss(
         actor, critic, loss_function=algo.loss_function, delay_actor=True, delay_value=True
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
-    return loss, SoftUpdate(loss, tau=algo.tau)
+    return loss, ForeachSoftUpdate(loss, tau=algo.tau)
 
 
 def make_replay_buffer(algo: DDPGConfig) -> TensorDictReplayBuffer:
-    """Uniform replay over a ``LazyTensorStorage`` of ``algo.buffer_size`` transitions."""
-    return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(algo.buffer_size), batch_size=algo.batch_size
-    )
+    """Uniform replay over a ``LazyTensorStorage`` of ``algo.buffer_size`` transitions.
+
+    The trainer samples every batch of a round at once (``sample(batch_size * updates)``).
+    """
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(algo.buffer_size))
 
 
 def ddpg_update(
@@ -262,12 +307,14 @@ def train_ddpg(
             if algo.time_limit_terminal:
                 data = end_at_time_limit(data)
             buffer.extend(data.reshape(-1).select(*BUFFER_KEYS))
-            noise.step(n)
+            anneal_noise(noise, n)
 
             # Updates after the warm-up
             if frames >= algo.warmup_frames:
                 losses = []
-                for _ in range(algo.updates_per_batch):
+                # every batch of this round at once (same indices as one sample() per update)
+                batches = buffer.sample(algo.batch_size * algo.updates_per_batch)
+                for batch in batches.split(algo.batch_size):
                     n_updates += 1
                     losses.append(
                         ddpg_update(
@@ -275,7 +322,7 @@ def train_ddpg(
                             optim_actor,
                             optim_critic,
                             target_updater,
-                            buffer.sample(),
+                            batch,
                             algo.max_grad_norm,
                             update_actor=n_updates % algo.policy_delay == 0,
                             action_l2=algo.action_l2,
