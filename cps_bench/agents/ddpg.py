@@ -63,15 +63,20 @@ BUFFER_KEYS = [
 
 
 class Affine(nn.Module):
-    """``center + half_range * x``: the actor's ``[-1, 1]`` output on the action bounds."""
+    """The noisy unit action clipped to ``[-1, 1]``, and ``center + half_range * x`` on the bounds.
+
+    The clip is the projection onto the unit spec that the noise modules' ``safe`` option
+    does (``torch.clamp``), without the spec checks of their forward hook.
+    """
 
     def __init__(self, low: torch.Tensor, high: torch.Tensor):
         super().__init__()
         self.register_buffer("center", (high + low) / 2)
         self.register_buffer("half_range", (high - low) / 2)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.center + self.half_range * x
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = x.clamp(-1.0, 1.0)
+        return x, self.center + self.half_range * x
 
 
 def make_ddpg_models(env, algo: DDPGConfig):
@@ -112,6 +117,7 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
             sigma=algo.noise_sigma,
             dt=algo.ou_dt,
             action_key=UNIT_KEY,
+            safe=False,  # Affine clips to [-1, 1]
         )
     else:
         noise = AdditiveGaussianModule(
@@ -121,10 +127,10 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
             annealing_num_steps=anneal,
             std=algo.noise_sigma,
             action_key=UNIT_KEY,
-            safe=True,
+            safe=False,  # Affine clips to [-1, 1]
         )
     low, high = env.action_spec_unbatched.space.low, env.action_spec_unbatched.space.high
-    to_env = TensorDictModule(Affine(low, high), [UNIT_KEY], ["action"])
+    to_env = TensorDictModule(Affine(low, high), [UNIT_KEY], [UNIT_KEY, "action"])
     return TensorDictSequential(actor, noise, to_env), noise
 
 
@@ -252,10 +258,10 @@ def train_ddpg(
     explore, noise = make_exploration(env, actor, algo, cfg.train.total_frames)
     loss_module, target_updater = make_loss(actor, critic, algo)
     optim_actor = torch.optim.Adam(
-        loss_module.actor_network_params.values(True, True), lr=algo.lr_actor
+        loss_module.actor_network_params.values(True, True), lr=algo.lr_actor, foreach=True
     )
     optim_critic = torch.optim.Adam(
-        loss_module.value_network_params.values(True, True), lr=algo.lr_critic
+        loss_module.value_network_params.values(True, True), lr=algo.lr_critic, foreach=True
     )
     buffer = make_replay_buffer(algo)
 
