@@ -42,9 +42,7 @@ def say(msg: str) -> None:
 
 
 def run_name(cfg: Config) -> str:
-    det = cfg.detector
-    tail = "" if det.name == "none" else f"__{det.name}-{det.response}"
-    return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}{tail}__s{cfg.seed}"
+    return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}__s{cfg.seed}"
 
 
 def write_curves(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:
@@ -143,8 +141,6 @@ def log_results(tr, ev, job_dir: Path, name: str) -> None:
     tr.set_tags({"mlflow.note.content": kpi_line(ev.rows[-1])})
     tr.log_artifact(traj_path, "eval")
     tr.log_artifact(kpi_path, "eval")
-    if (job_dir / "eval" / "roc.csv").is_file():
-        tr.log_artifact(job_dir / "eval" / "roc.csv", "eval")
     for fig in figures:
         tr.log_artifact(fig, "plots")
     if (job_dir / ".hydra").is_dir():
@@ -183,7 +179,7 @@ def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> di
         enabled=cfg.tracking.enabled,
     ) as tr:
         jobs.write_state(job_dir, run_id=tr.run_id)
-        cfg = calibrate_run(cfg, job_dir, tr, say)  # the detector's threshold (if any)
+        cfg = calibrate_run(cfg, job_dir, tr, say)  # detector threshold (no-op without one)
         trained = train_phase(cfg, job_dir, tr)
         t_eval = time.perf_counter()
         ev = evaluate_phase(cfg, trained)
@@ -251,7 +247,12 @@ def finished_before(dcfg: DictConfig, job_dir: Path, parent: str | None) -> dict
     if not dcfg.tracking.enabled or parent is None:
         return state if ok_on_disk and (job_dir / "eval" / "kpis.csv").is_file() else None
     uri = dcfg.tracking.uri or tracking.default_uri()
-    return tracking.find_finished(uri, dcfg.tracking.experiment, parent, chash)
+    try:
+        return tracking.find_finished(uri, dcfg.tracking.experiment, parent, chash)
+    except Exception as exc:
+        if not tracking.is_outage(exc):
+            raise
+        return None  # the store is away: run the job (its files will be synced later)
 
 
 def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) -> float:
