@@ -42,7 +42,9 @@ def say(msg: str) -> None:
 
 
 def run_name(cfg: Config) -> str:
-    return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}__s{cfg.seed}"
+    det = cfg.detector
+    tail = "" if det.name == "none" else f"__{det.name}-{det.response}"
+    return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}{tail}__s{cfg.seed}"
 
 
 def write_curves(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:
@@ -141,6 +143,8 @@ def log_results(tr, ev, job_dir: Path, name: str) -> None:
     tr.set_tags({"mlflow.note.content": kpi_line(ev.rows[-1])})
     tr.log_artifact(traj_path, "eval")
     tr.log_artifact(kpi_path, "eval")
+    if (job_dir / "eval" / "roc.csv").is_file():
+        tr.log_artifact(job_dir / "eval" / "roc.csv", "eval")
     for fig in figures:
         tr.log_artifact(fig, "plots")
     if (job_dir / ".hydra").is_dir():
