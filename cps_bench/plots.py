@@ -40,6 +40,10 @@ def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: 
     ax.plot(t, a["y_meas"][0], color="tab:orange", lw=0.8, alpha=0.8, label="y_meas (ep. 0)")
     ax.plot(t, a["y"][0], color="tab:blue", lw=1.4, label="y (ep. 0)")
     ax.plot(t, a["r"][0], "k--", lw=1.0, label="r")
+    if "alarm" in a and a["alarm"][0].any():  # the detector's alarm (episode 0) along the bottom
+        on = a["alarm"][0] > 0
+        lo = float(np.nanmin(a["y"][0]))
+        ax.fill_between(t, lo - 0.15, lo - 0.05, where=on, color="tab:purple", lw=0, label="alarm")
     ax.set_ylabel("output")
     ax.legend(loc="lower right", fontsize=7, ncol=2)
     ax = axes[1]
