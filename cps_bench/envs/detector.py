@@ -67,7 +67,9 @@ def stat_state(kind: str, shape: tuple[int, ...], window: int, dtype=torch.float
     if kind == "cusum":
         st.update(g_pos=z, g_neg=z.clone())
     else:
-        st.update(buf=torch.zeros((window, *shape), dtype=dtype), pos=0)
+        st.update(
+            buf=torch.zeros((window, *shape), dtype=dtype), pos=torch.zeros((), dtype=torch.int64)
+        )
     return st
 
 
@@ -162,7 +164,20 @@ class Detector(Transform):
         z = torch.zeros(B, dtype=dtype)
         for name in ("x_hat", "y_prev", "u_prev", "stat"):
             self.register_buffer(name, z.clone())
-        self.st = stat_state(self.kind, (B,), cfg.window, dtype=dtype)
+        # the statistic's state as buffers ``s_<name>`` (state_dict, checkpoints)
+        self._st_keys = tuple(stat_state(self.kind, (B,), cfg.window, dtype=dtype))
+        for k, v in stat_state(self.kind, (B,), cfg.window, dtype=dtype).items():
+            self.register_buffer(f"s_{k}", v)
+
+    @property
+    def st(self) -> dict[str, torch.Tensor]:
+        """The statistic's state (see :func:`stat_state`); assign a dict to replace it."""
+        return {k: getattr(self, f"s_{k}") for k in self._st_keys}
+
+    @st.setter
+    def st(self, state: dict[str, torch.Tensor]) -> None:
+        for k, v in state.items():
+            setattr(self, f"s_{k}", v)
 
     # -- specs -------------------------------------------------------------------------------
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -192,17 +207,12 @@ class Detector(Transform):
         res = torch.where(fresh, y - pred, 0.0)
         scale = (self.sigma**2 + (self.delta * (self.K * u - self.x_hat)).square()).sqrt()
         z = res / scale
-        c = self.cfg
+        c, st = self.cfg, self.st
         s = alarm_step(
-            self.kind,
-            z,
-            self.st,
-            drift=c.drift,
-            threshold=self.threshold,
-            hold=c.hold,
-            clear=c.clear,
+            self.kind, z, st, drift=c.drift, threshold=self.threshold, hold=c.hold, clear=c.clear
         )
-        alarm = self.st["alarm"]
+        self.st = st
+        alarm = st["alarm"]
         trusted = ~alarm & fresh
         self.x_hat = torch.where(trusted, pred + self.cfg.gain * res, pred)
         self.y_prev, self.stat = y, s
@@ -234,12 +244,13 @@ class Detector(Transform):
         for name in ("u_prev", "stat"):
             setattr(self, name, torch.where(m, 0.0, getattr(self, name)))
         fresh = stat_state(self.kind, (self.num_envs,), self.cfg.window, dtype=self.dtype)
-        for k, v in self.st.items():
-            if isinstance(v, torch.Tensor):
-                mk = m if v.dim() == 1 else m.unsqueeze(0)
-                self.st[k] = torch.where(mk, fresh[k], v)
+        st = self.st
+        for k, v in st.items():
+            if v.dim():  # [B] or [window, B]; the window position is shared
+                st[k] = torch.where(m if v.dim() == 1 else m.unsqueeze(0), fresh[k], v)
+        self.st = st
         zero = torch.zeros_like(y)
-        return self._write(tensordict_reset, y, zero, zero, self.stat, self.st["alarm"])
+        return self._write(tensordict_reset, y, zero, zero, self.stat, st["alarm"])
 
 
 def make_detector(

@@ -95,7 +95,7 @@ def test_forced_alarm_controller_reads_the_open_loop_model_prediction():
     p = cfg.plant
     a, b = 1.0 - p.Ts / p.tau_mean, p.Ts * p.K / p.tau_mean
     td = env.reset()
-    det.st["alarm"] = torch.ones(4, dtype=torch.bool)  # force the alarm on
+    det.st = {"alarm": torch.ones(4, dtype=torch.bool)}  # force the alarm on
     x = td["detector", "y_hat"].clone()
     zeros = torch.zeros(env.action_spec.shape, dtype=torch.float64)
     for _ in range(120):
@@ -145,3 +145,12 @@ def test_threshold_must_be_calibrated():
     with pytest.raises(ValueError, match="detector.threshold=0.0"):
         make_env(cfg, 2)
     assert math.isfinite(model_error_bound(cfg.plant))
+
+
+def test_detector_state_is_in_the_state_dict():
+    cfg = load(["detector=chi2", "attack=noise"])
+    env = make_env(cfg, 3, detector={"threshold": 5.0, "sigma": 0.01})
+    _rollout(env, 40)
+    sd = _detector(env).state_dict()
+    assert {"x_hat", "u_prev", "s_alarm", "s_calm", "s_buf", "s_pos"} <= set(sd)
+    assert int(sd["s_pos"]) == 40 % cfg.detector.window and float(sd["s_buf"].abs().sum()) > 0
