@@ -23,6 +23,9 @@ ALGOS = ("none", "ppo", "ddpg")
 REWARDS = ("exp", "pro", "lya", "lin")
 DETECTORS = ("none", "chi2", "cusum")
 RESPONSES = ("none", "model")
+CRITICS = ("actor_obs", "privileged")
+ACTION_MODES = ("increment", "residual", "log_increment")
+OBS_MODES = ("paper", "extended")
 
 
 class ConfigError(ValueError):
@@ -168,6 +171,13 @@ class ControllerConfig:
 
     name: str = MISSING
     action_scale: list[float] = field(default_factory=list)
+    # how the action sets the parameters (cps_bench/controllers/action_modes.py):
+    # increment (theta_k = clip(theta_{k-1} + a_k)) | residual (log theta_k = log theta_0 + c a_k)
+    # | log_increment (mean-reverting increments of log theta)
+    action_mode: str = "increment"
+    residual_scale: list[float] = field(default_factory=list)  # c, per driven parameter
+    revert: float = 0.05  # log_increment: pull of log theta back towards log theta_0 per step
+    obs: str = "paper"  # paper | extended (cps_bench/controllers/features.py)
 
     def _check_action_scale(self, n: int) -> None:
         _check(
@@ -176,6 +186,17 @@ class ControllerConfig:
             list(self.action_scale),
             f"needs {n} non-negative numbers",
         )
+
+    def _check_action_mode(self, n_driven: int) -> None:
+        _one_of("controller.action_mode", self.action_mode, ACTION_MODES)
+        _one_of("controller.obs", self.obs, OBS_MODES)
+        _check(
+            len(self.residual_scale) == n_driven and all(c > 0 for c in self.residual_scale),
+            "controller.residual_scale",
+            list(self.residual_scale),
+            f"needs {n_driven} positive numbers (one per parameter the residual action sets)",
+        )
+        _check(0.0 <= self.revert < 1.0, "controller.revert", self.revert, "must be in [0, 1)")
 
 
 def _check_box(prefix: str, init: list, lo: list, hi: list, n: int, names: str) -> None:
@@ -209,11 +230,13 @@ class PIDControllerConfig(ControllerConfig):
     alpha_d: float = 0.2
     i_max: float = 10.0
     simc_tau_c: float = 1.0  # SIMC closed-loop time constant (s)
+    residual_scale: list[float] = field(default_factory=lambda: [0.7, 0.7, 0.7])
 
     def __post_init__(self) -> None:
         _one_of("controller.tuning", self.tuning, ("manual", "simc"))
         _check_box("gains", self.gains_init, self.gains_min, self.gains_max, 3, "Kp, Ki, Kd")
         self._check_action_scale(3)
+        self._check_action_mode(3)
         _check(0 < self.alpha_d <= 1, "controller.alpha_d", self.alpha_d, "must be in (0, 1]")
         _check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
         _check(self.simc_tau_c > 0, "controller.simc_tau_c", self.simc_tau_c, "must be > 0")
@@ -232,6 +255,7 @@ class MPCControllerConfig(ControllerConfig):
     action_scale: list[float] = field(default_factory=lambda: [1.0, 0.1])
     i_max: float = 10.0  # clamp of the running error integral used by reward=lya
     solver: str = "fast"  # fast (batched exact QP) | clarabel (direct) | cvxpy (reference)
+    residual_scale: list[float] = field(default_factory=lambda: [2.0])  # on rho = w_du / w_y
 
     def __post_init__(self) -> None:
         _check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
@@ -245,6 +269,7 @@ class MPCControllerConfig(ControllerConfig):
             "weights must be > 0",
         )
         self._check_action_scale(2)
+        self._check_action_mode(1)
         _one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
 
 
@@ -347,9 +372,21 @@ class RewardConfig:
     r_fail: float = -10.0
     e_max: float = 0.5
     i_max: float = 10.0
+    # pro, lya: r_perf = kappa (V_k - shaping_gamma V_{k+1}); 1.0 = the paper's difference
+    shaping_gamma: float = 1.0
+    cost: float = 0.0  # every shape: r -= cost * e_{k+1}^2, the tracking cost kept explicit
+    du_penalty: str = "abs"  # beta_du |u_k - u_{k-1}| (abs) or beta_du (u_k - u_{k-1})^2 (square)
 
     def __post_init__(self) -> None:
         _one_of("reward.name", self.name, REWARDS)
+        _one_of("reward.du_penalty", self.du_penalty, ("abs", "square"))
+        _check(
+            0.0 < self.shaping_gamma <= 1.0,
+            "reward.shaping_gamma",
+            self.shaping_gamma,
+            "must be in (0, 1]",
+        )
+        _check(self.cost >= 0, "reward.cost", self.cost, "must be >= 0")
         for k in (
             "alpha",
             "kappa",
@@ -581,8 +618,10 @@ class PPOConfig:
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     compile: bool = False  # torch.compile the update step
+    critic: str = "actor_obs"  # actor_obs | privileged (+ true error and attack flag)
 
     def __post_init__(self) -> None:
+        _one_of("algo.critic", self.critic, CRITICS)
         _positive(
             "algo",
             self,
@@ -642,8 +681,14 @@ class DDPGConfig:
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     checkpoint_buffer: bool = True  # save the replay buffer in checkpoint.pt (exact resume)
+    critic: str = "actor_obs"  # actor_obs | privileged (+ true error and attack flag)
+    # stored: normalised when collected (moving statistics) | sample: raw observations
+    # stored, normalised with the statistics at sampling time | frozen: norm frozen after warm-up
+    obs_norm: str = "stored"
 
     def __post_init__(self) -> None:
+        _one_of("algo.critic", self.critic, CRITICS)
+        _one_of("algo.obs_norm", self.obs_norm, ("stored", "sample", "frozen"))
         _positive(
             "algo",
             self,

@@ -18,6 +18,7 @@ from torch import nn
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.modules import MLP
 
+from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.config import Config
 from cps_bench.envs.factory import make_env
 
@@ -55,6 +56,9 @@ class TrainResult:
 def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
     """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``.
 
+    With ``algo.critic=privileged`` it also writes ``"privileged"`` for the critic
+    (:class:`cps_bench.agents.privileged.PrivilegedInfo`).
+
     Args:
         cfg: validated config.
         iteration: iteration a resumed run starts at; its env is seeded with
@@ -63,6 +67,8 @@ def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
     """
     seed = cfg.seed + RESUME_SEED_STRIDE * iteration
     env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    if is_privileged(cfg.algo):
+        env.append_transform(PrivilegedInfo(cfg.train.num_envs))
     env.append_transform(RewardSum())
     return env
 

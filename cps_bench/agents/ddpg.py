@@ -44,6 +44,7 @@ from cps_bench.agents.common import (
     save_policy,
     set_rng_state,
 )
+from cps_bench.agents.privileged import PRIVILEGED_KEY, critic_in_dim, critic_in_keys
 from cps_bench.config import Config, DDPGConfig
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
@@ -87,11 +88,11 @@ def make_ddpg_models(env, algo: DDPGConfig):
     nn.init.uniform_(last.weight, -3e-3, 3e-3)  # start near a = 0: the fixed controller
     nn.init.zeros_(last.bias)
     actor = TensorDictModule(nn.Sequential(mlp, nn.Tanh()), ["observation"], [UNIT_KEY])
-    q_net = make_mlp(obs_dim + act_dim, 1, algo.hidden, ACTIVATION)
+    q_net = make_mlp(critic_in_dim(algo, obs_dim) + act_dim, 1, algo.hidden, ACTIVATION)
     last = [m for m in q_net.modules() if isinstance(m, nn.Linear)][-1]
     nn.init.uniform_(last.weight, -3e-3, 3e-3)
-    critic = ValueOperator(
-        q_net, in_keys=["observation", UNIT_KEY], out_keys=["state_action_value"]
+    critic = ValueOperator(  # the actor reads "observation" only
+        q_net, in_keys=critic_in_keys(algo, UNIT_KEY), out_keys=["state_action_value"]
     )
     return actor, critic, mlp
 
@@ -178,6 +179,29 @@ def ddpg_update(
 
 
 LOSS_NAMES = ("loss_value", "loss_actor")
+RAW_KEY = "observation_raw"
+
+
+def buffer_keys(algo: DDPGConfig) -> list:
+    """What the replay buffer stores: raw observations with ``algo.obs_norm=sample``,
+    the privileged critic inputs with ``algo.critic=privileged``."""
+    keys = list(BUFFER_KEYS)
+    if algo.obs_norm == "sample":
+        keys[0], keys[2] = RAW_KEY, ("next", RAW_KEY)
+    if algo.critic == "privileged":
+        keys += [PRIVILEGED_KEY, ("next", PRIVILEGED_KEY)]
+    return keys
+
+
+def sample_batch(buffer, algo: DDPGConfig, wrapper) -> TensorDictBase:
+    """A replay batch; with ``obs_norm=sample`` its raw observations are normalised here,
+    with the observation statistics as they are now."""
+    batch = buffer.sample()
+    if algo.obs_norm == "sample":
+        for key in (RAW_KEY, ("next", RAW_KEY)):
+            out = "observation" if key == RAW_KEY else ("next", "observation")
+            batch.set(out, wrapper.normalise_raw(batch.get(key)))
+    return batch
 
 
 def train_ddpg(
@@ -213,6 +237,7 @@ def train_ddpg(
         loss_module.value_network_params.values(True, True), lr=algo.lr_critic
     )
     buffer = make_replay_buffer(algo)
+    keys = buffer_keys(algo)
 
     # Restore a checkpoint
     if ckpt:
@@ -261,8 +286,10 @@ def train_ddpg(
             rate.add(n)
             if algo.time_limit_terminal:
                 data = end_at_time_limit(data)
-            buffer.extend(data.reshape(-1).select(*BUFFER_KEYS))
+            buffer.extend(data.reshape(-1).select(*keys))
             noise.step(n)
+            if algo.obs_norm == "frozen" and frames >= algo.warmup_frames:
+                wrapper.freeze_norm(True)
 
             # Updates after the warm-up
             if frames >= algo.warmup_frames:
@@ -275,7 +302,7 @@ def train_ddpg(
                             optim_actor,
                             optim_critic,
                             target_updater,
-                            buffer.sample(),
+                            sample_batch(buffer, algo, wrapper),
                             algo.max_grad_norm,
                             update_actor=n_updates % algo.policy_delay == 0,
                             action_l2=algo.action_l2,

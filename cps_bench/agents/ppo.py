@@ -45,6 +45,7 @@ from cps_bench.agents.common import (
     save_policy,
     set_rng_state,
 )
+from cps_bench.agents.privileged import critic_in_dim, critic_in_keys
 from cps_bench.config import Config, PPOConfig
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
@@ -80,14 +81,14 @@ def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOper
         return_log_prob=True,
         default_interaction_type=ExplorationType.RANDOM,
     )
-    value_net = make_mlp(obs_dim, 1, algo.hidden, ACTIVATION)
+    value_net = make_mlp(critic_in_dim(algo, obs_dim), 1, algo.hidden, ACTIVATION)
     for layer in value_net.modules():
         if isinstance(layer, nn.Linear):
             nn.init.orthogonal_(layer.weight, math.sqrt(2))
             layer.bias.data.zero_()
     last = [m for m in value_net.modules() if isinstance(m, nn.Linear)][-1]
     nn.init.orthogonal_(last.weight, 1.0)
-    critic = ValueOperator(value_net, in_keys=["observation"])
+    critic = ValueOperator(value_net, in_keys=critic_in_keys(algo))  # the actor: observation only
     return actor, critic, loc_net
 
 

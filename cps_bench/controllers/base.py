@@ -18,6 +18,9 @@ from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import Transform
 
+from cps_bench.controllers.action_modes import ActionMap
+from cps_bench.controllers.features import N_FEATURES, InnovationFeatures
+
 
 class _PlainState:
     """Mixin: reassigning an existing plain attribute skips nn.Module's bookkeeping.
@@ -97,6 +100,10 @@ class RunningNorm(_PlainState, nn.Module):
         """Update with the columns of ``x`` ([dim, N]; those in ``mask``) unless frozen; normalise."""
         if not self.frozen:
             self.update(x if mask is None else x[:, mask])
+        return self.normalise(x)
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` ([dim, N]) normalised with the current statistics (no update)."""
         if self._n == 0:
             return x
         if self._loc is None or self._loc.dtype != x.dtype:
@@ -146,6 +153,10 @@ class ControllerWrapper(_PlainState, Transform):
         scale = list(action_scale) if self.tunable else [0.0]
         self.register_buffer("action_high", torch.tensor(scale, dtype=dtype))
         self.norm = RunningNorm(4)
+        self.action_map: ActionMap | None = None  # set by setup_learning
+        self.features: InnovationFeatures | None = None  # controller.obs=extended
+        self.param_init: torch.Tensor | None = None
+        self.emit_raw = False  # also write "observation_raw" (normalised by the learner)
         self.u_prev = torch.zeros(B, dtype=dtype)
         self.u = torch.zeros(B, dtype=dtype)
         self._no_params = torch.zeros(B, 0, dtype=dtype)
@@ -163,6 +174,39 @@ class ControllerWrapper(_PlainState, Transform):
         """Reset the per-episode state of the masked episodes (``td`` = reset output)."""
         raise NotImplementedError
 
+    def setup_learning(
+        self, cfg, *, init: torch.Tensor, driven: list[int], nominal: tuple[float, float]
+    ) -> None:
+        """The action map (``cfg.action_mode``) and the observation (``cfg.obs``).
+
+        Call after ``param_low``/``param_high`` are set. ``init`` is the fixed start,
+        ``driven`` the parameters the log action modes set, ``nominal`` the model ``(a, b)``
+        of the innovation feature.
+        """
+        self.param_init = init
+        self.action_map = ActionMap(
+            cfg.action_mode,
+            init,
+            self.param_low,
+            self.param_high,
+            action_scale=cfg.action_scale,
+            driven=driven,
+            residual_scale=cfg.residual_scale,
+            revert=cfg.revert,
+            num_envs=self.num_envs,
+        )
+        self.action_dim = self.action_map.action_dim
+        self.action_high = self.action_map.high_action.clone()
+        if cfg.obs == "extended":
+            a, b = nominal
+            self.features = InnovationFeatures(a, b, num_envs=self.num_envs, dtype=self.dtype)
+            self.norm = RunningNorm(4 + N_FEATURES + 1)
+
+    def integral_state(self) -> torch.Tensor:
+        """The controller's integral of the measured error, ``[B]`` (0 if it keeps none)."""
+        integ = getattr(self, "integ", None)
+        return self.u.new_zeros(self.num_envs) if integ is None else integ
+
     # -- parameters --------------------------------------------------------------------------
     @property
     def n_params(self) -> int:
@@ -174,6 +218,15 @@ class ControllerWrapper(_PlainState, Transform):
             return self.u.new_zeros(self.num_envs, 0)
         return (self.params - self.param_low) / (self.param_high - self.param_low)
 
+    def param_features(self) -> torch.Tensor:
+        """Parameters as observed, ``[B, P]``: scaled to [0, 1] (``obs=paper``) or, with
+        ``obs=extended``, in log scale, ``log((θ + ε) / (θ_0 + ε))`` with ``ε`` = 1e-3 of
+        the parameter's range (0 at the fixed start)."""
+        if self.features is None or not self.n_params:
+            return self.scaled_params()
+        eps = 1e-3 * (self.param_high - self.param_low)
+        return torch.log((self.params + eps) / (self.param_init + eps))
+
     def freeze_norm(self, frozen: bool = True) -> None:
         """Freeze (evaluation) or unfreeze (training) the observation normalisation."""
         self.norm.frozen = frozen
@@ -181,7 +234,7 @@ class ControllerWrapper(_PlainState, Transform):
     # -- specs -------------------------------------------------------------------------------
     @property
     def obs_dim(self) -> int:
-        return 4 + self.n_params + 1
+        return int(self.norm.sum.numel()) + self.n_params + 1
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:
         B = self.num_envs
@@ -192,6 +245,8 @@ class ControllerWrapper(_PlainState, Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         B = self.num_envs
         observation_spec["observation"] = Unbounded((B, self.obs_dim), dtype=self.dtype)
+        if self.emit_raw:
+            observation_spec["observation_raw"] = Unbounded((B, self.obs_dim), dtype=self.dtype)
         observation_spec["controller"] = Composite(
             u=Unbounded((B,), dtype=self.dtype),
             params=Unbounded((B, self.n_params), dtype=self.dtype),
@@ -213,18 +268,42 @@ class ControllerWrapper(_PlainState, Transform):
         tensordict.set("action", u.unsqueeze(-1))
         return tensordict
 
+    def raw_features(self, y_meas, r, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The features the norm acts on, feature-major ``[4 (+5), B]``: ``z = (y_meas, r, e,
+        u_{k-1})``, with ``obs=extended`` also ``(ν, mean |ν|, mean ν², h, I)``."""
+        rows = [y_meas, r, r - y_meas, self.u]
+        if self.features is not None:
+            if mask is None:
+                f = self.features.step(y_meas, self.u)
+            else:
+                f = self.features.reset(mask, y_meas)
+            rows += [*f.unbind(0), self.integral_state()]
+        return torch.stack(rows)
+
     def observation(self, y_meas, r, s, mask: torch.Tensor | None = None) -> torch.Tensor:
         """``[z (normalised), parameters (scaled), s_k]``, ``[B, obs_dim]``."""
-        z = self.norm(torch.stack((y_meas, r, r - y_meas, self.u)), mask)  # feature-major [4, B]
-        parts = [z, s.unsqueeze(0)]
+        raw = self.raw_features(y_meas, r, mask)
+        z = self.norm(raw, mask)
+        tail = [s.unsqueeze(0)]
         if self.n_params:
-            parts.insert(1, self.scaled_params().T)
-        return torch.cat(parts).T  # a transposed view: no copy
+            tail.insert(0, self.param_features().T)
+        if self.emit_raw:
+            self._raw = torch.cat([raw, *tail]).T
+        return torch.cat([z, *tail]).T  # a transposed view: no copy
+
+    def normalise_raw(self, raw: torch.Tensor) -> torch.Tensor:
+        """``"observation_raw"`` rows (``[..., obs_dim]``) normalised with the statistics now."""
+        n = int(self.norm.sum.numel())
+        flat = raw.reshape(-1, raw.shape[-1])
+        z = self.norm.normalise(flat[:, :n].T).T
+        return torch.cat((z, flat[:, n:]), -1).reshape(raw.shape)
 
     def _observe(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> TensorDictBase:
         y = td.get("y_meas")
         obs = self.observation(y, td.get(("ref", "r")), td.get(("ref", "s")), mask)
         td.set("observation", obs)
+        if self.emit_raw:
+            td.set("observation_raw", self._raw)
         td.set(("controller", "u"), self.u)
         td.set(("controller", "params"), self.params if self.n_params else self._no_params)
         return td
@@ -243,5 +322,7 @@ class ControllerWrapper(_PlainState, Transform):
         )
         self.u = torch.where(mask, 0.0, self.u)
         self.u_prev = torch.where(mask, 0.0, self.u_prev)
+        if self.action_map is not None:
+            self.action_map.reset(mask)
         self.reset_state(mask, tensordict_reset)
         return self._observe(tensordict_reset, mask)

@@ -83,11 +83,15 @@ class MPCWrapper(ControllerWrapper):
         self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
         self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
         self.params = self.w_init.expand(num_envs, 2).clone()
+        self.integ = torch.zeros(num_envs, dtype=dtype)  # observed with controller.obs=extended
         self.fallbacks = 0
+        # the log action modes set w_du only: the QP depends on rho = w_du / w_y alone
+        self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=(a, b))
 
     def control(self, e, y_meas, r, action):
         if action is not None:
-            self.params = torch.clamp(self.params + action, self.param_low, self.param_high)
+            self.params = self.action_map.apply(self.params, action)
+        self.integ = (self.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         w_y, w_du = self.params.unbind(-1)
         u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, self.u, w_y, w_du)
         if not bool(ok.all()):
@@ -97,3 +101,4 @@ class MPCWrapper(ControllerWrapper):
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         self.params = torch.where(mask.unsqueeze(-1), self.w_init, self.params)
+        self.integ = torch.where(mask, 0.0, self.integ)

@@ -66,10 +66,12 @@ class PIDWrapper(ControllerWrapper):
         self.integ = torch.zeros(B, dtype=dtype)
         self.deriv = torch.zeros(B, dtype=dtype)
         self.e_prev = torch.zeros(B, dtype=dtype)
+        nominal = (1.0 - Ts / tau_mean, Ts * K / tau_mean)
+        self.setup_learning(cfg, init=self.gains_init, driven=[0, 1, 2], nominal=nominal)
 
     def control(self, e, y_meas, r, action):
         if action is not None:
-            self.params = torch.clamp(self.params + action, self.param_low, self.param_high)
+            self.params = self.action_map.apply(self.params, action)
         cfg = self.cfg
         u, self.integ, self.deriv = pid_law(
             e,
@@ -101,12 +103,16 @@ def make_controller(
     """The wrapper for ``cfg.controller`` (its ``name`` selects the class)."""
     c, p = cfg.controller, cfg.plant
     common = dict(u_min=p.u_min, u_max=p.u_max, num_envs=num_envs, dtype=dtype)
-    if isinstance(c, PIDControllerConfig):
-        return PIDWrapper(c, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **common)
-    if isinstance(c, MPCControllerConfig):
-        from cps_bench.controllers.mpc import MPCWrapper
+    if isinstance(c, PIDControllerConfig | MPCControllerConfig):
+        if isinstance(c, PIDControllerConfig):
+            wrapper = PIDWrapper(c, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **common)
+        else:
+            from cps_bench.controllers.mpc import MPCWrapper
 
-        return MPCWrapper(c, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **common)
+            wrapper = MPCWrapper(c, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **common)
+        # DDPG with algo.obs_norm=sample normalises stored raw observations itself
+        wrapper.emit_raw = getattr(cfg.algo, "obs_norm", None) == "sample"
+        return wrapper
     if isinstance(c, AdaptiveControllerConfig):
         from cps_bench.controllers.adaptive_wrapper import AdaptiveWrapper
 

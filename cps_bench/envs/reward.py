@@ -22,15 +22,22 @@ def perf_reward(
     """``r_perf`` for the transition that moved the measured error from ``e_prev`` to ``e``."""
     if mode == "exp":
         return -(torch.exp(cfg.alpha * e.abs()) - 1.0)
+    g = cfg.shaping_gamma  # 1.0: the paper's difference; < 1: potential-based shaping
     if mode == "pro":
-        return cfg.kappa * (e_prev * e_prev - e * e)
+        return cfg.kappa * (e_prev * e_prev - g * e * e)
     if mode == "lya":
         v_prev = e_prev * e_prev + cfg.lambda_i * integ_prev * integ_prev
         v = e * e + cfg.lambda_i * integ * integ
-        return cfg.kappa * (v_prev - v)
+        return cfg.kappa * (v_prev - g * v)
     if mode == "lin":
         return -cfg.alpha_err * e.abs()
     raise ValueError(f"reward.name={mode!r} is not allowed: one of exp, pro, lya, lin")
+
+
+def effort_cost(du: torch.Tensor, u: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
+    """``β_Δu |Δu| + γ_u u²`` (``du_penalty=abs``) or ``β_Δu Δu² + γ_u u²`` (``square``)."""
+    move = du * du if cfg.du_penalty == "square" else du.abs()
+    return cfg.beta_du * move + cfg.gamma_u * u * u
 
 
 def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
@@ -81,7 +88,9 @@ class Reward(Transform):
         integ = (st.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
         u = self._command(tensordict, next_tensordict)
         r = perf_reward(cfg.name, e, e_prev, integ, st.integ, cfg)
-        r = r - cfg.beta_du * (u - st.u_prev).abs() - cfg.gamma_u * u * u
+        r = r - effort_cost(u - st.u_prev, u, cfg)
+        if cfg.cost:
+            r = r - cfg.cost * e * e
         last = next_tensordict.get("truncated").reshape(self.num_envs)
         if bool(last.any()):
             r = torch.where(last, r + terminal_reward(e, cfg), r)
