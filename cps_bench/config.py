@@ -174,10 +174,10 @@ class ControllerConfig:
     # how the action sets the parameters (cps_bench/controllers/action_modes.py):
     # increment (theta_k = clip(theta_{k-1} + a_k)) | residual (log theta_k = log theta_0 + c a_k)
     # | log_increment (mean-reverting increments of log theta)
-    action_mode: str = "increment"
+    action_mode: str = "residual"
     residual_scale: list[float] = field(default_factory=list)  # c, per driven parameter
     revert: float = 0.05  # log_increment: pull of log theta back towards log theta_0 per step
-    obs: str = "paper"  # paper | extended (cps_bench/controllers/features.py)
+    obs: str = "extended"  # extended | paper (cps_bench/controllers/features.py)
 
     def _check_action_scale(self, n: int) -> None:
         _check(
@@ -373,9 +373,11 @@ class RewardConfig:
     e_max: float = 0.5
     i_max: float = 10.0
     # pro, lya: r_perf = kappa (V_k - shaping_gamma V_{k+1}); 1.0 = the paper's difference
-    shaping_gamma: float = 1.0
-    cost: float = 0.0  # every shape: r -= cost * e_{k+1}^2, the tracking cost kept explicit
-    du_penalty: str = "abs"  # beta_du |u_k - u_{k-1}| (abs) or beta_du (u_k - u_{k-1})^2 (square)
+    shaping_gamma: float = 0.99
+    cost: float = 10.0  # every shape: r -= cost * e_{k+1}^2, the tracking cost kept explicit
+    du_penalty: str = (
+        "square"  # beta_du |u_k - u_{k-1}| (abs) or beta_du (u_k - u_{k-1})^2 (square)
+    )
 
     def __post_init__(self) -> None:
         _one_of("reward.name", self.name, REWARDS)
@@ -622,7 +624,7 @@ class PPOConfig:
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     compile: bool = False  # torch.compile the update step
-    critic: str = "actor_obs"  # actor_obs | privileged (+ true error and attack flag)
+    critic: str = "privileged"  # privileged (+ true error and attack flag) | actor_obs
 
     def __post_init__(self) -> None:
         _one_of("algo.critic", self.critic, CRITICS)
@@ -685,10 +687,10 @@ class DDPGConfig:
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     checkpoint_buffer: bool = True  # save the replay buffer in checkpoint.pt (exact resume)
-    critic: str = "actor_obs"  # actor_obs | privileged (+ true error and attack flag)
+    critic: str = "privileged"  # privileged (+ true error and attack flag) | actor_obs
     # stored: normalised when collected (moving statistics) | sample: raw observations
     # stored, normalised with the statistics at sampling time | frozen: norm frozen after warm-up
-    obs_norm: str = "stored"
+    obs_norm: str = "sample"
 
     def __post_init__(self) -> None:
         _one_of("algo.critic", self.critic, CRITICS)

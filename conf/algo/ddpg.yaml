@@ -26,6 +26,6 @@ ou_dt: 0.1
 hidden: [64, 64]
 time_limit_terminal: true  # the episode's time limit is terminal (s_k = k/N is observed)
 checkpoint_buffer: true  # keep the replay buffer in checkpoint.pt
-critic: actor_obs        # actor_obs | privileged: Q also sees the true error and the attack flag
-obs_norm: stored         # stored (normalised when collected) | sample (raw stored, normalised
-                         # when sampled) | frozen (normaliser frozen after the warm-up)
+critic: privileged       # privileged | actor_obs: Q also sees the true error and the attack flag
+obs_norm: sample         # sample (raw stored, normalised when sampled) | stored (normalised
+                         # when collected) | frozen (normaliser frozen after the warm-up)

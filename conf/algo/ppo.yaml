@@ -18,4 +18,4 @@ init_std: 0.5           # initial std of the pre-tanh Gaussian (the action is sc
 hidden: [64, 64]
 time_limit_terminal: true  # the episode's time limit is terminal (s_k = k/N is observed)
 compile: false          # torch.compile the update step
-critic: actor_obs        # actor_obs | privileged: the value also sees the true error and the attack flag
+critic: privileged       # privileged | actor_obs: the value also sees the true error and the attack flag

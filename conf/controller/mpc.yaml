@@ -9,9 +9,9 @@ w_init: [1.0, 0.1]     # w_y, w_du
 w_min: [0.1, 0.01]
 w_max: [100.0, 10.0]
 action_scale: [1.0, 0.1]
-action_mode: increment    # increment (the paper) | residual | log_increment (mean-reverting)
+action_mode: residual     # residual | increment (the paper) | log_increment (mean-reverting)
 residual_scale: [2.0]         # c: log w_du = log w_du_0 + c a, a in [-1, 1] (w_y stays)
 revert: 0.05              # log_increment: pull of log(theta/theta_0) back to 0 per step
-obs: paper                # paper | extended (innovation, its running means, hold count, integral, log parameters)
+obs: extended             # extended | paper (innovation, its running means, hold count, integral, log parameters)
 i_max: 10.0
 solver: fast           # fast (batched exact QP) | clarabel (direct API) | cvxpy (reference)

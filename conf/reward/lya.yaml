@@ -13,6 +13,6 @@ r_win: 10.0
 r_fail: -10.0
 e_max: 0.5
 i_max: 10.0
-shaping_gamma: 1.0  # pro, lya: kappa (V_k - shaping_gamma V_{k+1}); 1.0 = the paper's difference
-cost: 0.0           # r -= cost * e_{k+1}^2: the tracking cost kept explicit (docs/learning.md)
-du_penalty: abs     # abs: beta_du |du| | square: beta_du du^2
+shaping_gamma: 0.99 # pro, lya: kappa (V_k - shaping_gamma V_{k+1}); 1.0 = the paper's difference
+cost: 10.0          # r -= cost * e_{k+1}^2: the tracking cost kept explicit (docs/learning.md)
+du_penalty: square  # square: beta_du du^2 | abs: beta_du |du| (the paper)

@@ -11,7 +11,7 @@ What is pinned (all in-process, one torch thread):
   (``step_time_max_ms``, ``train_time_s``, ``cpu_pct``), plus the sum of the true output
   ``y`` of each scenario (a trajectory checksum);
 * ``train/<controller>_<algo>``: ``debug=smoke`` training of RL-PID/PPO and RL-MPC/DDPG
-  (seed 0): the sum of every parameter of the saved deterministic policy, the non-timing
+  (seed 0) in the paper's literal setup (``experiment=paper_literal``, :func:`literal`): the sum of every parameter of the saved deterministic policy, the non-timing
   training curves, and the evaluation KPIs of that policy.
 """
 
@@ -43,6 +43,12 @@ def _rows(ev) -> dict[str, dict[str, float]]:
     return out
 
 
+def literal(algo: str) -> list[str]:
+    """The paper's literal learning setup (the pins predate the learning options)."""
+    extra = ["algo.obs_norm=stored"] if algo == "ddpg" else []
+    return ["experiment=paper_literal", "eval.episodes=2", "algo.critic=actor_obs", *extra]
+
+
 def baseline_pins(controller: str) -> dict:
     from cps_bench.config import load
     from cps_bench.envs.draws import seed_everything
@@ -59,7 +65,7 @@ def train_pins(controller: str, algo: str) -> dict:
     from cps_bench.envs.draws import seed_everything
     from cps_bench.evaluate import evaluate
 
-    cfg = load([f"controller={controller}", f"algo={algo}", "debug=smoke"])
+    cfg = load([f"controller={controller}", f"algo={algo}", "debug=smoke", *literal(algo)])
     seed_everything(cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         res = train(cfg, job_dir=Path(tmp))
