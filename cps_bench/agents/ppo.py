@@ -151,10 +151,14 @@ class GaussianClipPPOLoss(ClipPPOLoss):
     out, instead of building the distribution and the intermediate TensorDicts per
     minibatch. It needs an actor whose first module maps ``"observation"`` to
     ``(loc, scale)`` with an ``IndependentNormal`` on top, a critic reading
-    ``"observation"`` and ``loss_critic_type="l2"`` (``make_loss`` builds exactly that; the
+    ``"observation"`` (and ``"privileged"``, :mod:`cps_bench.agents.privileged`) and ``loss_critic_type="l2"`` (``make_loss`` builds exactly that; the
     tests hold it to the parent's forward). Outputs: ``loss_objective``, ``loss_critic``,
     ``loss_entropy``, ``entropy``, ``clip_fraction``.
     """
+
+    @property
+    def _critic_keys(self) -> list:
+        return list(self.critic_network.in_keys)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
@@ -171,7 +175,8 @@ class GaussianClipPPOLoss(ClipPPOLoss):
         log_weight_clip = log_weight.clamp(low, high)
         gain = torch.minimum(log_weight.exp() * adv, log_weight_clip.exp() * adv)
         entropy = (log_scale + (0.5 + _HALF_LOG_2PI)).sum(-1)
-        value = self.critic_network.module(obs)
+        # the critic's inputs: "observation" (+ "privileged" with algo.critic=privileged)
+        value = self.critic_network.module(*(tensordict.get(k) for k in self._critic_keys))
         err = tensordict.get(keys.value_target) - value
         return TensorDict(
             loss_objective=-gain.mean(),
