@@ -22,6 +22,9 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, choices, load_all
 from cps_bench.schemas import (
+    ACTION_MODES,
+    CRITICS,
+    OBS_MODES,
     AlgoConfig,
     AttackParams,
     ConfigError,
@@ -33,7 +36,17 @@ from cps_bench.schemas import (
     one_of,
 )
 
+DETECTORS = ("none", "chi2", "cusum")
+RESPONSES = ("none", "model")
+
 __all__ = [
+    "ACTION_MODES",
+    "ALGOS",
+    "ATTACKS",
+    "CONTROLLERS",
+    "CRITICS",
+    "OBS_MODES",
+    "REWARDS",
     "AlgoConfig",
     "AttackConfig",
     "Config",
@@ -212,6 +225,53 @@ def attack_schema() -> type:
 
 
 @dataclass
+class DetectorConfig:
+    """Residual attack detector on the measurement path and its response (docs: README "Detection").
+
+    ``threshold`` and ``sigma`` are calibrated per run on attack-free episodes (training
+    seeds) for the target false-alarm rate ``far`` (alarm onsets per step); a positive
+    value given by the user is used as is.
+    """
+
+    name: str = "none"  # none | chi2 | cusum
+    response: str = "none"  # none | model: the controller sees the model estimate on alarm
+    far: float = 1e-3  # target false-alarm onsets per step (x 600 = per minute at Ts = 0.1 s)
+    window: int = 10  # chi2: residuals summed over the last `window` steps
+    drift: float = 0.25  # cusum: drift parameter nu (half the shift to detect, in units of z)
+    hold: int = 10  # the alarm clears after `hold` consistent steps in a row
+    clear: float = 4.0  # while the alarm is on, a step with |z| < clear is consistent
+    gain: float = 0.5  # observer gain L of the trusted estimate: x = p + L (y_meas - p)
+    calib_episodes: int = 64  # attack-free episodes of the calibration (training seeds)
+    threshold: float = 0.0  # 0: calibrate for `far`
+    sigma: float = 0.0  # residual noise std; 0: calibrate (robust, from the same episodes)
+
+    def __post_init__(self) -> None:
+        one_of("detector.name", self.name, DETECTORS)
+        one_of("detector.response", self.response, RESPONSES)
+        for k in ("far", "drift", "threshold", "sigma"):
+            finite(f"detector.{k}", getattr(self, k))
+        check(0.0 < self.far < 1.0, "detector.far", self.far, "must be in (0, 1)")
+        check(self.window >= 1, "detector.window", self.window, "must be >= 1")
+        check(self.drift >= 0, "detector.drift", self.drift, "must be >= 0")
+        check(self.hold >= 1, "detector.hold", self.hold, "must be >= 1")
+        check(self.clear > 0, "detector.clear", self.clear, "must be > 0")
+        check(0 < self.gain <= 1, "detector.gain", self.gain, "must be in (0, 1]")
+        check(
+            self.calib_episodes >= 1, "detector.calib_episodes", self.calib_episodes, "must be >= 1"
+        )
+        check(
+            self.threshold >= 0, "detector.threshold", self.threshold, "must be >= 0 (0: calibrate)"
+        )
+        check(self.sigma >= 0, "detector.sigma", self.sigma, "must be >= 0 (0: calibrate)")
+        check(
+            self.name != "none" or self.response == "none",
+            "detector.response",
+            self.response,
+            "needs a detector (detector=chi2 or detector=cusum)",
+        )
+
+
+@dataclass
 class TrainConfig:
     total_frames: int = 96_000  # budget of algo=ppo|ddpg (ignored by algo=none)
     num_envs: int = 16
@@ -297,6 +357,7 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     kpi: KPIConfig = field(default_factory=KPIConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
     debug: typing.Any = None
     threads: int = 1  # torch intra-op threads per job
 
@@ -337,6 +398,7 @@ def register_configs() -> None:
     cs.store(name="base_config", node=Config)
     cs.store(group="plant", name="plant_schema", node=PlantConfig)
     cs.store(group="channel", name="channel_schema", node=ChannelConfig)
+    cs.store(group="detector", name="detector_schema", node=DetectorConfig)
     schema = attack_schema()
     cs.store(group="attack", name="attack_schema", node=schema)
     for entry in ATTACKS.entries():

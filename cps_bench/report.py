@@ -4,8 +4,9 @@
 or :func:`build_report`. A *job* is any directory below the sweep dir (any depth) holding
 ``eval/kpis.csv`` (SPEC §10); a directory with ``.hydra/config.yaml`` but no ``eval/kpis.csv``
 is a crashed job: skipped and listed. A *configuration* is ``controller/algo/reward`` for trained
-runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there); the
-seeds of a configuration are its replicates.
+runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there; the PID
+with ``controller.tuning=simc`` is ``pid_simc/none``); the seeds of a configuration are its
+replicates.
 
 Output (default ``<sweep dir>/report/``):
 
@@ -18,7 +19,14 @@ Output (default ``<sweep dir>/report/``):
   rank, NaN ranks last; empty for a KPI without a direction, e.g. ``mpc_fallbacks``).
   NaN is written ``nan``.
 * ``kpis.md`` — summary, the best configurations, KPI table (``all``, mean ± CI half-width),
-  ranks, per-scenario means, mean |e|, skipped jobs.
+  ranks, per-scenario means, mean |e|, "does learning help?" and the paper's claims, skipped
+  jobs.
+* ``paired.csv`` — each trained configuration against its fixed start and the strongest
+  baseline of its kind, paired over seeds (:mod:`cps_bench.report_paired`).
+* ``claims.md`` — the paper's claims as holds / does not hold / undecided, with the statistic
+  and CI behind each verdict (:mod:`cps_bench.report_claims`).
+* ``detection.csv``, ``roc_<detector>.png`` and a "Detection" section of ``kpis.md`` when the
+  sweep has runs with a detector: each against its twin without (:mod:`cps_bench.report_detection`).
 * ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
   (controller, algo); ``dynamic_response.png``; ``error_bars.png``.
 """
@@ -37,6 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cps_bench import report_claims, report_detection, report_paired
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
 from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REGISTRIES, REWARDS
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
@@ -62,17 +71,27 @@ RESILIENCE_KPIS = ("rei", "mam")
 ERROR_KPIS = ("mse", "iae")
 OUTPUT_PATTERNS = (
     "kpis.csv",
+    "detection.csv",
+    "roc_*.png",
     "kpis.md",
     "radar_*.png",
     "training_curves_*.png",
     "dynamic_response.png",
     "error_bars.png",
+    "paired.csv",
+    "claims.md",
 )
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
 
 
 def order_of(group: str) -> tuple[str, ...]:
-    """The report's order of the options of ``group`` (the registry's; trained algorithms first)."""
+    """The report's order of the options of ``group`` (the registry's; trained algorithms first).
+
+    A controller's registered ``variants`` (e.g. ``pid_simc``, the PID with SIMC gains)
+    follow it.
+    """
+    if group == "controller":
+        return baselines()
     if group == "algo":
         return ALGOS.names(trains=True) + ALGOS.names(trains=False)
     if group == "reward":
@@ -86,7 +105,11 @@ def scenarios() -> tuple[str, ...]:
 
 
 def baselines() -> tuple[str, ...]:
-    return CONTROLLERS.names()
+    """Baseline controllers in report order, each followed by its variants."""
+    out: list[str] = []
+    for entry in CONTROLLERS.entries():
+        out += [entry.name, *entry.meta.get("variants", {})]
+    return tuple(out)
 
 
 LABELS = {
@@ -235,6 +258,13 @@ def load_job(job_dir: Path) -> Job:
     algo = str(_cfg_get(cfg, "algo.name", "none") or "none")
     if not controller:
         raise ValueError("controller.name missing in .hydra/config.yaml")
+    if controller == "pid" and algo == "none" and _cfg_get(cfg, "controller.tuning") == "simc":
+        controller = "pid_simc"  # the SIMC-tuned fixed PID, a baseline of its own
+    detector = str(_cfg_get(cfg, "detector.name", "none") or "none")
+    if (
+        detector != "none"
+    ):  # with a detector: a configuration of its own, "<controller>+cusum-model"
+        controller += f"+{detector}-{_cfg_get(cfg, 'detector.response', 'none')}"
     reward = "" if algo == "none" else str(_cfg_get(cfg, "reward.name", "") or "")
     seed = _int(_cfg_get(cfg, "seed", 0))
     job = Job(job_dir, controller, algo, reward, seed, kpis)
@@ -315,10 +345,11 @@ def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
 
 
 def scenarios_of(configs: Sequence[Configuration]) -> list[str]:
-    """``all``, then the known scenarios, then any other, as found in the jobs."""
+    """``all``, ``all_heldout``, then the known scenarios, then any other, as found."""
     found = dict.fromkeys(s for c in configs for j in c.jobs for s in j.kpis)
     known = [s for s in scenarios() if s in found]
-    return ["all", *known, *(s for s in found if s not in known and s != "all")]
+    head = ["all", *([HELDOUT_ROW] if HELDOUT_ROW in found else [])]
+    return [*head, *known, *(s for s in found if s not in known and s not in head)]
 
 
 def summarise(
@@ -377,6 +408,7 @@ class ReportResult:
     best_rl_pid: str | None
     notes: list[str] = field(default_factory=list)
     radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
+    claims: dict[int, str] = field(default_factory=dict)  # claim number -> verdict
     n_boot: int = N_BOOT
 
     def summary(self) -> str:
@@ -390,6 +422,8 @@ class ReportResult:
             f"best RL-MPC by MSE: {self.best_rl_mpc}; best RL-PID by MSE: {self.best_rl_pid}",
         ]
         lines += [f"skipped {d}: {why}" for d, why in self.skipped]
+        if self.claims:
+            lines.append("paper claims: " + ", ".join(f"({n}) {v}" for n, v in self.claims.items()))
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -433,6 +467,33 @@ def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
+HELDOUT_ROW = "all_heldout"
+"""The ``kpis.csv`` row with the mean over the held-out scenarios (``all`` = in-distribution)."""
+
+
+def heldout_md(stats: Mapping) -> list[str]:
+    """In-distribution (``all``) and held-out (``all_heldout``) KPIs side by side."""
+    if HELDOUT_ROW not in stats or "all" not in stats:
+        return []
+    keys = ("mse", "rei", "t_rec_s", "recovered")
+    lines = ["## In-distribution vs held-out attacks (mean over seeds)", ""]
+    lines.append(
+        "`all`: mean over the evaluation scenarios (the training attacks at their nominal "
+        "magnitudes, random timing); `all_heldout`: mean over the held-out scenarios, never in "
+        "`train.attacks`."
+    )
+    lines.append("")
+    t_in, t_out = mean_table(stats["all"]), mean_table(stats[HELDOUT_ROW])
+    header = ["configuration"]
+    header += [f"{kpi_label(k)} {row}" for k in keys for row in ("all", HELDOUT_ROW)]
+    rows = [
+        [f"`{lab}`", *(_num(t[lab][k]) for k in keys for t in (t_in, t_out))]
+        for lab in t_in
+        if lab in t_out
+    ]
+    return [*lines, *_md_table(header, rows), ""]
+
+
 def write_kpis_md(
     path: Path,
     res: ReportResult,
@@ -440,8 +501,9 @@ def write_kpis_md(
     configs: Sequence[Configuration],
     stats: Mapping,
     errs: Mapping,
+    sections: Sequence[str] = (),
 ) -> Path:
-    """The readable ``kpis.md``."""
+    """The readable ``kpis.md``; ``sections`` (markdown lines) go before the skipped jobs."""
     lines = [f"# Sweep report: `{sweep_dir}`", ""]
     n_tr = sum("/none" not in lab for lab in res.configurations)
     lines.append(
@@ -525,6 +587,7 @@ def write_kpis_md(
             rows = [[f"`{lab}`", *(_num(x) for x in v)] for lab, v in errs.items()]
             lines += _md_table(["configuration", "mean |e|", "std (samples)", "std (seeds)"], rows)
             lines.append("")
+    lines += list(sections)
     if res.skipped:
         lines += ["## Skipped jobs", ""]
         lines += [f"* `{d}`: {why}" for d, why in res.skipped]
@@ -609,7 +672,17 @@ def build_report(
                 res.notes.append(f"figure {name} failed: {type(exc).__name__}: {exc}")
         if not trained:
             res.notes.append("only baselines in the sweep: no radar or training-curve figures")
-    res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs))
+    paired = report_paired.paired_table(configs, n_boot=n_boot, seed=seed)
+    claims = report_claims.evaluate_claims(configs, n_boot, seed)
+    res.files.append(report_paired.write_paired_csv(out / "paired.csv", paired))
+    res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot))
+    res.claims = {c.number: c.verdict for c in claims}
+    sections = heldout_md(stats) + report_paired.paired_md(paired, n_boot)
+    sections += report_claims.claims_md(claims, n_boot)
+    det_files, det_md = report_detection.write(out, configs, n_boot, seed)
+    res.files += det_files
+    sections += det_md
+    res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs, sections))
     if tracking_uri is not None and parent_run_id is not None:
         _log_report(tracking_uri, parent_run_id, res)
     return res

@@ -37,9 +37,12 @@ DPI = 120
 
 
 def baseline_style(controller: str) -> dict:
-    """Line style of a baseline (the controller's registered ``style``)."""
-    if controller in CONTROLLERS and CONTROLLERS[controller].meta.get("style"):
-        return dict(CONTROLLERS[controller].style)
+    """Line style of a baseline: the controller's (or its variant's) registered ``style``."""
+    for entry in CONTROLLERS.entries():
+        if controller == entry.name and "style" in entry.meta:
+            return dict(entry.style)
+        if controller in entry.meta.get("variants", {}):
+            return dict(entry.variants[controller])
     return {"ls": "--"}
 
 

@@ -80,6 +80,11 @@ def box(prefix: str, init: list, lo: list, hi: list, n: int, names: str) -> None
         )
 
 
+CRITICS = ("actor_obs", "privileged")
+ACTION_MODES = ("increment", "residual", "log_increment")
+OBS_MODES = ("paper", "extended")
+
+
 def attack_window(start: float, end: float, n_steps: int) -> tuple[int, int]:
     """The attack window ``[k_a, k_b)`` in steps: ``k_a = round(start N)``, ``k_b = round(end N)``."""
     return round(start * n_steps), round(end * n_steps)
@@ -114,8 +119,20 @@ class RewardConfig:
     r_fail: float = -10.0
     e_max: float = 0.5
     i_max: float = 10.0
+    # pro, lya: r_perf = kappa (V_k - shaping_gamma V_{k+1}); 1.0 = the paper's difference
+    shaping_gamma: float = 0.99
+    cost: float = 10.0  # every shape: r -= cost * e_{k+1}^2, the tracking cost kept explicit
+    du_penalty: str = "square"  # beta_du |u_k - u_{k-1}| (abs) or beta_du (u_k - u_{k-1})^2
 
     def __post_init__(self) -> None:
+        one_of("reward.du_penalty", self.du_penalty, ("abs", "square"))
+        check(
+            0.0 < self.shaping_gamma <= 1.0,
+            "reward.shaping_gamma",
+            self.shaping_gamma,
+            "must be in (0, 1]",
+        )
+        check(self.cost >= 0, "reward.cost", self.cost, "must be >= 0")
         for k in ("beta_du", "gamma_u", "r_win", "r_fail", "e_max"):
             finite(f"reward.{k}", getattr(self, k))
         check(self.e_max > 0, "reward.e_max", self.e_max, "must be > 0")
@@ -128,6 +145,24 @@ class ControllerConfig:
 
     name: str = MISSING
     action_scale: list[float] = field(default_factory=list)
+    # how the action sets the parameters (cps_bench/controllers/action_modes.py):
+    # increment (theta_k = clip(theta_{k-1} + a_k)) | residual (log theta_k = log theta_0 + c a_k)
+    # | log_increment (mean-reverting increments of log theta)
+    action_mode: str = "residual"
+    residual_scale: list[float] = field(default_factory=list)  # c, per driven parameter
+    revert: float = 0.05  # log_increment: pull of log theta back towards log theta_0 per step
+    obs: str = "extended"  # extended | paper (cps_bench/controllers/features.py)
+
+    def _check_action_mode(self, n_driven: int) -> None:
+        one_of("controller.action_mode", self.action_mode, ACTION_MODES)
+        one_of("controller.obs", self.obs, OBS_MODES)
+        check(
+            len(self.residual_scale) == n_driven and all(c > 0 for c in self.residual_scale),
+            "controller.residual_scale",
+            list(self.residual_scale),
+            f"needs {n_driven} positive numbers (one per parameter the residual action sets)",
+        )
+        check(0.0 <= self.revert < 1.0, "controller.revert", self.revert, "must be in [0, 1)")
 
     def _check_action_scale(self, n: int) -> None:
         check(

@@ -38,6 +38,7 @@ from torchrl.envs import RewardSum, TransformedEnv
 
 from cps_bench.agents.common import TrainResult
 from cps_bench.agents.common import load_policy as _load_policy
+from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.assembly import make_env
 from cps_bench.config import Config, to_object
 from cps_bench.registry import ALGOS
@@ -50,6 +51,9 @@ RESUME_SEED_STRIDE = 7919  # a resumed run reseeds its env with seed + stride * 
 def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
     """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``.
 
+    With ``algo.critic=privileged`` it also writes ``"privileged"`` for the critic
+    (:class:`cps_bench.agents.privileged.PrivilegedInfo`).
+
     Args:
         cfg: validated config.
         iteration: iteration a resumed run starts at; its env is seeded with
@@ -58,6 +62,8 @@ def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
     """
     seed = cfg.seed + RESUME_SEED_STRIDE * iteration
     env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    if is_privileged(cfg.algo):
+        env.append_transform(PrivilegedInfo(cfg.train.num_envs))
     env.append_transform(RewardSum())
     return env
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -46,11 +47,20 @@ from cps_bench.agents.common import (
     save_policy,
     set_rng_state,
 )
+from cps_bench.agents.privileged import PRIVILEGED_KEY, critic_in_dim, critic_in_keys
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
 from cps_bench.monitor import CPUMonitor
 from cps_bench.registry import ALGOS
-from cps_bench.schemas import CollectorAlgoConfig, check, hidden_layers, one_of, positive, unit
+from cps_bench.schemas import (
+    CRITICS,
+    CollectorAlgoConfig,
+    check,
+    hidden_layers,
+    one_of,
+    positive,
+    unit,
+)
 
 if TYPE_CHECKING:
     from cps_bench.config import Config
@@ -92,8 +102,14 @@ class DDPGConfig(CollectorAlgoConfig):
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     time_limit_terminal: bool = True  # the last step of an episode does not bootstrap
     checkpoint_buffer: bool = True  # save the replay buffer in checkpoint.pt (exact resume)
+    critic: str = "privileged"  # privileged (+ true error and attack flag) | actor_obs
+    # stored: normalised when collected (moving statistics) | sample: raw observations
+    # stored, normalised with the statistics at sampling time | frozen: norm frozen after warm-up
+    obs_norm: str = "sample"
 
     def __post_init__(self) -> None:
+        one_of("algo.critic", self.critic, CRITICS)
+        one_of("algo.obs_norm", self.obs_norm, ("stored", "sample", "frozen"))
         positive(
             "algo",
             self,
@@ -137,15 +153,20 @@ BUFFER_KEYS = [
 
 
 class Affine(nn.Module):
-    """``center + half_range * x``: the actor's ``[-1, 1]`` output on the action bounds."""
+    """The noisy unit action clipped to ``[-1, 1]``, and ``center + half_range * x`` on the bounds.
+
+    The clip is the projection onto the unit spec that the noise modules' ``safe`` option
+    does (``torch.clamp``), without the spec checks of their forward hook.
+    """
 
     def __init__(self, low: torch.Tensor, high: torch.Tensor):
         super().__init__()
         self.register_buffer("center", (high + low) / 2)
         self.register_buffer("half_range", (high - low) / 2)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.center + self.half_range * x
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = x.clamp(-1.0, 1.0)
+        return x, self.center + self.half_range * x
 
 
 def make_ddpg_models(env, algo: DDPGConfig):
@@ -162,11 +183,11 @@ def make_ddpg_models(env, algo: DDPGConfig):
     nn.init.uniform_(last.weight, -3e-3, 3e-3)  # start near a = 0: the fixed controller
     nn.init.zeros_(last.bias)
     actor = TensorDictModule(nn.Sequential(mlp, nn.Tanh()), ["observation"], [UNIT_KEY])
-    q_net = make_mlp(obs_dim + act_dim, 1, algo.hidden, ACTIVATION)
+    q_net = make_mlp(critic_in_dim(algo, obs_dim) + act_dim, 1, algo.hidden, ACTIVATION)
     last = [m for m in q_net.modules() if isinstance(m, nn.Linear)][-1]
     nn.init.uniform_(last.weight, -3e-3, 3e-3)
-    critic = ValueOperator(
-        q_net, in_keys=["observation", UNIT_KEY], out_keys=["state_action_value"]
+    critic = ValueOperator(  # the actor reads "observation" only
+        q_net, in_keys=critic_in_keys(algo, UNIT_KEY), out_keys=["state_action_value"]
     )
     return actor, critic, mlp
 
@@ -186,6 +207,7 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
             sigma=algo.noise_sigma,
             dt=algo.ou_dt,
             action_key=UNIT_KEY,
+            safe=False,  # Affine clips to [-1, 1]
         )
     else:
         noise = AdditiveGaussianModule(
@@ -195,27 +217,71 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
             annealing_num_steps=anneal,
             std=algo.noise_sigma,
             action_key=UNIT_KEY,
-            safe=True,
+            safe=False,  # Affine clips to [-1, 1]
         )
     low, high = env.action_spec_unbatched.space.low, env.action_spec_unbatched.space.high
-    to_env = TensorDictModule(Affine(low, high), [UNIT_KEY], ["action"])
+    to_env = TensorDictModule(Affine(low, high), [UNIT_KEY], [UNIT_KEY, "action"])
     return TensorDictSequential(actor, noise, to_env), noise
 
 
+class ForeachSoftUpdate(SoftUpdate):
+    """``SoftUpdate`` with one ``torch._foreach_lerp_`` over cached parameter lists.
+
+    The same ``target.lerp_(source, 1 - eps)`` per parameter as ``SoftUpdate._step``,
+    without walking the parameter TensorDicts at every update.
+    """
+
+    _pairs: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+
+    def step(self) -> None:
+        if self._pairs is None:
+            if not self.initialized:
+                self.init_()
+            for name in self._target_names:
+                getattr(self.loss_module, name)
+            src = [p.data for p in self._sources.values(True, True)]
+            tgt = [
+                self._targets.get((f"target_{key[0]}", *key[1:])).data
+                for key in self._sources.keys(True, True)
+            ]
+            self._pairs = (src, tgt)
+        src, tgt = self._pairs
+        torch._foreach_lerp_(tgt, src, 1 - self.eps)
+
+
+def anneal_noise(noise: nn.Module, frames: int) -> None:
+    """``noise.step(frames)`` of TorchRL's OU / Gaussian modules without its per-frame loop.
+
+    TorchRL subtracts ``(init - end) / annealing_num_steps`` from the level once per frame
+    (floored at ``end``) with float32 tensor ops, a few microseconds each; the same float32
+    arithmetic on numpy scalars gives the same bits (tested) for a fraction of the cost.
+    """
+    name = "eps" if hasattr(noise, "eps") else "sigma"
+    level, end = getattr(noise, name), getattr(noise, f"{name}_end")
+    delta = (getattr(noise, f"{name}_init") - end) / noise.annealing_num_steps  # as TorchRL
+    x, d, e = np.float32(level.item()), np.float32(delta.item()), np.float32(end.item())
+    for _ in range(frames):
+        x = max(e, np.float32(x - d))
+        if x == e:
+            break
+    level.data.fill_(float(x))
+
+
 def make_loss(actor, critic, algo: DDPGConfig) -> tuple[DDPGLoss, SoftUpdate]:
-    """``DDPGLoss`` with target actor and critic (TD(0) targets) and their ``SoftUpdate``."""
+    """``DDPGLoss`` with target actor and critic (TD(0) targets) and their soft update."""
     loss = DDPGLoss(
         actor, critic, loss_function=algo.loss_function, delay_actor=True, delay_value=True
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
-    return loss, SoftUpdate(loss, tau=algo.tau)
+    return loss, ForeachSoftUpdate(loss, tau=algo.tau)
 
 
 def make_replay_buffer(algo: DDPGConfig) -> TensorDictReplayBuffer:
-    """Uniform replay over a ``LazyTensorStorage`` of ``algo.buffer_size`` transitions."""
-    return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(algo.buffer_size), batch_size=algo.batch_size
-    )
+    """Uniform replay over a ``LazyTensorStorage`` of ``algo.buffer_size`` transitions.
+
+    The trainer samples every batch of a round at once (``sample(batch_size * updates)``).
+    """
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(algo.buffer_size))
 
 
 def ddpg_update(
@@ -253,6 +319,29 @@ def ddpg_update(
 
 
 LOSS_NAMES = ("loss_value", "loss_actor")
+RAW_KEY = "observation_raw"
+
+
+def buffer_keys(algo: DDPGConfig) -> list:
+    """What the replay buffer stores: raw observations with ``algo.obs_norm=sample``,
+    the privileged critic inputs with ``algo.critic=privileged``."""
+    keys = list(BUFFER_KEYS)
+    if algo.obs_norm == "sample":
+        keys[0], keys[2] = RAW_KEY, ("next", RAW_KEY)
+    if algo.critic == "privileged":
+        keys += [PRIVILEGED_KEY, ("next", PRIVILEGED_KEY)]
+    return keys
+
+
+def sample_batch(buffer, algo: DDPGConfig, wrapper, size: int) -> TensorDictBase:
+    """``size`` replay samples; with ``obs_norm=sample`` their raw observations are normalised
+    here, with the observation statistics as they are now."""
+    batch = buffer.sample(size)
+    if algo.obs_norm == "sample":
+        for key in (RAW_KEY, ("next", RAW_KEY)):
+            out = "observation" if key == RAW_KEY else ("next", "observation")
+            batch.set(out, wrapper.normalise_raw(batch.get(key)))
+    return batch
 
 
 def train_ddpg(
@@ -288,12 +377,13 @@ def train_ddpg(
     explore, noise = make_exploration(env, actor, algo, cfg.train.total_frames)
     loss_module, target_updater = make_loss(actor, critic, algo)
     optim_actor = torch.optim.Adam(
-        loss_module.actor_network_params.values(True, True), lr=algo.lr_actor
+        loss_module.actor_network_params.values(True, True), lr=algo.lr_actor, foreach=True
     )
     optim_critic = torch.optim.Adam(
-        loss_module.value_network_params.values(True, True), lr=algo.lr_critic
+        loss_module.value_network_params.values(True, True), lr=algo.lr_critic, foreach=True
     )
     buffer = make_replay_buffer(algo)
+    keys = buffer_keys(algo)
 
     # Restore a checkpoint
     if ckpt:
@@ -342,13 +432,19 @@ def train_ddpg(
             rate.add(n)
             if algo.time_limit_terminal:
                 data = end_at_time_limit(data)
-            buffer.extend(data.reshape(-1).select(*BUFFER_KEYS))
-            noise.step(n)
+            buffer.extend(data.reshape(-1).select(*keys))
+            anneal_noise(noise, n)
+            if algo.obs_norm == "frozen" and frames >= algo.warmup_frames:
+                wrapper.freeze_norm(True)
 
             # Updates after the warm-up
             if frames >= algo.warmup_frames:
                 losses = []
-                for _ in range(algo.updates_per_batch):
+                # every batch of this round at once (same indices as one sample() per update)
+                batches = sample_batch(
+                    buffer, algo, wrapper, algo.batch_size * algo.updates_per_batch
+                )
+                for batch in batches.split(algo.batch_size):
                     n_updates += 1
                     losses.append(
                         ddpg_update(
@@ -356,7 +452,7 @@ def train_ddpg(
                             optim_actor,
                             optim_critic,
                             target_updater,
-                            buffer.sample(),
+                            batch,
                             algo.max_grad_norm,
                             update_actor=n_updates % algo.policy_delay == 0,
                             action_l2=algo.action_l2,

@@ -27,6 +27,7 @@ class MPCControllerConfig(ControllerConfig):
     action_scale: list[float] = field(default_factory=lambda: [1.0, 0.1])
     i_max: float = 10.0  # clamp of the running error integral used by reward=lya
     solver: str = "fast"  # fast (batched exact QP) | clarabel (direct) | cvxpy (reference)
+    residual_scale: list[float] = field(default_factory=lambda: [2.0])  # on rho = w_du / w_y
 
     def __post_init__(self) -> None:
         check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
@@ -40,6 +41,7 @@ class MPCControllerConfig(ControllerConfig):
             "weights must be > 0",
         )
         self._check_action_scale(2)
+        self._check_action_mode(1)
         one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
 
 
@@ -115,11 +117,15 @@ class MPCWrapper(ControllerWrapper):
         self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
         self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
         self.params = self.w_init.expand(num_envs, 2).clone()
+        self.integ = torch.zeros(num_envs, dtype=dtype)  # observed with controller.obs=extended
         self.fallbacks = 0
+        # the log action modes set w_du only: the QP depends on rho = w_du / w_y alone
+        self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=(a, b))
 
     def control(self, e, y_meas, r, action):
         if action is not None:
-            self.params = torch.clamp(self.params + action, self.param_low, self.param_high)
+            self.params = self.action_map.apply(self.params, action)
+        self.integ = (self.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         w_y, w_du = self.params.unbind(-1)
         u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, self.u, w_y, w_du)
         if not bool(ok.all()):
@@ -129,11 +135,15 @@ class MPCWrapper(ControllerWrapper):
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         self.params = torch.where(mask.unsqueeze(-1), self.w_init, self.params)
+        self.integ = torch.where(mask, 0.0, self.integ)
 
     @classmethod
     def from_config(cls, ctx: BuildContext) -> MPCWrapper:
         p = ctx.cfg.plant
-        return cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+        wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+        # DDPG with algo.obs_norm=sample normalises stored raw observations itself
+        wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
+        return wrapper
 
 
 CONTROLLERS.register(

@@ -74,11 +74,13 @@ class PIDControllerConfig(ControllerConfig):
     alpha_d: float = 0.2
     i_max: float = 10.0
     simc_tau_c: float = 1.0  # SIMC closed-loop time constant (s)
+    residual_scale: list[float] = field(default_factory=lambda: [0.7, 0.7, 0.7])
 
     def __post_init__(self) -> None:
         one_of("controller.tuning", self.tuning, ("manual", "simc"))
         box("gains", self.gains_init, self.gains_min, self.gains_max, 3, "Kp, Ki, Kd")
         self._check_action_scale(3)
+        self._check_action_mode(3)
         check(0 < self.alpha_d <= 1, "controller.alpha_d", self.alpha_d, "must be in (0, 1]")
         check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
         check(self.simc_tau_c > 0, "controller.simc_tau_c", self.simc_tau_c, "must be > 0")
@@ -134,10 +136,12 @@ class PIDWrapper(ControllerWrapper):
         self.integ = torch.zeros(B, dtype=dtype)
         self.deriv = torch.zeros(B, dtype=dtype)
         self.e_prev = torch.zeros(B, dtype=dtype)
+        nominal = (1.0 - Ts / tau_mean, Ts * K / tau_mean)
+        self.setup_learning(cfg, init=self.gains_init, driven=[0, 1, 2], nominal=nominal)
 
     def control(self, e, y_meas, r, action):
         if action is not None:
-            self.params = torch.clamp(self.params + action, self.param_low, self.param_high)
+            self.params = self.action_map.apply(self.params, action)
         cfg = self.cfg
         u, self.integ, self.deriv = pid_law(
             e,
@@ -165,7 +169,10 @@ class PIDWrapper(ControllerWrapper):
     @classmethod
     def from_config(cls, ctx: BuildContext) -> PIDWrapper:
         p = ctx.cfg.plant
-        return cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+        wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+        # DDPG with algo.obs_norm=sample normalises stored raw observations itself
+        wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
+        return wrapper
 
 
 CONTROLLERS.register(
@@ -175,4 +182,6 @@ CONTROLLERS.register(
     order=10,
     tunable=True,
     style={"color": "tab:gray", "ls": "--"},
+    # report label of the fixed PID with controller.tuning=simc, a baseline of its own
+    variants={"pid_simc": {"color": "black", "ls": "--"}},
 )

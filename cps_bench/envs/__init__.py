@@ -5,3 +5,7 @@ The modules here do not import the controllers; the environment is assembled fro
 Attack types live in :mod:`cps_bench.envs.attacks` and reward shapes in
 :mod:`cps_bench.envs.rewards`, one registered module each.
 """
+
+from cps_bench.envs.draws import Draws
+
+__all__ = ["Draws"]

@@ -34,6 +34,12 @@ def perf_reward(
     return REWARDS[mode].impl(e, e_prev, integ, integ_prev, cfg)
 
 
+def effort_cost(du: torch.Tensor, u: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
+    """``β_Δu |Δu| + γ_u u²`` (``du_penalty=abs``) or ``β_Δu Δu² + γ_u u²`` (``square``)."""
+    move = du * du if cfg.du_penalty == "square" else du.abs()
+    return cfg.beta_du * move + cfg.gamma_u * u * u
+
+
 def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
     """``R_T = R_fail + (R_win - R_fail) P_obs`` with ``P_obs = max(0, 1 - min(1, |e_T|/e_max))``."""
     p_obs = (1.0 - (e_T.abs() / cfg.e_max).clamp(max=1.0)).clamp(min=0.0)
@@ -41,7 +47,10 @@ def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
 
 
 class Reward(Transform):
-    """``r_k = r_perf - β_Δu |u_k - u_{k-1}| - γ_u u_k²`` (+ ``R_T`` at the last step).
+    """``r_k = r_perf - effort - cost e_{k+1}²`` (+ ``R_T`` at the last step).
+
+    ``effort`` is :func:`effort_cost` (``β_Δu |Δu|`` or ``β_Δu Δu²``, plus ``γ_u u_k²``);
+    ``cost`` keeps the tracking cost explicit whatever the shape (0: the paper's rewards).
 
     The reward of the step that applies ``u_k`` is computed from the measured errors
     before (``e_k = r_k - y_meas_k``) and after it (``e_{k+1}``), so the action is
@@ -85,7 +94,9 @@ class Reward(Transform):
         integ = (st.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
         u = self._command(tensordict, next_tensordict)
         r = self.perf(e, e_prev, integ, st.integ, cfg)
-        r = r - cfg.beta_du * (u - st.u_prev).abs() - cfg.gamma_u * u * u
+        r = r - effort_cost(u - st.u_prev, u, cfg)
+        if cfg.cost:
+            r = r - cfg.cost * e * e
         last = next_tensordict.get("truncated").reshape(self.num_envs)
         if bool(last.any()):
             r = torch.where(last, r + terminal_reward(e, cfg), r)

@@ -1,4 +1,4 @@
-"""``reward=lya``: Lyapunov decrease, ``r_perf = κ (V_k - V_{k+1})``, ``V = e² + λ_I I²``."""
+"""``reward=lya``: Lyapunov decrease, ``r_perf = κ (V_k - g V_{k+1})``, ``V = e² + λ_I I²``."""
 
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ class LyaRewardConfig(RewardConfig):
 def lya_reward(e, e_prev, integ, integ_prev, cfg: LyaRewardConfig) -> torch.Tensor:
     v_prev = e_prev * e_prev + cfg.lambda_i * integ_prev * integ_prev
     v = e * e + cfg.lambda_i * integ * integ
-    return cfg.kappa * (v_prev - v)
+    g = cfg.shaping_gamma  # 1.0: the paper's difference; < 1: potential-based shaping
+    return cfg.kappa * (v_prev - g * v)
 
 
 REWARDS.register("lya", schema=LyaRewardConfig, impl=lya_reward, order=30, color="tab:green")

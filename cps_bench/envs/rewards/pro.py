@@ -1,4 +1,4 @@
-"""``reward=pro``: progress, ``r_perf = κ (e_k² - e_{k+1}²)``."""
+"""``reward=pro``: progress, ``r_perf = κ (e_k² - g e_{k+1}²)`` (``g = shaping_gamma``)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ class ProRewardConfig(RewardConfig):
 
 
 def pro_reward(e, e_prev, integ, integ_prev, cfg: ProRewardConfig) -> torch.Tensor:
-    return cfg.kappa * (e_prev * e_prev - e * e)
+    g = cfg.shaping_gamma  # 1.0: the paper's difference; < 1: potential-based shaping
+    return cfg.kappa * (e_prev * e_prev - g * e * e)
 
 
 REWARDS.register("pro", schema=ProRewardConfig, impl=pro_reward, order=20, color="tab:orange")

@@ -1,0 +1,272 @@
+"""Residual attack detection on the measurement path, and the model-based response.
+
+The detector is the defender's: it knows the nominal plant ``a = 1 - Ts/τ̄``,
+``b = Ts K/τ̄``, the range ``τ̄ ± σ_τ`` of the time constant, the input bounds, the
+command it sent (``u_{k-1}``, read on the action path before any actuator attack) and
+whether a new packet arrived (a sample that repeats the previous one bit for bit is the
+receiver holding). It does not see the true output nor the attacked plant input.
+
+Every step ``k``:
+
+1. prediction ``p_k = a x̂_{k-1} + b sat(u_{k-1})``;
+2. residual ``ρ_k = y_meas_k - p_k`` (0 when no new packet arrived), normalised by
+   ``s_k = sqrt(σ² + (δ m_k)²)`` with ``m_k = K sat(u_{k-1}) - x̂_{k-1}``: the noise ``σ``
+   plus the worst one-step model error over the τ range, ``δ = max |Ts/τ - Ts/τ̄|``, and
+   the motion a packet delayed by up to ``max_delay`` steps hides,
+   ``max_delay · Ts/(τ̄ - σ_τ)`` (see :func:`model_error_bound`): ``z_k = ρ_k/s_k``;
+3. statistic: ``chi2`` ``S_k = Σ z²`` over the last ``window`` steps; ``cusum`` the
+   two-sided Page test ``g⁺ = max(0, g⁺ + z - ν)``, ``g⁻ = max(0, g⁻ - z - ν)``,
+   ``S_k = max(g⁺, g⁻)``;
+4. alarm: raised when ``S_k > h``; while it is on the statistic rests and a step with
+   ``|z_k| < clear`` (the measurement agrees with the open-loop estimate) is
+   consistent; ``hold`` consistent steps in a row clear it;
+5. estimate: while the measurement is trusted (no alarm, a new packet) the observer
+   ``x̂_k = p_k + L ρ_k`` (gain ``L``, ``detector.gain``), else the model's prediction
+   ``x̂_k = p_k`` (open loop from the last trusted estimate);
+6. response ``model``: while the alarm is on, ``y_meas`` (what the controller, the
+   observation and the reward read) is replaced by ``x̂_k``; ``none``: unchanged.
+
+Keys written: ``("detector", "y_raw")`` the measurement as received, ``("detector",
+"y_hat")`` the estimate ``x̂_k``, ``("detector", "residual")`` ``ρ_k``, ``("detector",
+"z")``, ``("detector", "stat")`` ``S_k``, ``("detector", "alarm")``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import Transform
+
+from cps_bench.config import DetectorConfig, PlantConfig
+
+
+def model_error_bound(plant: PlantConfig, max_delay: int = 0) -> float:
+    """``δ``: bound of the one-step prediction error per unit of ``m = K u - x``.
+
+    The nominal model's one-step error is ``(Ts/τ - Ts/τ̄) m``, at most
+    ``max |Ts/τ - Ts/τ̄|`` over ``τ ∈ [τ̄ - σ_τ, τ̄ + σ_τ]``; a packet delayed by ``d``
+    steps hides ``d`` steps of motion, each at most ``Ts/(τ̄ - σ_τ) |m|``.
+
+    Example:
+        >>> round(model_error_bound(PlantConfig(), max_delay=0), 4)
+        0.0167
+    """
+    Ts, tm, ts = plant.Ts, plant.tau_mean, plant.tau_std
+    mismatch = max(abs(Ts / (tm - ts) - Ts / tm), abs(Ts / (tm + ts) - Ts / tm))
+    return mismatch + max_delay * Ts / (tm - ts)
+
+
+def stat_state(kind: str, shape: tuple[int, ...], window: int, dtype=torch.float64) -> dict:
+    """A fresh state for :func:`alarm_step` (statistic, alarm level, consistent-step count)."""
+    z = torch.zeros(shape, dtype=dtype)
+    st = {
+        "alarm": torch.zeros(shape, dtype=torch.bool),
+        "calm": torch.zeros(shape, dtype=torch.int64),
+    }
+    if kind == "cusum":
+        st.update(g_pos=z, g_neg=z.clone())
+    else:
+        st.update(
+            buf=torch.zeros((window, *shape), dtype=dtype), pos=torch.zeros((), dtype=torch.int64)
+        )
+    return st
+
+
+def alarm_step(
+    kind: str,
+    z: torch.Tensor,
+    st: dict,
+    *,
+    drift: float,
+    threshold: float | torch.Tensor,
+    hold: int,
+    clear: float,
+) -> torch.Tensor:
+    """Advance statistic and alarm by one normalised residual ``z``; return ``S_k``.
+
+    Without an alarm the statistic runs; ``S_k > h`` raises the alarm. While the alarm is
+    on, a step with ``|z| < clear`` is consistent; ``hold`` consistent steps in a row
+    clear it, and the statistic restarts from 0. ``st`` (from :func:`stat_state`) is
+    updated (its tensors replaced). Shared by the transform and the offline threshold
+    sweeps (:mod:`cps_bench.detection`), where tensors carry a leading threshold axis.
+    """
+    if kind == "cusum":
+        g_pos = (st["g_pos"] + z - drift).clamp(min=0.0)
+        g_neg = (st["g_neg"] - z - drift).clamp(min=0.0)
+        s = torch.maximum(g_pos, g_neg)
+    else:
+        buf, pos = st["buf"].clone(), st["pos"]
+        buf[pos] = z * z
+        st["pos"] = (pos + 1) % buf.shape[0]
+        s = buf.sum(0)
+    was = st["alarm"]
+    calm = torch.where(was & (z.abs() < clear), st["calm"] + 1, 0)
+    alarm = torch.where(was, calm < hold, s > threshold)
+    st["alarm"], st["calm"] = alarm, calm
+    # the statistic rests while the alarm is on and restarts when it clears
+    if kind == "cusum":
+        st["g_pos"] = torch.where(alarm, 0.0, g_pos)
+        st["g_neg"] = torch.where(alarm, 0.0, g_neg)
+    else:
+        st["buf"] = torch.where(alarm, 0.0, buf)
+    return s
+
+
+class Detector(Transform):
+    """A ``chi2`` or ``cusum`` residual detector; optionally replaces ``y_meas`` on alarm.
+
+    Sits after the attack and before the controller wrapper. See the module docstring
+    for the equations.
+
+    Args:
+        cfg: detector parameters (``cfg.name`` selects the statistic).
+        plant: the nominal plant (model, τ range, input bounds).
+        max_delay: the network's largest delay in steps (0 on the ideal channel).
+        num_envs: batch size.
+        dtype: floating dtype.
+        threshold, sigma: override ``cfg.threshold`` / ``cfg.sigma`` (calibration runs
+            pass ``threshold=inf``); both must end up > 0.
+    """
+
+    def __init__(
+        self,
+        cfg: DetectorConfig,
+        *,
+        plant: PlantConfig,
+        max_delay: int = 0,
+        num_envs: int,
+        dtype: torch.dtype = torch.float32,
+        threshold: float | None = None,
+        sigma: float | None = None,
+    ):
+        super().__init__(
+            in_keys=["y_meas"], out_keys=["y_meas"], in_keys_inv=["action"], out_keys_inv=[]
+        )
+        h = cfg.threshold if threshold is None else float(threshold)
+        sig = cfg.sigma if sigma is None else float(sigma)
+        if not (h > 0 and sig > 0):
+            raise ValueError(
+                f"detector.threshold={h} / detector.sigma={sig} must be > 0: "
+                "calibrate them first (cps_bench.detection.calibrate)"
+            )
+        if cfg.name not in ("chi2", "cusum"):
+            raise ValueError(f"detector.name={cfg.name!r} is not allowed: one of chi2, cusum")
+        self.cfg, self.kind = cfg, cfg.name
+        self.threshold, self.sigma = h, sig
+        self.num_envs = B = int(num_envs)
+        self.dtype = dtype
+        self.a = 1.0 - plant.Ts / plant.tau_mean
+        self.b = plant.Ts * plant.K / plant.tau_mean
+        self.K, self.u_min, self.u_max = plant.K, plant.u_min, plant.u_max
+        self.delta = model_error_bound(plant, max_delay)
+        self.replace = cfg.response == "model"
+        z = torch.zeros(B, dtype=dtype)
+        for name in ("x_hat", "y_prev", "u_prev", "stat"):
+            self.register_buffer(name, z.clone())
+        # the statistic's state as buffers ``s_<name>`` (state_dict, checkpoints)
+        self._st_keys = tuple(stat_state(self.kind, (B,), cfg.window, dtype=dtype))
+        for k, v in stat_state(self.kind, (B,), cfg.window, dtype=dtype).items():
+            self.register_buffer(f"s_{k}", v)
+
+    @property
+    def st(self) -> dict[str, torch.Tensor]:
+        """The statistic's state (see :func:`stat_state`); assign a dict to replace it."""
+        return {k: getattr(self, f"s_{k}") for k in self._st_keys}
+
+    @st.setter
+    def st(self, state: dict[str, torch.Tensor]) -> None:
+        for k, v in state.items():
+            setattr(self, f"s_{k}", v)
+
+    # -- specs -------------------------------------------------------------------------------
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        B, dt = observation_spec.shape, self.dtype
+        observation_spec["detector"] = Composite(
+            y_raw=Unbounded(B, dtype=dt),
+            y_hat=Unbounded(B, dtype=dt),
+            residual=Unbounded(B, dtype=dt),
+            z=Unbounded(B, dtype=dt),
+            stat=Unbounded(B, dtype=dt),
+            alarm=Categorical(2, B, dtype=torch.bool),
+            shape=B,
+        )
+        return observation_spec
+
+    # -- the two paths -----------------------------------------------------------------------
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        u = tensordict.get("action").reshape(self.num_envs)
+        self.u_prev = u.clamp(self.u_min, self.u_max).to(self.dtype)  # the command sent
+        return tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        y = next_tensordict.get("y_meas")
+        u = self.u_prev
+        pred = self.a * self.x_hat + self.b * u
+        fresh = y != self.y_prev
+        res = torch.where(fresh, y - pred, 0.0)
+        scale = (self.sigma**2 + (self.delta * (self.K * u - self.x_hat)).square()).sqrt()
+        z = res / scale
+        c, st = self.cfg, self.st
+        s = alarm_step(
+            self.kind, z, st, drift=c.drift, threshold=self.threshold, hold=c.hold, clear=c.clear
+        )
+        self.st = st
+        alarm = st["alarm"]
+        trusted = ~alarm & fresh
+        self.x_hat = torch.where(trusted, pred + self.cfg.gain * res, pred)
+        self.y_prev, self.stat = y, s
+        return self._write(next_tensordict, y, res, z, s, alarm)
+
+    def _write(self, td, y, res, z, s, alarm) -> TensorDictBase:
+        td.set(("detector", "y_raw"), y)
+        td.set(("detector", "y_hat"), self.x_hat)
+        td.set(("detector", "residual"), res)
+        td.set(("detector", "z"), z)
+        td.set(("detector", "stat"), s)
+        td.set(("detector", "alarm"), alarm)
+        if self.replace:
+            td.set("y_meas", torch.where(alarm, self.x_hat, y))
+        return td
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        m = (
+            torch.ones(self.num_envs, dtype=torch.bool)
+            if mask is None
+            else mask.reshape(self.num_envs)
+        )
+        y = tensordict_reset.get("y_meas")
+        self.x_hat = torch.where(m, y, self.x_hat)
+        self.y_prev = torch.where(m, y, self.y_prev)
+        for name in ("u_prev", "stat"):
+            setattr(self, name, torch.where(m, 0.0, getattr(self, name)))
+        fresh = stat_state(self.kind, (self.num_envs,), self.cfg.window, dtype=self.dtype)
+        st = self.st
+        for k, v in st.items():
+            if v.dim():  # [B] or [window, B]; the window position is shared
+                st[k] = torch.where(m if v.dim() == 1 else m.unsqueeze(0), fresh[k], v)
+        self.st = st
+        zero = torch.zeros_like(y)
+        return self._write(tensordict_reset, y, zero, zero, self.stat, st["alarm"])
+
+
+def make_detector(
+    cfg, *, num_envs: int, dtype=torch.float32, threshold=None, sigma=None
+) -> Detector | None:
+    """The detector for ``cfg.detector`` (``None`` for ``detector=none``)."""
+    d = cfg.detector
+    if d.name == "none":
+        return None
+    delay = cfg.channel.max_delay if cfg.channel.enabled else 0
+    return Detector(
+        d,
+        plant=cfg.plant,
+        max_delay=delay,
+        num_envs=num_envs,
+        dtype=dtype,
+        threshold=threshold,
+        sigma=sigma,
+    )
