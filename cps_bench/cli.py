@@ -47,7 +47,11 @@ _INFO_FLAGS = {
 
 
 def _options(group: str) -> list[str]:
-    """The options of a config group: files under ``conf/`` and plugins' (``hydra/launcher``)."""
+    """The options of a config group: its files under ``conf/``; for ``hydra/<group>``
+    (launcher, sweeper) the plugins' too."""
+    files = sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
+    if not group.startswith("hydra/"):
+        return files
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
@@ -55,9 +59,9 @@ def _options(group: str) -> list[str]:
         GlobalHydra.instance().clear()
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             loader = GlobalHydra.instance().config_loader()
-            return sorted(set(loader.get_group_options(group)))
+            return sorted(set(loader.get_group_options(group)) | set(files))
     except Exception:
-        return sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
+        return files
 
 
 def _one_line(exc: BaseException) -> str:

@@ -4,7 +4,7 @@ Each scenario runs ``eval.episodes`` episodes in one batch with seeds that diffe
 the training seeds (``seed + eval.seed_offset``; the same for every scenario and every
 controller, so all of them meet the same plants and channel draws). Then one more
 episode at batch size 1 measures the controller's per-step compute time
-(``step_time_max_ms``).
+(``step_time_max_ms``, ``step_time_mean_ms``, ``step_time_p99_ms``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,10 @@ KPI_COLUMNS = (
     "scenario",
     *kpi.KPI_KEYS,
     "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
     "train_time_s",
+    "train_cpu_s",
     "cpu_pct",
     "mpc_fallbacks",
     *kpi_detection.DETECTION_KEYS,
@@ -140,16 +143,16 @@ def run_scenario(
 
 
 @torch.no_grad()
-def time_controller(
+def step_times_ms(
     cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
-) -> float:
-    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
+) -> np.ndarray:
+    """Policy forward + control law of each step of one episode at batch size 1, in ms."""
     env = make_env(cfg, 1, attacks=list(cfg.eval.scenarios), seed=seed)
     ctrl = _prepare(env, norm_state)
     act = policy if policy is not None else zero_policy(env)
     steps = cfg.eval.timing_steps or cfg.episode.steps
     td = env.reset()
-    worst = 0
+    times = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for i in range(steps + 5):
             t0 = time.perf_counter_ns()
@@ -157,9 +160,16 @@ def time_controller(
             t_policy = time.perf_counter_ns() - t0
             td, td_next = env.step_and_maybe_reset(td)
             if i >= 5:  # the first steps pay one-off allocation and dispatch costs
-                worst = max(worst, t_policy + ctrl.last_compute_ns)
+                times.append(t_policy + ctrl.last_compute_ns)
             td = td_next
-    return worst / 1e6
+    return np.asarray(times, dtype=float) / 1e6
+
+
+def time_controller(
+    cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
+) -> float:
+    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
+    return float(step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed).max())
 
 
 def evaluate(
@@ -169,6 +179,7 @@ def evaluate(
     norm_state: dict | None = None,
     train_time_s: float = 0.0,
     cpu_pct: float = float("nan"),
+    train_cpu_s: float = 0.0,
     progress: Callable[[str], None] | None = None,
 ) -> EvalResult:
     """Run the suite; ``policy=None`` evaluates the controller as configured (zero action).
@@ -177,7 +188,8 @@ def evaluate(
         cfg: validated config.
         policy: deterministic policy reading ``"observation"``, writing ``"action"``.
         norm_state: the wrapper's observation-normaliser state saved with the policy.
-        train_time_s, cpu_pct: compute-cost KPIs of the training phase, copied to the rows.
+        train_time_s, cpu_pct, train_cpu_s: compute-cost KPIs of the training phase (wall
+            time, mean CPU %, CPU seconds), copied to the rows.
         progress: called with a short message per scenario.
     """
     seed = cfg.seed + cfg.eval.seed_offset
@@ -191,11 +203,19 @@ def evaluate(
                 f"  {sc:<6} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
                 f"({time.perf_counter() - t0:.1f} s)"
             )
-    step_ms = time_controller(cfg, policy=policy, norm_state=norm_state, seed=seed)
+    times = step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed)
+    step_ms = float(times.max())
     N = cfg.episode.steps
     window = (round(cfg.attack.start * N), round(cfg.attack.end * N))
     out = EvalResult(results, step_ms, cfg.plant.Ts, window)
-    extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
+    extra = {
+        "step_time_max_ms": step_ms,
+        "step_time_mean_ms": float(times.mean()),
+        "step_time_p99_ms": float(np.percentile(times, 99)),
+        "train_time_s": train_time_s,
+        "train_cpu_s": train_cpu_s,
+        "cpu_pct": cpu_pct,
+    }
     for res in results:
         out.rows.append(
             {

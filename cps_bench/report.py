@@ -101,7 +101,10 @@ LABELS = {
     "t_rec_s": "t_rec [s]",
     "recovered": "recovered",
     "step_time_max_ms": "Ω_max [ms]",
+    "step_time_mean_ms": "Ω_mean [ms]",
+    "step_time_p99_ms": "Ω_p99 [ms]",
     "train_time_s": "T_train [s]",
+    "train_cpu_s": "CPU_train [s]",
     "cpu_pct": "CPU %",
     "mpc_fallbacks": "MPC fallbacks",
 }

@@ -15,7 +15,10 @@ from cps_bench.kpi import KPI_DIRECTION, KPI_KEYS, RADAR_KPIS
 KPI_COLUMNS: tuple[str, ...] = (
     *KPI_KEYS,
     "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
     "train_time_s",
+    "train_cpu_s",
     "cpu_pct",
     "mpc_fallbacks",
 )

@@ -111,6 +111,7 @@ def evaluate_phase(cfg: Config, trained: Trained):
             norm_state=trained.norm_state,
             train_time_s=trained.train_time_s,
             cpu_pct=trained.cpu_pct,
+            train_cpu_s=trained.train_cpu_s,
             progress=say,
         )
     if cfg.algo.name == "none":  # no training phase: cpu_pct of the evaluation
@@ -121,7 +122,7 @@ def evaluate_phase(cfg: Config, trained: Trained):
 
 def kpi_line(row: dict) -> str:
     """The ``all`` KPIs in one line (the description of the job's MLflow run)."""
-    keys = ("mse", "iae", "rei", "mam", "t_rec_s", "step_time_max_ms", "train_time_s")
+    keys = ("mse", "iae", "rei", "mam", "t_rec_s", "step_time_mean_ms", "train_cpu_s")
     return "all: " + ", ".join(f"{k}={row[k]:.3g}" for k in keys if k in row)
 
 

@@ -24,7 +24,14 @@ from cps_bench.envs import Draws
 from cps_bench.evaluate import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
-TIMING = {"step_time_max_ms", "train_time_s", "cpu_pct"}  # wall-clock columns
+TIMING = {
+    "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
+    "train_time_s",
+    "train_cpu_s",
+    "cpu_pct",
+}  # wall-clock columns
 FLOAT_STREAMS = ("plant.xi", "channel.noise", "channel.drop", "attack.noise")
 
 

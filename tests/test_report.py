@@ -49,7 +49,10 @@ def _base(controller: str, algo: str, reward: str) -> dict[str, float]:
         "t_rec_s": 3.0 * mse,
         "recovered": 1.0,
         "step_time_max_ms": 1.0,  # constant across the sweep: its radar axis maps to 1
+        "step_time_mean_ms": 0.5,
+        "step_time_p99_ms": 0.9,
         "train_time_s": train,
+        "train_cpu_s": train,
         "cpu_pct": cpu,
         "mpc_fallbacks": 0.0,
     }
@@ -160,7 +163,8 @@ def _table(sweep: Path) -> report.Table:
 
 def test_kpi_columns():
     spec = "mse, iae, du, adc, adc_ratio, mam, mam_mean, rei, rei_rel, t_rec_s, recovered, "
-    spec += "step_time_max_ms, train_time_s, cpu_pct, mpc_fallbacks"
+    spec += "step_time_max_ms, step_time_mean_ms, step_time_p99_ms, train_time_s, train_cpu_s, "
+    spec += "cpu_pct, mpc_fallbacks"
     assert tuple(spec.split(", ")) == report.KPI_COLUMNS
 
 

@@ -28,7 +28,14 @@ import torch
 PINS = Path(__file__).with_name("pins.json")
 BASELINES = ("pid", "mpc", "adaptive", "koopman")
 TRAINED = (("pid", "ppo"), ("mpc", "ddpg"))
-WALL_CLOCK = {"step_time_max_ms", "train_time_s", "cpu_pct"}
+WALL_CLOCK = {
+    "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
+    "train_time_s",
+    "train_cpu_s",
+    "cpu_pct",
+}
 CURVE_SKIP = ("per_s", "time", "cpu")  # curve names containing these are wall-clock
 
 
