@@ -7,8 +7,8 @@ starts from) are scored by :func:`cps_bench.evaluate.evaluate` on the same 16 ev
 episodes (evaluation seeds); the test asks for at least 10 % lower MSE of the true error.
 
 Why 10 % is a safe margin: with this budget, seeds 0-5 gave trained/fixed MSE ratios of
-0.63-0.80 for PPO and seeds 0-3 gave 0.57-0.72 for DDPG (docs/testing.md), and the run here
-is seed 0 (0.63 and 0.60), bit-reproducible on one thread. A run whose optimiser never steps
+0.64-0.74 for PPO and seeds 0-3 gave 0.57-0.72 for DDPG (docs/testing.md), and the run here
+is seed 0 (0.685 and 0.60), bit-reproducible on one thread. A run whose optimiser never steps
 (PPO), or whose actor never steps (DDPG), keeps its initial near-zero action and scores a
 ratio of about 1.0, which fails.
 """
