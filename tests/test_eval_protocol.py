@@ -117,10 +117,10 @@ def test_evaluation_depends_on_the_seed_not_on_the_training_run(trained):
 def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
     """Every observation the policy sees is (z - mean) / std of the training statistics."""
     cfg, res = trained
-    norm = RunningNorm(4)
+    norm = RunningNorm(res.norm_state["sum"].numel())
     norm.load_state_dict(res.norm_state)
-    mean = norm.mean.float()
-    std = norm.std.float()
+    mean = norm.mean.float()[:4]  # z = (y_meas, r, e, u_prev) comes first
+    std = norm.std.float()[:4]
     assert float(norm.count) > cfg.train.total_frames  # every training step and reset
     seen = []
 

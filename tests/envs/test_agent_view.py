@@ -19,7 +19,7 @@ import torch
 from cps_bench.config import ATTACKS, load
 from cps_bench.controllers.base import RunningNorm, controller_of
 from cps_bench.envs import make_env
-from cps_bench.envs.reward import perf_reward, terminal_reward
+from cps_bench.envs.reward import effort_cost, perf_reward, terminal_reward
 
 ATTACKED_LOSSY = [
     "channel=lossy",
@@ -51,11 +51,11 @@ def test_reward_uses_the_measured_error_under_attack(mode):
         td.set("action", (2 * torch.rand(B, 3, generator=g) - 1) * 0.05)
         nxt = env.step(td)["next"]
         u = nxt["controller", "u"]
-        effort = rc.beta_du * (u - u_prev).abs() + rc.gamma_u * u * u
+        effort = effort_cost(u - u_prev, u, rc)
         last = k == cfg.episode.steps - 1
 
         def expected(e_prev, e, i_prev, i_new, last=last, effort=effort):
-            r = perf_reward(mode, e, e_prev, i_new, i_prev, rc) - effort
+            r = perf_reward(mode, e, e_prev, i_new, i_prev, rc) - effort - rc.cost * e * e
             return r + terminal_reward(e, rc) if last else r
 
         e_prev, e = td["ref", "r"] - td["y_meas"], nxt["ref", "r"] - nxt["y_meas"]
@@ -74,7 +74,7 @@ def test_reward_uses_the_measured_error_under_attack(mode):
 
 def test_reward_without_controller_uses_the_applied_action():
     """Without a wrapper the effort terms use the action (the plant input) and y_meas."""
-    cfg = load([*ATTACKED_LOSSY, "reward=lin"])
+    cfg = load([*ATTACKED_LOSSY, "reward=lin", "reward.cost=0.0", "reward.du_penalty=abs"])
     rc = cfg.reward
     env = make_env(cfg, 4, attacks=["fdi"], controller=False, seed=1)
     td = env.reset()
@@ -133,14 +133,19 @@ def test_running_norm_state_round_trip():
     torch.testing.assert_close(b(x), a(x))
 
 
+@pytest.mark.parametrize("obs", ["paper", "extended"])
 @pytest.mark.parametrize("controller", ["pid", "mpc"])
-def test_observation_contents_and_scaling_by_hand(controller):
-    cfg = load([f"controller={controller}", *ATTACKED_LOSSY])
+def test_observation_contents_and_scaling_by_hand(controller, obs):
+    """The first four normalised features are z; ``paper`` shows the parameters scaled to
+    [0, 1], ``extended`` as ``log((θ + ε) / (θ_0 + ε))``, ε = 1e-3 of the range."""
+    cfg = load([f"controller={controller}", f"controller.obs={obs}", *ATTACKED_LOSSY])
     B, N = 5, cfg.episode.steps
     env = make_env(cfg, B, attacks=list(ATTACKS), seed=2)
     wrapper = controller_of(env)
     low, high = wrapper.param_low.double(), wrapper.param_high.double()
+    n_norm = 4 if obs == "paper" else 9
     td = env.reset()
+    params0 = td["controller", "params"].double().clone()  # the fixed start
     seen = []  # every z the normaliser has taken in, as [4, B] float64
     g = torch.Generator().manual_seed(4)
     u_prev = torch.zeros(B, dtype=torch.float64)
@@ -151,14 +156,18 @@ def test_observation_contents_and_scaling_by_hand(controller):
         allz = torch.cat(seen, dim=1)
         mean = allz.mean(1, keepdim=True)
         std = (allz.var(1, unbiased=False, keepdim=True) + 1e-6).sqrt()
-        obs = td["observation"].double()
-        assert obs.shape == (B, 4 + len(wrapper.param_names) + 1)
-        torch.testing.assert_close(
-            obs[:, :4], ((z - mean) / std).clamp(-10, 10).T, atol=2e-5, rtol=1e-5
-        )
+        ob = td["observation"].double()
+        assert ob.shape == (B, n_norm + len(wrapper.param_names) + 1)
+        want = ((z - mean) / std).clamp(-10, 10).T
+        torch.testing.assert_close(ob[:, :4], want, atol=2e-5, rtol=1e-5)
         params = td["controller", "params"].double()
-        torch.testing.assert_close(obs[:, 4:-1], (params - low) / (high - low), atol=1e-6, rtol=0)
-        torch.testing.assert_close(obs[:, -1], torch.full((B,), k / N, dtype=torch.float64))
+        if obs == "paper":
+            p_want = (params - low) / (high - low)
+        else:
+            eps = 1e-3 * (high - low)
+            p_want = torch.log((params + eps) / (params0 + eps))
+        torch.testing.assert_close(ob[:, n_norm:-1], p_want, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(ob[:, -1], torch.full((B,), k / N, dtype=torch.float64))
         assert torch.equal(td["plant", "k"], torch.full((B,), k))
         td.set("action", (2 * torch.rand(env.action_spec.shape, generator=g) - 1) * 0.1)
         nxt = env.step(td)["next"]

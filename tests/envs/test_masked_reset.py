@@ -117,7 +117,8 @@ def _build(cfg, draws):
     norm = controller_of(env).norm
     # the same non-trivial statistics in every copy, frozen: the observation is comparable
     g = torch.Generator().manual_seed(3)
-    norm.update(torch.randn(4, 50, generator=g, dtype=torch.float64).float() + 1.0)
+    dim = norm.mean.numel()
+    norm.update(torch.randn(dim, 50, generator=g, dtype=torch.float64).float() + 1.0)
     norm.frozen = True
     return env
 
@@ -187,7 +188,10 @@ def test_masked_reset_is_fresh_for_masked_and_untouched_for_others(controller, t
 
 def test_masked_reset_zeroes_the_rewards_previous_command():
     """The first reward of a reset episode charges |u_0 - 0|, not |u_0 - u_last|."""
-    cfg = load(["channel=ideal", "episode.steps=60", "reward=lin", "reward.gamma_u=0.0"])
+    cfg = load(
+        ["channel=ideal", "episode.steps=60", "reward=lin", "reward.gamma_u=0.0",
+         "reward.cost=0.0", "reward.du_penalty=abs"]
+    )  # fmt: skip
     env = make_env(cfg, 2)
     td = env.reset()
     zero = torch.zeros(2, 3)
