@@ -6,7 +6,7 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-slow lint format bench smoke sweep ui clean
+.PHONY: help venv test test-slow lint format bench bench-rl smoke sweep ui clean
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-10s\033[0m %s\n", $$1, $$2}'
@@ -46,6 +46,11 @@ bench: $(VENV) ## run the benchmarks (JSON under experiments/results/)
 	mkdir -p experiments/results
 	$(PYTHON) experiments/bench_env.py --out experiments/results/bench_env.json
 	$(PYTHON) experiments/bench_mpc.py --out experiments/results/bench_mpc.json
+
+bench-rl: $(VENV) ## PPO and DDPG against stable-baselines3 on the numpy env (~15 min)
+	mkdir -p experiments/results
+	$(PYTHON) experiments/bench_ppo.py --repeats 3 --out experiments/results/bench_ppo.json
+	$(PYTHON) experiments/bench_ddpg.py --repeats 3 --out experiments/results/bench_ddpg.json
 
 UI_PORT ?= 5000
 ui: $(VENV) ## the MLflow UI on http://127.0.0.1:$(UI_PORT) for the store in mlruns/

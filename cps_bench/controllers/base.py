@@ -100,8 +100,12 @@ class RunningNorm(_PlainState, nn.Module):
         if self._n == 0:
             return x
         if self._loc is None or self._loc.dtype != x.dtype:
-            self._loc = self.mean.to(x.dtype).unsqueeze(-1)
-            self._scale = self.std.reciprocal().to(x.dtype).unsqueeze(-1)
+            # mean and std as the properties compute them, with the count as a python float
+            n = max(self._n, 1.0)
+            mean = self.sum / n
+            var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
+            self._loc = mean.to(x.dtype).unsqueeze(-1)
+            self._scale = (var + self.eps).sqrt().reciprocal().to(x.dtype).unsqueeze(-1)
         return ((x - self._loc) * self._scale).clamp(-self.clip, self.clip)
 
 

@@ -113,10 +113,19 @@ class LPVPlant(EnvBase):
     def _output(self, u: torch.Tensor, tau: torch.Tensor) -> dict:
         k = self.st.k
         kk = k.clamp(max=self.n_steps)
+        r, s = self.r_table.index_select(0, kk), self.s_table.index_select(0, kk)
         return {
-            "plant": {"y": self.st.x, "tau": tau, "u": u, "k": k},
-            "ref": {"r": self.r_table.index_select(0, kk), "s": self.s_table.index_select(0, kk)},
+            "plant": self._td({"y": self.st.x, "tau": tau, "u": u, "k": k}),
+            "ref": self._td({"r": r, "s": s}),
         }
+
+    def _td(self, source: dict) -> TensorDict:
+        """A TensorDict of the batch shape without re-validating tensors built here.
+
+        Every entry is a fresh ``[B]`` / ``[B, 1]`` tensor of this env's device and dtype
+        (the specs say so), so the checks of ``TensorDict(...)`` are skipped on the hot path.
+        """
+        return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         B, cfg, st = self.num_envs, self.cfg, self.st
@@ -133,7 +142,7 @@ class LPVPlant(EnvBase):
         zeros = torch.zeros((B, 1), dtype=torch.bool)
         out = self._output(torch.zeros_like(st.x), self.tau_at(st.k))
         out.update(done=zeros, terminated=zeros, truncated=zeros.clone())
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return self._td(out)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, st = self.cfg, self.st
@@ -149,7 +158,7 @@ class LPVPlant(EnvBase):
             terminated=torch.zeros_like(truncated),
             truncated=truncated.clone(),
         )
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return self._td(out)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
