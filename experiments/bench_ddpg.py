@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
 import sys
 import tempfile
 import time
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
+from experiments.bench_common import summarise  # noqa: E402
 
 SETTINGS = {
     "num_envs": 16,
@@ -52,8 +52,8 @@ SETTINGS = {
 VARIANTS = ("torchrl", "sb3_ddpg", "sb3_td3", "sb3_ddpg_vec")
 
 
-def run_torchrl(seed: int, total_frames: int) -> float:
-    """Wall time (s) of ``train`` with :data:`SETTINGS`."""
+def run_torchrl(seed: int, total_frames: int) -> tuple[float, float]:
+    """Wall and CPU time (s) of ``train`` with :data:`SETTINGS`."""
     from cps_bench.agents import train
     from cps_bench.config import load
 
@@ -80,15 +80,15 @@ def run_torchrl(seed: int, total_frames: int) -> float:
         ]
     )
     with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = train(cfg, job_dir=Path(d))
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
     assert res.frames == total_frames, res.frames
-    return dt
+    return dt, dc
 
 
-def run_sb3(seed: int, total_frames: int, kind: str) -> float:
-    """Wall time (s) of ``DDPG.learn`` / ``TD3.learn`` with :data:`SETTINGS` on the numpy env."""
+def run_sb3(seed: int, total_frames: int, kind: str) -> tuple[float, float]:
+    """Wall and CPU time (s) of ``DDPG.learn`` / ``TD3.learn`` with :data:`SETTINGS` on the numpy env."""
     from stable_baselines3 import DDPG, TD3
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -125,11 +125,11 @@ def run_sb3(seed: int, total_frames: int, kind: str) -> float:
         device="cpu",
         verbose=0,
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=total_frames)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     venv.close()
-    return dt
+    return dt, dc
 
 
 def main() -> None:
@@ -145,24 +145,17 @@ def main() -> None:
         sys.exit(f"error: --variants={bad[0]} is not allowed: one of {', '.join(VARIANTS)}")
     torch.set_num_threads(1)
     frames = args.frames
-    times: dict[str, list[float]] = {v: [] for v in variants}
+    times: dict[str, list[tuple[float, float]]] = {v: [] for v in variants}
     for r in range(args.repeats):
         for v in variants:
             if v == "torchrl":
                 times[v].append(run_torchrl(r, frames))
             else:
                 times[v].append(run_sb3(r, frames, v.removeprefix("sb3_")))
-        print({k: round(v[-1], 2) for k, v in times.items()}, flush=True)
-    out = {f"{k}_steps_per_s": frames / statistics.median(v) for k, v in times.items()}
-    if "torchrl" in times:
-        for v in times:
-            if v != "torchrl":
-                out[f"ratio_torchrl_over_{v}"] = (
-                    out["torchrl_steps_per_s"] / out[f"{v}_steps_per_s"]
-                )
+        print({k: [round(x, 2) for x in v[-1]] for k, v in times.items()}, flush=True)
+    out = summarise(times, frames)
     out.update(
         settings={**SETTINGS, "total_frames": frames},
-        times_s=times,
         repeats=args.repeats,
         torch_threads=torch.get_num_threads(),
         python=platform.python_version(),

@@ -12,7 +12,9 @@ the same process and interleaved:
   normaliser) on plain tensors, without TensorDicts or TorchRL's step machinery.
 
 The table gives the median over timing blocks, the full env's speed over the numpy
-kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw step's.
+kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw step's; the
+JSON also has the CPU time per step (``time.process_time``), which a loaded machine
+inflates less than the wall time (with one torch thread the two agree on an idle one).
 
     python experiments/bench_env.py --out experiments/results/bench_env.json
 """
@@ -95,13 +97,14 @@ def make_raw_step(env):
     return step
 
 
-def time_blocks(fn, n_steps: int, blocks: int) -> list[float]:
+def time_blocks(fn, n_steps: int, blocks: int) -> list[tuple[float, float]]:
+    """``(wall, CPU)`` seconds per call of ``fn``, one pair per block of ``n_steps`` calls."""
     out = []
     for _ in range(blocks):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n_steps):
             fn()
-        out.append((time.perf_counter() - t0) / n_steps)
+        out.append(((time.perf_counter() - t0) / n_steps, (time.process_time() - c0) / n_steps))
     return out
 
 
@@ -153,8 +156,13 @@ def bench(num_envs: int, min_time: float, cfg) -> dict:
         full_t += time_blocks(full, n_steps, 1)
         raw_t += time_blocks(raw_fn, n_steps, 1)
         np_t += time_blocks(np_fn, n_steps, 1)
-    f_med, r_med, n_med = (statistics.median(t) for t in (full_t, raw_t, np_t))
+    f_med, r_med, n_med = (statistics.median(w for w, _ in t) for t in (full_t, raw_t, np_t))
+    f_cpu, r_cpu, n_cpu = (statistics.median(c for _, c in t) for t in (full_t, raw_t, np_t))
     return {
+        "full_cpu_ms_per_step": f_cpu * 1e3,
+        "numpy_cpu_ms_per_step": n_cpu * 1e3,
+        "raw_cpu_ms_per_step": r_cpu * 1e3,
+        "full_over_numpy_speed_cpu": n_cpu / f_cpu,
         "num_envs": num_envs,
         "full_steps_per_s": num_envs / f_med,
         "numpy_steps_per_s": num_envs / n_med,

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
 import sys
 import tempfile
 import time
@@ -34,6 +33,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
+from experiments.bench_common import summarise  # noqa: E402
 
 SETTINGS = {
     "num_envs": 8,
@@ -53,8 +53,8 @@ SETTINGS = {
 VARIANTS = ("torchrl", "sb3_numpy", "sb3_numpy_vec", "sb3_adapter")
 
 
-def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
-    """Wall time (s) of ``train`` with :data:`SETTINGS`."""
+def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> tuple[float, float]:
+    """Wall and CPU time (s) of ``train`` with :data:`SETTINGS`."""
     from cps_bench.agents import train
     from cps_bench.config import load
 
@@ -85,11 +85,11 @@ def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
         ]
     )
     with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = train(cfg, job_dir=Path(d))
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
     assert res.frames == total_frames, res.frames
-    return dt
+    return dt, dc
 
 
 def make_sb3_venv(kind: str, seed: int, n: int):
@@ -116,8 +116,8 @@ def make_sb3_venv(kind: str, seed: int, n: int):
     )
 
 
-def run_sb3(seed: int, total_frames: int, kind: str = "numpy") -> float:
-    """Wall time (s) of ``PPO.learn`` with :data:`SETTINGS` on the ``kind`` env."""
+def run_sb3(seed: int, total_frames: int, kind: str = "numpy") -> tuple[float, float]:
+    """Wall and CPU time (s) of ``PPO.learn`` with :data:`SETTINGS` on the ``kind`` env."""
     from stable_baselines3 import PPO
 
     s = SETTINGS
@@ -143,11 +143,11 @@ def run_sb3(seed: int, total_frames: int, kind: str = "numpy") -> float:
         device="cpu",
         verbose=0,
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=total_frames)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     venv.close()
-    return dt
+    return dt, dc
 
 
 def main() -> None:
@@ -170,24 +170,17 @@ def main() -> None:
         variants.append("torchrl_compile")
     torch.set_num_threads(1)
     frames = args.frames
-    times: dict[str, list[float]] = {v: [] for v in variants}
+    times: dict[str, list[tuple[float, float]]] = {v: [] for v in variants}
     for r in range(args.repeats):
         for v in variants:
             if v.startswith("torchrl"):
                 times[v].append(run_torchrl(r, frames, compile=v == "torchrl_compile"))
             else:
                 times[v].append(run_sb3(r, frames, kind=v.removeprefix("sb3_")))
-        print({k: round(v[-1], 2) for k, v in times.items()}, flush=True)
-    out = {f"{k}_steps_per_s": frames / statistics.median(v) for k, v in times.items()}
-    if "torchrl" in times:
-        for v in times:
-            if v.startswith("sb3"):
-                out[f"ratio_torchrl_over_{v}"] = (
-                    out["torchrl_steps_per_s"] / out[f"{v}_steps_per_s"]
-                )
+        print({k: [round(x, 2) for x in v[-1]] for k, v in times.items()}, flush=True)
+    out = summarise(times, frames)
     out.update(
         settings={**SETTINGS, "total_frames": frames},
-        times_s=times,
         repeats=args.repeats,
         torch_threads=torch.get_num_threads(),
         python=platform.python_version(),
@@ -196,7 +189,7 @@ def main() -> None:
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1))
-    print(json.dumps({k: v for k, v in out.items() if k.endswith("_s") or "ratio" in k}, indent=1))
+    print(json.dumps({k: v for k, v in out.items() if "steps_per_s" in k or "ratio" in k}, indent=1))
     print(f"wrote {args.out}")
 
 
