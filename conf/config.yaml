@@ -24,10 +24,13 @@ train:
   total_frames: 96000 # budget of algo=ppo|ddpg (ignored by algo=none)
   num_envs: 16
   attacks: [none, drift, noise, dos, fdi]
+  magnitudes: random  # each training episode draws its magnitudes from attack.*_range
 
 eval:
-  episodes: 8
-  scenarios: [none, drift, noise, dos, fdi]
+  episodes: 16
+  scenarios: [none, drift, noise, dos, fdi]  # in-distribution: nominal magnitudes, random timing
+  # held-out (never in train.attacks), see cps_bench/scenarios.py
+  heldout: [fdi_strong, drift_fast, fdi_long, drift_act, noise_act, dos_act, fdi_act, replay]
 
 kpi:
   pre_window: 5.0

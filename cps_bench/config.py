@@ -17,7 +17,13 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-ATTACKS = ("none", "drift", "noise", "dos", "fdi")
+from cps_bench.scenarios import HELDOUT
+
+ATTACKS = ("none", "drift", "noise", "dos", "fdi", "replay")
+TRAINED_ATTACKS = ("none", "drift", "noise", "dos", "fdi")
+"""The default training mix and in-distribution suite (``replay`` is held out)."""
+TIMINGS = ("random", "fixed")
+MAGNITUDES = ("nominal", "random")
 CONTROLLERS = ("pid", "mpc", "adaptive", "koopman")
 ALGOS = ("none", "ppo", "ddpg")
 REWARDS = ("exp", "pro", "lya", "lin")
@@ -109,32 +115,91 @@ class ChannelConfig:
         )
 
 
+def _check_range(key: str, v: list, lo_bound: float = 0.0) -> None:
+    _check(
+        len(v) == 2 and all(math.isfinite(x) for x in v) and lo_bound <= v[0] <= v[1],
+        key,
+        list(v),
+        f"needs [min, max] with {lo_bound:g} <= min <= max",
+    )
+
+
 @dataclass
 class AttackConfig:
-    """Cyber-attack parameters, SPEC §3. ``name`` selects the type a single run applies."""
+    """Cyber-attack parameters. ``name`` selects the type a single run applies.
+
+    Timing: ``timing=random`` draws each episode's onset in ``[onset_min, onset_max]`` and
+    duration in ``[duration_min, duration_max]`` (fractions of the episode);
+    ``timing=fixed`` uses ``[start, end)``. Magnitudes: ``magnitudes=nominal`` applies
+    ``rate``, ``gain``, ``bias``; ``magnitudes=random`` (what training uses, see
+    ``train.magnitudes``) draws them per episode from ``rate_range``, ``gain_range`` and
+    ``bias_range`` (the FDI bias with a random sign).
+    """
 
     name: str = "none"
-    start: float = 0.5
-    end: float = 0.7
+    timing: str = "random"  # random | fixed
+    start: float = 0.5  # timing=fixed: k_a as a fraction of the episode
+    end: float = 0.7  # timing=fixed: k_b
+    onset_min: float = 0.3  # timing=random: onset ~ U[onset_min, onset_max]
+    onset_max: float = 0.6
+    duration_min: float = 0.1  # timing=random: duration ~ U[duration_min, duration_max]
+    duration_max: float = 0.25
     target: str = "sensor"  # sensor | actuator
     rate: float = 0.1  # drift: bias slope per second
     gain: float = 20.0  # noise: std multiplier m of channel.noise_std
     bias: float = 0.5  # fdi: injected offset
+    magnitudes: str = "nominal"  # nominal | random
+    rate_range: list[float] = field(default_factory=lambda: [0.05, 0.2])
+    gain_range: list[float] = field(default_factory=lambda: [10.0, 30.0])
+    bias_range: list[float] = field(default_factory=lambda: [0.2, 0.8])  # |b|, either sign
 
     def __post_init__(self) -> None:
         _one_of("attack.name", self.name, ATTACKS)
+        _one_of("attack.timing", self.timing, TIMINGS)
         _one_of("attack.target", self.target, ("sensor", "actuator"))
-        for k in ("start", "end", "rate", "gain", "bias"):
+        _one_of("attack.magnitudes", self.magnitudes, MAGNITUDES)
+        fracs = ("start", "end", "onset_min", "onset_max", "duration_min", "duration_max")
+        for k in (*fracs, "rate", "gain", "bias"):
             _finite(f"attack.{k}", getattr(self, k))
-        _check(0.0 <= self.start <= 1.0, "attack.start", self.start, "must be in [0, 1]")
-        _check(0.0 <= self.end <= 1.0, "attack.end", self.end, "must be in [0, 1]")
+        for k in fracs:
+            v = getattr(self, k)
+            _check(0.0 <= v <= 1.0, f"attack.{k}", v, "must be in [0, 1]")
         _check(
             self.start < self.end,
             "attack.start",
             self.start,
             f"must be < attack.end={self.end}",
         )
+        for lo, hi in (("onset_min", "onset_max"), ("duration_min", "duration_max")):
+            _check(
+                getattr(self, lo) <= getattr(self, hi),
+                f"attack.{lo}",
+                getattr(self, lo),
+                f"must be <= attack.{hi}={getattr(self, hi)} (the range is empty)",
+            )
+        _check(self.duration_min > 0, "attack.duration_min", self.duration_min, "must be > 0")
+        _check(
+            self.onset_max + self.duration_max <= 1.0,
+            "attack.duration_max",
+            self.duration_max,
+            f"attack.onset_max + attack.duration_max = {self.onset_max + self.duration_max:g} "
+            "runs past the end of the episode (must be <= 1)",
+        )
         _check(self.gain >= 0, "attack.gain", self.gain, "must be >= 0")
+        for k in ("rate_range", "gain_range", "bias_range"):
+            _check_range(f"attack.{k}", getattr(self, k))
+
+    def window_bounds(self, n_steps: int) -> tuple[int, int, int]:
+        """``(earliest k_a, latest k_b, longest k_b - k_a)`` over the episodes, in steps."""
+        if self.timing == "fixed":
+            k_a, k_b = round(self.start * n_steps), round(self.end * n_steps)
+            return k_a, k_b, k_b - k_a
+        k_a = round(self.onset_min * n_steps)
+        return (
+            k_a,
+            round((self.onset_max + self.duration_max) * n_steps),
+            (round(self.duration_max * n_steps) + 1),
+        )
 
 
 @dataclass
@@ -417,7 +482,8 @@ class DetectorConfig:
 class TrainConfig:
     total_frames: int = 0
     num_envs: int = 16
-    attacks: list[str] = field(default_factory=lambda: list(ATTACKS))
+    attacks: list[str] = field(default_factory=lambda: list(TRAINED_ATTACKS))
+    magnitudes: str = "random"  # random: drawn per episode from attack.*_range | nominal
     resume: bool = False
     checkpoint_every: int = 10  # iterations
     progress: bool = True
@@ -432,6 +498,7 @@ class TrainConfig:
         )
         for a in self.attacks:
             _one_of("train.attacks", a, ATTACKS)
+        _one_of("train.magnitudes", self.magnitudes, MAGNITUDES)
         _check(
             self.checkpoint_every >= 1,
             "train.checkpoint_every",
@@ -443,7 +510,8 @@ class TrainConfig:
 @dataclass
 class EvalConfig:
     episodes: int = 8
-    scenarios: list[str] = field(default_factory=lambda: list(ATTACKS))
+    scenarios: list[str] = field(default_factory=lambda: list(TRAINED_ATTACKS))
+    heldout: list[str] = field(default_factory=lambda: list(HELDOUT))  # see cps_bench.scenarios
     seed_offset: int = 1_000_003  # evaluation seeds differ from training seeds
     timing_steps: int = 0  # steps timed at batch size 1 (0 = one full episode)
 
@@ -457,6 +525,14 @@ class EvalConfig:
         )
         for s in self.scenarios:
             _one_of("eval.scenarios", s, ATTACKS)
+        for s in self.heldout:
+            _one_of("eval.heldout", s, tuple(HELDOUT))
+        _check(
+            len(set(self.heldout)) == len(self.heldout),
+            "eval.heldout",
+            list(self.heldout),
+            "lists a scenario twice",
+        )
 
 
 @dataclass
@@ -506,15 +582,62 @@ class Config:
     def __post_init__(self) -> None:
         _check(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
         _check(self.threads >= 1, "threads", self.threads, "must be >= 1")
-        k_a = round(self.attack.start * self.episode.steps)
-        k_b = round(self.attack.end * self.episode.steps)
+        _check_attack_windows(self)
+        _check_algo(self)
+
+
+def _check_window(cfg: Config, at: AttackConfig, replay: bool, where: str = "") -> None:
+    """The attack window holds a step (and, for replay, a record of one window length).
+
+    (Whether the pre- and post-attack windows of the KPIs fit is checked by the KPIs.)
+    """
+    N = cfg.episode.steps
+    k_a, k_b, longest = at.window_bounds(N)
+    if at.timing == "fixed":
         _check(
             k_a < k_b,
             "attack.end",
-            self.attack.end,
-            f"the attack window must hold at least one step of episode.steps={self.episode.steps}",
+            at.end,
+            f"the attack window must hold at least one step of episode.steps={N}{where}",
         )
-        _check_algo(self)
+    key = "attack.start" if at.timing == "fixed" else "attack.onset_min"
+    if replay:
+        _check(
+            k_a >= longest,
+            key,
+            getattr(at, key[7:]),
+            f"replay records one window length before the attack: the onset (step {k_a}) "
+            f"must be >= the longest attack ({longest} steps){where}",
+        )
+
+
+def _check_attack_windows(cfg: Config) -> None:
+    from dataclasses import replace
+
+    used = {cfg.attack.name, *cfg.train.attacks, *cfg.eval.scenarios}
+    _check_window(cfg, cfg.attack, "replay" in used)
+    for name in cfg.eval.heldout:
+        sc = HELDOUT[name]
+        trained_on = name in cfg.train.attacks or (
+            sc.attack in cfg.train.attacks and sc.attack not in TRAINED_ATTACKS
+        )
+        _check(
+            not trained_on,
+            "eval.heldout",
+            name,
+            f"is in train.attacks={list(cfg.train.attacks)}: a held-out attack must not be "
+            "trained on",
+        )
+        try:
+            at = replace(cfg.attack, name=sc.attack, **sc.fields)
+            _check_window(cfg, at, sc.attack == "replay", f" (held-out scenario {name})")
+        except ConfigError as exc:
+            raise ConfigError(
+                "eval.heldout",
+                name,
+                "cannot run with this attack config (leave it out of eval.heldout or "
+                f"change the attack timing): {exc}",
+            ) from None
 
 
 CONTROLLER_SCHEMAS: dict[str, type] = {

@@ -1,4 +1,9 @@
-"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (SPEC §9–§10).
+"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (in-distribution:
+the training attacks at their nominal magnitudes) and ``eval.heldout`` (attacks never trained
+on, :mod:`cps_bench.scenarios`); ``kpis.csv`` has a row per scenario, ``all`` (mean over the
+in-distribution scenarios) and ``all_heldout`` (mean over the held-out ones). Every episode
+has its own attack window (``attack.timing``), its KPIs are computed on it, and
+``trajectories.csv`` carries it (``k_a``, ``k_b``).
 
 Each scenario runs ``eval.episodes`` episodes in one batch with seeds that differ from
 the training seeds (``seed + eval.seed_offset``; the same for every scenario and every
@@ -24,7 +29,9 @@ from cps_bench import kpi, kpi_detection
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
 from cps_bench.detection import ROC_COLUMNS, roc_rows
-from cps_bench.envs import make_env
+from cps_bench.envs import Attack, make_env
+from cps_bench.scenarios import get as get_scenario
+from cps_bench.scenarios import scenario_config
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
 KPI_COLUMNS = (
@@ -38,6 +45,7 @@ KPI_COLUMNS = (
 )
 DETECTOR_FIELDS = ("alarm", "det_stat")  # trajectories.csv, after the parameters
 PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
+WINDOW_FIELDS = ("k_a", "k_b")  # trajectories.csv: the episode's attack window [k_a, k_b)
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
 
@@ -60,7 +68,7 @@ class EvalResult:
     scenarios: list[ScenarioResult]
     step_time_max_ms: float
     Ts: float
-    window: tuple[int, int]  # attack window [k_a, k_b) in steps
+    window: tuple[int, int] | None  # the common window [k_a, k_b) (attack.timing=fixed)
     rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, "all" last
 
 
@@ -89,7 +97,8 @@ def run_scenario(
 ) -> ScenarioResult:
     """Roll out ``cfg.eval.episodes`` episodes of ``scenario``; trajectories and KPIs."""
     E, N = cfg.eval.episodes, cfg.episode.steps
-    env = make_env(cfg, E, attacks=[scenario], seed=seed)
+    cfg_sc = scenario_config(cfg, scenario)
+    env = make_env(cfg_sc, E, attacks=[cfg_sc.attack.name], seed=seed)
     ctrl = _prepare(env, norm_state)
     act = policy if policy is not None else zero_policy(env)
     fallbacks0 = getattr(ctrl, "fallbacks", 0)
@@ -98,6 +107,8 @@ def run_scenario(
     if detector:
         cols.update(alarm=[], det_stat=[], det_z=[])
     td = env.reset()
+    attack = next(t for t in env.transform if isinstance(t, Attack))
+    windows = {"k_a": attack.k_a.numpy().copy(), "k_b": attack.k_b.numpy().copy()}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(N):
             td = act(td)
@@ -117,14 +128,14 @@ def run_scenario(
             cols["params"].append(nxt.get(("controller", "params")))
             td = nxt
     arrays = {k: torch.stack(v, dim=1).double().numpy() for k, v in cols.items()}
-    at = cfg.attack
+    arrays.update(windows)  # each episode's own attack window [k_a, k_b), [E]
     kpis = kpi.episode_kpis(
         arrays["r"],
         arrays["y"],
         arrays["u"],
         Ts=cfg.plant.Ts,
-        start=at.start,
-        end=at.end,
+        k_a=windows["k_a"],
+        k_b=windows["k_b"],
         pre_window=cfg.kpi.pre_window,
         post_delay=cfg.kpi.post_delay,
         e_tol=cfg.kpi.e_tol,
@@ -182,18 +193,20 @@ def evaluate(
     """
     seed = cfg.seed + cfg.eval.seed_offset
     results = []
-    for sc in cfg.eval.scenarios:
+    for sc in (*cfg.eval.scenarios, *cfg.eval.heldout):
         t0 = time.perf_counter()
         res = run_scenario(cfg, sc, policy=policy, norm_state=norm_state, seed=seed)
         results.append(res)
         if progress is not None:
+            tag = " (held out)" if get_scenario(sc).heldout else ""
             progress(
-                f"  {sc:<6} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
-                f"({time.perf_counter() - t0:.1f} s)"
+                f"  {sc:<10} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
+                f"({time.perf_counter() - t0:.1f} s){tag}"
             )
     step_ms = time_controller(cfg, policy=policy, norm_state=norm_state, seed=seed)
     N = cfg.episode.steps
-    window = (round(cfg.attack.start * N), round(cfg.attack.end * N))
+    fixed = cfg.attack.timing == "fixed"
+    window = (round(cfg.attack.start * N), round(cfg.attack.end * N)) if fixed else None
     out = EvalResult(results, step_ms, cfg.plant.Ts, window)
     extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
     for res in results:
@@ -206,13 +219,21 @@ def evaluate(
                 **res.detection,
             }
         )
-    all_row = {"scenario": "all"}
-    for key in kpi.KPI_KEYS:
-        all_row[key] = float(np.mean([r.kpis[key] for r in results]))
-    all_row.update(extra, mpc_fallbacks=sum(r.fallbacks for r in results))
-    all_row.update(kpi_detection.mean_rows([r.detection for r in results]))
-    out.rows.append(all_row)
+    n_in = len(cfg.eval.scenarios)
+    out.rows.append(_mean_row("all", results[:n_in], extra))
+    if cfg.eval.heldout:
+        out.rows.append(_mean_row("all_heldout", results[n_in:], extra))
     return out
+
+
+def _mean_row(name: str, results: list[ScenarioResult], extra: dict) -> dict:
+    """Mean of the scenarios' KPIs (``mpc_fallbacks``: the total); ``all``, ``all_heldout``."""
+    row = {"scenario": name}
+    for key in kpi.KPI_KEYS:
+        row[key] = float(np.mean([r.kpis[key] for r in results]))
+    row.update(extra, mpc_fallbacks=sum(r.fallbacks for r in results))
+    row.update(kpi_detection.mean_rows([r.detection for r in results]))
+    return row
 
 
 def _fmt(v) -> str:
@@ -243,7 +264,16 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
     with traj_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
-            ["scenario", "episode", "k", "t", *TRAJ_FIELDS, *PARAM_COLUMNS, *DETECTOR_FIELDS]
+            [
+                "scenario",
+                "episode",
+                "k",
+                "t",
+                *TRAJ_FIELDS,
+                *WINDOW_FIELDS,
+                *PARAM_COLUMNS,
+                *DETECTOR_FIELDS,
+            ]
         )
         for res in result.scenarios:
             a = res.arrays
@@ -272,6 +302,8 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                             repr(float(a["u"][e, k])),
                             repr(float(a["tau"][e, k])),
                             int(a["attack"][e, k]),
+                            int(a["k_a"][e]),
+                            int(a["k_b"][e]),
                             *params,
                             *det,
                         ]

@@ -25,7 +25,7 @@ def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: 
     n_rows = 3 if res.param_names else 2
     fig, axes = plt.subplots(n_rows, 1, figsize=(8, 2.2 * n_rows + 0.6), sharex=True)
     ax = axes[0]
-    window = result.window if res.scenario != "none" else None
+    window = (int(a["k_a"][0]), int(a["k_b"][0])) if res.scenario != "none" else None
     if window:
         _shade(ax, window, Ts, f"{res.scenario} attack")
     ax.fill_between(

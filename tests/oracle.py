@@ -52,7 +52,39 @@ def make_streams(n_calls: int, B: int, *, max_delay: int, n_types: int, seed: in
         "channel.delay": torch.randint(0, max_delay + 1, (n_calls, B), generator=g),
         "attack.noise": torch.randn(n_calls, B, generator=g, dtype=f64),
         "attack.type": torch.randint(0, n_types, (n_calls, B), generator=g),
+        **{
+            f"attack.{k}": torch.rand(n_calls, B, generator=g, dtype=f64)
+            for k in ("onset", "duration", "rate", "gain", "bias", "sign")
+        },
     }
+
+
+def oracle_window(cfg, streams, b: int) -> tuple[int, int]:
+    """Episode ``b``'s attack window ``[k_a, k_b)`` (its own draws with timing=random)."""
+    at, N = cfg.attack, cfg.episode.steps
+    if at.timing == "fixed":
+        return round(at.start * N), round(at.end * N)
+    onset = at.onset_min + (at.onset_max - at.onset_min) * float(streams["attack.onset"][0, b])
+    dur = at.duration_min + (at.duration_max - at.duration_min) * float(
+        streams["attack.duration"][0, b]
+    )
+    k_a = round(onset * N)
+    return k_a, min(N, max(k_a + 1, round((onset + dur) * N)))
+
+
+def oracle_magnitudes(cfg, streams, b: int) -> tuple[float, float, float]:
+    """Episode ``b``'s ``(rate, gain, bias)``: nominal, or drawn from the ranges."""
+    at = cfg.attack
+    if at.magnitudes == "nominal":
+        return at.rate, at.gain, at.bias
+
+    def u(name, lo_hi):
+        return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * float(streams[f"attack.{name}"][0, b])
+
+    bias = u("bias", at.bias_range)
+    if float(streams["attack.sign"][0, b]) < 0.5:
+        bias = -bias
+    return u("rate", at.rate_range), u("gain", at.gain_range), bias
 
 
 def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -> dict:
@@ -64,7 +96,8 @@ def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -
     p, ch, at = cfg.plant, cfg.channel, cfg.attack
     N = cfg.episode.steps
     n = len(u_cmd)
-    k_a, k_b = round(at.start * N), round(at.end * N)
+    k_a, k_b = oracle_window(cfg, streams, b)
+    rate, gain, bias = oracle_magnitudes(cfg, streams, b)
     k_drift = round(ch.drift_start * N)
     kind = types[int(streams["attack.type"][0, b])] if len(types) > 1 else types[0]
     if p.tau_schedule == "sinusoid":
@@ -83,24 +116,29 @@ def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -
     last_val, last_idx = x, -1
     hold = None
     out = {"y": [], "y_meas": [], "u": [], "tau": [], "active": [], "kind": kind}
+    out["window"] = (k_a, k_b)
     noise_calls = 0
+    tape = {}  # replay: the value transmitted at each step
 
     def attacked(k, v):
         nonlocal hold, noise_calls
         in_win = k_a <= k < k_b
+        tape[k] = v
         if k == k_a:
             hold = v
         if kind == "drift" and in_win:
-            v = v + at.rate * (k - k_a) * p.Ts
+            v = v + rate * (k - k_a) * p.Ts
         if "noise" in types:
             z = float(streams["attack.noise"][noise_calls, b])
             noise_calls += 1
             if kind == "noise" and in_win:
-                v = v + at.gain * ch.noise_std * z
+                v = v + gain * ch.noise_std * z
         if kind == "dos" and in_win:
             v = hold
         if kind == "fdi" and in_win:
-            v = v + at.bias
+            v = v + bias
+        if kind == "replay" and in_win:
+            v = tape[max(0, k - (k_b - k_a))]  # the env clamps at step 0 too
         return v
 
     for k in range(n + 1):

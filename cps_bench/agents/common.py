@@ -20,6 +20,7 @@ from torchrl.modules import MLP
 
 from cps_bench.config import Config
 from cps_bench.envs.factory import make_env
+from cps_bench.scenarios import training_config
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 RESUME_SEED_STRIDE = 7919  # a resumed run reseeds its env with seed + stride * iteration
@@ -62,7 +63,7 @@ def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
             episodes of the run (a fresh run uses ``cfg.seed``).
     """
     seed = cfg.seed + RESUME_SEED_STRIDE * iteration
-    env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    env = make_env(training_config(cfg), cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
     env.append_transform(RewardSum())
     return env
 

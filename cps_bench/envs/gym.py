@@ -18,6 +18,7 @@ from gymnasium import spaces
 from cps_bench.config import Config, load
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.factory import make_env
+from cps_bench.scenarios import training_config
 
 ENV_IDS = {"cps_bench/RLPID-v0": "pid", "cps_bench/RLMPC-v0": "mpc"}
 
@@ -55,7 +56,7 @@ class CPSGymEnv(gymnasium.Env):
         super().__init__()
         self.cfg = cfg
         types = list(cfg.train.attacks) if attacks is None else list(attacks)
-        self.env = make_env(cfg, 1, attacks=types)
+        self.env = make_env(training_config(cfg), 1, attacks=types)
         self.wrapper = w = controller_of(self.env)
         spec = self.env.action_spec
         self._action_dtype = spec.dtype

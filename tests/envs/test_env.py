@@ -38,14 +38,34 @@ def test_check_env_specs_full_env(controller):
     check_env_specs(make_env(load([f"controller={controller}"]), 5, attacks=list(ATTACKS)))
 
 
+FIXED = "attack.timing=fixed"
+NO_HELDOUT = "eval.heldout=[]"  # windows too early for the held-out replay
+# random timing within the oracle's T = 120 steps: k_a in [48, 60], k_b - k_a in [30, 45]
+EARLY = [
+    "attack.onset_min=0.16",
+    "attack.onset_max=0.2",
+    "attack.duration_min=0.1",
+    "attack.duration_max=0.15",
+]
 CASES = [
     # (overrides, batch size, attack types)
-    (["channel=lossy", "attack.start=0.2", "attack.end=0.3"], 1, ["dos"]),
-    (["channel=lossy", "attack.start=0.2", "attack.end=0.35"], 7, list(ATTACKS)),
+    ([FIXED, NO_HELDOUT, "channel=lossy", "attack.start=0.2", "attack.end=0.3"], 1, ["dos"]),
+    ([FIXED, NO_HELDOUT, "channel=lossy", "attack.start=0.2", "attack.end=0.35"], 7, list(ATTACKS)),
     (["channel=lossy", "channel.p_drop=0.4", "channel.max_delay=4"], 5, ["none"]),
-    (["channel=ideal", "attack.start=0.1", "attack.end=0.3"], 4, ["drift", "fdi", "noise"]),
     (
-        ["channel=lossy", "attack.target=actuator", "attack.start=0.1", "attack.end=0.3"],
+        [FIXED, NO_HELDOUT, "channel=ideal", "attack.start=0.1", "attack.end=0.3"],
+        4,
+        ["drift", "fdi", "noise"],
+    ),
+    (
+        [
+            FIXED,
+            NO_HELDOUT,
+            "channel=lossy",
+            "attack.target=actuator",
+            "attack.start=0.1",
+            "attack.end=0.3",
+        ],
         6,
         list(ATTACKS),
     ),
@@ -54,7 +74,27 @@ CASES = [
         3,
         ["noise"],
     ),
-    (["channel=lossy", "channel.max_delay=0", "attack.start=0.0", "attack.end=0.2"], 2, ["dos"]),
+    (
+        [
+            FIXED,
+            NO_HELDOUT,
+            "channel=lossy",
+            "channel.max_delay=0",
+            "attack.start=0.0",
+            "attack.end=0.2",
+        ],
+        2,
+        ["dos"],
+    ),
+    # every episode its own window and (training) its own magnitudes, replay included
+    ([*EARLY, "channel=lossy", "attack.magnitudes=random"], 9, list(ATTACKS)),
+    (
+        [*EARLY, "channel=ideal", "attack.target=actuator", "attack.magnitudes=random"],
+        8,
+        list(ATTACKS),
+    ),
+    ([*EARLY, "channel=lossy"], 6, ["replay"]),
+    ([*EARLY, "channel=lossy", "attack.target=actuator"], 5, ["replay", "fdi"]),
 ]
 
 
@@ -98,7 +138,7 @@ def test_matches_scalar_oracle(overrides, B, types):
 
 
 def _const_rollout(overrides, *, steps=300, u=2.0, B=2, attacks=None, seed=0):
-    cfg = load(overrides)
+    cfg = load(["attack.timing=fixed", *overrides])  # the 50-70 % window: k = 150..209
     env = make_env(cfg, B, attacks=attacks, controller=False, reward=False, seed=seed)
     keys = ("plant", "y_meas", "attack")
     td = env.reset()

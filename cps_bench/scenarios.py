@@ -1,0 +1,87 @@
+"""What the agent meets: the training distribution and the evaluation scenarios.
+
+**Training** (:func:`training_config`): every episode draws its attack type from
+``train.attacks``, its window (``attack.timing``) and, with ``train.magnitudes=random``, its
+magnitudes from ``attack.rate_range``, ``attack.gain_range``, ``attack.bias_range``.
+
+An **in-distribution** scenario is an attack type of the training mix at its nominal
+magnitudes (``attack.bias``, ``attack.rate``, ``attack.gain``) with the configured timing
+(random windows by default). A **held-out** scenario is an attack the agent never meets in
+training (:data:`HELDOUT`): a larger magnitude, a longer window, the actuator channel instead
+of the sensor, or a new attack type (``replay``). Each is the run's attack config with a few
+fields replaced; ``eval.heldout`` selects which ones the evaluation runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One evaluation scenario: an attack type and the attack fields it changes.
+
+    Args:
+        name: the scenario's name (a ``kpis.csv`` row).
+        attack: the attack type (``attack.name``).
+        fields: attack config fields replaced for this scenario, e.g. ``{"bias": 1.0}``.
+        description: one line for the docs and the report.
+    """
+
+    name: str
+    attack: str
+    fields: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+    heldout: bool = True
+
+
+HELDOUT: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario("fdi_strong", "fdi", {"bias": 1.0}, "FDI with bias 1.0 (nominal 0.5)"),
+        Scenario("drift_fast", "drift", {"rate": 0.3}, "drift at 0.3 /s (nominal 0.1 /s)"),
+        Scenario(
+            "fdi_long",
+            "fdi",
+            {"duration_min": 0.4, "duration_max": 0.4, "onset_max": 0.45, "start": 0.4, "end": 0.8},
+            "nominal FDI for 40 % of the episode (onset in [onset_min, 0.45]; fixed: 0.4-0.8)",
+        ),
+        Scenario("drift_act", "drift", {"target": "actuator"}, "nominal drift on the input"),
+        Scenario("noise_act", "noise", {"target": "actuator"}, "nominal noise on the input"),
+        Scenario("dos_act", "dos", {"target": "actuator"}, "nominal DoS on the input"),
+        Scenario("fdi_act", "fdi", {"target": "actuator"}, "nominal FDI on the input"),
+        Scenario(
+            "replay",
+            "replay",
+            {},
+            "replay: the measurements of the window length before the attack, played back",
+        ),
+    )
+}
+"""The held-out scenarios, by name (the choices of ``eval.heldout``)."""
+
+
+def get(name: str) -> Scenario:
+    """The scenario ``name``: a held-out one, or an attack type at its nominal magnitudes."""
+    if name in HELDOUT:
+        return HELDOUT[name]
+    return Scenario(name, name, {}, f"{name} at its nominal magnitudes", heldout=False)
+
+
+def scenario_config(cfg, name: str):
+    """``cfg`` with the attack of scenario ``name`` (validated again by the dataclasses).
+
+    The result runs that one scenario: its ``eval.heldout`` is empty (the held-out scenarios
+    were checked against the run's own attack config).
+    """
+    sc = get(name)
+    attack = replace(cfg.attack, name=sc.attack, **sc.fields)
+    return replace(cfg, attack=attack, eval=replace(cfg.eval, heldout=[]))
+
+
+def training_config(cfg):
+    """``cfg`` as the training env uses it: ``attack.magnitudes = train.magnitudes``."""
+    if cfg.attack.magnitudes == cfg.train.magnitudes:
+        return cfg
+    return replace(cfg, attack=replace(cfg.attack, magnitudes=cfg.train.magnitudes))
