@@ -53,6 +53,7 @@ from cps_bench.agents.common import (
     save_policy,
     set_rng_state,
 )
+from cps_bench.agents.privileged import critic_in_dim, critic_in_keys
 from cps_bench.config import Config, PPOConfig
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
@@ -128,14 +129,14 @@ def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOper
         return_log_prob=True,
         default_interaction_type=ExplorationType.RANDOM,
     )
-    value_net = make_mlp(obs_dim, 1, algo.hidden, ACTIVATION)
+    value_net = make_mlp(critic_in_dim(algo, obs_dim), 1, algo.hidden, ACTIVATION)
     for layer in value_net.modules():
         if isinstance(layer, nn.Linear):
             nn.init.orthogonal_(layer.weight, math.sqrt(2))
             layer.bias.data.zero_()
     last = [m for m in value_net.modules() if isinstance(m, nn.Linear)][-1]
     nn.init.orthogonal_(last.weight, 1.0)
-    critic = ValueOperator(value_net, in_keys=["observation"])
+    critic = ValueOperator(value_net, in_keys=critic_in_keys(algo))  # the actor: observation only
     return actor, critic, loc_net
 
 
@@ -150,10 +151,14 @@ class GaussianClipPPOLoss(ClipPPOLoss):
     out, instead of building the distribution and the intermediate TensorDicts per
     minibatch. It needs an actor whose first module maps ``"observation"`` to
     ``(loc, scale)`` with an ``IndependentNormal`` on top, a critic reading
-    ``"observation"`` and ``loss_critic_type="l2"`` (``make_loss`` builds exactly that; the
+    ``"observation"`` (and ``"privileged"``, :mod:`cps_bench.agents.privileged`) and ``loss_critic_type="l2"`` (``make_loss`` builds exactly that; the
     tests hold it to the parent's forward). Outputs: ``loss_objective``, ``loss_critic``,
     ``loss_entropy``, ``entropy``, ``clip_fraction``.
     """
+
+    @property
+    def _critic_keys(self) -> list:
+        return list(self.critic_network.in_keys)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
@@ -170,7 +175,8 @@ class GaussianClipPPOLoss(ClipPPOLoss):
         log_weight_clip = log_weight.clamp(low, high)
         gain = torch.minimum(log_weight.exp() * adv, log_weight_clip.exp() * adv)
         entropy = (log_scale + (0.5 + _HALF_LOG_2PI)).sum(-1)
-        value = self.critic_network.module(obs)
+        # the critic's inputs: "observation" (+ "privileged" with algo.critic=privileged)
+        value = self.critic_network.module(*(tensordict.get(k) for k in self._critic_keys))
         err = tensordict.get(keys.value_target) - value
         return TensorDict(
             loss_objective=-gain.mean(),
