@@ -69,7 +69,12 @@ class EvalResult:
     step_time_max_ms: float
     Ts: float
     window: tuple[int, int] | None  # the common window [k_a, k_b) (attack.timing=fixed)
-    rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, "all" last
+    rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, then all, all_heldout
+
+    @property
+    def all_row(self) -> dict:
+        """The ``all`` row: the mean over the in-distribution scenarios."""
+        return next(r for r in self.rows if r["scenario"] == "all")
 
 
 def _prepare(env, norm_state: dict | None) -> ControllerWrapper:

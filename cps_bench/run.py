@@ -143,7 +143,7 @@ def log_results(tr, ev, job_dir: Path, name: str) -> None:
             if k != "scenario"
         }
     )
-    tr.set_tags({"mlflow.note.content": kpi_line(ev.rows[-1])})
+    tr.set_tags({"mlflow.note.content": kpi_line(ev.all_row)})
     tr.log_artifact(traj_path, "eval")
     tr.log_artifact(kpi_path, "eval")
     if (job_dir / "eval" / "roc.csv").is_file():
@@ -209,8 +209,8 @@ def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> di
         "tracking_overhead_s": tr.overhead_s,
     }
     (job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
-    _finish_state(job_dir, tr, ev.rows[-1], timing["wall_time_s"])
-    return ev.rows[-1]
+    _finish_state(job_dir, tr, ev.all_row, timing["wall_time_s"])
+    return ev.all_row
 
 
 def _finish_state(job_dir: Path, tr, row: dict, wall_s: float) -> None:

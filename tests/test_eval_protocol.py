@@ -95,11 +95,13 @@ def test_evaluation_draws_are_disjoint_from_training_draws(monkeypatch, tmp_path
 def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
     """Paired comparisons: the fixed PID and the fixed MPC meet the same plants and channel."""
     log = _Log(monkeypatch)
-    evaluate(smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
-                   "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    evaluate(smoke("algo=none", "episode.steps=60", "attack.timing=fixed", "attack.start=0.2",
+                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0",
+                   "eval.heldout=[]"))  # fmt: skip
     pid = log.take()
-    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.start=0.2",
-                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.timing=fixed",
+                   "attack.start=0.2", "attack.end=0.4", "kpi.pre_window=1.0",
+                   "kpi.post_delay=1.0", "eval.heldout=[]"))  # fmt: skip
     mpc = log.take()
     for name in FLOAT_STREAMS:
         assert [v.tolist() for v in pid.get(name, [])] == [v.tolist() for v in mpc.get(name, [])]
@@ -109,8 +111,8 @@ def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
 def test_evaluation_depends_on_the_seed_not_on_the_training_run(trained):
     """Evaluation draws follow the run's seed: another seed gives other KPIs."""
     cfg, res = trained
-    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows[-1]
-    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).rows[-1]
+    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).all_row
+    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).all_row
     assert a["mse"] != c["mse"]
 
 

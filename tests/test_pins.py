@@ -13,10 +13,20 @@ import math
 
 import pytest
 
-from tests.pins.make_pins import BASELINES, PINS, TRAINED, baseline_pins, train_pins
+from tests.pins.make_pins import (
+    BASELINES,
+    FIXED,
+    PINS,
+    PINS_FIXED,
+    TRAINED,
+    baseline_pins,
+    train_pins,
+)
 
 REL = ABS = 1e-12
 PINNED = json.loads(PINS.read_text())
+# Pinned before random attack timing became the default: FIXED must still give them.
+PINNED_FIXED = json.loads(PINS_FIXED.read_text())
 # KPIs renamed by design since the pins were taken: the former ratio ReI is ``rei_rel``
 # (``rei`` is now the absolute index). KPIs added since (detection, ``rei``) are not pinned.
 RENAMED = {"rei": "rei_rel"}
@@ -58,6 +68,19 @@ def test_baseline_kpis_are_pinned(controller):
 @pytest.mark.parametrize(("controller", "algo"), TRAINED)
 def test_smoke_training_is_pinned(controller, algo):
     bad = _compare(train_pins(controller, algo), PINNED[f"train/{controller}_{algo}"])
+    assert not bad, "\n".join(bad[:20])
+
+
+@pytest.mark.parametrize("controller", BASELINES)
+def test_fixed_timing_reproduces_the_former_baseline_pins(controller):
+    bad = _compare(baseline_pins(controller, FIXED), PINNED_FIXED[f"baseline/{controller}"])
+    assert not bad, "\n".join(bad[:20])
+
+
+@pytest.mark.parametrize(("controller", "algo"), TRAINED)
+def test_fixed_timing_reproduces_the_former_training_pins(controller, algo):
+    got = train_pins(controller, algo, FIXED)
+    bad = _compare(got, PINNED_FIXED[f"train/{controller}_{algo}"])
     assert not bad, "\n".join(bad[:20])
 
 

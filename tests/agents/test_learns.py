@@ -30,8 +30,10 @@ SMALL = [
     "train.attacks=[none]",
     "eval.scenarios=[none]",
     "episode.steps=100",
+    "attack.timing=fixed",  # the windows these numbers were measured with
     "attack.start=0.3",
     "attack.end=0.5",
+    "eval.heldout=[]",
     "train.num_envs=8",
     "train.total_frames=8000",
     "train.progress=false",
@@ -51,11 +53,11 @@ def test_trained_policy_beats_the_fixed_controller(algo, tmp_path):
     cfg = load([*SMALL, *ALGO[algo]])
     res = train(cfg, job_dir=tmp_path)
     assert res.frames == 8000
-    fixed = evaluate(cfg).rows[-1]["mse"]
-    trained = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows[-1]["mse"]
+    fixed = evaluate(cfg).all_row["mse"]
+    trained = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).all_row["mse"]
     assert 0.10 < fixed < 0.20  # the fixed PID's error on these episodes (0.139)
     assert trained < MARGIN * fixed, f"{algo}: trained mse {trained:.4f} vs fixed {fixed:.4f}"
     # the policy saved in policy.pt is the one that learned
     policy, norm_state = load_policy(res.policy_path, cfg)
-    again = evaluate(cfg, policy=policy, norm_state=norm_state).rows[-1]["mse"]
+    again = evaluate(cfg, policy=policy, norm_state=norm_state).all_row["mse"]
     assert again == trained

@@ -1,7 +1,10 @@
 """Pinned numbers: the KPIs of the four baselines and of two smoke training runs.
 
 ``python tests/pins/make_pins.py`` recomputes them and writes ``tests/pins/pins.json``;
-``tests/test_pins.py`` recomputes them and compares. Regenerate the file only when a
+``tests/test_pins.py`` recomputes them and compares. ``tests/pins/pins_fixed.json`` holds
+the pins taken before random attack timing became the default: the same runs with
+:data:`FIXED` (the paper's 50–70 % window, nominal training magnitudes, no held-out
+scenarios) must still reproduce them (``make_pins.py --fixed`` would rewrite them). Regenerate the file only when a
 change alters results by design, and say why in the commit message.
 
 What is pinned (all in-process, one torch thread):
@@ -26,6 +29,9 @@ import numpy as np
 import torch
 
 PINS = Path(__file__).with_name("pins.json")
+PINS_FIXED = Path(__file__).with_name("pins_fixed.json")
+FIXED = ("attack.timing=fixed", "train.magnitudes=nominal", "eval.heldout=[]")
+"""The overrides that give back the behaviour before random timing and held-out scenarios."""
 BASELINES = ("pid", "mpc", "adaptive", "koopman")
 TRAINED = (("pid", "ppo"), ("mpc", "ddpg"))
 WALL_CLOCK = {"step_time_max_ms", "train_time_s", "cpu_pct"}
@@ -49,23 +55,23 @@ def literal(algo: str) -> list[str]:
     return ["experiment=paper_literal", "eval.episodes=2", "algo.critic=actor_obs", *extra]
 
 
-def baseline_pins(controller: str) -> dict:
+def baseline_pins(controller: str, extra: tuple[str, ...] = ()) -> dict:
     from cps_bench.config import load
     from cps_bench.envs.draws import seed_everything
     from cps_bench.evaluate import evaluate
 
-    cfg = load([f"controller={controller}", "algo=none", "eval.episodes=2"])
+    cfg = load([f"controller={controller}", "algo=none", "eval.episodes=2", *extra])
     seed_everything(cfg.seed)
     return _rows(evaluate(cfg))
 
 
-def train_pins(controller: str, algo: str) -> dict:
+def train_pins(controller: str, algo: str, extra: tuple[str, ...] = ()) -> dict:
     from cps_bench.agents import train
     from cps_bench.config import load
     from cps_bench.envs.draws import seed_everything
     from cps_bench.evaluate import evaluate
 
-    cfg = load([f"controller={controller}", f"algo={algo}", "debug=smoke", *literal(algo)])
+    cfg = load([f"controller={controller}", f"algo={algo}", "debug=smoke", *literal(algo), *extra])
     seed_everything(cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         res = train(cfg, job_dir=Path(tmp))
@@ -86,13 +92,13 @@ def train_pins(controller: str, algo: str) -> dict:
     }
 
 
-def compute() -> dict:
+def compute(extra: tuple[str, ...] = ()) -> dict:
     torch.set_num_threads(1)
     pins: dict = {}
     for c in BASELINES:
-        pins[f"baseline/{c}"] = baseline_pins(c)
+        pins[f"baseline/{c}"] = baseline_pins(c, extra)
     for c, a in TRAINED:
-        pins[f"train/{c}_{a}"] = train_pins(c, a)
+        pins[f"train/{c}_{a}"] = train_pins(c, a, extra)
     return pins
 
 
@@ -100,6 +106,8 @@ if __name__ == "__main__":
     import os
 
     os.environ.setdefault("CPS_BENCH_QUIET", "1")
-    out = Path(sys.argv[1]) if len(sys.argv) > 1 else PINS
-    out.write_text(json.dumps(compute(), indent=1, sort_keys=True) + "\n")
+    fixed = "--fixed" in sys.argv[1:]
+    args = [a for a in sys.argv[1:] if a != "--fixed"]
+    out = Path(args[0]) if args else PINS_FIXED if fixed else PINS
+    out.write_text(json.dumps(compute(FIXED if fixed else ()), indent=1, sort_keys=True) + "\n")
     print(f"wrote {out}")
