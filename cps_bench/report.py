@@ -60,13 +60,15 @@ from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's p
     normalise,
     rank,
 )
+from cps_bench.scenarios import HELDOUT
 
 if TYPE_CHECKING:
     from cps_bench.report_plots import RadarInfo
 
 log = logging.getLogger(__name__)
 
-SCENARIOS = ("none", "drift", "noise", "dos", "fdi")
+SCENARIOS = ("none", "drift", "noise", "dos", "fdi", *HELDOUT)
+"""Scenario order: in-distribution, then the held-out ones."""
 BASELINES = ("pid", "pid_simc", "mpc", "adaptive", "koopman")
 """Baseline controllers in report order; ``pid_simc`` is the PID with SIMC gains."""
 RESILIENCE_KPIS = ("rei", "mam")
