@@ -55,7 +55,9 @@ def _options(group: str) -> list[str]:
         GlobalHydra.instance().clear()
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             loader = GlobalHydra.instance().config_loader()
-            return sorted(set(loader.get_group_options(group)))
+            options = set(loader.get_group_options(group))
+            # the ConfigStore's schemas (``<name>_schema``) are no options a user can pick
+            return sorted(o for o in options if not o.endswith("_schema"))
     except Exception:
         return sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
 

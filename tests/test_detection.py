@@ -43,7 +43,7 @@ def test_given_threshold_and_sigma_are_kept_and_calibration_is_stored(tmp_path):
     [
         (["detector=cusum", "detector.far=0"], "error"),
         (["detector=cusum", "detector.far=1.5"], "error"),
-        (["detector=foo"], "detector=foo is not an option: one of chi2, cusum"),
+        (["detector=foo"], "detector=foo is not an option: one of chi2, cusum, none"),
         (["detector=cusum", "detector.response=kalman"], "error"),
         (["detector.response=model"], "error"),
         (["detector=chi2", "detector.window=0"], "error"),
@@ -55,7 +55,7 @@ def test_bad_input_is_one_line_naming_the_key(args, message):
     key = args[-1].split("=")[0]
     assert err.startswith(f"{key}=")
     if message != "error":
-        assert err.startswith(message) and "none" in err
+        assert err == message
     expected = {
         "detector.far": "must be in (0, 1)",
         "detector.response": "one of none, model" if "kalman" in args[-1] else "needs a detector",
