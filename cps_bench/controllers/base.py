@@ -157,6 +157,8 @@ class ControllerWrapper(_PlainState, Transform):
         self.features: InnovationFeatures | None = None  # controller.obs=extended
         self.param_init: torch.Tensor | None = None
         self.emit_raw = False  # also write "observation_raw" (normalised by the learner)
+        self.detector_features = False  # obs=extended with a detector: its statistic and alarm
+        self._det_rows: list[torch.Tensor] = []
         self.u_prev = torch.zeros(B, dtype=dtype)
         self.u = torch.zeros(B, dtype=dtype)
         self._no_params = torch.zeros(B, 0, dtype=dtype)
@@ -201,6 +203,12 @@ class ControllerWrapper(_PlainState, Transform):
             a, b = nominal
             self.features = InnovationFeatures(a, b, num_envs=self.num_envs, dtype=self.dtype)
             self.norm = RunningNorm(4 + N_FEATURES + 1)
+
+    def observe_detector(self) -> None:
+        """With ``obs=extended``, add the detector's statistic ``S_k`` and alarm to the observation."""
+        if self.features is not None and not self.detector_features:
+            self.detector_features = True
+            self.norm = RunningNorm(int(self.norm.sum.numel()) + 2)
 
     def integral_state(self) -> torch.Tensor:
         """The controller's integral of the measured error, ``[B]`` (0 if it keeps none)."""
@@ -270,7 +278,8 @@ class ControllerWrapper(_PlainState, Transform):
 
     def raw_features(self, y_meas, r, mask: torch.Tensor | None = None) -> torch.Tensor:
         """The features the norm acts on, feature-major ``[4 (+5), B]``: ``z = (y_meas, r, e,
-        u_{k-1})``, with ``obs=extended`` also ``(ν, mean |ν|, mean ν², h, I)``."""
+        u_{k-1})``, with ``obs=extended`` also ``(ν, mean |ν|, mean ν², h, I)`` and, with a
+        detector (:meth:`observe_detector`), its statistic and alarm ``(S, alarm)``."""
         rows = [y_meas, r, r - y_meas, self.u]
         if self.features is not None:
             if mask is None:
@@ -278,6 +287,8 @@ class ControllerWrapper(_PlainState, Transform):
             else:
                 f = self.features.reset(mask, y_meas)
             rows += [*f.unbind(0), self.integral_state()]
+            if self.detector_features:
+                rows += self._det_rows
         return torch.stack(rows)
 
     def observation(self, y_meas, r, s, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -300,6 +311,9 @@ class ControllerWrapper(_PlainState, Transform):
 
     def _observe(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> TensorDictBase:
         y = td.get("y_meas")
+        if self.detector_features:
+            alarm = td.get(("detector", "alarm"))
+            self._det_rows = [td.get(("detector", "stat")), alarm.to(y.dtype)]
         obs = self.observation(y, td.get(("ref", "r")), td.get(("ref", "s")), mask)
         td.set("observation", obs)
         if self.emit_raw:

@@ -112,6 +112,8 @@ def make_controller(
             wrapper = MPCWrapper(c, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **common)
         # DDPG with algo.obs_norm=sample normalises stored raw observations itself
         wrapper.emit_raw = getattr(cfg.algo, "obs_norm", None) == "sample"
+        if cfg.detector.name != "none":  # the agent sees the detector's statistic (obs=extended)
+            wrapper.observe_detector()
         return wrapper
     if isinstance(c, AdaptiveControllerConfig):
         from cps_bench.controllers.adaptive_wrapper import AdaptiveWrapper

@@ -154,3 +154,21 @@ def test_detector_state_is_in_the_state_dict():
     sd = _detector(env).state_dict()
     assert {"x_hat", "u_prev", "s_alarm", "s_calm", "s_buf", "s_pos"} <= set(sd)
     assert int(sd["s_pos"]) == 40 % cfg.detector.window and float(sd["s_buf"].abs().sum()) > 0
+
+
+def test_extended_observation_carries_the_detector_statistic_and_alarm():
+    from cps_bench.controllers.base import controller_of
+
+    plain = make_env(load(["controller=pid", "controller.obs=extended"]), 2)
+    cfg = load(["controller=pid", "controller.obs=extended", "detector=cusum", "attack=fdi"])
+    env = make_env(cfg, 2, detector={"threshold": 5.0, "sigma": 0.01})
+    ctrl = controller_of(env)
+    assert ctrl.obs_dim == controller_of(plain).obs_dim + 2
+    ctrl.freeze_norm(True)  # unnormalised rows: the statistic and the alarm as they are
+    td = _rollout(env, 200)
+    n = int(ctrl.norm.sum.numel())
+    obs = td["next", "observation"]
+    torch.testing.assert_close(obs[..., n - 2], td["next", "detector", "stat"])
+    torch.testing.assert_close(obs[..., n - 1], td["next", "detector", "alarm"].float())
+    assert bool(td["next", "detector", "alarm"].any())
+    check_env_specs(env)
