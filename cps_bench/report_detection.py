@@ -253,7 +253,8 @@ def roc_figures(out: Path, configs: Sequence) -> list[Path]:
                     )
             ax.axvline(TARGET_FALSE_ALARMS, color="grey", lw=0.6, ls=":")
             ax.set_title(label, fontsize=8)
-            ax.set_xscale("symlog", linthresh=0.1)
+            ax.set_xscale("symlog", linthresh=1.0)
+            ax.set_xlim(left=0.0)
             ax.set_ylim(-0.03, 1.03)
             ax.set_xlabel("false alarms / min (none)", fontsize=7)
             ax.set_ylabel("detection rate", fontsize=7)
@@ -261,7 +262,8 @@ def roc_figures(out: Path, configs: Sequence) -> list[Path]:
         for ax in list(axes.flat)[n:]:
             ax.axis("off")
         fig.suptitle(
-            f"{det}: detection rate vs false alarms over thresholds (circle: calibrated)",
+            f"{det}: detection rate (alarm onset inside the window) vs false alarms, thresholds "
+            "0.25-8 x calibrated (circled)",
             fontsize=9,
         )
         fig.tight_layout()
