@@ -21,13 +21,20 @@ def test_exp():
 
 
 def test_pro():
-    r = perf_reward("pro", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="pro", kappa=10.0))
+    r = perf_reward(
+        "pro", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="pro", kappa=10.0, shaping_gamma=1.0)
+    )
     torch.testing.assert_close(r, torch.tensor([10 * (0.09 - 0.25), 10 * (0.16 - 0.04)]))
 
 
 def test_lya():
     r = perf_reward(
-        "lya", E, E_PREV, INTEG, INTEG_PREV, RewardConfig(name="lya", kappa=10.0, lambda_i=0.1)
+        "lya",
+        E,
+        E_PREV,
+        INTEG,
+        INTEG_PREV,
+        RewardConfig(name="lya", kappa=10.0, lambda_i=0.1, shaping_gamma=1.0),
     )
     v_prev = torch.tensor([0.09 + 0.1 * 0.25, 0.16 + 0.1 * 1.0])
     v = torch.tensor([0.25 + 0.1 * 1.0, 0.04 + 0.1 * 4.0])
@@ -48,7 +55,8 @@ def test_terminal_reward_interpolates():
 @pytest.mark.parametrize("mode", ["exp", "pro", "lya", "lin"])
 def test_reward_transform_step_by_step(mode):
     """The env's reward equals the formula on the logged signals, terminal step included."""
-    cfg = load(["channel=ideal", f"reward={mode}", "episode.steps=20", "controller=pid"])
+    literal = ["reward.shaping_gamma=1.0", "reward.cost=0.0", "reward.du_penalty=abs"]
+    cfg = load(["channel=ideal", f"reward={mode}", "episode.steps=20", "controller=pid", *literal])
     env = make_env(cfg, 3)
     td = env.reset()
     rc = cfg.reward
