@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
+from experiments.numpy_env import PAPER_TASK  # noqa: E402
 
 SETTINGS = {
     "num_envs": 16,
@@ -62,6 +63,9 @@ def run_torchrl(seed: int, total_frames: int) -> float:
         [
             "controller=pid",
             "algo=ddpg",
+            "algo.critic=actor_obs",
+            "algo.obs_norm=stored",
+            *PAPER_TASK,
             "reward=lya",
             f"seed={seed}",
             f"train.num_envs={s['num_envs']}",
@@ -98,7 +102,7 @@ def run_sb3(seed: int, total_frames: int, kind: str) -> float:
 
     s = SETTINGS
     n = s["num_envs"]
-    cfg = load(["controller=pid", "reward=lya", f"seed={seed}"])
+    cfg = load(["controller=pid", "reward=lya", f"seed={seed}", *PAPER_TASK])
     if kind.endswith("_vec"):
         venv = make_vec_env(cfg, n, seed=seed)
     else:

@@ -35,7 +35,7 @@ from cps_bench.envs import make_env
 from cps_bench.envs.reward import perf_reward, terminal_reward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.numpy_env import CPSKernel  # noqa: E402
+from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
 
 def make_raw_step(env):
@@ -175,7 +175,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = load(["controller=pid", "reward=lya", "channel=lossy"])
+    cfg = load(["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK])
     rows = []
     print(
         f"{'num_envs':>9} {'full steps/s':>14} {'numpy steps/s':>14} {'raw steps/s':>14}"

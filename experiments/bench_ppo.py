@@ -34,6 +34,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
+from experiments.numpy_env import PAPER_TASK  # noqa: E402
 
 SETTINGS = {
     "num_envs": 8,
@@ -63,6 +64,8 @@ def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> float:
         [
             "controller=pid",
             "algo=ppo",
+            "algo.critic=actor_obs",
+            *PAPER_TASK,
             "reward=lya",
             f"seed={seed}",
             f"train.num_envs={s['num_envs']}",
@@ -99,7 +102,7 @@ def make_sb3_venv(kind: str, seed: int, n: int):
     from cps_bench.config import load
     from experiments.numpy_env import NumpyRLPIDEnv, make_vec_env
 
-    cfg = load(["controller=pid", "reward=lya", f"seed={seed}"])
+    cfg = load(["controller=pid", "reward=lya", f"seed={seed}", *PAPER_TASK])
     if kind == "numpy":
         return DummyVecEnv([(lambda i=i: NumpyRLPIDEnv(cfg, seed=seed + i)) for i in range(n)])
     if kind == "numpy_vec":
@@ -110,7 +113,11 @@ def make_sb3_venv(kind: str, seed: int, n: int):
 
     return DummyVecEnv(
         [
-            (lambda i=i: gymnasium.make("cps_bench/RLPID-v0", overrides=[f"seed={seed + i}"]))
+            (
+                lambda i=i: gymnasium.make(
+                    "cps_bench/RLPID-v0", overrides=[f"seed={seed + i}", *PAPER_TASK]
+                )
+            )
             for i in range(n)
         ]
     )

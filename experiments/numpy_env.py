@@ -27,6 +27,15 @@ import numpy as np
 from gymnasium import spaces
 
 ATTACKS = ("none", "drift", "noise", "dos", "fdi")
+# overrides that make make_env's RL-PID the task this module replicates: the paper's setup
+# (incremented gains, the paper's observation and reward; cps_bench's defaults differ)
+PAPER_TASK = [
+    "controller.action_mode=increment",
+    "controller.obs=paper",
+    "reward.shaping_gamma=1.0",
+    "reward.cost=0.0",
+    "reward.du_penalty=abs",
+]
 
 
 class NumpyDraws:

@@ -13,7 +13,7 @@ import torch
 
 from cps_bench.config import load
 from cps_bench.envs import make_env
-from experiments.numpy_env import CPSKernel, NumpyRLPIDEnv, make_vec_env
+from experiments.numpy_env import PAPER_TASK, CPSKernel, NumpyRLPIDEnv, make_vec_env
 from tests.oracle import ScriptedDraws, make_streams
 
 ALL = ["none", "drift", "noise", "dos", "fdi"]
@@ -53,7 +53,7 @@ CASES = [
 @pytest.mark.parametrize("overrides,types,B", CASES)
 def test_same_draws_same_trajectory(overrides, types, B):
     N, extra = 60, 25  # one whole episode, the reset, and part of the next
-    cfg = load(["controller=pid", *overrides, f"episode.steps={N}"])
+    cfg = load(["controller=pid", *overrides, f"episode.steps={N}", *PAPER_TASK])
     streams = make_streams(
         2 * N + 4, B, max_delay=cfg.channel.max_delay, n_types=len(types), seed=B
     )
@@ -86,7 +86,7 @@ def test_same_draws_same_trajectory(overrides, types, B):
 
 
 def test_gym_and_vec_env_step_the_kernel():
-    cfg = load(["controller=pid", "episode.steps=20"])
+    cfg = load(["controller=pid", "episode.steps=20", *PAPER_TASK])
     gym_env = NumpyRLPIDEnv(cfg, seed=5)
     from gymnasium.utils.env_checker import check_env
 

@@ -7,6 +7,8 @@ from cps_bench.config import load
 from cps_bench.controllers.mpc import solve_mpc
 from cps_bench.envs import make_env
 
+PAPER = ["controller.action_mode=increment", "controller.obs=paper"]  # the paper's RL-MPC
+
 
 def test_specs_batched_and_single():
     check_env_specs(make_env(load(["controller=mpc"]), 4, attacks=["none", "fdi"]))
@@ -14,7 +16,7 @@ def test_specs_batched_and_single():
 
 
 def test_weights_projected_and_observed():
-    env = make_env(load(["controller=mpc", "channel=ideal"]), 2)
+    env = make_env(load(["controller=mpc", "channel=ideal", *PAPER]), 2)
     td = env.reset()
     for _ in range(150):
         td.set("action", torch.tensor([[1.0, -0.1], [-1.0, 0.1]]))
@@ -27,7 +29,7 @@ def test_weights_projected_and_observed():
 
 
 def test_batched_and_reference_solvers_agree_in_closed_loop():
-    env = make_env(load(["controller=mpc"]), 6, attacks=["noise"])
+    env = make_env(load(["controller=mpc", *PAPER]), 6, attacks=["noise"])
     ctrl = env.transform[2]
     td = env.reset()
     for _ in range(40):
@@ -41,7 +43,7 @@ def test_batched_and_reference_solvers_agree_in_closed_loop():
 
 
 def test_failed_solve_holds_previous_input_and_counts():
-    env = make_env(load(["controller=mpc", "channel=ideal"]), 3)
+    env = make_env(load(["controller=mpc", "channel=ideal", *PAPER]), 3)
     ctrl = env.transform[2]
     td = env.reset()
     for _ in range(10):

@@ -56,8 +56,11 @@ def test_simc_gains():
     assert ki == pytest.approx(kp / 2.0) and kd == 0.0
 
 
+PAPER = ["controller.action_mode=increment", "controller.obs=paper"]  # the paper's RL-PID
+
+
 def test_wrapper_gain_projection_at_bounds():
-    cfg = load(["controller=pid", "channel=ideal"])
+    cfg = load(["controller=pid", "channel=ideal", *PAPER])
     env = make_env(cfg, 2)
     td = env.reset()
     ctrl = env.transform[2]
@@ -78,6 +81,7 @@ def test_wrapper_gain_projection_at_bounds():
 def test_wrapper_applies_pid_law_on_measurement():
     cfg = load(
         ["controller=pid", "channel=lossy", "attack=fdi", "attack.start=0.0", "attack.end=0.5"]
+        + PAPER
     )
     env = make_env(cfg, 3)
     td = env.reset()
