@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import typing
 from dataclasses import MISSING as NO_DEFAULT
-from dataclasses import dataclass, field, fields, make_dataclass
+from dataclasses import dataclass, field, fields, make_dataclass, replace
 from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, choices, load_all
+from cps_bench.scenarios import HELDOUT
 from cps_bench.schemas import (
     ACTION_MODES,
     CRITICS,
@@ -36,6 +37,8 @@ from cps_bench.schemas import (
     one_of,
 )
 
+TIMINGS = ("random", "fixed")
+MAGNITUDES = ("nominal", "random")
 DETECTORS = ("none", "chi2", "cusum")
 RESPONSES = ("none", "model")
 
@@ -152,24 +155,54 @@ class AttackConfig:
     """The attack window, its target and (in the registered subclass) every type's parameters.
 
     ``name`` selects the type a single run applies; the training mix (``train.attacks``)
-    and the evaluation suite (``eval.scenarios``) draw other types, each with its own
-    parameters from the same node (``attack.rate``, ``attack.gain``, ...). The class
-    composed with those fields is :func:`attack_schema`.
+    and the evaluation suite (``eval.scenarios``, ``eval.heldout``) use other types, each
+    with its own parameters from the same node (``attack.rate``, ``attack.gain``, ...; the
+    class composed with those fields is :func:`attack_schema`).
+
+    Timing: ``timing=random`` draws each episode's onset in ``[onset_min, onset_max]`` and
+    duration in ``[duration_min, duration_max]`` (fractions of the episode);
+    ``timing=fixed`` uses ``[start, end)``. Magnitudes: ``magnitudes=nominal`` applies the
+    types' nominal parameters; ``magnitudes=random`` (what training uses, see
+    ``train.magnitudes``) draws them per episode from their ``*_range``.
     """
 
     name: str = "none"
-    start: float = 0.5  # k_a as a fraction of the episode
-    end: float = 0.7  # k_b
+    timing: str = "random"  # random | fixed
+    start: float = 0.5  # timing=fixed: k_a as a fraction of the episode
+    end: float = 0.7  # timing=fixed: k_b
+    onset_min: float = 0.3  # timing=random: onset ~ U[onset_min, onset_max]
+    onset_max: float = 0.6
+    duration_min: float = 0.1  # timing=random: duration ~ U[duration_min, duration_max]
+    duration_max: float = 0.25
     target: str = "sensor"  # sensor | actuator
+    magnitudes: str = "nominal"  # nominal | random
 
     def __post_init__(self) -> None:
         ATTACKS.check("attack.name", self.name)
+        one_of("attack.timing", self.timing, TIMINGS)
         one_of("attack.target", self.target, ("sensor", "actuator"))
-        for k in ("start", "end"):
+        one_of("attack.magnitudes", self.magnitudes, MAGNITUDES)
+        fracs = ("start", "end", "onset_min", "onset_max", "duration_min", "duration_max")
+        for k in fracs:
             finite(f"attack.{k}", getattr(self, k))
-        check(0.0 <= self.start <= 1.0, "attack.start", self.start, "must be in [0, 1]")
-        check(0.0 <= self.end <= 1.0, "attack.end", self.end, "must be in [0, 1]")
+            v = getattr(self, k)
+            check(0.0 <= v <= 1.0, f"attack.{k}", v, "must be in [0, 1]")
         check(self.start < self.end, "attack.start", self.start, f"must be < attack.end={self.end}")
+        for lo, hi in (("onset_min", "onset_max"), ("duration_min", "duration_max")):
+            check(
+                getattr(self, lo) <= getattr(self, hi),
+                f"attack.{lo}",
+                getattr(self, lo),
+                f"must be <= attack.{hi}={getattr(self, hi)} (the range is empty)",
+            )
+        check(self.duration_min > 0, "attack.duration_min", self.duration_min, "must be > 0")
+        check(
+            self.onset_max + self.duration_max <= 1.0,
+            "attack.duration_max",
+            self.duration_max,
+            f"attack.onset_max + attack.duration_max = {self.onset_max + self.duration_max:g} "
+            "runs past the end of the episode (must be <= 1)",
+        )
         for entry in ATTACKS.entries():
             self.params(entry.name)  # runs each type's checks
 
@@ -179,8 +212,20 @@ class AttackConfig:
         return schema(**{f.name: getattr(self, f.name) for f in fields(schema)})
 
     def window(self, n_steps: int) -> tuple[int, int]:
-        """``(k_a, k_b)`` for an episode of ``n_steps`` steps."""
+        """``(k_a, k_b)`` of ``timing=fixed`` for an episode of ``n_steps`` steps."""
         return attack_window(self.start, self.end, n_steps)
+
+    def window_bounds(self, n_steps: int) -> tuple[int, int, int]:
+        """``(earliest k_a, latest k_b, longest k_b - k_a)`` over the episodes, in steps."""
+        if self.timing == "fixed":
+            k_a, k_b = self.window(n_steps)
+            return k_a, k_b, k_b - k_a
+        k_a = round(self.onset_min * n_steps)
+        return (
+            k_a,
+            round((self.onset_max + self.duration_max) * n_steps),
+            (round(self.duration_max * n_steps) + 1),
+        )
 
 
 _ATTACK_SCHEMA: dict[int, type] = {}
@@ -275,7 +320,8 @@ class DetectorConfig:
 class TrainConfig:
     total_frames: int = 96_000  # budget of algo=ppo|ddpg (ignored by algo=none)
     num_envs: int = 16
-    attacks: list[str] = field(default_factory=lambda: list(ATTACKS.names()))
+    attacks: list[str] = field(default_factory=lambda: list(trained_attacks()))
+    magnitudes: str = "random"  # random: drawn per episode from attack.*_range | nominal
     resume: bool = False
     checkpoint_every: int = 10  # iterations
     progress: bool = True
@@ -290,6 +336,7 @@ class TrainConfig:
         )
         for a in self.attacks:
             ATTACKS.check("train.attacks", a)
+        one_of("train.magnitudes", self.magnitudes, MAGNITUDES)
         check(
             self.checkpoint_every >= 1,
             "train.checkpoint_every",
@@ -300,8 +347,10 @@ class TrainConfig:
 
 @dataclass
 class EvalConfig:
-    episodes: int = 8
-    scenarios: list[str] = field(default_factory=lambda: list(ATTACKS.names()))
+    episodes: int = 16
+    # in-distribution: the training attacks at their nominal magnitudes, random timing
+    scenarios: list[str] = field(default_factory=lambda: list(trained_attacks()))
+    heldout: list[str] = field(default_factory=lambda: list(HELDOUT))  # see cps_bench.scenarios
     seed_offset: int = 1_000_003  # evaluation seeds differ from training seeds
     timing_steps: int = 0  # steps timed at batch size 1 (0 = one full episode)
 
@@ -315,6 +364,14 @@ class EvalConfig:
         )
         for s in self.scenarios:
             ATTACKS.check("eval.scenarios", s)
+        for s in self.heldout:
+            one_of("eval.heldout", s, tuple(HELDOUT))
+        check(
+            len(set(self.heldout)) == len(self.heldout),
+            "eval.heldout",
+            list(self.heldout),
+            "lists a scenario twice",
+        )
 
 
 @dataclass
@@ -364,14 +421,65 @@ class Config:
     def __post_init__(self) -> None:
         check(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
         check(self.threads >= 1, "threads", self.threads, "must be >= 1")
-        k_a, k_b = self.attack.window(self.episode.steps)
+        _check_attack_windows(self)
+        self.algo.check_budget(self.train)
+
+
+def trained_attacks() -> tuple[str, ...]:
+    """The default training mix and in-distribution suite: the attacks not held out."""
+    return ATTACKS.names(heldout=False)
+
+
+def _check_window(cfg: Config, at: AttackConfig, replay: bool, where: str = "") -> None:
+    """The attack window holds a step (and, for replay, a record of one window length).
+
+    (Whether the pre- and post-attack windows of the KPIs fit is checked by the KPIs.)
+    """
+    N = cfg.episode.steps
+    k_a, k_b, longest = at.window_bounds(N)
+    if at.timing == "fixed":
         check(
             k_a < k_b,
             "attack.end",
-            self.attack.end,
-            f"the attack window must hold at least one step of episode.steps={self.episode.steps}",
+            at.end,
+            f"the attack window must hold at least one step of episode.steps={N}{where}",
         )
-        self.algo.check_budget(self.train)
+    key = "attack.start" if at.timing == "fixed" else "attack.onset_min"
+    if replay:
+        check(
+            k_a >= longest,
+            key,
+            getattr(at, key[7:]),
+            f"replay records one window length before the attack: the onset (step {k_a}) "
+            f"must be >= the longest attack ({longest} steps){where}",
+        )
+
+
+def _check_attack_windows(cfg: Config) -> None:
+    used = {cfg.attack.name, *cfg.train.attacks, *cfg.eval.scenarios}
+    _check_window(cfg, cfg.attack, "replay" in used)
+    for name in cfg.eval.heldout:
+        sc = HELDOUT[name]
+        trained_on = name in cfg.train.attacks or (
+            sc.attack in cfg.train.attacks and sc.attack not in trained_attacks()
+        )
+        check(
+            not trained_on,
+            "eval.heldout",
+            name,
+            f"is in train.attacks={list(cfg.train.attacks)}: a held-out attack must not be "
+            "trained on",
+        )
+        try:
+            at = replace(cfg.attack, name=sc.attack, **sc.fields)
+            _check_window(cfg, at, sc.attack == "replay", f" (held-out scenario {name})")
+        except ConfigError as exc:
+            raise ConfigError(
+                "eval.heldout",
+                name,
+                "cannot run with this attack config (leave it out of eval.heldout or "
+                f"change the attack timing): {exc}",
+            ) from None
 
 
 # --------------------------------------------------------------------------- ConfigStore

@@ -1,10 +1,15 @@
-"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (docs/model.md, Evaluation).
+"""The evaluation suite: a controller on every scenario of ``eval.scenarios`` (in-distribution:
+the training attacks at their nominal magnitudes) and ``eval.heldout`` (attacks never trained
+on, :mod:`cps_bench.scenarios`); ``kpis.csv`` has a row per scenario, ``all`` (mean over the
+in-distribution scenarios) and ``all_heldout`` (mean over the held-out ones). Every episode
+has its own attack window (``attack.timing``), its KPIs are computed on it, and
+``trajectories.csv`` carries it (``k_a``, ``k_b``).
 
 Each scenario runs ``eval.episodes`` episodes in one batch with seeds that differ from
 the training seeds (``seed + eval.seed_offset``; the same for every scenario and every
 controller, so all of them meet the same plants and channel draws). Then one more
 episode at batch size 1 measures the controller's per-step compute time
-(``step_time_max_ms``).
+(``step_time_max_ms``, ``step_time_mean_ms``, ``step_time_p99_ms``).
 """
 
 from __future__ import annotations
@@ -25,12 +30,16 @@ from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
 from cps_bench.detection import ROC_COLUMNS, roc_rows
+from cps_bench.envs.attacks import Attack
+from cps_bench.scenarios import get as get_scenario
+from cps_bench.scenarios import scenario_config
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
 # the header of eval/kpis.csv: the KPIs and costs, then the detection KPIs
 CSV_COLUMNS = ("scenario", *kpi.KPI_COLUMNS, *kpi_detection.DETECTION_KEYS)
 DETECTOR_FIELDS = ("alarm", "det_stat")  # trajectories.csv, after the parameters
 PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
+WINDOW_FIELDS = ("k_a", "k_b")  # trajectories.csv: the episode's attack window [k_a, k_b)
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
 
@@ -53,8 +62,13 @@ class EvalResult:
     scenarios: list[ScenarioResult]
     step_time_max_ms: float
     Ts: float
-    window: tuple[int, int]  # attack window [k_a, k_b) in steps
-    rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, "all" last
+    window: tuple[int, int] | None  # the common window [k_a, k_b) (attack.timing=fixed)
+    rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, then all, all_heldout
+
+    @property
+    def all_row(self) -> dict:
+        """The ``all`` row: the mean over the in-distribution scenarios."""
+        return next(r for r in self.rows if r["scenario"] == "all")
 
 
 def _prepare(env, norm_state: dict | None) -> ControllerWrapper:
@@ -82,7 +96,8 @@ def run_scenario(
 ) -> ScenarioResult:
     """Roll out ``cfg.eval.episodes`` episodes of ``scenario``; trajectories and KPIs."""
     E, N = cfg.eval.episodes, cfg.episode.steps
-    env = make_env(cfg, E, attacks=[scenario], seed=seed)
+    cfg_sc = scenario_config(cfg, scenario)
+    env = make_env(cfg_sc, E, attacks=[cfg_sc.attack.name], seed=seed)
     ctrl = _prepare(env, norm_state)
     act = policy if policy is not None else zero_policy(env)
     fallbacks0 = getattr(ctrl, "fallbacks", 0)
@@ -91,6 +106,8 @@ def run_scenario(
     if detector:
         cols.update(alarm=[], det_stat=[], det_z=[])
     td = env.reset()
+    attack = next(t for t in env.transform if isinstance(t, Attack))
+    windows = {"k_a": attack.k_a.numpy().copy(), "k_b": attack.k_b.numpy().copy()}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(N):
             td = act(td)
@@ -110,14 +127,14 @@ def run_scenario(
             cols["params"].append(nxt.get(("controller", "params")))
             td = nxt
     arrays = {k: torch.stack(v, dim=1).double().numpy() for k, v in cols.items()}
-    at = cfg.attack
+    arrays.update(windows)  # each episode's own attack window [k_a, k_b), [E]
     kpis = kpi.episode_kpis(
         arrays["r"],
         arrays["y"],
         arrays["u"],
         Ts=cfg.plant.Ts,
-        start=at.start,
-        end=at.end,
+        k_a=windows["k_a"],
+        k_b=windows["k_b"],
         pre_window=cfg.kpi.pre_window,
         post_delay=cfg.kpi.post_delay,
         e_tol=cfg.kpi.e_tol,
@@ -133,16 +150,16 @@ def run_scenario(
 
 
 @torch.no_grad()
-def time_controller(
+def step_times_ms(
     cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
-) -> float:
-    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
+) -> np.ndarray:
+    """Policy forward + control law of each step of one episode at batch size 1, in ms."""
     env = make_env(cfg, 1, attacks=list(cfg.eval.scenarios), seed=seed)
     ctrl = _prepare(env, norm_state)
     act = policy if policy is not None else zero_policy(env)
     steps = cfg.eval.timing_steps or cfg.episode.steps
     td = env.reset()
-    worst = 0
+    times = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for i in range(steps + 5):
             t0 = time.perf_counter_ns()
@@ -150,9 +167,16 @@ def time_controller(
             t_policy = time.perf_counter_ns() - t0
             td, td_next = env.step_and_maybe_reset(td)
             if i >= 5:  # the first steps pay one-off allocation and dispatch costs
-                worst = max(worst, t_policy + ctrl.last_compute_ns)
+                times.append(t_policy + ctrl.last_compute_ns)
             td = td_next
-    return worst / 1e6
+    return np.asarray(times, dtype=float) / 1e6
+
+
+def time_controller(
+    cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
+) -> float:
+    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
+    return float(step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed).max())
 
 
 def evaluate(
@@ -162,6 +186,7 @@ def evaluate(
     norm_state: dict | None = None,
     train_time_s: float = 0.0,
     cpu_pct: float = float("nan"),
+    train_cpu_s: float = 0.0,
     progress: Callable[[str], None] | None = None,
 ) -> EvalResult:
     """Run the suite; ``policy=None`` evaluates the controller as configured (zero action).
@@ -170,24 +195,35 @@ def evaluate(
         cfg: validated config.
         policy: deterministic policy reading ``"observation"``, writing ``"action"``.
         norm_state: the wrapper's observation-normaliser state saved with the policy.
-        train_time_s, cpu_pct: compute-cost KPIs of the training phase, copied to the rows.
+        train_time_s, cpu_pct, train_cpu_s: compute-cost KPIs of the training phase (wall
+            time, mean CPU %, CPU seconds), copied to the rows.
         progress: called with a short message per scenario.
     """
     seed = cfg.seed + cfg.eval.seed_offset
     results = []
-    for sc in cfg.eval.scenarios:
+    for sc in (*cfg.eval.scenarios, *cfg.eval.heldout):
         t0 = time.perf_counter()
         res = run_scenario(cfg, sc, policy=policy, norm_state=norm_state, seed=seed)
         results.append(res)
         if progress is not None:
+            tag = " (held out)" if get_scenario(sc).heldout else ""
             progress(
-                f"  {sc:<6} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
-                f"({time.perf_counter() - t0:.1f} s)"
+                f"  {sc:<10} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
+                f"({time.perf_counter() - t0:.1f} s){tag}"
             )
-    step_ms = time_controller(cfg, policy=policy, norm_state=norm_state, seed=seed)
-    window = cfg.attack.window(cfg.episode.steps)
+    times = step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed)
+    step_ms = float(times.max())
+    fixed = cfg.attack.timing == "fixed"
+    window = cfg.attack.window(cfg.episode.steps) if fixed else None
     out = EvalResult(results, step_ms, cfg.plant.Ts, window)
-    extra = {"step_time_max_ms": step_ms, "train_time_s": train_time_s, "cpu_pct": cpu_pct}
+    extra = {
+        "step_time_max_ms": step_ms,
+        "step_time_mean_ms": float(times.mean()),
+        "step_time_p99_ms": float(np.percentile(times, 99)),
+        "train_time_s": train_time_s,
+        "train_cpu_s": train_cpu_s,
+        "cpu_pct": cpu_pct,
+    }
     for res in results:
         out.rows.append(
             {
@@ -198,13 +234,21 @@ def evaluate(
                 **res.detection,
             }
         )
-    all_row = {"scenario": "all"}
-    for key in kpi.KPI_KEYS:
-        all_row[key] = float(np.mean([r.kpis[key] for r in results]))
-    all_row.update(extra, mpc_fallbacks=sum(r.fallbacks for r in results))
-    all_row.update(kpi_detection.mean_rows([r.detection for r in results]))
-    out.rows.append(all_row)
+    n_in = len(cfg.eval.scenarios)
+    out.rows.append(_mean_row("all", results[:n_in], extra))
+    if cfg.eval.heldout:
+        out.rows.append(_mean_row("all_heldout", results[n_in:], extra))
     return out
+
+
+def _mean_row(name: str, results: list[ScenarioResult], extra: dict) -> dict:
+    """Mean of the scenarios' KPIs (``mpc_fallbacks``: the total); ``all``, ``all_heldout``."""
+    row = {"scenario": name}
+    for key in kpi.KPI_KEYS:
+        row[key] = float(np.mean([r.kpis[key] for r in results]))
+    row.update(extra, mpc_fallbacks=sum(r.fallbacks for r in results))
+    row.update(kpi_detection.mean_rows([r.detection for r in results]))
+    return row
 
 
 def _fmt(v) -> str:
@@ -235,7 +279,16 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
     with traj_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
-            ["scenario", "episode", "k", "t", *TRAJ_FIELDS, *PARAM_COLUMNS, *DETECTOR_FIELDS]
+            [
+                "scenario",
+                "episode",
+                "k",
+                "t",
+                *TRAJ_FIELDS,
+                *WINDOW_FIELDS,
+                *PARAM_COLUMNS,
+                *DETECTOR_FIELDS,
+            ]
         )
         for res in result.scenarios:
             a = res.arrays
@@ -264,6 +317,8 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                             repr(float(a["u"][e, k])),
                             repr(float(a["tau"][e, k])),
                             int(a["attack"][e, k]),
+                            int(a["k_a"][e]),
+                            int(a["k_b"][e]),
                             *params,
                             *det,
                         ]

@@ -46,7 +46,10 @@ KPI_KEYS: tuple[str, ...] = (
 KPI_COLUMNS: tuple[str, ...] = (
     *KPI_KEYS,
     "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
     "train_time_s",
+    "train_cpu_s",
     "cpu_pct",
     "mpc_fallbacks",
 )
@@ -60,6 +63,9 @@ KPI_DIRECTION: dict[str, str] = {
     "train_time_s": "min",
     "cpu_pct": "min",
     "step_time_max_ms": "min",
+    "step_time_mean_ms": "min",
+    "step_time_p99_ms": "min",
+    "train_cpu_s": "min",
     "adc": "max",
     "adc_ratio": "max",
     "mam": "max",

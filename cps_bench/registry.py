@@ -105,9 +105,11 @@ class Registry:
         return sorted(self._entries.values(), key=lambda e: (e.order, keys[e.name]))
 
     def names(self, **where: Any) -> tuple[str, ...]:
-        """Registered names in order; ``where`` keeps those whose meta matches."""
+        """Registered names in order; ``where`` keeps those whose meta matches (unset = False)."""
         return tuple(
-            e.name for e in self._sorted() if all(e.meta.get(k) == v for k, v in where.items())
+            e.name
+            for e in self._sorted()
+            if all(e.meta.get(k, False) == v for k, v in where.items())
         )
 
     def entries(self) -> list[Entry]:

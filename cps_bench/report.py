@@ -61,6 +61,7 @@ from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's p
     normalise,
     rank,
 )
+from cps_bench.scenarios import HELDOUT
 
 if TYPE_CHECKING:
     from cps_bench.report_plots import RadarInfo
@@ -100,8 +101,9 @@ def order_of(group: str) -> tuple[str, ...]:
 
 
 def scenarios() -> tuple[str, ...]:
-    """The known evaluation scenarios, in the registry's order."""
-    return ATTACKS.names()
+    """Scenario order: the in-distribution attacks (the registry's), then the held-out ones."""
+    known = (*ATTACKS.names(heldout=False), *HELDOUT)
+    return (*known, *(n for n in ATTACKS.names() if n not in known))
 
 
 def baselines() -> tuple[str, ...]:
@@ -124,7 +126,10 @@ LABELS = {
     "t_rec_s": "t_rec [s]",
     "recovered": "recovered",
     "step_time_max_ms": "Ω_max [ms]",
+    "step_time_mean_ms": "Ω_mean [ms]",
+    "step_time_p99_ms": "Ω_p99 [ms]",
     "train_time_s": "T_train [s]",
+    "train_cpu_s": "CPU_train [s]",
     "cpu_pct": "CPU %",
     "mpc_fallbacks": "MPC fallbacks",
 }

@@ -52,6 +52,16 @@ def unit(prefix: str, obj: Any, *keys: str) -> None:
         check(0.0 <= v <= 1.0, f"{prefix}.{k}", v, "must be in [0, 1]")
 
 
+def value_range(key: str, v: list, lo_bound: float = 0.0) -> None:
+    """``v`` is ``[min, max]``, finite, with ``lo_bound <= min <= max``."""
+    check(
+        len(v) == 2 and all(math.isfinite(x) for x in v) and lo_bound <= v[0] <= v[1],
+        key,
+        list(v),
+        f"needs [min, max] with {lo_bound:g} <= min <= max",
+    )
+
+
 def hidden_layers(key: str, hidden: list[int]) -> None:
     check(
         len(hidden) >= 1 and all(h >= 1 for h in hidden),

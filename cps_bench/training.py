@@ -42,6 +42,7 @@ from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.assembly import make_env
 from cps_bench.config import Config, to_object
 from cps_bench.registry import ALGOS
+from cps_bench.scenarios import training_config
 
 __all__ = ["RESUME_SEED_STRIDE", "TrainResult", "load_policy", "make_train_env", "train"]
 
@@ -61,7 +62,7 @@ def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
             episodes of the run (a fresh run uses ``cfg.seed``).
     """
     seed = cfg.seed + RESUME_SEED_STRIDE * iteration
-    env = make_env(cfg, cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    env = make_env(training_config(cfg), cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
     if is_privileged(cfg.algo):
         env.append_transform(PrivilegedInfo(cfg.train.num_envs))
     env.append_transform(RewardSum())

@@ -172,6 +172,10 @@ class PIDWrapper(ControllerWrapper):
         wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
         # DDPG with algo.obs_norm=sample normalises stored raw observations itself
         wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
+        if (
+            ctx.cfg.detector.name != "none"
+        ):  # the agent sees the detector's statistic (obs=extended)
+            wrapper.observe_detector()
         return wrapper
 
 

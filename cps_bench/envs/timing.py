@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from cps_bench.envs.draws import Draws
+from cps_bench.schemas import attack_window
 
 TIMINGS = ("random", "fixed")
 
@@ -39,7 +40,7 @@ class AttackTiming(nn.Module):
         self.draws = draws
         self.onset = (float(cfg.onset_min), float(cfg.onset_max))
         self.duration = (float(cfg.duration_min), float(cfg.duration_max))
-        k_a, k_b = round(cfg.start * n_steps), round(cfg.end * n_steps)
+        k_a, k_b = attack_window(cfg.start, cfg.end, n_steps)
         self.register_buffer("k_a", torch.full((self.num_envs,), k_a, dtype=torch.int64))
         self.register_buffer("k_b", torch.full((self.num_envs,), k_b, dtype=torch.int64))
 

@@ -18,6 +18,7 @@ from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import Transform
 
 from cps_bench.envs.draws import Draws
+from cps_bench.envs.timing import AttackTiming
 from cps_bench.registry import ATTACKS
 from cps_bench.schemas import AttackParams
 
@@ -27,27 +28,30 @@ class AttackContext:
     """What an effect may use besides its own parameters.
 
     Args:
-        k_a, k_b: the attack window ``[k_a, k_b)`` in steps.
+        n_steps: episode length N.
         Ts: sampling time.
         noise_std: σ_n of the channel.
         num_envs: batch size.
         draws: the environment's source of randomness.
+        in_mix: the type is one of the episode mix (a type outside it still draws its
+            random magnitudes, so the draws do not depend on the mix).
     """
 
-    k_a: int
-    k_b: int
+    n_steps: int
     Ts: float
     noise_std: float
     num_envs: int
     draws: Draws
+    in_mix: bool
 
 
 class AttackEffect(nn.Module):
     """One attack type acting on the episodes of the batch that carry it.
 
-    Subclasses implement :meth:`begin` (per-episode set-up at a reset) and :meth:`apply`
-    (the corrupted value inside the window). State that lives across steps is kept in
-    registered buffers, so it is part of the environment's ``state_dict``.
+    Subclasses implement :meth:`draw` (magnitudes drawn at a reset with
+    ``attack.magnitudes=random``), :meth:`begin` (per-episode set-up at a reset) and
+    :meth:`apply` (the corrupted value inside the window). State that lives across steps
+    is kept in registered buffers, so it is part of the environment's ``state_dict``.
 
     Args:
         params: the type's parameters (its registered schema).
@@ -60,8 +64,15 @@ class AttackEffect(nn.Module):
         super().__init__()
         self.params = params
         self.ctx = ctx
-        self.k_a = ctx.k_a
         self.dtype = ctx.draws.dtype
+
+    def uniform(self, name: str, lo_hi) -> torch.Tensor:
+        """``U(lo, hi)`` for the whole batch, float64 (a magnitude drawn at a reset)."""
+        x = self.ctx.draws.uniform(name, (self.ctx.num_envs,)).double()
+        return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * x
+
+    def draw(self, reset: torch.Tensor | None) -> None:
+        """With ``attack.magnitudes=random``: new magnitudes for the episodes in ``reset``."""
 
     def begin(self, mine: torch.Tensor, reset: torch.Tensor | None) -> None:
         """At a reset: ``mine`` marks the episodes ([B] bool) that now carry this type."""
@@ -72,12 +83,15 @@ class AttackEffect(nn.Module):
         *,
         value: torch.Tensor,
         k: torch.Tensor,
+        k_a: torch.Tensor,
+        k_b: torch.Tensor,
         window: torch.Tensor,
         at_start: torch.Tensor,
     ) -> torch.Tensor:
         """``out`` with this type's effect on its episodes inside ``window`` ([B] each).
 
-        ``value`` is the uncorrupted value, ``at_start`` marks the episodes at ``k = k_a``.
+        ``value`` is the uncorrupted value, ``[k_a, k_b)`` each episode's window and
+        ``at_start`` marks the episodes at ``k = k_a``.
         An episode carries one type, so an additive effect is zero on the others.
         """
         return out
@@ -87,8 +101,11 @@ class Attack(Transform):
     """Corrupts the measurement (or the input) inside the window ``[k_a, k_b)``.
 
     Each episode carries one attack type: fixed (``types`` of length one) or drawn
-    uniformly from ``types`` at every reset (the training mix). The types' effects are
-    applied in the registry's order, each on its own episodes.
+    uniformly from ``types`` at every reset (the training mix), and its own window
+    ``[k_a, k_b)`` (:class:`~cps_bench.envs.timing.AttackTiming`, ``attack.timing``).
+    With ``attack.magnitudes=random`` every reset draws each registered type's magnitudes
+    (in the registry's order, for the whole batch). The types' effects are applied in the
+    registry's order, each on its own episodes.
 
     With ``target="sensor"`` it rewrites ``"y_meas"`` after the channel; with
     ``target="actuator"`` it rewrites the plant input (``"action"`` on the inverse
@@ -132,13 +149,19 @@ class Attack(Transform):
         self.actuator = actuator
         self.draws = draws
         self.num_envs = B = int(num_envs)
-        self.k_a, self.k_b = cfg.window(n_steps)
+        self.timing = AttackTiming(cfg, n_steps=n_steps, num_envs=B, draws=draws)
+        self.random_magnitudes = cfg.magnitudes == "random"
         self.types = tuple(types)
         self.n_types = len(ATTACKS.names())
-        ctx = AttackContext(self.k_a, self.k_b, float(Ts), float(noise_std), B, draws)
-        order = [n for n in ATTACKS.names() if n in self.types]
-        self.effect_ids = [ATTACKS.index(n) for n in order]
-        self.effects = nn.ModuleList(ATTACKS[n].impl(cfg.params(n), ctx) for n in order)
+        names = ATTACKS.names()
+        self.effect_ids = list(range(len(names)))
+        self.effects = nn.ModuleList(
+            ATTACKS[n].impl(
+                cfg.params(n),
+                AttackContext(int(n_steps), float(Ts), float(noise_std), B, draws, n in self.types),
+            )
+            for n in names
+        )
         self.register_buffer("_type_ids", torch.tensor([ATTACKS.index(t) for t in self.types]))
         self.register_buffer("ids", torch.zeros(B, dtype=torch.int64))
         self.register_buffer("attacked", torch.zeros(B, dtype=torch.bool))
@@ -159,6 +182,16 @@ class Attack(Transform):
     def attack_id(self) -> torch.Tensor:
         return self.ids
 
+    @property
+    def k_a(self) -> torch.Tensor:
+        """First attacked step of each episode ([B])."""
+        return self.timing.k_a
+
+    @property
+    def k_b(self) -> torch.Tensor:
+        """First step after the attack of each episode ([B])."""
+        return self.timing.k_b
+
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         B = observation_spec.shape
         observation_spec["attack"] = Composite(
@@ -170,18 +203,21 @@ class Attack(Transform):
 
     def corrupt(self, k: torch.Tensor, value: torch.Tensor, mask: torch.Tensor | None = None):
         """The attacked version of ``value`` at step ``k``, and the active flag."""
-        window = (k >= self.k_a) & (k < self.k_b)
-        at_start = k == self.k_a
+        k_a, k_b = self.timing.k_a, self.timing.k_b
+        window = self.timing.window(k)
+        at_start = k == k_a
         if mask is not None:
             at_start = at_start & mask
         out = value
         for eff in self.effects:
-            out = eff.apply(out, value=value, k=k, window=window, at_start=at_start)
+            out = eff.apply(
+                out, value=value, k=k, k_a=k_a, k_b=k_b, window=window, at_start=at_start
+            )
         return out, window & self.attacked
 
     def _flags(self, td: TensorDictBase, k: torch.Tensor, active: torch.Tensor | None = None):
         if active is None:
-            active = (k >= self.k_a) & (k < self.k_b) & self.attacked
+            active = self.timing.window(k) & self.attacked
         td.set(("attack", "active"), active)
         td.set(("attack", "id"), self.ids)
 
@@ -214,6 +250,10 @@ class Attack(Transform):
             new_ids = self._type_ids[pick]
         else:
             new_ids = self._type_ids[0].expand(self.num_envs)
+        self.timing.reset(mask)
+        if self.random_magnitudes:
+            for eff in self.effects:
+                eff.draw(mask)
         ids = new_ids.clone() if mask is None else torch.where(mask, new_ids, self.ids)
         self._set_ids(ids, mask)
         k = tensordict_reset.get(("plant", "k"))

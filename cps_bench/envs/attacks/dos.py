@@ -19,7 +19,7 @@ class DoS(AttackEffect):
     def begin(self, mine, reset):
         self.mine = mine
 
-    def apply(self, out, *, value, k, window, at_start):
+    def apply(self, out, *, value, k, k_a, k_b, window, at_start):
         self.hold = torch.where(at_start, value, self.hold)
         return torch.where(window & self.mine, self.hold, out)
 
