@@ -2,7 +2,7 @@
 
 ``python -m cps_bench.report <sweep dir> [--out DIR] [--tracking-uri URI --parent-run-id ID]``
 or :func:`build_report`. A *job* is any directory below the sweep dir (any depth) holding
-``eval/kpis.csv`` (SPEC §10); a directory with ``.hydra/config.yaml`` but no ``eval/kpis.csv``
+``eval/kpis.csv`` (docs/model.md, Outputs); a directory with ``.hydra/config.yaml`` but no ``eval/kpis.csv``
 is a crashed job: skipped and listed. A *configuration* is ``controller/algo/reward`` for trained
 runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there; the PID
 with ``controller.tuning=simc`` is ``pid_simc/none``); the seeds of a configuration are its
@@ -561,7 +561,7 @@ def write_kpis_md(
             rows.append(cells)
         lines += _md_table(["configuration", "seeds", *(kpi_label(k) for k in keys)], rows)
         lines.append("")
-        lines.append("AdC is `adc_ratio` (SPEC §9); the literal `adc` is in kpis.csv.")
+        lines.append("AdC is `adc_ratio` (docs/model.md, KPIs); the literal `adc` is in kpis.csv.")
         ranks = rank(tab)
         rkeys = [k for k in keys if k in KPI_DIRECTION]
         lines += ["", "## Ranks, scenario `all` (1 = best)", ""]

@@ -1,4 +1,4 @@
-"""Plain scalar Python reference of SPEC §1–§3 (plant, channel, attacks), one episode at a time.
+"""Plain scalar Python reference of the plant, channel and attacks (docs/model.md), one episode at a time.
 
 It shares no code with ``cps_bench.envs``: lists and floats only. The random numbers
 come from a :class:`ScriptedDraws`, which the batched env consumes too.

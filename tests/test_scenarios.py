@@ -11,11 +11,11 @@ import pytest
 import torch
 
 from cps_bench import kpi, scenarios
-from cps_bench.agents.common import make_train_env
 from cps_bench.assembly import make_env
 from cps_bench.config import ConfigError, load, trained_attacks
 from cps_bench.envs.attacks import Attack
 from cps_bench.evaluate import evaluate, run_scenario, write_csvs
+from cps_bench.training import make_train_env
 
 
 def _attack(env) -> Attack:

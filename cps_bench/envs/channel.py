@@ -1,4 +1,4 @@
-"""The lossy network channel of SPEC §2 as a TorchRL transform on the measurement path."""
+"""The lossy network channel (docs/model.md, Channel) as a TorchRL transform on the measurement path."""
 
 from __future__ import annotations
 

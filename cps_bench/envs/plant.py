@@ -1,4 +1,4 @@
-"""The first-order LPV plant of SPEC §1 as a batched TorchRL environment."""
+"""The first-order LPV plant (docs/model.md, Plant) as a batched TorchRL environment."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reference schedule and normalised time, SPEC §4."""
+"""Reference schedule and normalised time (docs/model.md, Episode)."""
 
 from __future__ import annotations
 

@@ -10,8 +10,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
 from cps_bench.agents import ddpg as D
-from cps_bench.agents.common import make_train_env
 from cps_bench.config import load
+from cps_bench.training import make_train_env
 
 
 @pytest.fixture(scope="module")

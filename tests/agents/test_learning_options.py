@@ -5,13 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.agents.common import make_train_env
 from cps_bench.agents.ddpg import buffer_keys, make_ddpg_models, make_replay_buffer, sample_batch
 from cps_bench.agents.ppo import make_ppo_models
 from cps_bench.agents.privileged import PRIVILEGED_KEY
 from cps_bench.assembly import make_env
 from cps_bench.config import ConfigError, load
 from cps_bench.controllers.base import controller_of
+from cps_bench.training import make_train_env
 
 
 def _cfg(algo: str, *extra: str):

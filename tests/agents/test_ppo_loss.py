@@ -12,9 +12,9 @@ from torchrl.envs.utils import set_exploration_type
 from torchrl.modules import TanhNormal
 from torchrl.objectives import ClipPPOLoss
 
-from cps_bench.agents.common import make_train_env
 from cps_bench.agents.ppo import LATENT_KEY, make_loss, make_policy, make_ppo_models
 from cps_bench.config import load
+from cps_bench.training import make_train_env
 
 
 @pytest.fixture(scope="module")
