@@ -39,15 +39,14 @@ import logging
 import math
 import sys
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
+import yaml
 
 from cps_bench import report_claims, report_detection, report_paired
+from cps_bench import report_plots as rp
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
-from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REGISTRIES, REWARDS
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
     BOOT_SEED,
     CI_LEVEL,
@@ -61,10 +60,19 @@ from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's p
     normalise,
     rank,
 )
-from cps_bench.scenarios import HELDOUT
-
-if TYPE_CHECKING:
-    from cps_bench.report_plots import RadarInfo
+from cps_bench.report_types import (  # noqa: F401  (re-exported: the report's public API)
+    LABELS,
+    Configuration,
+    Job,
+    RadarInfo,
+    ReportResult,
+    baselines,
+    config_label,
+    kpi_label,
+    order_of,
+    order_rank,
+    scenarios,
+)
 
 log = logging.getLogger(__name__)
 
@@ -85,65 +93,6 @@ OUTPUT_PATTERNS = (
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
 
 
-def order_of(group: str) -> tuple[str, ...]:
-    """The report's order of the options of ``group`` (the registry's; trained algorithms first).
-
-    A controller's registered ``variants`` (e.g. ``pid_simc``, the PID with SIMC gains)
-    follow it.
-    """
-    if group == "controller":
-        return baselines()
-    if group == "algo":
-        return ALGOS.names(trains=True) + ALGOS.names(trains=False)
-    if group == "reward":
-        return (*REWARDS.names(), "")  # "" = a baseline's (no reward)
-    return REGISTRIES[group].names()
-
-
-def scenarios() -> tuple[str, ...]:
-    """Scenario order: the in-distribution attacks (the registry's), then the held-out ones."""
-    known = (*ATTACKS.names(heldout=False), *HELDOUT)
-    return (*known, *(n for n in ATTACKS.names() if n not in known))
-
-
-def baselines() -> tuple[str, ...]:
-    """Baseline controllers in report order, each followed by its variants."""
-    out: list[str] = []
-    for entry in CONTROLLERS.entries():
-        out += [entry.name, *entry.meta.get("variants", {})]
-    return tuple(out)
-
-
-LABELS = {
-    "mse": "MSE",
-    "iae": "IAE",
-    "du": "ΔU",
-    "adc": "AdC literal",
-    "adc_ratio": "AdC",
-    "mam": "MaM",
-    "mam_mean": "MaM mean",
-    "rei": "ReI",
-    "t_rec_s": "t_rec [s]",
-    "recovered": "recovered",
-    "step_time_max_ms": "Ω_max [ms]",
-    "step_time_mean_ms": "Ω_mean [ms]",
-    "step_time_p99_ms": "Ω_p99 [ms]",
-    "train_time_s": "T_train [s]",
-    "train_cpu_s": "CPU_train [s]",
-    "cpu_pct": "CPU %",
-    "mpc_fallbacks": "MPC fallbacks",
-}
-
-
-def kpi_label(key: str) -> str:
-    """Display name with the direction arrow, e.g. ``"MSE ↓"``, ``"ReI ↑"``."""
-    arrow = {"min": " ↓", "max": " ↑"}.get(KPI_DIRECTION.get(key, ""), "")
-    return LABELS.get(key, key) + arrow
-
-
-# --------------------------------------------------------------------------- reading
-
-
 def _float(s: object) -> float:
     try:
         return float(s)
@@ -154,30 +103,6 @@ def _float(s: object) -> float:
 def _int(s: object, default: int = 0) -> int:
     x = _float(s)
     return int(x) if math.isfinite(x) else default
-
-
-@dataclass
-class Job:
-    """One job directory of the sweep (what the report needs of it)."""
-
-    path: Path
-    controller: str
-    algo: str
-    reward: str  # "" for a baseline
-    seed: int
-    kpis: dict[str, dict[str, float]]  # scenario -> kpi -> value
-    traj: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # first episode
-    abs_e: tuple[int, float, float] | None = None  # n, sum |e|, sum e^2 over all samples
-    curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-
-    @property
-    def label(self) -> str:
-        return config_label(self.controller, self.algo, self.reward)
-
-
-def config_label(controller: str, algo: str, reward: str = "") -> str:
-    """``controller/algo/reward`` for trained runs, ``controller/none`` for baselines."""
-    return f"{controller}/{algo}" if algo == "none" else f"{controller}/{algo}/{reward}"
 
 
 def read_kpis(path: Path) -> dict[str, dict[str, float]]:
@@ -247,8 +172,6 @@ def _cfg_get(cfg: Mapping, dotted: str, default=None):
 
 def load_job(job_dir: Path) -> Job:
     """Read one job directory; raises ``ValueError`` naming what is missing or broken."""
-    import yaml
-
     kpis_path, cfg_path = job_dir / "eval" / "kpis.csv", job_dir / ".hydra" / "config.yaml"
     if not kpis_path.is_file():
         raise ValueError("no eval/kpis.csv (crashed or unfinished)")
@@ -300,37 +223,6 @@ def find_job_dirs(sweep_dir: Path, exclude: Path | None = None) -> list[Path]:
 # --------------------------------------------------------------------------- configurations
 
 
-@dataclass
-class Configuration:
-    """The seeds (jobs) of one configuration."""
-
-    controller: str
-    algo: str
-    reward: str
-    jobs: list[Job] = field(default_factory=list)
-
-    @property
-    def label(self) -> str:
-        return config_label(self.controller, self.algo, self.reward)
-
-    @property
-    def trained(self) -> bool:
-        return self.algo != "none"
-
-    @property
-    def seeds(self) -> list[int]:
-        return [j.seed for j in self.jobs]
-
-    def values(self, scenario: str, key: str) -> list[float]:
-        """The KPI of every seed (NaN where missing)."""
-        return [j.kpis.get(scenario, {}).get(key, math.nan) for j in self.jobs]
-
-
-def _order(name: str, group: str) -> tuple[int, str]:
-    order = order_of(group)
-    return (order.index(name) if name in order else len(order), name)
-
-
 def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
     """Group jobs into configurations: trained first, then baselines; jobs sorted by seed."""
     configs: dict[str, Configuration] = {}
@@ -342,9 +234,9 @@ def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
         configs.values(),
         key=lambda c: (
             not c.trained,
-            _order(c.controller, "controller"),
-            _order(c.algo, "algo"),
-            _order(c.reward, "reward"),
+            order_rank(c.controller, "controller"),
+            order_rank(c.algo, "algo"),
+            order_rank(c.reward, "reward"),
         ),
     )
 
@@ -396,41 +288,6 @@ def abs_error_stats(configs: Sequence[Configuration]) -> dict[str, tuple[float, 
 
 
 # --------------------------------------------------------------------------- report
-
-
-@dataclass
-class ReportResult:
-    """What :func:`build_report` read and wrote."""
-
-    out_dir: Path
-    files: list[Path]
-    n_jobs: int
-    skipped: list[tuple[str, str]]  # (job dir relative to the sweep dir, reason)
-    configurations: list[str]
-    best_resilience: str | None
-    best_error: str | None
-    best_rl_mpc: str | None
-    best_rl_pid: str | None
-    notes: list[str] = field(default_factory=list)
-    radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
-    claims: dict[int, str] = field(default_factory=dict)  # claim number -> verdict
-    n_boot: int = N_BOOT
-
-    def summary(self) -> str:
-        """A few lines for the terminal."""
-        lines = [
-            f"report: {self.out_dir}",
-            f"jobs read: {self.n_jobs}, skipped: {len(self.skipped)}, "
-            f"configurations: {len(self.configurations)}",
-            f"best by resilience (ReI, MaM): {self.best_resilience}",
-            f"best by error (MSE, IAE): {self.best_error}",
-            f"best RL-MPC by MSE: {self.best_rl_mpc}; best RL-PID by MSE: {self.best_rl_pid}",
-        ]
-        lines += [f"skipped {d}: {why}" for d, why in self.skipped]
-        if self.claims:
-            lines.append("paper claims: " + ", ".join(f"({n}) {v}" for n, v in self.claims.items()))
-        lines += [f"note: {n}" for n in self.notes]
-        return "\n".join(lines)
 
 
 def best_rl(configs: Sequence[Configuration], table: Table, controller: str) -> str | None:
@@ -662,8 +519,6 @@ def build_report(
     res.files.append(write_kpis_csv(out / "kpis.csv", configs, stats))
     errs = abs_error_stats(configs)
     if configs:
-        from cps_bench import report_plots as rp  # matplotlib only when there is something to draw
-
         for name, draw in (
             ("radar", lambda: rp.radars(out, configs, tab, res)),
             ("dynamic_response", lambda: rp.dynamic_figure(out, configs, res)),

@@ -21,14 +21,13 @@ import numpy as np  # noqa: E402
 
 from cps_bench.kpi import RADAR_KPIS  # noqa: E402
 from cps_bench.registry import CONTROLLERS, REWARDS  # noqa: E402
-from cps_bench.report import (  # noqa: E402
+from cps_bench.report_stats import Table, curve_band, normalise  # noqa: E402
+from cps_bench.report_types import (  # noqa: E402
     Configuration,
+    RadarInfo,
     ReportResult,
-    Table,
     baselines,
-    curve_band,
     kpi_label,
-    normalise,
     scenarios,
 )
 
@@ -48,23 +47,6 @@ def baseline_style(controller: str) -> dict:
 
 def _color(name: str, i: int) -> str:
     return REWARDS[name].color if name in REWARDS else f"C{i % 10}"
-
-
-@dataclass(frozen=True)
-class RadarInfo:
-    """What :func:`radar` drew.
-
-    Attributes:
-        path: the PNG.
-        axis_labels: one per axis, in drawing order.
-        series: ``{name: normalised values}`` (NaN is drawn at the centre).
-        n_polygons: polygons (``Line2D``) in the polar axes, one per series.
-    """
-
-    path: Path
-    axis_labels: tuple[str, ...]
-    series: dict[str, list[float]]
-    n_polygons: int
 
 
 def radar(
