@@ -244,9 +244,9 @@ def buffer_keys(algo: DDPGConfig) -> list:
     return keys
 
 
-def sample_batch(buffer, algo: DDPGConfig, wrapper, size: int) -> TensorDictBase:
-    """``size`` replay samples; with ``obs_norm=sample`` their raw observations are normalised
-    here, with the observation statistics as they are now."""
+def sample_batch(buffer, algo: DDPGConfig, wrapper, size: int | None = None) -> TensorDictBase:
+    """``size`` replay samples (default: the buffer's batch size); with ``obs_norm=sample``
+    their raw observations are normalised here, with the observation statistics as they are now."""
     batch = buffer.sample(size)
     if algo.obs_norm == "sample":
         for key in (RAW_KEY, ("next", RAW_KEY)):
