@@ -143,12 +143,20 @@ def _first_existing(path: Path) -> Path:
 
 
 def _check_path(path: Path) -> str | None:
+    """Why ``path`` (a file or folder to be created) cannot be written, or None."""
+    import tempfile
+
     if path.exists():
         return None if os.access(path, os.W_OK) else f"{path} is not writable"
     base = _first_existing(path.parent)
     if not base.is_dir():
         return f"{base} is not a folder"
-    return None if os.access(base, os.W_OK) else f"{base} is not writable"
+    try:  # a real write: permissions alone miss read-only and pseudo file systems
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as exc:
+        return f"{base} is not writable ({exc.strerror})"
+    return None
 
 
 def check_uri(uri: str, timeout_s: float = REACH_TIMEOUT_S) -> str | None:
