@@ -102,11 +102,13 @@ def test_evaluation_draws_are_disjoint_from_training_draws(monkeypatch, tmp_path
 def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
     """Paired comparisons: the fixed PID and the fixed MPC meet the same plants and channel."""
     log = _Log(monkeypatch)
-    evaluate(smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
-                   "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    evaluate(smoke("algo=none", "episode.steps=60", "attack.timing=fixed", "attack.start=0.2",
+                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0",
+                   "eval.heldout=[]"))  # fmt: skip
     pid = log.take()
-    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.start=0.2",
-                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.timing=fixed",
+                   "attack.start=0.2", "attack.end=0.4", "kpi.pre_window=1.0",
+                   "kpi.post_delay=1.0", "eval.heldout=[]"))  # fmt: skip
     mpc = log.take()
     for name in FLOAT_STREAMS:
         assert [v.tolist() for v in pid.get(name, [])] == [v.tolist() for v in mpc.get(name, [])]
@@ -116,18 +118,18 @@ def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
 def test_evaluation_depends_on_the_seed_not_on_the_training_run(trained):
     """Evaluation draws follow the run's seed: another seed gives other KPIs."""
     cfg, res = trained
-    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows[-1]
-    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).rows[-1]
+    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).all_row
+    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).all_row
     assert a["mse"] != c["mse"]
 
 
 def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
     """Every observation the policy sees is (z - mean) / std of the training statistics."""
     cfg, res = trained
-    norm = RunningNorm(4)
+    norm = RunningNorm(res.norm_state["sum"].numel())
     norm.load_state_dict(res.norm_state)
-    mean = norm.mean.float()
-    std = norm.std.float()
+    mean = norm.mean.float()[:4]  # z = (y_meas, r, e, u_prev) comes first
+    std = norm.std.float()[:4]
     assert float(norm.count) > cfg.train.total_frames  # every training step and reset
     seen = []
 
