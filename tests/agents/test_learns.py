@@ -2,7 +2,11 @@
 
 The problem is the smallest one that truly learns: RL-PID on the ideal channel, no attack,
 100-step episodes (the reference step at 5 s is inside them), 8 parallel episodes and
-8,000 frames. The trained deterministic policy and the zero action (= the fixed PID it
+8,000 frames, with the paper's formulation pinned (gain increments, the paper's
+observation and reward, a critic on the actor's observation): with the project's newer
+defaults (residual gains, extended observation, tracking-cost reward, privileged critic)
+this budget gives only 0.90-0.93 of the fixed MSE for PPO (seeds 0-3), too close to any
+margin. The trained deterministic policy and the zero action (= the fixed PID it
 starts from) are scored by :func:`cps_bench.evaluate.evaluate` on the same 16 evaluation
 episodes (evaluation seeds); the test asks for at least 10 % lower MSE of the true error.
 
@@ -38,10 +42,27 @@ SMALL = [
     "eval.episodes=16",
     "eval.timing_steps=5",
     "seed=0",
+    # the paper's formulation (see the module docstring)
+    "controller.action_mode=increment",
+    "controller.obs=paper",
+    "reward.cost=0.0",
+    "reward.du_penalty=abs",
+    "reward.shaping_gamma=1.0",
 ]
 ALGO = {
-    "ppo": ["algo=ppo", "algo.frames_per_batch=800", "algo.minibatch_size=200"],
-    "ddpg": ["algo=ddpg", "algo.frames_per_batch=160", "algo.warmup_frames=1600"],
+    "ppo": [
+        "algo=ppo",
+        "algo.frames_per_batch=800",
+        "algo.minibatch_size=200",
+        "algo.critic=actor_obs",
+    ],
+    "ddpg": [
+        "algo=ddpg",
+        "algo.frames_per_batch=160",
+        "algo.warmup_frames=1600",
+        "algo.obs_norm=stored",
+        "algo.critic=actor_obs",
+    ],
 }
 
 
