@@ -82,20 +82,51 @@ def test_episode_kpis_defaults():
     assert all(isinstance(v, float) for v in base.values())
 
 
-def test_episode_kpis_values_by_formula():
-    """Each KPI of one episode equals its function on the same error (the composition)."""
+@pytest.mark.parametrize(
+    "opts",
+    [{}, dict(pre_window=2.0, post_delay=1.0, e_tol=0.2, mam_limits=(-1.0, 3.0))],
+)
+def test_episode_kpis_values_by_formula(opts):
+    """Each KPI of one episode equals its function on the same error and options."""
     r, y, u = _episode()
     e = r - y
-    w = kpi.windows(300, 0.1, 0.4, 0.6)
-    out = kpi.episode_kpis(r, y, u, Ts=0.1, start=0.4, end=0.6)
-    t_rec, rec = kpi.recovery(e, w, 0.1)
+    tol = opts.get("e_tol", 0.1)
+    lim = opts.get("mam_limits", (0.0, 4.0))
+    w = kpi.windows(300, 0.1, 0.4, 0.6, opts.get("pre_window", 5.0), opts.get("post_delay", 3.0))
+    out = kpi.episode_kpis(r, y, u, Ts=0.1, start=0.4, end=0.6, **opts)
+    t_rec, rec = kpi.recovery(e, w, 0.1, tol)
     want = dict(
         mse=kpi.mse(e), iae=kpi.iae(e, 0.1), du=kpi.du(u), adc=kpi.adc(e, w),
-        adc_ratio=kpi.adc_ratio(e, w), mam=kpi.mam(y), mam_mean=kpi.mam_mean(y),
-        rei=kpi.rei(e, w), rei_rel=kpi.rei_rel(e, w), t_rec_s=t_rec, recovered=rec,
+        adc_ratio=kpi.adc_ratio(e, w), mam=kpi.mam(y, lim), mam_mean=kpi.mam_mean(y, lim),
+        rei=kpi.rei(e, w, tol), rei_rel=kpi.rei_rel(e, w, tol), t_rec_s=t_rec, recovered=rec,
     )  # fmt: skip
     assert out == pytest.approx(want, rel=1e-12, abs=1e-15)
     assert 0 < out["adc_ratio"] < 1 and 0 < out["rei"] < 1 and out["mse"] > 0.01
+    # the same through per-episode steps instead of fractions
+    steps = kpi.episode_kpis(r, y, u, Ts=0.1, k_a=120, k_b=180, **opts)
+    assert steps == pytest.approx(out, rel=1e-12, abs=1e-15)
+
+
+def test_episode_windows_passes_every_option():
+    w = kpi.windows(300, 0.1, 0.4, 0.6, 2.0, 1.0)
+    assert w.pre == (100, 120) and w.post == (190, 300)
+    opts = dict(pre_window=2.0, post_delay=1.0)
+    assert kpi.episode_windows(300, 0.1, start=0.4, end=0.6, n_episodes=2, **opts) == [w, w]
+    assert kpi.episode_windows(300, 0.1, k_a=120, k_b=180, n_episodes=3, **opts) == [w] * 3
+    two = kpi.episode_windows(300, 0.1, k_a=[120, 130], k_b=[180, 180], n_episodes=2, **opts)
+    assert [x.pre for x in two] == [(100, 120), (110, 130)]
+    # fractions and steps never mix, even half given
+    for kwargs in (
+        dict(start=0.4, k_a=120, k_b=180),
+        dict(end=0.6, k_a=120, k_b=180),
+        dict(start=0.4, end=0.6, k_a=120),
+        dict(start=0.4, end=0.6, k_b=180),
+        dict(k_a=120),
+    ):
+        with pytest.raises(ValueError, match="^give either"):
+            kpi.episode_windows(300, 0.1, n_episodes=2, **kwargs)
+    with pytest.raises(ValueError, match="one per episode"):
+        kpi.episode_windows(300, 0.1, k_a=[120, 121], k_b=180, n_episodes=3)
 
 
 def test_one_dimensional_inputs_give_floats_two_dimensional_arrays():
