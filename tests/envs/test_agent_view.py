@@ -26,6 +26,8 @@ ATTACKED_LOSSY = [
     "channel.p_drop=0.3",
     "channel.max_delay=3",
     "channel.noise_std=0.05",
+    "attack.timing=fixed",
+    "eval.heldout=[]",
     "attack.start=0.0",
     "attack.end=1.0",
     "attack.bias=0.5",
@@ -232,7 +234,8 @@ def test_reference_follows_the_configured_schedule():
 def test_attack_acts_exactly_in_its_window(target):
     """FDI with start 0.2, end 0.4 of 50 steps: active for k in [10, 20), nowhere else."""
     cfg = load(
-        ["channel=ideal", "episode.steps=50", "attack.start=0.2", "attack.end=0.4",
+        ["channel=ideal", "episode.steps=50", "attack.timing=fixed", "eval.heldout=[]", "attack.start=0.2",
+         "attack.end=0.4",
          "attack.bias=0.5", f"attack.target={target}"]
     )  # fmt: skip
     env = make_env(cfg, 2, attacks=["fdi"], controller=False, reward=False)
