@@ -212,3 +212,31 @@ def test_episode_kpis_messages():
     assert _msg(kpi.episode_kpis, r, y, np.zeros((2, 40)), **kw) == (
         "u has shape (2, 40), expected (1, 40) like y"
     )
+
+
+def test_two_dimensional_input_is_per_episode():
+    """Every KPI of a [2, N] stack equals the KPI of each row: no reduction over episodes."""
+    r, y0, u0 = _episode(seed=0)
+    _, y1, u1 = _episode(seed=1)
+    y1 = y1 * 0.8 + 0.3
+    e = np.stack([r - y0, r - y1])
+    y, u = np.stack([y0, y1]), np.stack([u0, u1 * 2])
+    w = kpi.windows(300, 0.1, 0.4, 0.6)
+    for name, fn, x in (
+        ("mse", kpi.mse, e),
+        ("iae", lambda a: kpi.iae(a, 0.1), e),
+        ("du", kpi.du, u),
+        ("adc", lambda a: kpi.adc(a, w), e),
+        ("adc_ratio", lambda a: kpi.adc_ratio(a, w), e),
+        ("mam", kpi.mam, y + 1.5),
+        ("mam_mean", kpi.mam_mean, y + 1.5),
+        ("rei", lambda a: kpi.rei(a, w), e),
+        ("rei_rel", lambda a: kpi.rei_rel(a, w), e),
+        ("t_rec", lambda a: kpi.recovery(a, w, 0.1, 0.02)[0], e),
+    ):
+        both = fn(x)
+        rows = [fn(x[0]), fn(x[1])]
+        assert np.shape(both) == (2,), name
+        np.testing.assert_allclose(both, rows, rtol=1e-12, err_msg=name)
+        if name != "adc":  # adc saturates at 0 for both rows here
+            assert rows[0] != rows[1], name
