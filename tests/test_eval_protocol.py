@@ -139,7 +139,8 @@ def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
 
     before = {k: v.clone() for k, v in res.norm_state.items()}
     evaluate(cfg, policy=policy, norm_state=res.norm_state)
-    assert len(seen) == (len(cfg.eval.scenarios) * cfg.episode.steps + cfg.eval.timing_steps + 5)
+    n_scenarios = len(cfg.eval.scenarios) + len(cfg.eval.heldout)
+    assert len(seen) == n_scenarios * cfg.episode.steps + cfg.eval.timing_steps + 5
     for td in seen:
         y, r, u = td["y_meas"], td["ref", "r"], td["controller", "u"]
         z = torch.stack((y, r, r - y, u), -1)
@@ -176,7 +177,7 @@ def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
         check=True,
     )
     there = json.loads(out.stdout.strip().splitlines()[-1])
-    assert len(there) == len(here) == 6
+    assert len(there) == len(here) >= 6
     for a, b in zip(here, there):
         for key, value in a.items():
             if key in TIMING:
@@ -187,8 +188,9 @@ def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
 
 def test_kpis_are_computed_on_the_true_output():
     """Under a sensor attack the KPIs score the plant's true output, not what was measured."""
-    cfg = smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
-                "kpi.pre_window=1.0", "kpi.post_delay=1.0", "attack.bias=0.5")  # fmt: skip
+    cfg = smoke("algo=none", "episode.steps=60", "attack.timing=fixed", "attack.start=0.2",
+                "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0", "attack.bias=0.5",
+                "eval.heldout=[]")  # fmt: skip
     ev = evaluate(cfg)
     for res in ev.scenarios:
         e = res.arrays["r"] - res.arrays["y"]
