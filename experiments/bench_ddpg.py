@@ -64,6 +64,7 @@ def run_torchrl(seed: int, total_frames: int) -> tuple[float, float]:
             "controller=pid",
             "algo=ddpg",
             "algo.critic=actor_obs",
+            "algo.obs_norm=stored",  # normalised observations in the buffer, as SB3 stores them
             "algo.obs_norm=stored",
             *PAPER_TASK,
             "reward=lya",
