@@ -35,6 +35,8 @@ PAPER_TASK = [
     "reward.shaping_gamma=1.0",
     "reward.cost=0.0",
     "reward.du_penalty=abs",
+    "attack.timing=fixed",  # the attack window [start, end) of every episode
+    "train.magnitudes=nominal",  # attack.rate/gain/bias, not drawn per episode
 ]
 
 
