@@ -11,10 +11,10 @@ eval:
 
 hydra:
   sweeper:
-    grids:
-      - {controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin", seed: "0,1,2,3,4"}
+    grids:  # baselines first: a sweep cut short still has the references of its pairs
       - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
+      - {seed: "0,1,2,3,4", controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin"}
   sweep:
     dir: multirun/paper/${now:%Y-%m-%d_%H-%M-%S}
 
