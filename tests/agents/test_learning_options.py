@@ -82,7 +82,7 @@ def test_ddpg_samples_are_normalised_with_the_statistics_at_sampling_time():
     assert "observation_raw" in buffer_keys(cfg.algo) and "observation" not in buffer_keys(cfg.algo)
     # the statistics move after the transitions were stored
     wrapper.norm.update(torch.randn(wrapper.norm.sum.numel(), 500) * 3.0 + 2.0)
-    batch = sample_batch(buffer, cfg.algo, wrapper)
+    batch = sample_batch(buffer, cfg.algo, wrapper, cfg.algo.batch_size)
     n = wrapper.norm.sum.numel()
     raw = batch["observation_raw"]
     want = ((raw[:, :n].double() - wrapper.norm.mean) / wrapper.norm.std).clamp(-10, 10)
@@ -99,7 +99,7 @@ def test_ddpg_samples_are_normalised_with_the_statistics_at_sampling_time():
 
 def test_ddpg_stored_keeps_the_collected_observation():
     cfg, wrapper, td, buffer = _filled_buffer(("algo.obs_norm=stored",))
-    batch = sample_batch(buffer, cfg.algo, wrapper)
+    batch = sample_batch(buffer, cfg.algo, wrapper, cfg.algo.batch_size)
     assert "observation_raw" not in batch
     stored = td["observation"].reshape(-1, td["observation"].shape[-1])
     # every sampled observation is one of the collected ones, unchanged

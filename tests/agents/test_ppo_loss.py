@@ -25,12 +25,17 @@ def setup():
     actor, critic, loc_net = make_ppo_models(env, cfg.algo)
     torch.nn.init.normal_(loc_net[-1].weight, std=0.5)
     loss, _ = make_loss(actor, critic, cfg.algo)
-    td = TensorDict({"observation": torch.randn(256, 8)}, [256])
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    # the default critic is privileged: it reads "privileged" besides the observation
+    assert list(critic.in_keys) == ["observation", "privileged"]
+    td = TensorDict(
+        {"observation": torch.randn(256, obs_dim), "privileged": torch.randn(256, 2)}, [256]
+    )
     with torch.no_grad():
         make_policy(env, actor)(td)
         critic(td)
         for p in loc_net.parameters():  # the policy moved since collection: ratios != 1
-            p.add_(0.05 * torch.randn_like(p))
+            p.add_(0.02 * torch.randn_like(p))
     td["advantage"] = torch.randn(256, 1) * 3 + 1
     td["value_target"] = torch.randn(256, 1)
     return env, actor, loss, td
