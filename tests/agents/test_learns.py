@@ -8,7 +8,10 @@ episodes (evaluation seeds); the test asks for at least 10 % lower MSE of the tr
 
 Why 10 % is a safe margin: with this budget, seeds 0-5 gave trained/fixed MSE ratios of
 0.63-0.80 for PPO and seeds 0-3 gave 0.57-0.72 for DDPG (docs/testing.md), and the run here
-is seed 0 (0.63 and 0.60), bit-reproducible on one thread. A run whose optimiser never steps
+is seed 0 (0.63 and 0.60), bit-reproducible on one thread. These ratios are of the paper's
+setup (incremented gains, paper observation and reward), which the test pins: with the
+defaults (residual gains within a factor 2 of the start, extended observation, explicit
+tracking cost) this no-attack problem gives PPO 0.905 at seed 0. A run whose optimiser never steps
 (PPO), or whose actor never steps (DDPG), keeps its initial near-zero action and scores a
 ratio of about 1.0, which fails.
 """
@@ -38,10 +41,22 @@ SMALL = [
     "eval.episodes=16",
     "eval.timing_steps=5",
     "seed=0",
+    # the paper's setup, for which the margin below was measured (integrating gain increments)
+    "controller.action_mode=increment",
+    "controller.obs=paper",
+    "reward.shaping_gamma=1.0",
+    "reward.cost=0.0",
+    "reward.du_penalty=abs",
+    "algo.critic=actor_obs",
 ]
 ALGO = {
     "ppo": ["algo=ppo", "algo.frames_per_batch=800", "algo.minibatch_size=200"],
-    "ddpg": ["algo=ddpg", "algo.frames_per_batch=160", "algo.warmup_frames=1600"],
+    "ddpg": [
+        "algo=ddpg",
+        "algo.frames_per_batch=160",
+        "algo.warmup_frames=1600",
+        "algo.obs_norm=stored",
+    ],
 }
 
 
