@@ -60,13 +60,15 @@ from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's p
     normalise,
     rank,
 )
+from cps_bench.scenarios import HELDOUT
 
 if TYPE_CHECKING:
     from cps_bench.report_plots import RadarInfo
 
 log = logging.getLogger(__name__)
 
-SCENARIOS = ("none", "drift", "noise", "dos", "fdi")
+SCENARIOS = ("none", "drift", "noise", "dos", "fdi", *HELDOUT)
+"""Scenario order: in-distribution, then the held-out ones."""
 BASELINES = ("pid", "pid_simc", "mpc", "adaptive", "koopman")
 """Baseline controllers in report order; ``pid_simc`` is the PID with SIMC gains."""
 RESILIENCE_KPIS = ("rei", "mam")
@@ -101,7 +103,10 @@ LABELS = {
     "t_rec_s": "t_rec [s]",
     "recovered": "recovered",
     "step_time_max_ms": "Ω_max [ms]",
+    "step_time_mean_ms": "Ω_mean [ms]",
+    "step_time_p99_ms": "Ω_p99 [ms]",
     "train_time_s": "T_train [s]",
+    "train_cpu_s": "CPU_train [s]",
     "cpu_pct": "CPU %",
     "mpc_fallbacks": "MPC fallbacks",
 }
