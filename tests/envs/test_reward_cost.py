@@ -53,13 +53,13 @@ def test_effort_cost_abs_and_square():
 @pytest.mark.parametrize("mode", ["exp", "lya"])
 def test_reward_transform_with_cost_step_by_step(mode):
     over = ["reward.cost=3.0", "reward.shaping_gamma=0.95", "reward.du_penalty=square"]
-    cfg = load(["channel=ideal", f"reward={mode}", "episode.steps=15", "controller=pid", *over])
+    cfg = load(["channel=ideal", f"reward={mode}", "episode.steps=30", "controller=pid", *over])
     env = make_env(cfg, 2)
     td = env.reset()
     rc = cfg.reward
     integ = (td["ref", "r"] - td["y_meas"]) * 0.1
     u_prev = torch.zeros(2)
-    for k in range(15):
+    for k in range(30):
         td.set("action", torch.full((2, 3), 0.2))
         nxt = env.step(td)["next"]
         e_prev = td["ref", "r"] - td["y_meas"]
@@ -68,7 +68,7 @@ def test_reward_transform_with_cost_step_by_step(mode):
         u = nxt["controller", "u"]
         want = perf_reward(mode, e, e_prev, integ_new, integ, rc)
         want = want - 0.1 * (u - u_prev).square() - 1e-3 * u.square() - 3.0 * e.square()
-        if k == 14:
+        if k == 29:
             want = want + terminal_reward(e, rc)
         torch.testing.assert_close(nxt["reward"].squeeze(-1), want)
         integ, u_prev, td = integ_new, u, nxt
