@@ -107,14 +107,26 @@ def test_ddpg_stored_keeps_the_collected_observation():
     assert d.max() == 0
 
 
-def test_ddpg_frozen_norm_stops_after_warmup(tmp_path):
-    from cps_bench.agents import train
+def test_ddpg_frozen_norm_stops_after_warmup_and_policy_pt_has_no_critic_path(tmp_path):
+    from tensordict import TensorDict
 
-    cfg = _cfg("ddpg", "algo.obs_norm=frozen", "algo.warmup_frames=960")
+    from cps_bench.agents import load_policy, train
+
+    cfg = _cfg("ddpg", "algo.obs_norm=frozen", "algo.warmup_frames=960", "algo.critic=privileged")
     res = train(cfg, job_dir=tmp_path)
     # count = frames seen by the norm: the warm-up (+ the reset observations), not the budget
     assert 960 <= float(res.norm_state["count"]) < 960 + 2 * 320
     assert res.frames == cfg.train.total_frames
+    # policy.pt: the actor alone, on the actor's observation width
+    blob = torch.load(res.policy_path, weights_only=True)
+    obs_dim = controller_of(make_env(cfg, 1)).obs_dim
+    assert blob["obs_dim"] == obs_dim
+    first = [v for k, v in blob["actor"].items() if k.endswith("weight")][0]
+    assert first.shape[1] == obs_dim
+    policy, _ = load_policy(res.policy_path, cfg)
+    assert list(policy.in_keys) == ["observation"]
+    out = policy(TensorDict({"observation": torch.zeros(3, obs_dim)}, [3]))  # nothing else needed
+    assert out["action"].shape == (3, 1)
 
 
 @pytest.mark.parametrize(
