@@ -56,8 +56,8 @@ VARIANTS = ("torchrl", "sb3_numpy", "sb3_numpy_vec", "sb3_adapter")
 
 def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> tuple[float, float]:
     """Wall and CPU time (s) of ``train`` with :data:`SETTINGS`."""
-    from cps_bench.agents import train
     from cps_bench.config import load
+    from cps_bench.training import train
 
     s = SETTINGS
     cfg = load(

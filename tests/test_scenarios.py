@@ -11,10 +11,11 @@ import pytest
 import torch
 
 from cps_bench import kpi, scenarios
-from cps_bench.agents.common import make_train_env
-from cps_bench.config import TRAINED_ATTACKS, ConfigError, load
-from cps_bench.envs import Attack, make_env
+from cps_bench.assembly import make_env
+from cps_bench.config import ConfigError, load, trained_attacks
+from cps_bench.envs.attacks import Attack
 from cps_bench.evaluate import evaluate, run_scenario, write_csvs
+from cps_bench.training import make_train_env
 
 
 def _attack(env) -> Attack:
@@ -71,7 +72,7 @@ def test_heldout_scenarios_are_never_trained_on():
     cfg = load([])
     assert set(cfg.eval.heldout) == set(scenarios.HELDOUT)
     assert not set(cfg.eval.heldout) & set(cfg.train.attacks)
-    assert set(cfg.train.attacks) <= set(TRAINED_ATTACKS) and "replay" not in cfg.train.attacks
+    assert set(cfg.train.attacks) <= set(trained_attacks()) and "replay" not in cfg.train.attacks
     for name in cfg.eval.heldout:
         sc = scenarios.get(name)
         assert sc.heldout and (sc.fields or sc.attack not in cfg.train.attacks), name

@@ -25,9 +25,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.agents import load_policy, train
 from cps_bench.config import load
 from cps_bench.evaluate import evaluate
+from cps_bench.training import load_policy, train
 
 MARGIN = 0.9  # trained MSE must be below MARGIN x the fixed controller's MSE
 

@@ -19,9 +19,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.config import ATTACKS, load
+from cps_bench.assembly import make_env
+from cps_bench.config import load
 from cps_bench.controllers.base import controller_of
-from cps_bench.envs import Draws, make_env
+from cps_bench.envs.draws import Draws
+from cps_bench.registry import ATTACKS
 
 B = 6
 K1, K2 = 20, 25  # steps before and after the masked reset

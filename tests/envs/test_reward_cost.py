@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.config import RewardConfig, load
-from cps_bench.envs import make_env
-from cps_bench.envs.reward import effort_cost, perf_reward, terminal_reward
+from cps_bench.assembly import make_env
+from cps_bench.config import load
+from cps_bench.envs.rewards import effort_cost, perf_reward, terminal_reward
+from cps_bench.registry import REWARDS
 
 E = torch.tensor([0.5, -0.2])
 E_PREV = torch.tensor([0.3, 0.4])
@@ -16,7 +17,7 @@ INTEG_PREV = torch.tensor([0.5, -1.0])
 
 
 def test_lya_with_shaping_gamma_is_potential_based():
-    cfg = RewardConfig(name="lya", kappa=10.0, lambda_i=0.1, shaping_gamma=0.9)
+    cfg = REWARDS["lya"].schema(kappa=10.0, lambda_i=0.1, shaping_gamma=0.9)
     r = perf_reward("lya", E, E_PREV, INTEG, INTEG_PREV, cfg)
     v_prev = torch.tensor([0.09 + 0.1 * 0.25, 0.16 + 0.1 * 1.0])
     v = torch.tensor([0.25 + 0.1 * 1.0, 0.04 + 0.1 * 4.0])
@@ -24,7 +25,7 @@ def test_lya_with_shaping_gamma_is_potential_based():
 
 
 def test_pro_with_shaping_gamma():
-    cfg = RewardConfig(name="pro", kappa=10.0, shaping_gamma=0.5)
+    cfg = REWARDS["pro"].schema(kappa=10.0, shaping_gamma=0.5)
     r = perf_reward("pro", E, E_PREV, INTEG, INTEG_PREV, cfg)
     torch.testing.assert_close(r, torch.tensor([10 * (0.09 - 0.125), 10 * (0.16 - 0.02)]))
 
@@ -32,7 +33,7 @@ def test_pro_with_shaping_gamma():
 def test_shaping_telescopes_to_the_discounted_potential_difference():
     """sum_k g^k kappa (V_k - g V_{k+1}) = kappa (V_0 - g^N V_N): no per-step cost is left."""
     g, kappa = 0.99, 10.0
-    cfg = RewardConfig(name="pro", kappa=kappa, shaping_gamma=g)
+    cfg = REWARDS["pro"].schema(kappa=kappa, shaping_gamma=g)
     e = torch.linspace(1.0, 0.0, 31) ** 2
     total = sum(
         g**k * perf_reward("pro", e[k + 1 : k + 2], e[k : k + 1], e[:1], e[:1], cfg)
@@ -44,9 +45,9 @@ def test_shaping_telescopes_to_the_discounted_potential_difference():
 
 def test_effort_cost_abs_and_square():
     du, u = torch.tensor([0.5, -2.0]), torch.tensor([1.0, 3.0])
-    cfg = RewardConfig(beta_du=0.1, gamma_u=1e-3, du_penalty="abs")
+    cfg = REWARDS["lya"].schema(beta_du=0.1, gamma_u=1e-3, du_penalty="abs")
     torch.testing.assert_close(effort_cost(du, u, cfg), torch.tensor([0.05 + 1e-3, 0.2 + 9e-3]))
-    cfg = RewardConfig(beta_du=0.1, gamma_u=1e-3, du_penalty="square")
+    cfg = REWARDS["lya"].schema(beta_du=0.1, gamma_u=1e-3, du_penalty="square")
     torch.testing.assert_close(effort_cost(du, u, cfg), torch.tensor([0.025 + 1e-3, 0.4 + 9e-3]))
 
 
