@@ -464,6 +464,21 @@ def write_kpis_md(
 # --------------------------------------------------------------------------- entry points
 
 
+def _draw_figures(out: Path, configs, tab: Table, errs, res: ReportResult) -> None:
+    """The report's figures; one that fails is logged and noted, the others still drawn."""
+    for name, draw in (
+        ("radar", lambda: rp.radars(out, configs, tab, res)),
+        ("dynamic_response", lambda: rp.dynamic_figure(out, configs, res)),
+        ("error_bars", lambda: rp.error_figure(out, configs, errs, res)),
+        ("training_curves", lambda: rp.training_figures(out, configs, res)),
+    ):
+        try:
+            draw()
+        except Exception as exc:  # one broken figure must not cost the tables
+            log.exception("report figure %s failed", name)
+            res.notes.append(f"figure {name} failed: {type(exc).__name__}: {exc}")
+
+
 def build_report(
     sweep_dir: Path,
     out_dir: Path | None = None,
@@ -519,17 +534,7 @@ def build_report(
     res.files.append(write_kpis_csv(out / "kpis.csv", configs, stats))
     errs = abs_error_stats(configs)
     if configs:
-        for name, draw in (
-            ("radar", lambda: rp.radars(out, configs, tab, res)),
-            ("dynamic_response", lambda: rp.dynamic_figure(out, configs, res)),
-            ("error_bars", lambda: rp.error_figure(out, configs, errs, res)),
-            ("training_curves", lambda: rp.training_figures(out, configs, res)),
-        ):
-            try:
-                draw()
-            except Exception as exc:  # one broken figure must not cost the tables
-                log.exception("report figure %s failed", name)
-                res.notes.append(f"figure {name} failed: {type(exc).__name__}: {exc}")
+        _draw_figures(out, configs, tab, errs, res)
         if not trained:
             res.notes.append("only baselines in the sweep: no radar or training-curve figures")
     paired = report_paired.paired_table(configs, n_boot=n_boot, seed=seed)

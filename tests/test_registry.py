@@ -40,7 +40,7 @@ class ToyAttack(AttackEffect):
     def begin(self, mine, reset):
         self.coef = mine.to(self.dtype) * self.params.toy_offset
 
-    def apply(self, out, *, value, k, window, at_start):
+    def apply(self, out, *, value, k, k_a, k_b, window, at_start):
         return torch.where(window, out + self.coef, out)
 
 
@@ -64,20 +64,21 @@ def toys():
 
 
 def test_the_choices_read_the_registry():
-    assert ATTACKS.names() == ("none", "drift", "noise", "dos", "fdi")
+    assert ATTACKS.names() == ("none", "drift", "noise", "dos", "fdi", "replay")
+    assert ATTACKS.names(heldout=False) == ("none", "drift", "noise", "dos", "fdi")
     assert REWARDS.names() == ("exp", "pro", "lya", "lin")
     assert CONTROLLERS.names() == ("pid", "mpc", "adaptive", "koopman")
     assert CONTROLLERS.names(tunable=True) == ("pid", "mpc")
     assert ALGOS.names(trains=True) == ("ppo", "ddpg")
     assert choices("controller", "tunable") == "pid,mpc"
-    assert load([]).train.attacks == list(ATTACKS.names())
+    assert load([]).train.attacks == list(ATTACKS.names(heldout=False))
 
 
 def test_unknown_names_fail_with_the_registered_choices():
     with pytest.raises(ConfigError) as exc:
         load(["train.attacks=[none,toy]"])
     assert str(exc.value) == (
-        "train.attacks='toy' is not allowed: one of none, drift, noise, dos, fdi"
+        "train.attacks='toy' is not allowed: one of none, drift, noise, dos, fdi, replay"
     )
 
 
@@ -94,7 +95,8 @@ def test_toy_attack_and_reward_through_config_env_and_report(toys, tmp_path):
         load(["reward=lya", "reward.name=quad"])  # a lya node named quad
 
     # make_env: the toy offset appears exactly inside the window, flagged with its id
-    base = ["channel=ideal", "episode.steps=20", "attack.start=0.5", "attack.end=0.7"]
+    base = ["channel=ideal", "episode.steps=20", "attack.timing=fixed", "eval.heldout=[]"]
+    base += ["attack.start=0.5", "attack.end=0.7"]
     clean = make_env(load([*base, "attack.name=none"]), 2, controller=False, reward=False)
     toy = make_env(
         load([*base, "attack.name=toy", "attack.toy_offset=0.5"]), 2, controller=False, reward=False
@@ -121,7 +123,8 @@ def test_toy_attack_and_reward_through_config_env_and_report(toys, tmp_path):
     out = env.step(td.set("action", torch.zeros(2, 3)))["next"]
     e = out["ref", "r"] - out["y_meas"]
     u_k = out["controller", "u"]
-    want = -2.0 * e * e - 0.1 * u_k.abs() - 1e-3 * u_k * u_k
+    # -c e² - effort (du_penalty=square: β Δu² + γ u², u_{-1} = 0) - cost e² (cost=10)
+    want = -2.0 * e * e - (0.1 * u_k * u_k + 1e-3 * u_k * u_k) - 10.0 * e * e
     torch.testing.assert_close(out["reward"].squeeze(-1), want)
 
     # evaluation suite and sweep report: the toy scenario and reward in the registry's order
