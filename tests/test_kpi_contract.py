@@ -240,3 +240,22 @@ def test_two_dimensional_input_is_per_episode():
         np.testing.assert_allclose(both, rows, rtol=1e-12, err_msg=name)
         if name != "adc":  # adc saturates at 0 for both rows here
             assert rows[0] != rows[1], name
+
+
+def test_admissibility_is_clipped_to_the_unit_interval():
+    """Below P_min the margin is 1 (not more), above P_max it is 0 (not less)."""
+    assert kpi.mam_mean(np.full(5, -2.0)) == 1.0  # (4 - (-2)) / 4 = 1.5 -> 1
+    assert kpi.mam_mean(np.array([-2.0, 2.0])) == 0.75  # (1 + 0.5) / 2
+    assert kpi.mam(np.array([1.0, 6.0])) == 0.0
+    assert kpi.mam_mean(np.array([6.0, 2.0])) == 0.25
+
+
+def test_windowed_kpi_messages_name_the_error():
+    w = kpi.windows(20, 0.5, 0.4, 0.6, 2.0, 1.0)
+    for fn in (kpi.adc, kpi.adc_ratio, kpi.rei, kpi.rei_rel):
+        assert _msg(fn, np.zeros((1, 1, 20)), w) == (
+            "e must have shape [N] or [E, N], got (1, 1, 20)"
+        )
+    assert _msg(kpi.recovery, np.zeros((1, 1, 20)), w, 0.5) == (
+        "e must have shape [N] or [E, N], got (1, 1, 20)"
+    )
