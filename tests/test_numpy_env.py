@@ -45,8 +45,8 @@ class NumpyScripted:
 CASES = [
     ([], ALL, 6),
     (["reward=exp", "plant.tau_schedule=sinusoid"], ALL, 4),
-    (["reward=pro", "channel.max_delay=0", "attack.start=0.1", "attack.end=0.4"], ["dos"], 3),
-    (["reward=lin", "channel=ideal", "attack.start=0.2"], ["noise", "fdi", "drift"], 3),
+    (["reward=pro", "channel.max_delay=0", "attack.start=0.35", "attack.end=0.6"], ["dos"], 3),
+    (["reward=lin", "channel=ideal", "attack.start=0.4"], ["noise", "fdi", "drift"], 3),
 ]
 
 

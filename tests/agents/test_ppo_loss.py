@@ -20,17 +20,18 @@ from cps_bench.config import load
 @pytest.fixture(scope="module")
 def setup():
     torch.manual_seed(0)
-    cfg = load(["controller=pid", "algo=ppo", "train.num_envs=2"])
+    cfg = load(["controller=pid", "algo=ppo", "algo.critic=actor_obs", "train.num_envs=2"])
     env = make_train_env(cfg)
+    dim = env.observation_spec["observation"].shape[-1]
     actor, critic, loc_net = make_ppo_models(env, cfg.algo)
     torch.nn.init.normal_(loc_net[-1].weight, std=0.5)
     loss, _ = make_loss(actor, critic, cfg.algo)
-    td = TensorDict({"observation": torch.randn(256, 8)}, [256])
+    td = TensorDict({"observation": torch.randn(256, dim)}, [256])
     with torch.no_grad():
         make_policy(env, actor)(td)
         critic(td)
         for p in loc_net.parameters():  # the policy moved since collection: ratios != 1
-            p.add_(0.05 * torch.randn_like(p))
+            p.add_(0.01 * torch.randn_like(p))
     td["advantage"] = torch.randn(256, 1) * 3 + 1
     td["value_target"] = torch.randn(256, 1)
     return env, actor, loss, td
