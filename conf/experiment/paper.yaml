@@ -12,9 +12,9 @@ eval:
 hydra:
   sweeper:
     grids:  # baselines first: a sweep cut short still has the references of its pairs
-      - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2,3,4"}
+      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
-      - {seed: "0,1,2,3,4", controller: "${cps_bench.choices:controller,tunable}", algo: "${cps_bench.choices:algo,trains}", reward: "${cps_bench.choices:reward}"}
+      - {seed: "0,1,2,3,4", controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin"}
   sweep:
     dir: multirun/paper/${now:%Y-%m-%d_%H-%M-%S}
 
