@@ -31,8 +31,8 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from cps_bench import kpi_detection
+from cps_bench.assembly import make_env
 from cps_bench.config import Config
-from cps_bench.envs import make_env
 from cps_bench.envs.detector import alarm_step, stat_state
 
 CALIBRATION_FILE = "detector_calibration.json"

@@ -86,8 +86,8 @@ def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
     """Train the agent of ``cfg.algo`` (no-op for ``algo=none``); log policy and curves."""
     if cfg.algo.name == "none":
         return Trained()
-    from cps_bench.agents import train
     from cps_bench.monitor import CPUMonitor
+    from cps_bench.training import train
 
     say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
     with CPUMonitor(interval=1.0) as mon:
@@ -113,6 +113,7 @@ def evaluate_phase(cfg: Config, trained: Trained):
             norm_state=trained.norm_state,
             train_time_s=trained.train_time_s,
             cpu_pct=trained.cpu_pct,
+            train_cpu_s=trained.train_cpu_s,
             progress=say,
         )
     if cfg.algo.name == "none":  # no training phase: cpu_pct of the evaluation
@@ -123,7 +124,7 @@ def evaluate_phase(cfg: Config, trained: Trained):
 
 def kpi_line(row: dict) -> str:
     """The ``all`` KPIs in one line (the description of the job's MLflow run)."""
-    keys = ("mse", "iae", "rei", "mam", "t_rec_s", "step_time_max_ms", "train_time_s")
+    keys = ("mse", "iae", "rei", "mam", "t_rec_s", "step_time_mean_ms", "train_cpu_s")
     return "all: " + ", ".join(f"{k}={row[k]:.3g}" for k in keys if k in row)
 
 
@@ -143,7 +144,7 @@ def log_results(tr, ev, job_dir: Path, name: str) -> None:
             if k != "scenario"
         }
     )
-    tr.set_tags({"mlflow.note.content": kpi_line(ev.rows[-1])})
+    tr.set_tags({"mlflow.note.content": kpi_line(ev.all_row)})
     tr.log_artifact(traj_path, "eval")
     tr.log_artifact(kpi_path, "eval")
     if (job_dir / "eval" / "roc.csv").is_file():
@@ -209,8 +210,8 @@ def execute(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None) -> di
         "tracking_overhead_s": tr.overhead_s,
     }
     (job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
-    _finish_state(job_dir, tr, ev.rows[-1], timing["wall_time_s"])
-    return ev.rows[-1]
+    _finish_state(job_dir, tr, ev.all_row, timing["wall_time_s"])
+    return ev.all_row
 
 
 def _finish_state(job_dir: Path, tr, row: dict, wall_s: float) -> None:

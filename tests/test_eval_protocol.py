@@ -18,14 +18,21 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.agents import train
 from cps_bench.config import load
 from cps_bench.controllers.base import RunningNorm
-from cps_bench.envs import Draws
+from cps_bench.envs.draws import Draws
 from cps_bench.evaluate import evaluate
+from cps_bench.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
-TIMING = {"step_time_max_ms", "train_time_s", "cpu_pct"}  # wall-clock columns
+TIMING = {
+    "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
+    "train_time_s",
+    "train_cpu_s",
+    "cpu_pct",
+}  # wall-clock columns
 FLOAT_STREAMS = ("plant.xi", "channel.noise", "channel.drop", "attack.noise")
 
 
@@ -95,11 +102,13 @@ def test_evaluation_draws_are_disjoint_from_training_draws(monkeypatch, tmp_path
 def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
     """Paired comparisons: the fixed PID and the fixed MPC meet the same plants and channel."""
     log = _Log(monkeypatch)
-    evaluate(smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
-                   "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    evaluate(smoke("algo=none", "episode.steps=60", "attack.timing=fixed", "attack.start=0.2",
+                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0",
+                   "eval.heldout=[]"))  # fmt: skip
     pid = log.take()
-    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.start=0.2",
-                   "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0"))  # fmt: skip
+    evaluate(smoke("algo=none", "controller=mpc", "episode.steps=60", "attack.timing=fixed",
+                   "attack.start=0.2", "attack.end=0.4", "kpi.pre_window=1.0",
+                   "kpi.post_delay=1.0", "eval.heldout=[]"))  # fmt: skip
     mpc = log.take()
     for name in FLOAT_STREAMS:
         assert [v.tolist() for v in pid.get(name, [])] == [v.tolist() for v in mpc.get(name, [])]
@@ -109,18 +118,18 @@ def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
 def test_evaluation_depends_on_the_seed_not_on_the_training_run(trained):
     """Evaluation draws follow the run's seed: another seed gives other KPIs."""
     cfg, res = trained
-    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows[-1]
-    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).rows[-1]
+    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).all_row
+    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).all_row
     assert a["mse"] != c["mse"]
 
 
 def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
     """Every observation the policy sees is (z - mean) / std of the training statistics."""
     cfg, res = trained
-    norm = RunningNorm(4)
+    norm = RunningNorm(res.norm_state["sum"].numel())
     norm.load_state_dict(res.norm_state)
-    mean = norm.mean.float()
-    std = norm.std.float()
+    mean = norm.mean.float()[:4]  # z = (y_meas, r, e, u_prev) comes first
+    std = norm.std.float()[:4]
     assert float(norm.count) > cfg.train.total_frames  # every training step and reset
     seen = []
 
@@ -130,7 +139,8 @@ def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
 
     before = {k: v.clone() for k, v in res.norm_state.items()}
     evaluate(cfg, policy=policy, norm_state=res.norm_state)
-    assert len(seen) == (len(cfg.eval.scenarios) * cfg.episode.steps + cfg.eval.timing_steps + 5)
+    n_scenarios = len(cfg.eval.scenarios) + len(cfg.eval.heldout)
+    assert len(seen) == n_scenarios * cfg.episode.steps + cfg.eval.timing_steps + 5
     for td in seen:
         y, r, u = td["y_meas"], td["ref", "r"], td["controller", "u"]
         z = torch.stack((y, r, r - y, u), -1)
@@ -143,7 +153,7 @@ def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
 _CHILD = """
 import json, sys, torch
 torch.set_num_threads(1)
-from cps_bench.agents import load_policy
+from cps_bench.training import load_policy
 from cps_bench.config import load
 from cps_bench.evaluate import evaluate
 cfg = load(json.loads(sys.argv[1]))
@@ -167,7 +177,7 @@ def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
         check=True,
     )
     there = json.loads(out.stdout.strip().splitlines()[-1])
-    assert len(there) == len(here) == 6
+    assert len(there) == len(here) >= 6
     for a, b in zip(here, there):
         for key, value in a.items():
             if key in TIMING:
@@ -178,8 +188,9 @@ def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
 
 def test_kpis_are_computed_on_the_true_output():
     """Under a sensor attack the KPIs score the plant's true output, not what was measured."""
-    cfg = smoke("algo=none", "episode.steps=60", "attack.start=0.2", "attack.end=0.4",
-                "kpi.pre_window=1.0", "kpi.post_delay=1.0", "attack.bias=0.5")  # fmt: skip
+    cfg = smoke("algo=none", "episode.steps=60", "attack.timing=fixed", "attack.start=0.2",
+                "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0", "attack.bias=0.5",
+                "eval.heldout=[]")  # fmt: skip
     ev = evaluate(cfg)
     for res in ev.scenarios:
         e = res.arrays["r"] - res.arrays["y"]

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs import make_env
-from experiments.numpy_env import CPSKernel, NumpyRLPIDEnv, make_vec_env
+from experiments.numpy_env import PAPER_TASK, CPSKernel, NumpyRLPIDEnv, make_vec_env
 from tests.oracle import ScriptedDraws, make_streams
 
 ALL = ["none", "drift", "noise", "dos", "fdi"]
@@ -45,15 +45,15 @@ class NumpyScripted:
 CASES = [
     ([], ALL, 6),
     (["reward=exp", "plant.tau_schedule=sinusoid"], ALL, 4),
-    (["reward=pro", "channel.max_delay=0", "attack.start=0.1", "attack.end=0.4"], ["dos"], 3),
-    (["reward=lin", "channel=ideal", "attack.start=0.2"], ["noise", "fdi", "drift"], 3),
+    (["reward=pro", "channel.max_delay=0", "attack.start=0.35", "attack.end=0.6"], ["dos"], 3),
+    (["reward=lin", "channel=ideal", "attack.start=0.4"], ["noise", "fdi", "drift"], 3),
 ]
 
 
 @pytest.mark.parametrize("overrides,types,B", CASES)
 def test_same_draws_same_trajectory(overrides, types, B):
     N, extra = 60, 25  # one whole episode, the reset, and part of the next
-    cfg = load(["controller=pid", *overrides, f"episode.steps={N}"])
+    cfg = load(["controller=pid", *overrides, f"episode.steps={N}", *PAPER_TASK])
     streams = make_streams(
         2 * N + 4, B, max_delay=cfg.channel.max_delay, n_types=len(types), seed=B
     )
@@ -86,7 +86,7 @@ def test_same_draws_same_trajectory(overrides, types, B):
 
 
 def test_gym_and_vec_env_step_the_kernel():
-    cfg = load(["controller=pid", "episode.steps=20"])
+    cfg = load(["controller=pid", "episode.steps=20", *PAPER_TASK])
     gym_env = NumpyRLPIDEnv(cfg, seed=5)
     from gymnasium.utils.env_checker import check_env
 

@@ -11,6 +11,9 @@ zero action.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -20,6 +23,31 @@ from torchrl.envs import Transform
 
 from cps_bench.controllers.action_modes import ActionMap
 from cps_bench.controllers.features import N_FEATURES, InnovationFeatures
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What a registered controller's builder receives from the assembly.
+
+    Args:
+        cfg: the full validated config (``cfg.controller`` is the controller's schema).
+        num_envs: batch size.
+        dtype: floating dtype.
+        open_loop_env: ``open_loop_env(num_envs, *, seed, dtype)`` builds the configured
+            plant and channel without attack, controller or reward (the input is the plant
+            input ``u``), for controllers that identify a model before they run.
+    """
+
+    cfg: Any
+    num_envs: int
+    dtype: torch.dtype
+    open_loop_env: Callable[..., Any]
+
+    @property
+    def bounds(self) -> dict:
+        """``u_min``, ``u_max``, ``num_envs``, ``dtype``: the keyword arguments every wrapper takes."""
+        p = self.cfg.plant
+        return dict(u_min=p.u_min, u_max=p.u_max, num_envs=self.num_envs, dtype=self.dtype)
 
 
 class _PlainState:
@@ -107,8 +135,12 @@ class RunningNorm(_PlainState, nn.Module):
         if self._n == 0:
             return x
         if self._loc is None or self._loc.dtype != x.dtype:
-            self._loc = self.mean.to(x.dtype).unsqueeze(-1)
-            self._scale = self.std.reciprocal().to(x.dtype).unsqueeze(-1)
+            # mean and std as the properties compute them, with the count as a python float
+            n = max(self._n, 1.0)
+            mean = self.sum / n
+            var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
+            self._loc = mean.to(x.dtype).unsqueeze(-1)
+            self._scale = (var + self.eps).sqrt().reciprocal().to(x.dtype).unsqueeze(-1)
         return ((x - self._loc) * self._scale).clamp(-self.clip, self.clip)
 
 

@@ -4,9 +4,9 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law, simc_gains
-from cps_bench.envs import make_env
 
 KW = dict(Ts=0.1, alpha_d=0.2, i_max=10.0, u_min=0.0, u_max=10.0)
 
@@ -56,8 +56,11 @@ def test_simc_gains():
     assert ki == pytest.approx(kp / 2.0) and kd == 0.0
 
 
+PAPER = ["controller.action_mode=increment", "controller.obs=paper"]  # the paper's RL-PID
+
+
 def test_wrapper_gain_projection_at_bounds():
-    cfg = load(["controller=pid", "channel=ideal"])
+    cfg = load(["controller=pid", "channel=ideal", *PAPER])
     env = make_env(cfg, 2)
     td = env.reset()
     ctrl = env.transform[2]
@@ -78,6 +81,7 @@ def test_wrapper_gain_projection_at_bounds():
 def test_wrapper_applies_pid_law_on_measurement():
     cfg = load(
         ["controller=pid", "channel=lossy", "attack=fdi", "attack.start=0.0", "attack.end=0.5"]
+        + PAPER
     )
     env = make_env(cfg, 3)
     td = env.reset()

@@ -9,9 +9,9 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.detection import offline_alarms, record
-from cps_bench.envs import make_env
 from cps_bench.envs.detector import Detector, model_error_bound
 
 NOMINAL = ["channel=ideal", "plant.tau_std=0.0", "controller=pid"]
