@@ -53,9 +53,6 @@ def make_env(
         detector: keyword overrides of the detector (``threshold``, ``sigma``), e.g. for
             its calibration; the detector (``cfg.detector``, before the controller) is
             only added with the controller wrapper.
-        detector: keyword overrides of the detector (``threshold``, ``sigma``), e.g. for
-            its calibration; the detector (``cfg.detector``, before the controller) is
-            only added with the controller wrapper.
 
     Example:
         >>> from cps_bench.config import load
@@ -82,8 +79,6 @@ def make_env(
             draws=draws,
         ),
     ]
-    if controller and cfg.detector.name != "none":
-        transforms.append(make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {})))
     if controller and cfg.detector.name != "none":
         transforms.append(make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {})))
     if controller:

@@ -61,7 +61,9 @@ def test_step_bias_raises_cusum_alarm_at_the_step_computed_by_hand():
     )
     env = make_env(cfg, 2, dtype=torch.float64, detector={"threshold": h, "sigma": sigma})
     td = _rollout(env, cfg.episode.steps)
-    k_a = round(cfg.attack.start * cfg.episode.steps)
+    # the attack window of episode 0, from the ground-truth flag (timing may be drawn)
+    flag = td["next", "attack", "active"][0].numpy()
+    k_a = int(np.flatnonzero(flag)[0]) + 1  # "next" holds step k + 1
     a = 1.0 - cfg.plant.Ts / cfg.plant.tau_mean
     # exact model: rho_0 = b, then rho_{n+1} = a (1 - L) rho_n + (1 - a) b (the observer
     # keeps pulling the estimate towards the biased measurement); CUSUM g_n = sum (z - nu)
