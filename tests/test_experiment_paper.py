@@ -14,7 +14,8 @@ PAPER = Path(__file__).resolve().parents[1] / "conf" / "experiment" / "paper.yam
 
 
 def _jobs() -> list[dict[str, str]]:
-    grids = OmegaConf.to_container(OmegaConf.load(PAPER).hydra.sweeper.grids)
+    # the grids name their choices through the registry (the cps_bench.choices resolver)
+    grids = OmegaConf.to_container(OmegaConf.load(PAPER).hydra.sweeper.grids, resolve=True)
     return [dict(o.split("=", 1) for o in job) for job in expand_grids([], grids)]
 
 

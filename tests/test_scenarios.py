@@ -146,20 +146,33 @@ def test_trajectories_csv_carries_each_episodes_window(tmp_path):
 # --------------------------------------------------------------------------- magnitudes
 
 
+def _magnitudes(att: Attack) -> dict[str, np.ndarray]:
+    """Per-episode ``rate`` (drift), ``gain`` (noise), ``bias`` (fdi) of an Attack's effects."""
+    out = {}
+    for eff in att.effects:
+        for name in ("rate", "gain", "bias"):
+            if name in dict(eff.named_buffers()):
+                out[name] = getattr(eff, name).numpy().copy()
+    return out
+
+
 def test_training_draws_magnitudes_per_episode_evaluation_is_nominal():
     cfg = load(["controller=pid", "train.num_envs=256"])
-    att = _attack(make_train_env(cfg))
-    att._reset(None, make_train_env(cfg).reset())  # (a reset of its own batch)
-    st = att.st
-    rate, gain, bias = st.rate.numpy(), st.gain.numpy(), st.bias.numpy()
+    env = make_train_env(cfg)
+    env.reset()
+    m = _magnitudes(_attack(env))
+    rate, gain, bias = m["rate"], m["gain"], m["bias"]
     assert rate.min() >= 0.05 and rate.max() <= 0.2 and np.unique(rate).size == 256
     assert gain.min() >= 10.0 and gain.max() <= 30.0 and gain.std() > 4.0
     assert np.abs(bias).min() >= 0.2 and np.abs(bias).max() <= 0.8
     assert 0.35 < (bias > 0).mean() < 0.65  # either sign
-    ev = _attack(make_env(load(["controller=pid"]), 4))
-    assert ev.st.rate.tolist() == [0.1] * 4 and ev.st.bias.tolist() == [0.5] * 4
-    nominal = _attack(make_train_env(load(["controller=pid", "train.magnitudes=nominal"])))
-    assert nominal.st.gain.tolist() == [20.0] * 16
+    ev = make_env(load(["controller=pid"]), 4, attacks=["drift", "noise", "fdi"])
+    ev.reset()
+    m = _magnitudes(_attack(ev))
+    assert m["rate"].tolist() == [0.1] * 4 and m["bias"].tolist() == [0.5] * 4
+    nominal = make_train_env(load(["controller=pid", "train.magnitudes=nominal"]))
+    nominal.reset()
+    assert _magnitudes(_attack(nominal))["gain"].tolist() == [20.0] * 16
 
 
 # --------------------------------------------------------------------------- replay

@@ -56,7 +56,7 @@ def test_nominal_noiseless_loop_has_zero_residual_and_no_alarm(kind):
 def test_step_bias_raises_cusum_alarm_at_the_step_computed_by_hand():
     bias, sigma, h, nu, L = 0.04, 0.01, 8.0, 0.25, 0.5
     cfg = load(
-        [*NOMINAL, "detector=cusum", "attack=fdi", f"attack.bias={bias}"]
+        [*NOMINAL, "detector=cusum", "attack=fdi", f"attack.bias={bias}", "attack.timing=fixed"]
         + [f"detector.drift={nu}", f"detector.gain={L}"]
     )
     env = make_env(cfg, 2, dtype=torch.float64, detector={"threshold": h, "sigma": sigma})
