@@ -42,6 +42,18 @@ KPI_KEYS: tuple[str, ...] = (
     "t_rec_s",
     "recovered",
 )
+
+KPI_COLUMNS: tuple[str, ...] = (
+    *KPI_KEYS,
+    "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
+    "train_time_s",
+    "train_cpu_s",
+    "cpu_pct",
+    "mpc_fallbacks",
+)
+"""The KPI columns of ``eval/kpis.csv`` (after ``scenario``): the KPIs, then the cost columns."""
 """Keys returned by :func:`episode_kpis`, in this order."""
 
 KPI_DIRECTION: dict[str, str] = {

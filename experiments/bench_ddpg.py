@@ -55,8 +55,8 @@ VARIANTS = ("torchrl", "sb3_ddpg", "sb3_td3", "sb3_ddpg_vec")
 
 def run_torchrl(seed: int, total_frames: int) -> tuple[float, float]:
     """Wall and CPU time (s) of ``train`` with :data:`SETTINGS`."""
-    from cps_bench.agents import train
     from cps_bench.config import load
+    from cps_bench.training import train
 
     s = SETTINGS
     cfg = load(
@@ -64,6 +64,7 @@ def run_torchrl(seed: int, total_frames: int) -> tuple[float, float]:
             "controller=pid",
             "algo=ddpg",
             "algo.critic=actor_obs",
+            "algo.obs_norm=stored",  # normalised observations in the buffer, as SB3 stores them
             "algo.obs_norm=stored",
             *PAPER_TASK,
             "reward=lya",

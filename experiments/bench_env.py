@@ -31,10 +31,10 @@ from pathlib import Path
 
 import torch
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law
-from cps_bench.envs import make_env
-from cps_bench.envs.reward import perf_reward, terminal_reward
+from cps_bench.envs.rewards import perf_reward, terminal_reward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402

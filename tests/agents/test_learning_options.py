@@ -5,13 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.agents.common import make_train_env
 from cps_bench.agents.ddpg import buffer_keys, make_ddpg_models, make_replay_buffer, sample_batch
 from cps_bench.agents.ppo import make_ppo_models
 from cps_bench.agents.privileged import PRIVILEGED_KEY
+from cps_bench.assembly import make_env
 from cps_bench.config import ConfigError, load
 from cps_bench.controllers.base import controller_of
-from cps_bench.envs import make_env
+from cps_bench.training import make_train_env
 
 
 def _cfg(algo: str, *extra: str):
@@ -82,7 +82,7 @@ def test_ddpg_samples_are_normalised_with_the_statistics_at_sampling_time():
     assert "observation_raw" in buffer_keys(cfg.algo) and "observation" not in buffer_keys(cfg.algo)
     # the statistics move after the transitions were stored
     wrapper.norm.update(torch.randn(wrapper.norm.sum.numel(), 500) * 3.0 + 2.0)
-    batch = sample_batch(buffer, cfg.algo, wrapper)
+    batch = sample_batch(buffer, cfg.algo, wrapper, cfg.algo.batch_size)
     n = wrapper.norm.sum.numel()
     raw = batch["observation_raw"]
     want = ((raw[:, :n].double() - wrapper.norm.mean) / wrapper.norm.std).clamp(-10, 10)
@@ -99,7 +99,7 @@ def test_ddpg_samples_are_normalised_with_the_statistics_at_sampling_time():
 
 def test_ddpg_stored_keeps_the_collected_observation():
     cfg, wrapper, td, buffer = _filled_buffer(("algo.obs_norm=stored",))
-    batch = sample_batch(buffer, cfg.algo, wrapper)
+    batch = sample_batch(buffer, cfg.algo, wrapper, cfg.algo.batch_size)
     assert "observation_raw" not in batch
     stored = td["observation"].reshape(-1, td["observation"].shape[-1])
     # every sampled observation is one of the collected ones, unchanged
@@ -107,14 +107,26 @@ def test_ddpg_stored_keeps_the_collected_observation():
     assert d.max() == 0
 
 
-def test_ddpg_frozen_norm_stops_after_warmup(tmp_path):
-    from cps_bench.agents import train
+def test_ddpg_frozen_norm_stops_after_warmup_and_policy_pt_has_no_critic_path(tmp_path):
+    from tensordict import TensorDict
 
-    cfg = _cfg("ddpg", "algo.obs_norm=frozen", "algo.warmup_frames=960")
+    from cps_bench.training import load_policy, train
+
+    cfg = _cfg("ddpg", "algo.obs_norm=frozen", "algo.warmup_frames=960", "algo.critic=privileged")
     res = train(cfg, job_dir=tmp_path)
     # count = frames seen by the norm: the warm-up (+ the reset observations), not the budget
     assert 960 <= float(res.norm_state["count"]) < 960 + 2 * 320
     assert res.frames == cfg.train.total_frames
+    # policy.pt: the actor alone, on the actor's observation width
+    blob = torch.load(res.policy_path, weights_only=True)
+    obs_dim = controller_of(make_env(cfg, 1)).obs_dim
+    assert blob["obs_dim"] == obs_dim
+    first = [v for k, v in blob["actor"].items() if k.endswith("weight")][0]
+    assert first.shape[1] == obs_dim
+    policy, _ = load_policy(res.policy_path, cfg)
+    assert list(policy.in_keys) == ["observation"]
+    out = policy(TensorDict({"observation": torch.zeros(3, obs_dim)}, [3]))  # nothing else needed
+    assert out["action"].shape == (3, 1)
 
 
 @pytest.mark.parametrize(

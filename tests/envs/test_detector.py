@@ -9,9 +9,9 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.detection import offline_alarms, record
-from cps_bench.envs import make_env
 from cps_bench.envs.detector import Detector, model_error_bound
 
 NOMINAL = ["channel=ideal", "plant.tau_std=0.0", "controller=pid"]
@@ -56,12 +56,14 @@ def test_nominal_noiseless_loop_has_zero_residual_and_no_alarm(kind):
 def test_step_bias_raises_cusum_alarm_at_the_step_computed_by_hand():
     bias, sigma, h, nu, L = 0.04, 0.01, 8.0, 0.25, 0.5
     cfg = load(
-        [*NOMINAL, "detector=cusum", "attack=fdi", f"attack.bias={bias}"]
+        [*NOMINAL, "detector=cusum", "attack=fdi", f"attack.bias={bias}", "attack.timing=fixed"]
         + [f"detector.drift={nu}", f"detector.gain={L}"]
     )
     env = make_env(cfg, 2, dtype=torch.float64, detector={"threshold": h, "sigma": sigma})
     td = _rollout(env, cfg.episode.steps)
-    k_a = round(cfg.attack.start * cfg.episode.steps)
+    # the attack window of episode 0, from the ground-truth flag (timing may be drawn)
+    flag = td["next", "attack", "active"][0].numpy()
+    k_a = int(np.flatnonzero(flag)[0]) + 1  # "next" holds step k + 1
     a = 1.0 - cfg.plant.Ts / cfg.plant.tau_mean
     # exact model: rho_0 = b, then rho_{n+1} = a (1 - L) rho_n + (1 - a) b (the observer
     # keeps pulling the estimate towards the biased measurement); CUSUM g_n = sum (z - nu)
