@@ -5,8 +5,8 @@
 
 Every finished job directory (``eval/kpis.csv`` + ``.hydra/config.yaml``) under the given
 sweep directories is keyed by ``(setup, controller[/simc], algo, reward, seed)``; the
-setup is the label of the group of directories it came from (``--label`` after them;
-baselines are shared by every setup). Each trained configuration is compared, seed by
+setup is the label of the group of directories it came from (``--label`` after them); a
+trained configuration is paired with the baselines of its own group only. Each trained configuration is compared, seed by
 seed, with its fixed start (``pid/none`` or ``mpc/none``) and with the strongest baseline
 of its kind (``pid_simc/none``, ``mpc/none``): same seed, hence the same evaluation draws.
 Mean of the paired differences and its 95 % percentile-bootstrap CI
@@ -54,7 +54,8 @@ def read_job(job: Path) -> tuple[tuple, dict] | None:
 
 
 def collect(groups: list[tuple[str, list[Path]]]) -> dict:
-    """``{(setup, ctrl, algo, reward): {seed: values}}``; baselines under setup ``""``."""
+    """``{(setup, ctrl, algo, reward): {seed: values}}``: a trained run is paired only with
+    the baselines of its own group (the same code and evaluation protocol)."""
     out: dict = {}
     for label, dirs in groups:
         for d in dirs:
@@ -63,8 +64,7 @@ def collect(groups: list[tuple[str, list[Path]]]) -> dict:
                 if got is None:
                     continue
                 (ctrl, algo, reward, seed), values = got
-                setup = "" if algo == "none" else label
-                out.setdefault((setup, ctrl, algo, reward), {})[seed] = values
+                out.setdefault((label, ctrl, algo, reward), {})[seed] = values
     return out
 
 
@@ -73,8 +73,8 @@ def table(data: dict) -> list[dict]:
     for (setup, ctrl, algo, reward), jobs in sorted(data.items()):
         if algo == "none":
             continue
-        refs = [("fixed start", (("", ctrl, "none", "")))]
-        refs.append(("strongest", ("", "pid_simc" if ctrl == "pid" else "mpc", "none", "")))
+        refs = [("fixed start", (setup, ctrl, "none", ""))]
+        refs.append(("strongest", (setup, "pid_simc" if ctrl == "pid" else "mpc", "none", "")))
         for name, ref in refs:
             if ref not in data:
                 continue
