@@ -26,26 +26,17 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from cps_bench import kpi, kpi_detection
+from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
 from cps_bench.detection import ROC_COLUMNS, roc_rows
-from cps_bench.envs import Attack, make_env
+from cps_bench.envs.attacks import Attack
 from cps_bench.scenarios import get as get_scenario
 from cps_bench.scenarios import scenario_config
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
-KPI_COLUMNS = (
-    "scenario",
-    *kpi.KPI_KEYS,
-    "step_time_max_ms",
-    "step_time_mean_ms",
-    "step_time_p99_ms",
-    "train_time_s",
-    "train_cpu_s",
-    "cpu_pct",
-    "mpc_fallbacks",
-    *kpi_detection.DETECTION_KEYS,
-)
+# the header of eval/kpis.csv: the KPIs and costs, then the detection KPIs
+CSV_COLUMNS = ("scenario", *kpi.KPI_COLUMNS, *kpi_detection.DETECTION_KEYS)
 DETECTOR_FIELDS = ("alarm", "det_stat")  # trajectories.csv, after the parameters
 PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
 WINDOW_FIELDS = ("k_a", "k_b")  # trajectories.csv: the episode's attack window [k_a, k_b)
@@ -222,9 +213,8 @@ def evaluate(
             )
     times = step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed)
     step_ms = float(times.max())
-    N = cfg.episode.steps
     fixed = cfg.attack.timing == "fixed"
-    window = (round(cfg.attack.start * N), round(cfg.attack.end * N)) if fixed else None
+    window = cfg.attack.window(cfg.episode.steps) if fixed else None
     out = EvalResult(results, step_ms, cfg.plant.Ts, window)
     extra = {
         "step_time_max_ms": step_ms,
@@ -282,7 +272,7 @@ def write_roc(result: EvalResult, out_dir: Path) -> Path | None:
 
 
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
-    """``trajectories.csv`` and ``kpis.csv`` of SPEC §10 (and ``roc.csv``) into ``out_dir``."""
+    """``trajectories.csv`` and ``kpis.csv`` (docs/model.md, Outputs; and ``roc.csv``) into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_roc(result, out_dir)
     traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
@@ -335,9 +325,9 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                     )
     with kpi_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(KPI_COLUMNS)
+        w.writerow(CSV_COLUMNS)
         for row in result.rows:
-            w.writerow([_fmt(row[c]) for c in KPI_COLUMNS])
+            w.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
     return traj_path, kpi_path
 
 

@@ -82,20 +82,51 @@ def test_episode_kpis_defaults():
     assert all(isinstance(v, float) for v in base.values())
 
 
-def test_episode_kpis_values_by_formula():
-    """Each KPI of one episode equals its function on the same error (the composition)."""
+@pytest.mark.parametrize(
+    "opts",
+    [{}, dict(pre_window=2.0, post_delay=1.0, e_tol=0.2, mam_limits=(-1.0, 3.0))],
+)
+def test_episode_kpis_values_by_formula(opts):
+    """Each KPI of one episode equals its function on the same error and options."""
     r, y, u = _episode()
     e = r - y
-    w = kpi.windows(300, 0.1, 0.4, 0.6)
-    out = kpi.episode_kpis(r, y, u, Ts=0.1, start=0.4, end=0.6)
-    t_rec, rec = kpi.recovery(e, w, 0.1)
+    tol = opts.get("e_tol", 0.1)
+    lim = opts.get("mam_limits", (0.0, 4.0))
+    w = kpi.windows(300, 0.1, 0.4, 0.6, opts.get("pre_window", 5.0), opts.get("post_delay", 3.0))
+    out = kpi.episode_kpis(r, y, u, Ts=0.1, start=0.4, end=0.6, **opts)
+    t_rec, rec = kpi.recovery(e, w, 0.1, tol)
     want = dict(
         mse=kpi.mse(e), iae=kpi.iae(e, 0.1), du=kpi.du(u), adc=kpi.adc(e, w),
-        adc_ratio=kpi.adc_ratio(e, w), mam=kpi.mam(y), mam_mean=kpi.mam_mean(y),
-        rei=kpi.rei(e, w), rei_rel=kpi.rei_rel(e, w), t_rec_s=t_rec, recovered=rec,
+        adc_ratio=kpi.adc_ratio(e, w), mam=kpi.mam(y, lim), mam_mean=kpi.mam_mean(y, lim),
+        rei=kpi.rei(e, w, tol), rei_rel=kpi.rei_rel(e, w, tol), t_rec_s=t_rec, recovered=rec,
     )  # fmt: skip
     assert out == pytest.approx(want, rel=1e-12, abs=1e-15)
     assert 0 < out["adc_ratio"] < 1 and 0 < out["rei"] < 1 and out["mse"] > 0.01
+    # the same through per-episode steps instead of fractions
+    steps = kpi.episode_kpis(r, y, u, Ts=0.1, k_a=120, k_b=180, **opts)
+    assert steps == pytest.approx(out, rel=1e-12, abs=1e-15)
+
+
+def test_episode_windows_passes_every_option():
+    w = kpi.windows(300, 0.1, 0.4, 0.6, 2.0, 1.0)
+    assert w.pre == (100, 120) and w.post == (190, 300)
+    opts = dict(pre_window=2.0, post_delay=1.0)
+    assert kpi.episode_windows(300, 0.1, start=0.4, end=0.6, n_episodes=2, **opts) == [w, w]
+    assert kpi.episode_windows(300, 0.1, k_a=120, k_b=180, n_episodes=3, **opts) == [w] * 3
+    two = kpi.episode_windows(300, 0.1, k_a=[120, 130], k_b=[180, 180], n_episodes=2, **opts)
+    assert [x.pre for x in two] == [(100, 120), (110, 130)]
+    # fractions and steps never mix, even half given
+    for kwargs in (
+        dict(start=0.4, k_a=120, k_b=180),
+        dict(end=0.6, k_a=120, k_b=180),
+        dict(start=0.4, end=0.6, k_a=120),
+        dict(start=0.4, end=0.6, k_b=180),
+        dict(k_a=120),
+    ):
+        with pytest.raises(ValueError, match="^give either"):
+            kpi.episode_windows(300, 0.1, n_episodes=2, **kwargs)
+    with pytest.raises(ValueError, match="one per episode"):
+        kpi.episode_windows(300, 0.1, k_a=[120, 121], k_b=180, n_episodes=3)
 
 
 def test_one_dimensional_inputs_give_floats_two_dimensional_arrays():
@@ -180,4 +211,51 @@ def test_episode_kpis_messages():
     )
     assert _msg(kpi.episode_kpis, r, y, np.zeros((2, 40)), **kw) == (
         "u has shape (2, 40), expected (1, 40) like y"
+    )
+
+
+def test_two_dimensional_input_is_per_episode():
+    """Every KPI of a [2, N] stack equals the KPI of each row: no reduction over episodes."""
+    r, y0, u0 = _episode(seed=0)
+    _, y1, u1 = _episode(seed=1)
+    y1 = y1 * 0.8 + 0.3
+    e = np.stack([r - y0, r - y1])
+    y, u = np.stack([y0, y1]), np.stack([u0, u1 * 2])
+    w = kpi.windows(300, 0.1, 0.4, 0.6)
+    for name, fn, x in (
+        ("mse", kpi.mse, e),
+        ("iae", lambda a: kpi.iae(a, 0.1), e),
+        ("du", kpi.du, u),
+        ("adc", lambda a: kpi.adc(a, w), e),
+        ("adc_ratio", lambda a: kpi.adc_ratio(a, w), e),
+        ("mam", kpi.mam, y + 1.5),
+        ("mam_mean", kpi.mam_mean, y + 1.5),
+        ("rei", lambda a: kpi.rei(a, w), e),
+        ("rei_rel", lambda a: kpi.rei_rel(a, w), e),
+        ("t_rec", lambda a: kpi.recovery(a, w, 0.1, 0.02)[0], e),
+    ):
+        both = fn(x)
+        rows = [fn(x[0]), fn(x[1])]
+        assert np.shape(both) == (2,), name
+        np.testing.assert_allclose(both, rows, rtol=1e-12, err_msg=name)
+        if name != "adc":  # adc saturates at 0 for both rows here
+            assert rows[0] != rows[1], name
+
+
+def test_admissibility_is_clipped_to_the_unit_interval():
+    """Below P_min the margin is 1 (not more), above P_max it is 0 (not less)."""
+    assert kpi.mam_mean(np.full(5, -2.0)) == 1.0  # (4 - (-2)) / 4 = 1.5 -> 1
+    assert kpi.mam_mean(np.array([-2.0, 2.0])) == 0.75  # (1 + 0.5) / 2
+    assert kpi.mam(np.array([1.0, 6.0])) == 0.0
+    assert kpi.mam_mean(np.array([6.0, 2.0])) == 0.25
+
+
+def test_windowed_kpi_messages_name_the_error():
+    w = kpi.windows(20, 0.5, 0.4, 0.6, 2.0, 1.0)
+    for fn in (kpi.adc, kpi.adc_ratio, kpi.rei, kpi.rei_rel):
+        assert _msg(fn, np.zeros((1, 1, 20)), w) == (
+            "e must have shape [N] or [E, N], got (1, 1, 20)"
+        )
+    assert _msg(kpi.recovery, np.zeros((1, 1, 20)), w, 0.5) == (
+        "e must have shape [N] or [E, N], got (1, 1, 20)"
     )

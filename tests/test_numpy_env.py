@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs import make_env
 from experiments.numpy_env import PAPER_TASK, CPSKernel, NumpyRLPIDEnv, make_vec_env
 from tests.oracle import ScriptedDraws, make_streams
 
@@ -45,8 +45,8 @@ class NumpyScripted:
 CASES = [
     ([], ALL, 6),
     (["reward=exp", "plant.tau_schedule=sinusoid"], ALL, 4),
-    (["reward=pro", "channel.max_delay=0", "attack.start=0.1", "attack.end=0.4"], ["dos"], 3),
-    (["reward=lin", "channel=ideal", "attack.start=0.2"], ["noise", "fdi", "drift"], 3),
+    (["reward=pro", "channel.max_delay=0", "attack.start=0.35", "attack.end=0.6"], ["dos"], 3),
+    (["reward=lin", "channel=ideal", "attack.start=0.4"], ["noise", "fdi", "drift"], 3),
 ]
 
 

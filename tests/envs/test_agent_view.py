@@ -16,16 +16,19 @@ import math
 import pytest
 import torch
 
-from cps_bench.config import ATTACKS, load
+from cps_bench.assembly import make_env
+from cps_bench.config import load
 from cps_bench.controllers.base import RunningNorm, controller_of
-from cps_bench.envs import make_env
-from cps_bench.envs.reward import effort_cost, perf_reward, terminal_reward
+from cps_bench.envs.rewards import effort_cost, perf_reward, terminal_reward
+from cps_bench.registry import ATTACKS
 
 ATTACKED_LOSSY = [
     "channel=lossy",
     "channel.p_drop=0.3",
     "channel.max_delay=3",
     "channel.noise_std=0.05",
+    "attack.timing=fixed",
+    "eval.heldout=[]",
     "attack.start=0.0",
     "attack.end=1.0",
     "attack.bias=0.5",
@@ -232,7 +235,8 @@ def test_reference_follows_the_configured_schedule():
 def test_attack_acts_exactly_in_its_window(target):
     """FDI with start 0.2, end 0.4 of 50 steps: active for k in [10, 20), nowhere else."""
     cfg = load(
-        ["channel=ideal", "episode.steps=50", "attack.start=0.2", "attack.end=0.4",
+        ["channel=ideal", "episode.steps=50", "attack.timing=fixed", "eval.heldout=[]", "attack.start=0.2",
+         "attack.end=0.4",
          "attack.bias=0.5", f"attack.target={target}"]
     )  # fmt: skip
     env = make_env(cfg, 2, attacks=["fdi"], controller=False, reward=False)
