@@ -21,13 +21,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def equivalent_names(doc: Path) -> set[str]:
-    """Mutant names listed in the "equivalent" sections of docs/mutation.md."""
+    """Mutant names listed under the "## Equivalent" heading of docs/mutation.md."""
     if not doc.exists():
         return set()
     names, on = set(), False
     for line in doc.read_text().splitlines():
         if line.startswith("#"):
-            on = "equivalent" in line.lower()
+            on = line.lower().startswith("## equivalent")
         elif on:
             names.update(re.findall(r"`(cps_bench\.[^`]+__mutmut_\d+)`", line))
     return names
