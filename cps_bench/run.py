@@ -86,8 +86,8 @@ def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
     """Train the agent of ``cfg.algo`` (no-op for ``algo=none``); log policy and curves."""
     if cfg.algo.name == "none":
         return Trained()
-    from cps_bench.agents import train
     from cps_bench.monitor import CPUMonitor
+    from cps_bench.training import train
 
     say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
     with CPUMonitor(interval=1.0) as mon:

@@ -12,7 +12,10 @@ episodes (evaluation seeds); the test asks for at least 10 % lower MSE of the tr
 
 Why 10 % is a safe margin: with this budget, seeds 0-5 gave trained/fixed MSE ratios of
 0.64-0.74 for PPO and seeds 0-3 gave 0.57-0.72 for DDPG (docs/testing.md), and the run here
-is seed 0 (0.685 and 0.60), bit-reproducible on one thread. A run whose optimiser never steps
+is seed 0 (0.685 and 0.60), bit-reproducible on one thread. These ratios are of the paper's
+setup (incremented gains, paper observation and reward), which the test pins: with the
+defaults (residual gains within a factor 2 of the start, extended observation, explicit
+tracking cost) this no-attack problem gives PPO 0.905 at seed 0. A run whose optimiser never steps
 (PPO), or whose actor never steps (DDPG), keeps its initial near-zero action and scores a
 ratio of about 1.0, which fails.
 """
@@ -22,9 +25,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.agents import load_policy, train
 from cps_bench.config import load
 from cps_bench.evaluate import evaluate
+from cps_bench.training import load_policy, train
 
 MARGIN = 0.9  # trained MSE must be below MARGIN x the fixed controller's MSE
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import controller_of
 from cps_bench.controllers.features import InnovationFeatures
-from cps_bench.envs import make_env
 
 NOMINAL = ["channel=ideal", "plant.tau_std=0.0", "controller.obs=extended"]
 

@@ -16,10 +16,11 @@ import math
 import pytest
 import torch
 
-from cps_bench.config import ATTACKS, load
+from cps_bench.assembly import make_env
+from cps_bench.config import load
 from cps_bench.controllers.base import RunningNorm, controller_of
-from cps_bench.envs import make_env
-from cps_bench.envs.reward import effort_cost, perf_reward, terminal_reward
+from cps_bench.envs.rewards import effort_cost, perf_reward, terminal_reward
+from cps_bench.registry import ATTACKS
 
 ATTACKED_LOSSY = [
     "channel=lossy",
