@@ -44,7 +44,7 @@ class CPSGymEnv(gymnasium.Env):
 
     Example:
         >>> from cps_bench.config import load
-        >>> env = CPSGymEnv(load(["controller=pid"]))
+        >>> env = CPSGymEnv(load(["controller=pid", "controller.obs=paper"]))
         >>> obs, info = env.reset(seed=0)
         >>> obs.shape, env.action_space.shape
         ((8,), (3,))
@@ -67,8 +67,13 @@ class CPSGymEnv(gymnasium.Env):
         )
         clip = float(w.norm.clip)
         n_par = w.n_params
-        low = np.concatenate([np.full(4, -clip), np.zeros(n_par + 1)]).astype(np.float32)
-        high = np.concatenate([np.full(4, clip), np.ones(n_par + 1)]).astype(np.float32)
+        dim = self.env.observation_spec["observation"].shape[-1]
+        if dim == 4 + n_par + 1:  # the paper's layout: [z normalised, parameters scaled, s_k]
+            low = np.concatenate([np.full(4, -clip), np.zeros(n_par + 1)]).astype(np.float32)
+            high = np.concatenate([np.full(4, clip), np.ones(n_par + 1)]).astype(np.float32)
+        else:  # feature layouts with unbounded entries (controller.obs=extended)
+            low = np.full(dim, -np.inf, dtype=np.float32)
+            high = np.full(dim, np.inf, dtype=np.float32)
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
         self._obs_low, self._obs_high = low, high
         self._td = None

@@ -12,6 +12,7 @@ import cps_bench.envs.gym  # noqa: F401  (registers the ids)
 from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.envs.gym import CPSGymEnv
+from cps_bench.scenarios import training_config
 
 IDS = ["cps_bench/RLPID-v0", "cps_bench/RLMPC-v0"]
 
@@ -20,17 +21,35 @@ IDS = ["cps_bench/RLPID-v0", "cps_bench/RLMPC-v0"]
 def test_check_env(env_id: str) -> None:
     env = gymnasium.make(env_id, disable_env_checker=True)
     check_env(env.unwrapped)
-    n = 3 if env_id.endswith("RLPID-v0") else 2
-    assert env.action_space.shape == (n,) and env.observation_space.shape == (4 + n + 1,)
+    pid = env_id.endswith("RLPID-v0")
+    dim = env.unwrapped.env.observation_spec["observation"].shape[-1]
+    # the default residual action: the three PID gains, or the MPC's one ratio w_du / w_y
+    assert env.action_space.shape == ((3,) if pid else (1,))
+    assert env.observation_space.shape == (dim,)
     assert env.observation_space.dtype == np.float32
+    n = 3 if pid else 2
+    paper = gymnasium.make(
+        env_id,
+        overrides=["controller.obs=paper", "controller.action_mode=increment"],
+        disable_env_checker=True,
+    )
+    assert paper.action_space.shape == (n,)
+    check_env(paper.unwrapped)
+    assert paper.observation_space.shape == (4 + n + 1,)  # [z, parameters, s_k]
+    assert np.isfinite(paper.observation_space.high).all()
 
 
 def test_spaces_follow_config() -> None:
-    env = CPSGymEnv(load(["controller=pid"]))
+    env = CPSGymEnv(load(["controller=pid", "controller.action_mode=increment"]))
     np.testing.assert_allclose(env.action_space.high, [0.1, 0.1, 0.02], rtol=1e-6)
     np.testing.assert_allclose(env.action_space.low, [-0.1, -0.1, -0.02], rtol=1e-6)
-    env = gymnasium.make("cps_bench/RLMPC-v0", overrides=["controller.action_scale=[0.5,0.05]"])
+    env = gymnasium.make(
+        "cps_bench/RLMPC-v0",
+        overrides=["controller.action_mode=increment", "controller.action_scale=[0.5,0.05]"],
+    )
     np.testing.assert_allclose(env.action_space.high, [0.5, 0.05], rtol=1e-6)
+    env = CPSGymEnv(load(["controller=pid"]))  # the default residual action lives in [-1, 1]
+    np.testing.assert_allclose(env.action_space.high, np.ones(3), rtol=1e-6)
 
 
 def test_episode_is_truncated_after_300_steps() -> None:
@@ -81,7 +100,7 @@ def test_matches_torchrl_rollout() -> None:
     """The adapter's fast step path gives the same stream as the TorchRL env it wraps."""
     cfg = load(["controller=pid", "seed=3"])
     gym_env = CPSGymEnv(cfg)
-    env = make_env(cfg, 1, attacks=cfg.train.attacks)
+    env = make_env(training_config(cfg), 1, attacks=cfg.train.attacks)
     env.set_seed(11)
     td = env.reset()
     obs, _ = gym_env.reset(seed=11)
