@@ -11,11 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import kpi
+from cps_bench import kpi, scenarios
 from cps_bench.cli import expand, precheck, split_args
 from cps_bench.evaluate import CSV_COLUMNS as KPI_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
+IN_DIST = ["none", "drift", "noise", "dos", "fdi"]
+HELDOUT = list(scenarios.HELDOUT)
+SCENARIOS = IN_DIST + HELDOUT
 
 
 def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -72,13 +75,14 @@ def test_writes_spec_files(pid_run):
         "ki",
         "kd",
     } <= cols
-    assert len(traj) == 5 * 2 * 300
+    assert {"k_a", "k_b"} <= cols  # each episode's own attack window
+    assert len(traj) == len(SCENARIOS) * 2 * 300
     kpis = read_csv(job / "eval" / "kpis.csv")
     assert list(kpis[0]) == list(KPI_COLUMNS)
-    assert [r["scenario"] for r in kpis] == ["none", "drift", "noise", "dos", "fdi", "all"]
+    assert [r["scenario"] for r in kpis] == [*IN_DIST, *HELDOUT, "all", "all_heldout"]
     assert "all" in proc.stdout and "mse" in proc.stdout  # the KPI table is printed
     assert sorted(p.name for p in (job / "plots").glob("*.png")) == [
-        f"response_{s}.png" for s in sorted(["none", "drift", "noise", "dos", "fdi"])
+        f"response_{s}.png" for s in sorted(SCENARIOS)
     ]
 
 
@@ -108,19 +112,21 @@ def test_kpis_equal_kpi_module_on_trajectories(pid_run):
     traj = read_csv(tmp / "job" / "eval" / "trajectories.csv")
     kpis = {r["scenario"]: r for r in read_csv(tmp / "job" / "eval" / "kpis.csv")}
     eps = _episodes(traj)
-    per_scenario = []
-    for sc in ["none", "drift", "noise", "dos", "fdi"]:
+    per_scenario = {}
+    for sc in SCENARIOS:
         arr = {
             k: np.array([[float(r[k]) for r in eps[(sc, e)]] for e in range(2)])
-            for k in ("r", "y", "u")
+            for k in ("r", "y", "u", "k_a", "k_b")
         }
-        ref = kpi.episode_kpis(arr["r"], arr["y"], arr["u"], Ts=0.1, start=0.5, end=0.7)
-        per_scenario.append(ref)
+        k_a, k_b = arr["k_a"][:, 0].astype(int), arr["k_b"][:, 0].astype(int)
+        ref = kpi.episode_kpis(arr["r"], arr["y"], arr["u"], Ts=0.1, k_a=k_a, k_b=k_b)
+        per_scenario[sc] = ref
         for key in kpi.KPI_KEYS:
             assert float(kpis[sc][key]) == pytest.approx(ref[key], rel=1e-6, abs=1e-9), (sc, key)
-    for key in kpi.KPI_KEYS:
-        mean = np.mean([p[key] for p in per_scenario])
-        assert float(kpis["all"][key]) == pytest.approx(mean, rel=1e-6, abs=1e-9)
+    for row, names in (("all", IN_DIST), ("all_heldout", HELDOUT)):
+        for key in kpi.KPI_KEYS:
+            mean = np.mean([per_scenario[sc][key] for sc in names])
+            assert float(kpis[row][key]) == pytest.approx(mean, rel=1e-6, abs=1e-9), (row, key)
     assert float(kpis["all"]["train_time_s"]) == 0.0
     assert float(kpis["all"]["step_time_max_ms"]) > 0.0
 
