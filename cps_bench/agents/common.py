@@ -17,6 +17,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
 
+from cps_bench.schemas import ConfigError
+
 if TYPE_CHECKING:
     from cps_bench.config import Config
 
@@ -308,21 +310,60 @@ class Rate:
 # --------------------------------------------------------------------------- checkpoints
 
 
-def atomic_save(obj: Any, path: Path) -> None:
-    """``torch.save`` to a temporary file next to ``path``, then ``os.replace``."""
+def previous_checkpoint(path: Path) -> Path:
+    """Where the checkpoint before ``path`` is kept (``checkpoint.prev.pt``)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+def atomic_save(obj: Any, path: Path, *, keep_previous: bool = False) -> None:
+    """``torch.save`` to a temporary file next to ``path``, then ``os.replace``.
+
+    With ``keep_previous`` the file being replaced is kept as :func:`previous_checkpoint`,
+    so a latest checkpoint that turns out unreadable still has one to fall back on.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
+    if keep_previous and path.exists():
+        os.replace(path, previous_checkpoint(path))
     os.replace(tmp, path)
 
 
+class CheckpointError(ConfigError):
+    """``train.resume=true`` found no readable checkpoint; the message names the file."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__("train.resume", True, f"{path} cannot be read ({reason})")
+
+
+def _read_checkpoint(path: Path) -> dict:
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as exc:  # truncated or corrupt: torch raises several kinds
+        first = (str(exc).splitlines() or [""])[0][:120]
+        raise CheckpointError(path, f"{type(exc).__name__}: {first}") from exc
+
+
 def load_checkpoint(path: Path, cfg: Config) -> dict | None:
-    """The checkpoint of ``path`` if ``train.resume`` is set and it exists, else None."""
+    """The checkpoint of ``path`` if ``train.resume`` is set and it exists, else None.
+
+    A latest checkpoint that cannot be read falls back, with a warning, to the one kept
+    before it; when there is none (or it is unreadable too) a :class:`CheckpointError`
+    names the file.
+    """
     path = Path(path)
-    if not cfg.train.resume or not path.exists():
+    prev = previous_checkpoint(path)
+    if not cfg.train.resume or not (path.exists() or prev.exists()):
         return None
-    ckpt = torch.load(path, weights_only=True)
+    try:
+        ckpt = _read_checkpoint(path) if path.exists() else _read_checkpoint(prev)
+    except CheckpointError as exc:
+        if not path.exists() or not prev.exists():
+            raise
+        print(f"warning: {exc}; resuming from {prev}", file=sys.stderr, flush=True)
+        ckpt = _read_checkpoint(prev)
     if ckpt.get("algo") != cfg.algo.name:
         raise ValueError(f"{path} is a {ckpt.get('algo')!r} checkpoint, not {cfg.algo.name!r}")
     return ckpt

@@ -537,7 +537,7 @@ def _save_checkpoint(
     }
     if cfg.algo.checkpoint_buffer:
         ckpt["buffer"] = buffer.state_dict()
-    atomic_save(ckpt, path)
+    atomic_save(ckpt, path, keep_previous=True)
 
 
 ALGOS.register("ddpg", schema=DDPGConfig, impl=train_ddpg, order=20, trains=True)

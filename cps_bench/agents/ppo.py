@@ -445,6 +445,7 @@ def _save_checkpoint(path, cfg, it, frames, loss_module, optimizer, wrapper, cur
             "curves": curves.as_dict(),
         },
         path,
+        keep_previous=True,
     )
 
 
