@@ -59,6 +59,7 @@ from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's p
     curve_band,
     normalise,
     rank,
+    sig3,
 )
 from cps_bench.report_types import (  # noqa: F401  (re-exported: the report's public API)
     LABELS,
@@ -301,7 +302,7 @@ def best_rl(configs: Sequence[Configuration], table: Table, controller: str) -> 
 
 
 def _num(x: float) -> str:
-    return "nan" if not math.isfinite(x) else f"{x:.4g}"
+    return sig3(x)
 
 
 def write_kpis_csv(path: Path, configs: Sequence[Configuration], stats: Mapping) -> Path:

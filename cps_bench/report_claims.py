@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from cps_bench.report_paired import by_seed, sign_verdict
-from cps_bench.report_stats import BOOT_SEED, CI_LEVEL, N_BOOT, bootstrap_ci
+from cps_bench.report_stats import BOOT_SEED, CI_LEVEL, N_BOOT, bootstrap_ci, sig3
 
 RETURN_CURVE = "train/episode_return"
 CONVERGED_FRACTION = 0.9
@@ -356,7 +356,7 @@ def evaluate_claims(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SE
 
 
 def _num(x: float) -> str:
-    return "nan" if not math.isfinite(x) else f"{x:+.4g}"
+    return sig3(x, sign=True)
 
 
 def claims_md(claims: Sequence[Claim], n_boot: int = N_BOOT) -> list[str]:

@@ -133,7 +133,7 @@ def write_csv(path: Path, rows: Sequence[dict]) -> Path:
     return path
 
 
-def _n(x: float, spec: str = ".4g") -> str:
+def _n(x: float, spec: str = ".3g") -> str:
     return format(x, spec) if math.isfinite(x) else "–"
 
 
@@ -157,7 +157,7 @@ def detection_md(rows: Sequence[dict], checks: Sequence[dict]) -> list[str]:
     for r in rows:
         lines.append(
             f"| {r['config']} | {r['scenario']} | {_n(r['mse'])} | {_n(r['twin_mse'])} | "
-            f"{_n(r['diff_mean'], '+.4f')} [{_n(r['diff_lo'], '+.4f')}, {_n(r['diff_hi'], '+.4f')}] | "
+            f"{_n(r['diff_mean'], '+.3g')} [{_n(r['diff_lo'], '+.3g')}, {_n(r['diff_hi'], '+.3g')}] | "
             f"{_n(r['rel_diff_pct'], '+.1f')} | {r['verdict']} | {_n(r['det_rate'], '.2f')} | "
             f"{_n(r['false_alarms_per_min'], '.2f')} | {_n(r['det_delay_s'], '.2f')} |"
         )

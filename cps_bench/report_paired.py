@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from cps_bench.kpi import KPI_DIRECTION
-from cps_bench.report_stats import BOOT_SEED, CI_LEVEL, N_BOOT, bootstrap_ci
+from cps_bench.report_stats import BOOT_SEED, CI_LEVEL, N_BOOT, bootstrap_ci, sig3
 
 PAIRED_METRICS: tuple[tuple[str, str], ...] = (
     ("all", "mse"),
@@ -220,7 +220,7 @@ def write_paired_csv(path: Path, rows: Sequence[PairedRow]) -> Path:
 
 
 def _num(x: float) -> str:
-    return "nan" if not math.isfinite(x) else f"{x:+.3g}"
+    return sig3(x, sign=True)
 
 
 def _cell(row: PairedRow | None) -> str:

@@ -139,3 +139,10 @@ def curve_band(
         grid = grid[(grid >= lo) & (grid <= hi)]
     y = np.stack([np.interp(grid, f, v) for f, v in series])
     return grid, y.mean(axis=0), y.min(axis=0), y.max(axis=0)
+
+
+def sig3(x: float, *, sign: bool = False) -> str:
+    """``x`` to 3 significant digits for the report's tables (``nan`` when not finite)."""
+    if not math.isfinite(x):
+        return "nan"
+    return f"{x:+.3g}" if sign else f"{x:.3g}"

@@ -395,3 +395,20 @@ def test_logs_to_parent_run(tmp_path):
     assert run.data.metrics["report/n_jobs"] == 2.0
     arts = {a.path for a in c.list_artifacts(parent, "report")}
     assert {"report/kpis.csv", "report/kpis.md", "report/error_bars.png"} <= arts
+
+
+def test_tables_round_to_three_significant_digits():
+    from cps_bench import report, report_claims, report_detection, report_paired
+    from cps_bench.report_stats import sig3
+
+    assert [sig3(0.04051234), sig3(0.005061), sig3(12345.0), sig3(-0.5, sign=True)] == [
+        "0.0405",
+        "0.00506",
+        "1.23e+04",
+        "-0.5",
+    ]
+    assert sig3(float("nan")) == "nan" and sig3(0.25, sign=True) == "+0.25"
+    # the writers of kpis.md, paired and claims tables and the detection section use it
+    assert report._num(0.04051234) == "0.0405"
+    assert report_paired._num(-0.0012345) == report_claims._num(-0.0012345) == "-0.00123"
+    assert report_detection._n(0.0123456) == "0.0123"
