@@ -50,6 +50,17 @@ class BuildContext:
         return dict(u_min=p.u_min, u_max=p.u_max, num_envs=self.num_envs, dtype=self.dtype)
 
 
+def tunable_from_config(cls, ctx: BuildContext):
+    """``from_config`` of the wrappers whose parameters the agent tunes (PID, MPC)."""
+    p = ctx.cfg.plant
+    wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+    # DDPG with algo.obs_norm=sample normalises stored raw observations itself
+    wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
+    if ctx.cfg.detector.name != "none":  # the agent sees the detector's statistic (obs=extended)
+        wrapper.observe_detector()
+    return wrapper
+
+
 class _PlainState:
     """Mixin: reassigning an existing plain attribute skips nn.Module's bookkeeping.
 

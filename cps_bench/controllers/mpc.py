@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from cps_bench.controllers.base import BuildContext, ControllerWrapper
+from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
 from cps_bench.controllers.mpc_qp import MPCQP
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
@@ -137,17 +137,7 @@ class MPCWrapper(ControllerWrapper):
         self.params = torch.where(mask.unsqueeze(-1), self.w_init, self.params)
         self.integ = torch.where(mask, 0.0, self.integ)
 
-    @classmethod
-    def from_config(cls, ctx: BuildContext) -> MPCWrapper:
-        p = ctx.cfg.plant
-        wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
-        # DDPG with algo.obs_norm=sample normalises stored raw observations itself
-        wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
-        if (
-            ctx.cfg.detector.name != "none"
-        ):  # the agent sees the detector's statistic (obs=extended)
-            wrapper.observe_detector()
-        return wrapper
+    from_config = classmethod(tunable_from_config)
 
 
 CONTROLLERS.register(

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDictBase
 
-from cps_bench.controllers.base import BuildContext, ControllerWrapper
+from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
 
@@ -166,17 +166,7 @@ class PIDWrapper(ControllerWrapper):
         e0 = td.get(("ref", "r")) - td.get("y_meas")
         self.e_prev = torch.where(mask, e0, self.e_prev)
 
-    @classmethod
-    def from_config(cls, ctx: BuildContext) -> PIDWrapper:
-        p = ctx.cfg.plant
-        wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
-        # DDPG with algo.obs_norm=sample normalises stored raw observations itself
-        wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
-        if (
-            ctx.cfg.detector.name != "none"
-        ):  # the agent sees the detector's statistic (obs=extended)
-            wrapper.observe_detector()
-        return wrapper
+    from_config = classmethod(tunable_from_config)
 
 
 CONTROLLERS.register(
