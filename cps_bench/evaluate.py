@@ -29,6 +29,7 @@ from cps_bench import kpi, kpi_detection
 from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
+from cps_bench.csv_table import write_rows
 from cps_bench.detection import ROC_COLUMNS, roc_rows
 from cps_bench.envs.attacks import Attack
 from cps_bench.scenarios import get as get_scenario
@@ -251,24 +252,12 @@ def _mean_row(name: str, results: list[ScenarioResult], extra: dict) -> dict:
     return row
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return repr(v) if np.isfinite(v) else "nan"
-    return str(v)
-
-
 def write_roc(result: EvalResult, out_dir: Path) -> Path | None:
     """``roc.csv``: detection KPIs per scenario over a range of thresholds (runs with a detector)."""
     rows = [row for res in result.scenarios for row in res.roc]
     if not rows:
         return None
-    path = out_dir / "roc.csv"
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(ROC_COLUMNS)
-        for row in rows:
-            w.writerow([_fmt(row[c]) for c in ROC_COLUMNS])
-    return path
+    return write_rows(out_dir / "roc.csv", ROC_COLUMNS, rows)
 
 
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
@@ -323,11 +312,7 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                             *det,
                         ]
                     )
-    with kpi_path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for row in result.rows:
-            w.writerow([_fmt(row[c]) for c in CSV_COLUMNS])
+    write_rows(kpi_path, CSV_COLUMNS, result.rows)
     return traj_path, kpi_path
 
 

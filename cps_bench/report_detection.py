@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cps_bench.csv_table import write_rows
 from cps_bench.kpi_detection import DETECTION_KEYS
 from cps_bench.report_paired import by_seed, paired_diff, verdict
 from cps_bench.report_stats import BOOT_SEED, N_BOOT, bootstrap_ci
@@ -118,19 +119,8 @@ def target_checks(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else "nan"
-    return str(v)
-
-
 def write_csv(path: Path, rows: Sequence[dict]) -> Path:
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(COLUMNS)
-        for r in rows:
-            w.writerow([_fmt(r[c]) for c in COLUMNS])
-    return path
+    return write_rows(path, COLUMNS, rows)
 
 
 def _n(x: float, spec: str = ".3g") -> str:

@@ -20,7 +20,6 @@ Pure functions on the report's configurations (anything with ``label``, ``contro
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cps_bench.csv_table import write_rows
 from cps_bench.kpi import KPI_DIRECTION
 from cps_bench.report_stats import BOOT_SEED, CI_LEVEL, N_BOOT, bootstrap_ci, sig3
 
@@ -202,21 +202,9 @@ def paired_table(
     return rows
 
 
-def _fmt(v: object) -> str:
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else "nan"
-    return str(v)
-
-
 def write_paired_csv(path: Path, rows: Sequence[PairedRow]) -> Path:
     """``paired.csv``: :data:`PAIRED_COLUMNS`, one line per row."""
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(PAIRED_COLUMNS)
-        for row in rows:
-            d = row.csv_row()
-            w.writerow([_fmt(d[c]) for c in PAIRED_COLUMNS])
-    return path
+    return write_rows(path, PAIRED_COLUMNS, (row.csv_row() for row in rows))
 
 
 def _num(x: float) -> str:
