@@ -15,15 +15,12 @@ whose result is polished to the exact active-set solution and verified the same 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import clarabel
 import numpy as np
 import scipy.sparse as sp
 import torch
-
-FaultHook = Callable[[str, Any], Any]
 
 #: Tight Clarabel tolerances, used both directly and through cvxpy.
 CLARABEL_TOLS = {
@@ -107,9 +104,10 @@ class MPCQP:
         fallbacks: number of instances for which no accurate solution was found (``ok=False``;
             the returned input is then ``u_prev`` clipped to the bounds).
         clarabel_calls: number of instances the fast paths handed to Clarabel.
-        fault_hook: test hook ``hook(stage, u) -> u`` applied to each candidate solution before it
-            is verified; ``stage`` is ``"fast"`` (1-d array), ``"batch"`` ([B, Nu] tensor) or
-            ``"clarabel"`` (1-d array). Use it to force a failure.
+
+    Each path computes a candidate (:meth:`_fast_candidate`, :meth:`_batch_core`,
+    :meth:`_polish` after Clarabel) and then verifies it against the KKT conditions; only a
+    verified candidate is returned.
     """
 
     def __init__(
@@ -148,7 +146,6 @@ class MPCQP:
         self.max_iter = 2 * self.nu + 5
         self.fallbacks = 0
         self.clarabel_calls = 0
-        self.fault_hook: FaultHook | None = None
 
         self.Phi, self.Gamma, self.D = condense(A, B, C, self.ny, self.nu)
         self.H1 = self.Gamma.T @ self.Gamma
@@ -263,6 +260,16 @@ class MPCQP:
         """
         rho = self._rho(w_y, w_du)
         H, f, tol_g = self.qp_data(x0, r, u_prev, rho)
+        u = self._fast_candidate(f, rho, tol_g)
+        if u is not None and self._kkt_ok(H, f, u, tol_g):
+            return u, True
+        self.clarabel_calls += 1
+        u, ok = self._clarabel(H, f, tol_g, u_prev)
+        self.fallbacks += not ok
+        return u, ok
+
+    def _fast_candidate(self, f: np.ndarray, rho: float, tol_g: float) -> np.ndarray | None:
+        """The unconstrained optimum, or the active-set solution if it leaves the box."""
         w = 1.0 / (self._lam + rho)
         u = -(self._V @ ((f @ self._V) * w))
         lo, hi, tx = self.u_min, self.u_max, self._tol_x
@@ -270,15 +277,8 @@ class MPCQP:
         if min(ul) < lo - tx or max(ul) > hi + tx:
             Hi = ((self._V * w) @ self._V.T).tolist()
             state = [1 if v > hi + tx else (-1 if v < lo - tx else 0) for v in ul]
-            u = self._pdas(Hi, ul, state, tol_g)
-        if u is not None and self.fault_hook is not None:
-            u = self.fault_hook("fast", u)
-        if u is not None and self._kkt_ok(H, f, u, tol_g):
-            return u, True
-        self.clarabel_calls += 1
-        u, ok = self._clarabel(H, f, tol_g, u_prev)
-        self.fallbacks += not ok
-        return u, ok
+            return self._pdas(Hi, ul, state, tol_g)
+        return u
 
     # ------------------------------------------------------------------ Clarabel
     def _clarabel(
@@ -309,17 +309,19 @@ class MPCQP:
         sol = self._cl.solve()
         if sol.status != clarabel.SolverStatus.Solved:
             return self._hold(u_prev), False
-        x = np.asarray(sol.x)
-        # Polish: exact solution on the active set Clarabel identified, then verify.
-        near = 1e-6 * (1.0 + self._ub)
-        state = [1 if v > self.u_max - near else (-1 if v < self.u_min + near else 0) for v in x]
-        Hinv = np.linalg.inv(H)
-        u = self._pdas(Hinv.tolist(), (-(Hinv @ f)).tolist(), state, tol_g)
-        if u is not None and self.fault_hook is not None:
-            u = self.fault_hook("clarabel", u)
+        u = self._polish(H, f, np.asarray(sol.x), tol_g)
         if u is None or not self._kkt_ok(H, f, u, tol_g):
             return self._hold(u_prev), False
         return u, True
+
+    def _polish(
+        self, H: np.ndarray, f: np.ndarray, x: np.ndarray, tol_g: float
+    ) -> np.ndarray | None:
+        """The exact solution on the active set of Clarabel's interior-point solution ``x``."""
+        near = 1e-6 * (1.0 + self._ub)
+        state = [1 if v > self.u_max - near else (-1 if v < self.u_min + near else 0) for v in x]
+        Hinv = np.linalg.inv(H)
+        return self._pdas(Hinv.tolist(), (-(Hinv @ f)).tolist(), state, tol_g)
 
     def solve_clarabel(
         self, x0: Any, r: float, u_prev: float, w_y: float, w_du: float
@@ -426,8 +428,6 @@ class MPCQP:
         if not bool(((wy > 0) & (wdu > 0) & wy.isfinite() & wdu.isfinite()).all()):
             raise ValueError("weights w_y and w_du must be finite and > 0")
         u, H, f, tol_g = self._batch_core(x, r_, up, wdu / wy)
-        if self.fault_hook is not None:
-            u = self.fault_hook("batch", u)
         ok = self._kkt_batch(H, f, u, tol_g)
         u0 = u[:, 0].clone()
         for i in torch.nonzero(~ok).flatten().tolist():
@@ -440,6 +440,7 @@ class MPCQP:
     def _batch_core(
         self, x: torch.Tensor, r: torch.Tensor, up: torch.Tensor, rho: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Candidates ``u`` [B, Nu] (batched active set) and each instance's ``H``, ``f``, ``tol_g``."""
         t, lo, hi, tx = self._t, self.u_min, self.u_max, self._tol_x
         H = t["H1"] + rho[:, None, None] * t["H2"]
         f = x @ t["G"].T - r[:, None] * t["g1"]

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from cps_bench.controllers.mpc_qp import MPCQP, condense
+from tests.controllers.qp_faults import corrupt, corrupt_all
 
 A_NOM, B_NOM = 1 - 0.1 / 2.0, 0.1 * 1.5 / 2.0  # a = 0.95, b = 0.075
 U_MIN, U_MAX = 0.0, 10.0
@@ -119,41 +120,41 @@ def test_batch_dtypes_and_shapes() -> None:
     assert bool(ok1.all()) and abs(float(u1[0]) - ref[0]) < 1e-12
 
 
-def test_forced_failure_falls_back_then_reports() -> None:
+def test_forced_failure_falls_back_then_reports(monkeypatch: pytest.MonkeyPatch) -> None:
     qp = nominal()
     c = cases(40, 1, seed=5)
     args = [torch.as_tensor(c[k]) for k in ("x0", "r", "u_prev", "w_y", "w_du")]
     good, _ = qp.solve_batch(*args)
     bad = 3
 
-    def corrupt_batch(stage: str, u):
-        if stage == "batch":
-            u = u.clone()
-            u[bad] += 0.5  # KKT check must catch this
+    def corrupt_one(u):
+        u = u.clone()
+        u[bad] += 0.5  # KKT check must catch this
         return u
 
-    # Batch result corrupted for one instance: Clarabel rescues it, nothing is lost.
-    qp.fault_hook = corrupt_batch
-    u0, ok = qp.solve_batch(*args)
-    assert bool(ok.all()) and qp.clarabel_calls == 1 and qp.fallbacks == 0
-    np.testing.assert_allclose(u0.numpy(), good.numpy(), atol=ATOL)
+    with monkeypatch.context() as mp:
+        # Batch result corrupted for one instance: Clarabel rescues it, nothing is lost.
+        corrupt(mp, qp, "batch", corrupt_one)
+        u0, ok = qp.solve_batch(*args)
+        assert bool(ok.all()) and qp.clarabel_calls == 1 and qp.fallbacks == 0
+        np.testing.assert_allclose(u0.numpy(), good.numpy(), atol=ATOL)
 
-    # Clarabel corrupted too: that instance is reported, holds u_prev; the others are unaffected.
-    qp.fault_hook = lambda stage, u: u + 0.5 if stage == "clarabel" else corrupt_batch(stage, u)
-    u0, ok = qp.solve_batch(*args)
-    assert not bool(ok[bad]) and int(ok.sum()) == len(ok) - 1
-    assert qp.fallbacks == 1 and qp.clarabel_calls == 2
-    assert float(u0[bad]) == pytest.approx(np.clip(c["u_prev"][bad], U_MIN, U_MAX))
-    mask = torch.arange(len(ok)) != bad
-    np.testing.assert_allclose(u0[mask].numpy(), good[mask].numpy(), atol=ATOL)
+        # Clarabel corrupted too: that instance is reported, holds u_prev; the others are fine.
+        corrupt(mp, qp, "clarabel", lambda u: u + 0.5)
+        u0, ok = qp.solve_batch(*args)
+        assert not bool(ok[bad]) and int(ok.sum()) == len(ok) - 1
+        assert qp.fallbacks == 1 and qp.clarabel_calls == 2
+        assert float(u0[bad]) == pytest.approx(np.clip(c["u_prev"][bad], U_MIN, U_MAX))
+        mask = torch.arange(len(ok)) != bad
+        np.testing.assert_allclose(u0[mask].numpy(), good[mask].numpy(), atol=ATOL)
 
-    # Single-instance path: NaN from the fast core, then a failing fallback.
-    qp.fault_hook = lambda stage, u: u * np.nan
-    u, ok = qp.solve_fast(*case(c, 0))
-    assert not ok and qp.fallbacks == 2 and np.all(u == np.clip(c["u_prev"][0], U_MIN, U_MAX))
-    u, ok = qp.solve_clarabel(*case(c, 0))
-    assert not ok
-    qp.fault_hook = None
+    with monkeypatch.context() as mp:
+        # Single-instance path: NaN from the fast core, then a failing fallback.
+        corrupt_all(mp, qp, lambda u: u * np.nan)
+        u, ok = qp.solve_fast(*case(c, 0))
+        assert not ok and qp.fallbacks == 2 and np.all(u == np.clip(c["u_prev"][0], U_MIN, U_MAX))
+        u, ok = qp.solve_clarabel(*case(c, 0))
+        assert not ok
     u, ok = qp.solve_fast(*case(c, 0))
     assert ok and np.isfinite(u).all()
 
@@ -169,9 +170,9 @@ def test_clarabel_failure_status_is_reported(monkeypatch: pytest.MonkeyPatch) ->
             return type("Solution", (), {"status": "MaxIterations", "x": [0.0] * 5})()
 
     monkeypatch.setattr(qp, "_cl", Stuck())
-    qp.fault_hook = lambda stage, u: u + 1.0 if stage == "fast" else u
+    corrupt(monkeypatch, qp, "fast", lambda u: u + 1.0)
     u, ok = qp.solve_fast(1.0, 1.0, 0.5, 1.0, 1.0)
-    assert not ok and qp.fallbacks == 1
+    assert not ok and qp.fallbacks == 1 and qp.clarabel_calls == 1
 
 
 @pytest.mark.parametrize(

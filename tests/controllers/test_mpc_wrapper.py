@@ -6,6 +6,7 @@ from torchrl.envs.utils import check_env_specs
 from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.mpc import solve_mpc
+from tests.controllers.qp_faults import corrupt_all
 
 PAPER = ["controller.action_mode=increment", "controller.obs=paper"]  # the paper's RL-MPC
 
@@ -42,7 +43,7 @@ def test_batched_and_reference_solvers_agree_in_closed_loop():
         torch.testing.assert_close(td["controller", "u"].double(), ref, atol=1e-5, rtol=0)
 
 
-def test_failed_solve_holds_previous_input_and_counts():
+def test_failed_solve_holds_previous_input_and_counts(monkeypatch):
     env = make_env(load(["controller=mpc", "channel=ideal", *PAPER]), 3)
     ctrl = env.transform[2]
     td = env.reset()
@@ -51,15 +52,13 @@ def test_failed_solve_holds_previous_input_and_counts():
         td = env.step(td)["next"]
     u_before = td["controller", "u"].clone()
 
-    def corrupt(stage, u):  # every solver path returns garbage: the KKT check must refuse it
-        return u + 3.0
-
-    ctrl.qp.fault_hook = corrupt
-    td.set("action", torch.zeros(3, 2))
-    nxt = env.step(td)["next"]
+    with monkeypatch.context() as mp:
+        # every solver path returns garbage: the KKT check must refuse it
+        corrupt_all(mp, ctrl.qp, lambda u: u + 3.0)
+        td.set("action", torch.zeros(3, 2))
+        nxt = env.step(td)["next"]
     torch.testing.assert_close(nxt["controller", "u"], u_before)
     assert ctrl.fallbacks == 3
-    ctrl.qp.fault_hook = None
     nxt.set("action", torch.zeros(3, 2))
     env.step(nxt)
     assert ctrl.fallbacks == 3
