@@ -31,6 +31,20 @@ DIRECTION = {"mse": "min", "rei": "max"}
 OUT = Path(__file__).resolve().parent / "results" / "learning_paired.json"
 
 
+def algo_label(algo) -> str:
+    """The algorithm's name, with DDPG's variants spelt out: ``ddpg+plain`` without the pull
+    toward the zero action (``algo.action_l2=0``), ``ddpg+frozen`` / ``ddpg+stored`` for the
+    replay buffer's normalisation other than the default ``sample``."""
+    name = algo.name
+    if name != "ddpg":
+        return name
+    if float(algo.get("action_l2", 1.0)) == 0.0:
+        name += "+plain"
+    if algo.get("obs_norm", "sample") != "sample":
+        name += f"+{algo.obs_norm}"
+    return name
+
+
 def read_job(job: Path) -> tuple[tuple, dict] | None:
     kpis, cfg = job / "eval" / "kpis.csv", job / ".hydra" / "config.yaml"
     if not (kpis.exists() and cfg.exists()):
@@ -39,7 +53,7 @@ def read_job(job: Path) -> tuple[tuple, dict] | None:
     ctrl = c.controller.name
     if ctrl == "pid" and c.controller.get("tuning", "manual") == "simc":
         ctrl = "pid_simc"
-    algo = c.algo.name
+    algo = algo_label(c.algo)
     reward = c.reward.name if algo != "none" else ""
     rows = {}
     with kpis.open(newline="") as f:
