@@ -366,100 +366,148 @@ def write_kpis_md(
     errs: Mapping,
     sections: Sequence[str] = (),
 ) -> Path:
-    """The readable ``kpis.md``; ``sections`` (markdown lines) go before the skipped jobs."""
-    lines = [f"# Sweep report: `{sweep_dir}`", ""]
-    n_tr = sum("/none" not in lab for lab in res.configurations)
-    lines.append(
-        f"Jobs read: {res.n_jobs}; skipped: {len(res.skipped)}; configurations: "
-        f"{len(res.configurations)} ({n_tr} trained, {len(res.configurations) - n_tr} baselines)."
-    )
-    lines.append("")
+    """The readable ``kpis.md``; ``sections`` (markdown lines) go before the skipped jobs.
+
+    Each section writer returns its lines: a heading, a blank line, the body, a blank line.
+    """
+    lines = _md_summary(res, sweep_dir)
     if not res.configurations:
         lines += ["No finished job found.", ""]
     else:
-        all_stats = stats["all"]
-        tab = mean_table(all_stats)
-        seeds = {c.label: c.seeds for c in configs}
-        pool = "among the trained configurations" if n_tr else "no trained run: among all"
-
-        def vals(label: str, keys: Sequence[str]) -> str:
-            return ", ".join(f"{LABELS[k]} {_num(tab[label][k])}" for k in keys)
-
-        lines += ["## Best configurations", ""]
-        for name, best, keys in (
-            ("resilience", res.best_resilience, RESILIENCE_KPIS),
-            ("error", res.best_error, ERROR_KPIS),
-        ):
-            crit = " and ".join(kpi_label(k) for k in keys)
-            txt = f"`{best}` ({vals(best, keys)})" if best else "n/a (no data)"
-            lines.append(f"* **Best by {name}** (best mean rank over {crit}, {pool}): {txt}")
-            overall = best_by(tab, keys)
-            if overall and overall != best:
-                lines.append(f"  * including baselines: `{overall}` ({vals(overall, keys)})")
-        rl = [
-            f"{n} `{b}`" for n, b in (("RL-MPC", res.best_rl_mpc), ("RL-PID", res.best_rl_pid)) if b
-        ]
-        if rl:
-            lines.append(f"* Best by mean MSE: {', '.join(rl)} (drawn in dynamic_response.png).")
-        lines += ["", "## KPIs, scenario `all`", ""]
-        lines.append(
-            f"Mean over seeds ± half-width of the {CI_LEVEL:.0%} percentile-bootstrap CI of the "
-            f"mean ({res.n_boot} resamples; exact bounds in kpis.csv; one seed: ± 0)."
-        )
-        lines.append("")
-        keys = [k for k in KPI_COLUMNS if k != "adc"]
-        rows = []
-        for label, row in all_stats.items():
-            cells = [f"`{label}`", ", ".join(str(s) for s in seeds[label])]
-            for k in keys:
-                m, lo, hi = row[k]
-                cells.append(
-                    _num(m) if not math.isfinite(lo) else f"{_num(m)} ± {_num((hi - lo) / 2)}"
-                )
-            rows.append(cells)
-        lines += _md_table(["configuration", "seeds", *(kpi_label(k) for k in keys)], rows)
-        lines.append("")
-        lines.append("AdC is `adc_ratio` (docs/model.md, KPIs); the literal `adc` is in kpis.csv.")
-        ranks = rank(tab)
-        rkeys = [k for k in keys if k in KPI_DIRECTION]
-        lines += ["", "## Ranks, scenario `all` (1 = best)", ""]
-        rows = []
-        for label in tab:
-            rr = ranks[label]
-            res_r = np.mean([rr[k] for k in RESILIENCE_KPIS])
-            err_r = np.mean([rr[k] for k in ERROR_KPIS])
-            rows.append([f"`{label}`", *(str(rr[k]) for k in rkeys), f"{res_r:g}", f"{err_r:g}"])
-        header = ["configuration", *(kpi_label(k) for k in rkeys)]
-        header += ["mean rank ReI, MaM", "mean rank MSE, IAE"]
-        lines += _md_table(header, rows)
-        lines += ["", "## Per scenario (mean over seeds)", ""]
-        skeys = ("mse", "iae", "adc_ratio", "mam", "rei", "t_rec_s", "recovered")
-        for sc in (s for s in stats if s != "all"):
-            lines += [f"### {sc}", ""]
-            t = mean_table(stats[sc])
-            rows = [[f"`{lab}`", *(_num(t[lab][k]) for k in skeys)] for lab in t]
-            lines += _md_table(["configuration", *(kpi_label(k) for k in skeys)], rows)
-            lines.append("")
+        tab = mean_table(stats["all"])
+        lines += _md_best(res, tab)
+        lines += _md_kpis_all(res, stats["all"], configs)
+        lines += _md_ranks(tab)
+        lines += _md_per_scenario(stats)
         if errs:
-            lines += ["## Mean |e| (error_bars.png)", ""]
-            lines.append(
-                "e = r − y (true output) over all scenarios, episodes and steps; std over all "
-                "samples (seeds pooled) and across seeds of the per-seed mean |e|."
-            )
-            lines.append("")
-            rows = [[f"`{lab}`", *(_num(x) for x in v)] for lab, v in errs.items()]
-            lines += _md_table(["configuration", "mean |e|", "std (samples)", "std (seeds)"], rows)
-            lines.append("")
+            lines += _md_abs_error(errs)
     lines += list(sections)
+    lines += _md_skipped_notes_files(res)
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _n_trained(res: ReportResult) -> int:
+    return sum("/none" not in lab for lab in res.configurations)
+
+
+def _md_summary(res: ReportResult, sweep_dir: Path) -> list[str]:
+    n_tr, n = _n_trained(res), len(res.configurations)
+    return [
+        f"# Sweep report: `{sweep_dir}`",
+        "",
+        f"Jobs read: {res.n_jobs}; skipped: {len(res.skipped)}; configurations: "
+        f"{n} ({n_tr} trained, {n - n_tr} baselines).",
+        "",
+    ]
+
+
+def _md_best(res: ReportResult, tab: Table) -> list[str]:
+    """The best configurations by resilience and by error, and the best RL-MPC and RL-PID."""
+    pool = "among the trained configurations" if _n_trained(res) else "no trained run: among all"
+
+    def vals(label: str, keys: Sequence[str]) -> str:
+        return ", ".join(f"{LABELS[k]} {_num(tab[label][k])}" for k in keys)
+
+    lines = ["## Best configurations", ""]
+    for name, best, keys in (
+        ("resilience", res.best_resilience, RESILIENCE_KPIS),
+        ("error", res.best_error, ERROR_KPIS),
+    ):
+        crit = " and ".join(kpi_label(k) for k in keys)
+        txt = f"`{best}` ({vals(best, keys)})" if best else "n/a (no data)"
+        lines.append(f"* **Best by {name}** (best mean rank over {crit}, {pool}): {txt}")
+        overall = best_by(tab, keys)
+        if overall and overall != best:
+            lines.append(f"  * including baselines: `{overall}` ({vals(overall, keys)})")
+    rl = [f"{n} `{b}`" for n, b in (("RL-MPC", res.best_rl_mpc), ("RL-PID", res.best_rl_pid)) if b]
+    if rl:
+        lines.append(f"* Best by mean MSE: {', '.join(rl)} (drawn in dynamic_response.png).")
+    return [*lines, ""]
+
+
+def _md_keys() -> list[str]:
+    """The KPI columns of the ``all`` and ranks tables (the literal ``adc`` only in kpis.csv)."""
+    return [k for k in KPI_COLUMNS if k != "adc"]
+
+
+def _md_kpis_all(
+    res: ReportResult, all_stats: Mapping, configs: Sequence[Configuration]
+) -> list[str]:
+    """Scenario ``all``: mean over seeds ± the CI half-width of every KPI."""
+    seeds = {c.label: c.seeds for c in configs}
+    keys = _md_keys()
+    rows = []
+    for label, row in all_stats.items():
+        cells = [f"`{label}`", ", ".join(str(s) for s in seeds[label])]
+        for k in keys:
+            m, lo, hi = row[k]
+            cells.append(_num(m) if not math.isfinite(lo) else f"{_num(m)} ± {_num((hi - lo) / 2)}")
+        rows.append(cells)
+    return [
+        "## KPIs, scenario `all`",
+        "",
+        f"Mean over seeds ± half-width of the {CI_LEVEL:.0%} percentile-bootstrap CI of the "
+        f"mean ({res.n_boot} resamples; exact bounds in kpis.csv; one seed: ± 0).",
+        "",
+        *_md_table(["configuration", "seeds", *(kpi_label(k) for k in keys)], rows),
+        "",
+        "AdC is `adc_ratio` (docs/model.md, KPIs); the literal `adc` is in kpis.csv.",
+        "",
+    ]
+
+
+def _md_ranks(tab: Table) -> list[str]:
+    """Scenario ``all``: each KPI's rank and the mean ranks behind the best picks."""
+    ranks = rank(tab)
+    rkeys = [k for k in _md_keys() if k in KPI_DIRECTION]
+    rows = []
+    for label in tab:
+        rr = ranks[label]
+        res_r = np.mean([rr[k] for k in RESILIENCE_KPIS])
+        err_r = np.mean([rr[k] for k in ERROR_KPIS])
+        rows.append([f"`{label}`", *(str(rr[k]) for k in rkeys), f"{res_r:g}", f"{err_r:g}"])
+    header = ["configuration", *(kpi_label(k) for k in rkeys)]
+    header += ["mean rank ReI, MaM", "mean rank MSE, IAE"]
+    return ["## Ranks, scenario `all` (1 = best)", "", *_md_table(header, rows), ""]
+
+
+def _md_per_scenario(stats: Mapping) -> list[str]:
+    """A table of means per evaluation scenario."""
+    skeys = ("mse", "iae", "adc_ratio", "mam", "rei", "t_rec_s", "recovered")
+    lines = ["## Per scenario (mean over seeds)", ""]
+    for sc in (s for s in stats if s != "all"):
+        t = mean_table(stats[sc])
+        rows = [[f"`{lab}`", *(_num(t[lab][k]) for k in skeys)] for lab in t]
+        lines += [f"### {sc}", ""]
+        lines += _md_table(["configuration", *(kpi_label(k) for k in skeys)], rows)
+        lines.append("")
+    return lines
+
+
+def _md_abs_error(errs: Mapping) -> list[str]:
+    """Mean and spread of the absolute tracking error (error_bars.png)."""
+    rows = [[f"`{lab}`", *(_num(x) for x in v)] for lab, v in errs.items()]
+    return [
+        "## Mean |e| (error_bars.png)",
+        "",
+        "e = r − y (true output) over all scenarios, episodes and steps; std over all "
+        "samples (seeds pooled) and across seeds of the per-seed mean |e|.",
+        "",
+        *_md_table(["configuration", "mean |e|", "std (samples)", "std (seeds)"], rows),
+        "",
+    ]
+
+
+def _md_skipped_notes_files(res: ReportResult) -> list[str]:
+    lines = []
     if res.skipped:
         lines += ["## Skipped jobs", ""]
         lines += [f"* `{d}`: {why}" for d, why in res.skipped]
         lines.append("")
     if res.notes:
         lines += ["## Notes", ""] + [f"* {n}" for n in res.notes] + [""]
-    lines += ["## Files", ""] + [f"* {p.name}" for p in res.files] + ["* kpis.md", ""]
-    path.write_text("\n".join(lines))
-    return path
+    return lines + ["## Files", ""] + [f"* {p.name}" for p in res.files] + ["* kpis.md", ""]
 
 
 # --------------------------------------------------------------------------- entry points
