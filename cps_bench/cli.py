@@ -178,7 +178,7 @@ def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
     ]
     sweeper = compose(first, return_hydra=True).hydra.sweeper
     params = dict(sweeper.get("params") or {})
-    grids = [dict(g) for g in (sweeper.get("grids") or [])]
+    grids = list(sweeper.get("grids") or [])
     return expand_grids(overrides, grids or None, params)
 
 

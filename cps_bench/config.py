@@ -20,7 +20,7 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, choices, load_all
+from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, load_all
 from cps_bench.scenarios import HELDOUT
 from cps_bench.schemas import (
     ACTION_MODES,
@@ -520,10 +520,6 @@ def register_configs() -> None:
                 cs.store(group=group, name=entry.name, node=entry.schema)
     _STORED[:] = [_versions()]
 
-
-if not OmegaConf.has_resolver("cps_bench.choices"):
-    # ${cps_bench.choices:reward} -> "exp,pro,lya,lin" (the experiment grids read the registry)
-    OmegaConf.register_new_resolver("cps_bench.choices", choices)
 
 register_configs()
 

@@ -23,6 +23,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from omegaconf import OmegaConf
+
 from cps_bench.schemas import ConfigError
 
 
@@ -158,7 +160,27 @@ def load_all() -> None:
 def choices(kind: str, *where: str) -> str:
     """``"a,b,c"``: the registered names of ``kind`` for a sweep grid.
 
-    ``where`` are meta flags that must be true, e.g. ``choices("controller", "tunable")``.
-    Registered as the OmegaConf resolver ``${cps_bench.choices:controller,tunable}``.
+    ``where`` are meta flags that must be true, e.g. ``choices("controller", "tunable")``
+    (controllers with learnable parameters) or ``choices("algo", "trains")``. Registered as
+    the OmegaConf resolver ``${cps_bench.choices:controller,tunable}``, which the ``grids``
+    sweeper resolves before it expands a grid. An unknown kind, or flags no registered
+    component has, are a :class:`ConfigError` (a grid would otherwise lose its axis).
     """
-    return ",".join(REGISTRIES[kind].names(**{w: True for w in where}))
+    expr = ",".join(("cps_bench.choices:" + kind, *where))
+    if kind not in REGISTRIES:
+        raise ConfigError(expr, kind, "the kind is one of " + ", ".join(REGISTRIES))
+    reg = REGISTRIES[kind]
+    names = reg.names(**{w: True for w in where})
+    if not names:
+        flags = sorted({k for e in reg.entries() for k, v in e.meta.items() if v is True})
+        raise ConfigError(
+            expr,
+            ",".join(where),
+            f"no registered {kind} has these flags; flags in use: {', '.join(flags) or 'none'}",
+        )
+    return ",".join(names)
+
+
+if not OmegaConf.has_resolver("cps_bench.choices"):
+    # ${cps_bench.choices:reward} -> "exp,pro,lya,lin" (the experiment grids read the registry)
+    OmegaConf.register_new_resolver("cps_bench.choices", choices)

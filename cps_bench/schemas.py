@@ -20,7 +20,7 @@ class ConfigError(ValueError):
     """A configuration value is out of range or inconsistent; the message names the key."""
 
     def __init__(self, key: str, value: Any, allowed: str):
-        self.key = key
+        self.key, self.value, self.allowed = key, value, allowed
         super().__init__(f"{key}={value!r} is not allowed: {allowed}")
 
 

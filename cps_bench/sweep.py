@@ -55,7 +55,7 @@ def count_jobs(config: DictConfig) -> int:
     task = list(config.hydra.overrides.task)
     params = sweeper.get("params")
     params = OmegaConf.to_container(params) if OmegaConf.is_config(params) else dict(params or {})
-    grids = [dict(g) for g in (sweeper.get("grids") or [])]
+    grids = list(sweeper.get("grids") or [])
     return len(expand_grids(task, grids or None, params))
 
 

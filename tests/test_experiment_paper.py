@@ -1,22 +1,36 @@
-"""The paper study's grid: seeds 0-4, 16 evaluation episodes, the SIMC PID among the baselines."""
+"""The paper study's grid: seeds 0-4, 16 evaluation episodes, the SIMC PID among the baselines;
+its axes are the registry's options (``${cps_bench.choices:...}``), expanded by the sweeper."""
 
 from __future__ import annotations
 
 from collections import Counter
-from pathlib import Path
+from dataclasses import dataclass
 
-from omegaconf import OmegaConf
+import pytest
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.utils import instantiate
 
-from cps_bench.config import load
-from hydra_plugins.cps_bench_sweeper.grids import expand_grids
+from cps_bench.config import ConfigError, compose, load
+from cps_bench.registry import REWARDS
+from cps_bench.schemas import RewardConfig
+from hydra_plugins.cps_bench_sweeper.grids import GridsSweeper, expand_grids
 
-PAPER = Path(__file__).resolve().parents[1] / "conf" / "experiment" / "paper.yaml"
+
+def sweeper_jobs(overrides: list[str]) -> list[dict[str, str]]:
+    """The jobs the ``grids`` sweeper generates for ``-m <overrides>``, without running any.
+
+    As in a multirun: Hydra instantiates the sweeper from the composed ``hydra.sweeper``
+    node and the sweeper splits the command line into jobs.
+    """
+    sweeper = instantiate(compose(overrides, return_hydra=True).hydra.sweeper)
+    assert type(sweeper).__name__ == GridsSweeper.__name__  # Hydra loads its own copy
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    (batch,) = sweeper.split_arguments(parsed, None)
+    return [dict(o.split("=", 1) for o in job) for job in batch]
 
 
 def _jobs() -> list[dict[str, str]]:
-    # the grids name their choices through the registry (the cps_bench.choices resolver)
-    grids = OmegaConf.to_container(OmegaConf.load(PAPER).hydra.sweeper.grids, resolve=True)
-    return [dict(o.split("=", 1) for o in job) for job in expand_grids([], grids)]
+    return sweeper_jobs(["experiment=paper"])
 
 
 def test_paper_grid_seeds_and_baselines():
@@ -25,6 +39,17 @@ def test_paper_grid_seeds_and_baselines():
     assert Counter(j["seed"] for j in jobs) == {str(s): 21 for s in range(5)}
     simc = [j for j in jobs if j.get("controller.tuning") == "simc"]
     assert len(simc) == 5 and all(j["controller"] == "pid" and j["algo"] == "none" for j in simc)
+    trained = Counter(
+        (j["controller"], j["algo"], j["reward"]) for j in jobs if j["algo"] != "none"
+    )
+    assert len(trained) == 16 and set(trained.values()) == {5}
+    assert {c for c, _, _ in trained} == {"pid", "mpc"} and {a for _, a, _ in trained} == {
+        "ppo",
+        "ddpg",
+    }
+    assert {r for _, _, r in trained} == {"exp", "pro", "lya", "lin"}
+    fixed = Counter(j["controller"] for j in jobs if j["algo"] == "none")
+    assert fixed == {"pid": 10, "mpc": 5, "adaptive": 5, "koopman": 5}
 
 
 def test_paper_job_composes_with_16_episodes():
@@ -32,3 +57,46 @@ def test_paper_job_composes_with_16_episodes():
     cfg = load(["experiment=paper", *(f"{k}={v}" for k, v in job.items())])
     assert cfg.controller.tuning == "simc" and cfg.eval.episodes == 16
     assert load(["experiment=paper"]).eval.episodes >= 16
+
+
+@dataclass
+class SquareRewardConfig(RewardConfig):
+    name: str = "square"
+
+
+def square_reward(e, e_prev, integ, integ_prev, cfg):
+    return -e * e
+
+
+@pytest.fixture
+def square():
+    REWARDS.register("square", schema=SquareRewardConfig, impl=square_reward, color="tab:pink")
+    yield
+    REWARDS.unregister("square")
+
+
+def test_a_registered_reward_joins_the_paper_grid(square):
+    jobs = _jobs()
+    assert len(jobs) == 2 * 2 * 5 * 5 + 4 * 5 + 5  # every trained configuration gets it
+    toy = [j for j in jobs if j.get("reward") == "square"]
+    assert len(toy) == 2 * 2 * 5 and all(j["algo"] in ("ppo", "ddpg") for j in toy)
+    assert Counter(j["controller"] for j in toy) == {"pid": 10, "mpc": 10}
+    # the smoke grid and the command-line precheck's expansion read the same registry
+    smoke = sweeper_jobs(["experiment=smoke"])
+    assert sum(j.get("reward") == "square" for j in smoke) == 2 * 2 * 3
+    cfg = load(["experiment=paper", *(f"{k}={v}" for k, v in toy[0].items())])
+    assert cfg.reward.name == "square"
+
+
+def test_grid_values_resolve_through_the_registry():
+    grid = {"reward": "${cps_bench.choices:reward}", "algo": "${cps_bench.choices:algo,trains}"}
+    jobs = expand_grids(["seed=0"], [grid])
+    assert len(jobs) == 4 * 2 and ["algo=ddpg", "reward=lin", "seed=0"] in map(sorted, jobs)
+    with pytest.raises(ConfigError) as exc:
+        expand_grids([], [{"controller": "${cps_bench.choices:controller,tunabel}"}])
+    assert str(exc.value) == (
+        "controller='${cps_bench.choices:controller,tunabel}' is not allowed: no registered "
+        "controller has these flags; flags in use: tunable"
+    )
+    with pytest.raises(ConfigError, match="the kind is one of attack, reward, controller, algo"):
+        expand_grids([], [{"reward": "${cps_bench.choices:rewards}"}])

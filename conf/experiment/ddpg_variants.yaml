@@ -11,10 +11,10 @@ defaults:
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc", algo: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: ddpg, algo.action_l2: 0.0, reward: lya, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: ddpg, algo.obs_norm: frozen, reward: lya, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ddpg, algo.action_l2: 0.0, reward: lya, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ddpg, algo.obs_norm: frozen, reward: lya, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/ddpg_variants/${now:%Y-%m-%d_%H-%M-%S}
 

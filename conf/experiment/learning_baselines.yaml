@@ -8,7 +8,7 @@ defaults:
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc", algo: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/learning_baselines/${now:%Y-%m-%d_%H-%M-%S}

@@ -8,9 +8,9 @@ defaults:
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc", algo: ppo, algo.critic: actor_obs, reward: lya, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: ddpg, algo.critic: actor_obs, algo.obs_norm: stored, reward: lya, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ppo, algo.critic: actor_obs, reward: lya, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ddpg, algo.critic: actor_obs, algo.obs_norm: stored, reward: lya, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/learning_literal/${now:%Y-%m-%d_%H-%M-%S}

@@ -8,7 +8,7 @@ defaults:
 hydra:
   sweeper:
     grids:
-      - {controller: mpc, algo: "ppo,ddpg", reward: lya, seed: "0,1,2,3,4"}
+      - {controller: mpc, algo: "${cps_bench.choices:algo,trains}", reward: lya, seed: "0,1,2,3,4"}
       - {controller: mpc, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/learning_mpc/${now:%Y-%m-%d_%H-%M-%S}

@@ -2,6 +2,9 @@
 # The paper's study: RL-PID and RL-MPC x PPO and DDPG x the four rewards (80 trained runs),
 # plus five baselines (fixed PID with manual and with SIMC gains, fixed MPC, adaptive,
 # Koopman; 25 runs), x seeds 0-4, at the default budgets; 16 evaluation episodes per scenario.
+# The grids name the registry's options (${cps_bench.choices:<kind>[,<flag>]}: every registered
+# controller, the tunable ones, the training algorithms, every reward), so a registered
+# component joins the study without an edit here.
 #   python -m cps_bench.run -m experiment=paper hydra/launcher=joblib
 defaults:
   - override /hydra/sweeper: grids
@@ -12,9 +15,12 @@ eval:
 hydra:
   sweeper:
     grids:  # baselines first: a sweep cut short still has the references of its pairs
-      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
-      - {seed: "0,1,2,3,4", controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin"}
+      - seed: "0,1,2,3,4"
+        controller: ${cps_bench.choices:controller,tunable}
+        algo: ${cps_bench.choices:algo,trains}
+        reward: ${cps_bench.choices:reward}
   sweep:
     dir: multirun/paper/${now:%Y-%m-%d_%H-%M-%S}
 

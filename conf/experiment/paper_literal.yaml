@@ -23,9 +23,9 @@ reward:
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc", algo: ppo, algo.critic: actor_obs, reward: "exp,pro,lya,lin", seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: ddpg, algo.critic: actor_obs, algo.obs_norm: stored, reward: "exp,pro,lya,lin", seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ppo, algo.critic: actor_obs, reward: "${cps_bench.choices:reward}", seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ddpg, algo.critic: actor_obs, algo.obs_norm: stored, reward: "${cps_bench.choices:reward}", seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/paper_literal/${now:%Y-%m-%d_%H-%M-%S}

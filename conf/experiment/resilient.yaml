@@ -17,14 +17,14 @@ eval:
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc,adaptive,koopman", algo: none, detector: none, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc,adaptive,koopman", algo: none, detector: cusum,
+      - {controller: "${cps_bench.choices:controller}", algo: none, detector: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller}", algo: none, detector: cusum,
          detector.response: model, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, detector: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, detector: cusum,
          detector.response: model, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: ppo, reward: lya, detector: none, seed: "0,1,2,3,4"}
-      - {controller: "pid,mpc", algo: ppo, reward: lya, detector: cusum,
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ppo, reward: lya, detector: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: ppo, reward: lya, detector: cusum,
          detector.response: model, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/resilient/${now:%Y-%m-%d_%H-%M-%S}

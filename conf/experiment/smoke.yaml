@@ -8,8 +8,8 @@ defaults:
 hydra:
   sweeper:
     grids:
-      - {controller: "pid,mpc", algo: "ppo,ddpg", reward: "exp,pro,lya,lin", seed: "0,1,2"}
-      - {controller: "pid,mpc,adaptive,koopman", algo: none, seed: "0,1,2"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: "${cps_bench.choices:algo,trains}", reward: "${cps_bench.choices:reward}", seed: "0,1,2"}
+      - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2"}
   sweep:
     dir: multirun/smoke/${now:%Y-%m-%d_%H-%M-%S}
 

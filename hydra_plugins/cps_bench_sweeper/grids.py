@@ -6,14 +6,29 @@ seed, the reward being irrelevant to them). Here ``hydra.sweeper.grids`` lists g
 each a mapping ``key: "v1,v2"`` like ``hydra.sweeper.params``; the command line's
 overrides (sweeps included) are crossed with every grid, a grid's own keys taking
 precedence. Without ``grids`` it behaves as the basic sweeper.
+
+A grid value may name the registry's options instead of listing them:
+``reward: ${cps_bench.choices:reward}`` is every registered reward,
+``controller: ${cps_bench.choices:controller,tunable}`` every controller with learnable
+parameters, ``algo: ${cps_bench.choices:algo,trains}`` every training algorithm
+(:func:`cps_bench.registry.choices`). Loading this plugin registers that resolver, so
+Hydra resolves the values when it instantiates the sweeper whatever the task function;
+:func:`expand_grids` resolves what is still unresolved (plain dicts, nodes composed
+elsewhere) before it expands a grid, so a component registered at run time joins the sweep.
 """
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.config_store import ConfigStore
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
+from omegaconf.errors import InterpolationResolutionError
+
+from cps_bench import registry  # noqa: F401  (registers the cps_bench.choices resolver)
+from cps_bench.schemas import ConfigError
 
 
 @dataclass
@@ -31,18 +46,54 @@ ConfigStore.instance().store(
 )
 
 
+def resolve_grid(grid: Mapping) -> dict[str, Any]:
+    """``grid`` with its interpolations resolved (``${cps_bench.choices:reward}`` -> the
+    registered rewards, ``"exp,pro,lya,lin"``); a plain dict or an OmegaConf node.
+
+    Raises:
+        ConfigError: a value names no registered option (the message names the grid key).
+    """
+    node = grid if OmegaConf.is_config(grid) else OmegaConf.create(dict(grid))
+    out = {}
+    for key in node:
+        try:
+            out[key] = node[key]
+        except InterpolationResolutionError as exc:
+            cause = _chained(exc, ConfigError)
+            if cause is None:
+                raise
+            raw = OmegaConf.to_container(node)[key]
+            raise ConfigError(str(key), raw, cause.allowed) from None
+    return out
+
+
+def _chained(exc: BaseException | None, kind: type) -> Any:
+    """The first exception of type ``kind`` in ``exc``'s chain (OmegaConf wraps a resolver's)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, kind):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def expand_grids(
     arguments: list[str],
-    grids: list[dict] | None,
+    grids: list[Mapping] | None,
     params: dict | None = None,
     config_loader=None,
 ) -> list[list[str]]:
-    """Every job's overrides: ``arguments`` (+ ``params``) crossed with each grid."""
+    """Every job's overrides: ``arguments`` (+ ``params``) crossed with each grid.
+
+    ``grids`` are mappings ``key: "v1,v2"`` (plain dicts or OmegaConf nodes); their
+    interpolations are resolved first (:func:`resolve_grid`).
+    """
     parser = OverridesParser.create(config_loader=config_loader)
     base = [f"{k}={v}" for k, v in (params or {}).items()]
     jobs: list[list[str]] = []
     for grid in grids or [{}]:
-        grid_lines = [f"{k}={v}" for k, v in dict(grid).items()]
+        grid_lines = [f"{k}={v}" for k, v in resolve_grid(grid).items()]
         grid_keys = {parser.parse_override(g).get_key_element() for g in grid_lines}
         rest = [
             a
@@ -64,7 +115,7 @@ class GridsSweeper(BasicSweeper):
         grids: list | None = None,
     ):
         super().__init__(max_batch_size=max_batch_size, params=params)
-        self.grids = [dict(g) for g in (grids or [])]
+        self.grids = list(grids or [])  # resolved when expanded (a registry may have grown)
 
     def split_arguments(self, overrides, max_batch_size):  # type: ignore[override]
         if not self.grids:
