@@ -6,7 +6,7 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-slow test-all lint format bench bench-rl smoke sweep ui clean mutate
+.PHONY: help venv test test-slow test-all lint format bench bench-rl smoke sweep ui clean mutate mutate-sample
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-10s\033[0m %s\n", $$1, $$2}'
@@ -61,6 +61,15 @@ mutate: $(VENV) ## mutation testing of the core with mutmut (hours; not in CI); 
 	$(BIN)/pip install -q 'mutmut>=3.8,<4'
 	$(BIN)/mutmut run --max-children $(MUTATE_JOBS) $(MUTANTS)
 	$(PYTHON) experiments/mutation_scores.py --out experiments/results/mutation.json
+
+MUTATE_SAMPLE ?= 20
+mutate-sample: $(VENV) ## mutation testing of a stratified sample (MUTATE_SAMPLE mutants per module, ~1 h; not in CI)
+	$(BIN)/pip install -q 'mutmut>=3.8,<4'
+	mkdir -p experiments/results
+	$(PYTHON) experiments/mutation_sample.py generate
+	$(PYTHON) experiments/mutation_sample.py sample --per-module $(MUTATE_SAMPLE) > experiments/results/mutation_sample.txt
+	$(BIN)/mutmut run --max-children $(MUTATE_JOBS) $$(cat experiments/results/mutation_sample.txt)
+	$(PYTHON) experiments/mutation_sample.py score experiments/results/mutation_sample.txt
 
 UI_PORT ?= 5000
 ui: $(VENV) ## the MLflow UI for mlruns/, opened on the latest sweep's runs with their KPI columns
