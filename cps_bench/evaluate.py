@@ -7,12 +7,11 @@ has its own attack window (``attack.timing``), its KPIs are computed on it, and
 
 Each scenario runs ``eval.episodes`` episodes in one batch with seeds that differ from
 the training seeds (``seed + eval.seed_offset``; the same for every scenario and every
-controller, so all of them meet the same plants and channel draws), as one
-``env.rollout(N, policy, break_when_any_done=False)`` from an explicit reset (the env
-truncates at step ``N``, so no episode is reset inside it); the MPC fallbacks are the
-controller's counter before and after. Then one more episode at batch size 1 measures the
-controller's per-step compute time (``step_time_max_ms``, ``step_time_mean_ms``,
-``step_time_p99_ms``) in an explicit step loop (:func:`step_times_ms`).
+controller, so all of them meet the same plants and channel draws), stepped from an
+explicit reset to the step ``N`` at which the env truncates; it records what
+``env.rollout(N, policy, break_when_any_done=False)`` would, at less cost
+(:func:`run_scenario`). Then one more episode at batch size 1 measures the controller's
+per-step compute time (``step_time_max_ms``, ``step_time_mean_ms``, ``step_time_p99_ms``).
 """
 
 from __future__ import annotations
@@ -98,21 +97,48 @@ def zero_policy(env) -> Policy:
 def run_scenario(
     cfg: Config, scenario: str, *, policy: Policy | None, norm_state: dict | None, seed: int
 ) -> ScenarioResult:
-    """Roll out ``cfg.eval.episodes`` episodes of ``scenario``; trajectories and KPIs."""
+    """Roll out ``cfg.eval.episodes`` episodes of ``scenario``; trajectories and KPIs.
+
+    An explicit step loop, not ``env.rollout(N, policy, break_when_any_done=False)``: it
+    records the same fields bit for bit (``tests/test_evaluate_rollout.py``), but the
+    rollout's ``step_mdp`` on every step and its stack of every key cost 9-18 % more CPU per
+    scenario, about 5 % of a baseline run (``experiments/bench_eval.py``). Each step records
+    the state it starts from (``r, y, y_meas, tau, attack``, the detector's outputs) and
+    what it applied (``u``, the parameters in force); the MPC fallbacks are the controller's
+    counter before and after.
+    """
     E, N = cfg.eval.episodes, cfg.episode.steps
     cfg_sc = scenario_config(cfg, scenario)
     env = make_env(cfg_sc, E, attacks=[cfg_sc.attack.name], seed=seed)
     ctrl = _prepare(env, norm_state)
     act = policy if policy is not None else zero_policy(env)
-    detector = cfg.detector.name != "none"
     fallbacks0 = getattr(ctrl, "fallbacks", 0)
+    cols: dict[str, list[torch.Tensor]] = {k: [] for k in (*TRAJ_FIELDS, "params")}
+    detector = cfg.detector.name != "none"
+    if detector:
+        cols.update(alarm=[], det_stat=[], det_z=[])
     td = env.reset()
     attack = next(t for t in env.transform if isinstance(t, Attack))
     windows = {"k_a": attack.k_a.numpy().copy(), "k_b": attack.k_b.numpy().copy()}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        # one episode: the env truncates at step N, the last step, so nothing is reset
-        roll = env.rollout(N, act, tensordict=td, auto_reset=False, break_when_any_done=False)
-    arrays = {k: v.double().numpy() for k, v in _trajectories(roll, detector).items()}
+        for _ in range(N):
+            td = act(td)
+            td = env.step(td)
+            nxt = td.get("next")
+            cols["r"].append(td.get(("ref", "r")))
+            cols["y"].append(td.get(("plant", "y")))
+            # the measurement as received (the controller may see the detector's estimate)
+            cols["y_meas"].append(td.get(("detector", "y_raw")) if detector else td.get("y_meas"))
+            if detector:
+                cols["alarm"].append(td.get(("detector", "alarm")))
+                cols["det_stat"].append(td.get(("detector", "stat")))
+                cols["det_z"].append(td.get(("detector", "z")))
+            cols["tau"].append(td.get(("plant", "tau")))
+            cols["attack"].append(td.get(("attack", "active")))
+            cols["u"].append(nxt.get(("plant", "u")))
+            cols["params"].append(nxt.get(("controller", "params")))
+            td = nxt
+    arrays = {k: torch.stack(v, dim=1).double().numpy() for k, v in cols.items()}
     arrays.update(windows)  # each episode's own attack window [k_a, k_b), [E]
     kpis = kpi.episode_kpis(
         arrays["r"],
@@ -133,29 +159,6 @@ def run_scenario(
         det = kpi_detection.detection_kpis(arrays["alarm"] > 0, flag, cfg.plant.Ts)
         roc = roc_rows(cfg, scenario, arrays["det_z"], flag)
     return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks, det, roc)
-
-
-def _trajectories(roll: TensorDictBase, detector: bool) -> dict[str, torch.Tensor]:
-    """The recorded fields of a rollout ``[E, N]``: the state a step starts from, and what
-    the step applied (``u``, the parameters in force)."""
-    nxt = roll.get("next")
-    out = {
-        "r": roll.get(("ref", "r")),
-        "y": roll.get(("plant", "y")),
-        # the measurement as received (the controller may see the detector's estimate)
-        "y_meas": roll.get(("detector", "y_raw")) if detector else roll.get("y_meas"),
-        "u": nxt.get(("plant", "u")),
-        "tau": roll.get(("plant", "tau")),
-        "attack": roll.get(("attack", "active")),
-        "params": nxt.get(("controller", "params")),
-    }
-    if detector:
-        out.update(
-            alarm=roll.get(("detector", "alarm")),
-            det_stat=roll.get(("detector", "stat")),
-            det_z=roll.get(("detector", "z")),
-        )
-    return out
 
 
 @torch.no_grad()

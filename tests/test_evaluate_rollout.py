@@ -1,5 +1,6 @@
-"""run_scenario records through ``env.rollout``: its trajectories are, bit for bit, those of
-stepping the environment by hand (policy, step, record the step's input and what it applied)."""
+"""run_scenario steps the environment by hand; it records, bit for bit, what TorchRL's
+``env.rollout(N, policy, break_when_any_done=False)`` gives for the same episodes: the state
+each step starts from and what the step applied (``u``, the parameters in force)."""
 
 from __future__ import annotations
 
@@ -33,45 +34,41 @@ def wiggle(n_act: int):
     return policy
 
 
-def by_hand(cfg, scenario: str, policy) -> dict[str, np.ndarray]:
-    """The evaluation loop written out: reset, then N times policy -> step -> record."""
+@torch.no_grad()
+def by_rollout(cfg, scenario: str, policy) -> dict[str, np.ndarray]:
+    """The same episodes as one ``env.rollout`` from an explicit reset, fields read from it."""
     cfg_sc = scenario_config(cfg, scenario)
     env = make_env(cfg_sc, cfg.eval.episodes, attacks=[cfg_sc.attack.name], seed=SEED)
     controller_of(env).freeze_norm(True)
     det = cfg.detector.name != "none"
-    keys = {
-        "r": ("ref", "r"),
-        "y": ("plant", "y"),
-        "y_meas": ("detector", "y_raw") if det else "y_meas",
-        "tau": ("plant", "tau"),
-        "attack": ("attack", "active"),
+    roll = env.rollout(
+        cfg.episode.steps, policy, tensordict=env.reset(), auto_reset=False,
+        break_when_any_done=False,
+    )  # fmt: skip
+    out = {
+        "r": roll["ref", "r"],
+        "y": roll["plant", "y"],
+        "y_meas": roll["detector", "y_raw"] if det else roll["y_meas"],
+        "tau": roll["plant", "tau"],
+        "attack": roll["attack", "active"],
+        "u": roll["next", "plant", "u"],
+        "params": roll["next", "controller", "params"],
     }
     if det:
-        keys.update(alarm=("detector", "alarm"), det_stat=("detector", "stat"))
-    cols = {k: [] for k in (*keys, "u", "params")}
-    td = env.reset()
-    for _ in range(cfg.episode.steps):
-        td = env.step(policy(td))
-        nxt = td.get("next")
-        for name, key in keys.items():
-            cols[name].append(td.get(key))
-        cols["u"].append(nxt.get(("plant", "u")))
-        cols["params"].append(nxt.get(("controller", "params")))
-        td = nxt
-    return {k: torch.stack(v, 1).double().numpy() for k, v in cols.items()}
+        out.update(alarm=roll["detector", "alarm"], det_stat=roll["detector", "stat"])
+    return {k: v.double().numpy() for k, v in out.items()}
 
 
 @pytest.mark.parametrize(
     ("overrides", "scenario"),
     [(["controller=mpc"], "dos"), (["controller=pid", *DETECTOR], "fdi")],
 )
-def test_rollout_records_what_stepping_by_hand_records(overrides, scenario):
+def test_the_step_loop_records_what_env_rollout_records(overrides, scenario):
     cfg = load([*overrides, "eval.episodes=3"])
     n_act = make_env(cfg, 1).action_spec.shape[-1]
-    want = by_hand(cfg, scenario, wiggle(n_act))
+    want = by_rollout(cfg, scenario, wiggle(n_act))
     got = run_scenario(cfg, scenario, policy=wiggle(n_act), norm_state=None, seed=SEED).arrays
-    assert got["y"].shape == (3, cfg.episode.steps)
+    assert got["y"].shape == (3, cfg.episode.steps) and set(TRAJ_FIELDS) <= set(got)
     for k in want:
         np.testing.assert_array_equal(got[k], want[k], err_msg=k)
-    assert set(TRAJ_FIELDS) <= set(got)
     assert np.ptp(got["params"]) > 0  # the policy did move the parameters
