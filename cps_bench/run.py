@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
 import sys
 import threading
@@ -32,13 +31,8 @@ from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
 from cps_bench.envs.draws import seed_everything
 
 
-def _quiet() -> bool:
-    return os.environ.get("CPS_BENCH_QUIET") == "1"
-
-
 def say(msg: str) -> None:
-    if not _quiet():
-        print(msg, flush=True)
+    print(msg, flush=True)
 
 
 def run_name(cfg: Config) -> str:

@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 import torch
 
-os.environ.setdefault("CPS_BENCH_QUIET", "1")
 torch.set_num_threads(1)
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from tests.test_sweep import REPO, runs_by_status
 
-ENV = {"CI": "true", "PYTHONPATH": str(REPO), "CPS_BENCH_QUIET": "1"}
+ENV = {"CI": "true", "PYTHONPATH": str(REPO)}
 
 
 def cli(*args: str, cwd: Path, timeout: int = 120) -> subprocess.CompletedProcess:

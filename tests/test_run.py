@@ -22,7 +22,7 @@ SCENARIOS = IN_DIST + HELDOUT
 
 
 def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "CPS_BENCH_QUIET": "0", "CI": "true"}
+    env = {**os.environ, "CI": "true"}
     return subprocess.run(
         [sys.executable, "-m", "cps_bench.run", *args],
         cwd=cwd,
@@ -200,7 +200,7 @@ def test_sigterm_marks_run_failed(tmp_path):
     from mlflow.tracking import MlflowClient
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    env = {**os.environ, "CPS_BENCH_QUIET": "0", "CI": "true"}
+    env = {**os.environ, "CI": "true"}
     proc = subprocess.Popen(
         [
             sys.executable,

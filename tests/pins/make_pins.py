@@ -110,9 +110,6 @@ def compute(extra: tuple[str, ...] = ()) -> dict:
 
 
 if __name__ == "__main__":
-    import os
-
-    os.environ.setdefault("CPS_BENCH_QUIET", "1")
     fixed = "--fixed" in sys.argv[1:]
     args = [a for a in sys.argv[1:] if a != "--fixed"]
     out = Path(args[0]) if args else PINS_FIXED if fixed else PINS
