@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 from omegaconf import DictConfig
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose
 
 from cps_bench.config import Config, to_object
 from cps_bench.controllers.base import BuildContext, ControllerWrapper
@@ -22,6 +22,7 @@ from cps_bench.envs.detector import make_detector
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.plant import LPVPlant
 from cps_bench.envs.rewards import Reward
+from cps_bench.envs.state import CPSEnv
 from cps_bench.registry import CONTROLLERS
 
 
@@ -36,8 +37,12 @@ def make_env(
     dtype: torch.dtype = torch.float32,
     draws: Draws | None = None,
     detector: dict | None = None,
-) -> TransformedEnv:
+) -> CPSEnv:
     """Build plant → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
+
+    The result is a ``TransformedEnv`` (:class:`~cps_bench.envs.state.CPSEnv`) whose
+    ``state_dict`` holds the whole state of the environment: every component's buffers and
+    the random generator; ``load_state_dict`` restores it.
 
     Args:
         cfg: the composed config (validated here if it is a ``DictConfig``).
@@ -85,12 +90,12 @@ def make_env(
         transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype))
     if reward:
         transforms.append(Reward(cfg.reward, Ts=cfg.plant.Ts, num_envs=num_envs, dtype=dtype))
-    env = TransformedEnv(plant, Compose(*transforms))
+    env = CPSEnv(plant, Compose(*transforms))
     env.draws = draws
     return env
 
 
-def open_loop_env(cfg: Config) -> Callable[..., TransformedEnv]:
+def open_loop_env(cfg: Config) -> Callable[..., CPSEnv]:
     """``f(num_envs, *, seed, dtype)``: the plant and channel of ``cfg``, no attack, input ``u``."""
 
     def build(num_envs: int, *, seed: int, dtype: torch.dtype = torch.float32):

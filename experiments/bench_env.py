@@ -50,24 +50,25 @@ def make_raw_step(env):
 
     def step(action: torch.Tensor, y_meas: torch.Tensor):
         # controller (inverse path): gains, PID law on the measurement
+        cs = ctrl.st  # the wrapper's state buffers
         k = plant.st.k
         r = plant.r_table.index_select(0, k)
         e = r - y_meas
-        ctrl.params = torch.clamp(ctrl.params + action, ctrl.param_low, ctrl.param_high)
-        u, ctrl.integ, ctrl.deriv = pid_law(
+        cs.params = torch.clamp(cs.params + action, ctrl.param_low, ctrl.param_high)
+        u, cs.integ, cs.deriv = pid_law(
             e,
-            ctrl.e_prev,
-            ctrl.integ,
-            ctrl.deriv,
-            ctrl.params,
+            cs.e_prev,
+            cs.integ,
+            cs.deriv,
+            cs.params,
             Ts=Ts,
             alpha_d=cc.alpha_d,
             i_max=cc.i_max,
             u_min=pc.u_min,
             u_max=pc.u_max,
         )
-        ctrl.e_prev = e
-        ctrl.u_prev, ctrl.u = ctrl.u, u
+        cs.e_prev = e
+        cs.u_prev, cs.u = cs.u, u
         # plant
         tau = plant.tau_at(k)
         u_sat = u.clamp(pc.u_min, pc.u_max)

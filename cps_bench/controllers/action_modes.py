@@ -21,9 +21,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from torch import nn
+
+from cps_bench.envs.state import FreshOnLoad, register_state
 
 
-class ActionMap:
+class ActionMap(FreshOnLoad, nn.Module):
     """The map ``(θ_{k-1}, a_k) -> θ_k`` of one ``action_mode`` over a batch.
 
     Args:
@@ -61,6 +64,7 @@ class ActionMap:
                 f"controller.action_mode={mode!r} is not allowed: "
                 "one of increment, residual, log_increment"
             )
+        super().__init__()
         self.mode = mode
         self.init, self.low, self.high = init, low, high
         dtype = init.dtype
@@ -71,7 +75,10 @@ class ActionMap:
             self.high_action = torch.tensor(list(action_scale), dtype=dtype)
         else:
             self.high_action = torch.ones(len(self.driven), dtype=dtype)
-        self.log_factor = torch.zeros(num_envs, len(self.driven), dtype=dtype)
+        # per-episode state (a buffer): the log factor f of log_increment
+        self.st = register_state(
+            self, log_factor=torch.zeros(num_envs, len(self.driven), dtype=dtype)
+        )
 
     @property
     def action_dim(self) -> int:
@@ -84,12 +91,12 @@ class ActionMap:
         if self.mode == "residual":
             f = self.c * action
         else:
-            f = (1.0 - self.revert) * self.log_factor + self.c * action
-            self.log_factor = f
+            f = (1.0 - self.revert) * self.st.log_factor + self.c * action
+            self.st.log_factor = f
         out = self.init.expand_as(params).clone()
         out[:, self.driven] = self.init[self.driven] * torch.exp(f)
         return torch.clamp(out, self.low, self.high)
 
     def reset(self, mask: torch.Tensor) -> None:
         """Start the masked episodes' log factor from 0 (``log_increment``)."""
-        self.log_factor = torch.where(mask.unsqueeze(-1), 0.0, self.log_factor)
+        self.st.log_factor = torch.where(mask.unsqueeze(-1), 0.0, self.st.log_factor)

@@ -9,16 +9,20 @@ by certainty equivalence.  Pure torch, no TorchRL; everything works in the dtype
 from __future__ import annotations
 
 import torch
+from torch import nn
+
+from cps_bench.envs.state import FreshOnLoad, register_state
 
 A_MAX = 0.9999  # control model: a in [0, A_MAX] (open-loop stable, non-oscillating)
 B_MIN = 1e-4  # control model: b >= B_MIN (correct sign, bounded gains)
 
 
-class BatchedRLS:
+class BatchedRLS(FreshOnLoad, nn.Module):
     """Recursive least squares with exponential forgetting, batched over episodes.
 
     Model ``y_k = a y_{k-1} + b u_{k-1} = phi^T theta`` with ``phi = [y_{k-1}, u_{k-1}]``.
-    State: ``theta`` ``[B, 2]`` and covariance ``P`` ``[B, 2, 2]``. Update::
+    State: ``theta`` ``[B, 2]`` and covariance ``P`` ``[B, 2, 2]`` (buffers ``est`` and
+    ``cov``, in the state dict of the wrapper that holds the estimator). Update::
 
         K     = P phi / (lambda + phi^T P phi)
         theta = theta + K (y - phi^T theta)
@@ -56,6 +60,7 @@ class BatchedRLS:
         dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None,
     ) -> None:
+        super().__init__()
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
         if not 0.0 < forgetting <= 1.0:
@@ -72,26 +77,29 @@ class BatchedRLS:
             raise ValueError(f"max_trace must be > 0, got {max_trace}")
         self._theta0 = torch.tensor([float(t) for t in theta0], dtype=dtype, device=device)
         self._P0 = self.p0 * torch.eye(2, dtype=dtype, device=device)
-        self._theta = self._theta0.expand(self.batch, 2).clone()
-        self._P = self._P0.expand(self.batch, 2, 2).clone()
+        self.st = register_state(
+            self,
+            est=self._theta0.expand(self.batch, 2).clone(),
+            cov=self._P0.expand(self.batch, 2, 2).clone(),
+        )
 
     @property
     def theta(self) -> torch.Tensor:
         """Raw estimate ``[B, 2]`` (columns ``a``, ``b``); a copy, unclamped."""
-        return self._theta.clone()
+        return self.st.est.clone()
 
     @property
     def P(self) -> torch.Tensor:
         """Covariance ``[B, 2, 2]`` (a copy)."""
-        return self._P.clone()
+        return self.st.cov.clone()
 
     @property
     def dtype(self) -> torch.dtype:
-        return self._theta.dtype
+        return self.st.est.dtype
 
     @property
     def device(self) -> torch.device:
-        return self._theta.device
+        return self.st.est.device
 
     def _row_mask(self, mask: torch.Tensor) -> torch.Tensor:
         mask = torch.as_tensor(mask, device=self.device).to(torch.bool)
@@ -104,12 +112,12 @@ class BatchedRLS:
             mask: boolean ``[B]`` (or ``[B, 1]``); only ``True`` rows are reset. ``None`` = all.
         """
         if mask is None:
-            self._theta.copy_(self._theta0.expand(self.batch, 2))
-            self._P.copy_(self._P0.expand(self.batch, 2, 2))
+            self.st.est.copy_(self._theta0.expand(self.batch, 2))
+            self.st.cov.copy_(self._P0.expand(self.batch, 2, 2))
             return
         m = self._row_mask(mask)
-        self._theta = torch.where(m[:, None], self._theta0, self._theta)
-        self._P = torch.where(m[:, None, None], self._P0, self._P)
+        self.st.est = torch.where(m[:, None], self._theta0, self.st.est)
+        self.st.cov = torch.where(m[:, None, None], self._P0, self.st.cov)
 
     def update(
         self,
@@ -135,7 +143,7 @@ class BatchedRLS:
         u_prev = torch.as_tensor(u_prev, dtype=dt, device=dev).reshape(n)
         y = torch.as_tensor(y, dtype=dt, device=dev).reshape(n)
         lam = self.forgetting
-        theta, P = self._theta, self._P
+        theta, P = self.st.est, self.st.cov
 
         phi = torch.stack([y_prev, u_prev], dim=-1)  # [B, 2]
         p_phi = (P @ phi[:, :, None])[:, :, 0]  # [B, 2]
@@ -155,9 +163,9 @@ class BatchedRLS:
         ok = ok & (P_new[:, 0, 0] > 0) & (det > 0)
         if mask is not None:
             ok = ok & self._row_mask(mask)
-        self._theta = torch.where(ok[:, None], theta_new, theta)
-        self._P = torch.where(ok[:, None, None], P_new, P)
-        return self._theta.clone()
+        self.st.est = torch.where(ok[:, None], theta_new, theta)
+        self.st.cov = torch.where(ok[:, None, None], P_new, P)
+        return self.st.est.clone()
 
     def control_model(
         self, *, a_max: float = A_MAX, b_min: float = B_MIN
@@ -174,8 +182,8 @@ class BatchedRLS:
         Returns:
             ``(a, b)``, each ``[B]``.
         """
-        a = self._theta[:, 0].clamp(0.0, a_max)
-        b = self._theta[:, 1].clamp_min(b_min)
+        a = self.st.est[:, 0].clamp(0.0, a_max)
+        b = self.st.est[:, 1].clamp_min(b_min)
         return a, b
 
 

@@ -16,6 +16,7 @@ from tensordict import TensorDictBase
 from cps_bench.controllers.adaptive import BatchedRLS, pole_placement_pi
 from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.pid import pid_law
+from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, check
 
@@ -129,10 +130,13 @@ class AdaptiveWrapper(ControllerWrapper):
             dtype=torch.float64,
         )
         self.gains_init = self._design()[0]  # the gains of theta0 (rows identical)
-        self.params = self.gains_init.expand(B, 3).clone()
-        self.integ = torch.zeros(B, dtype=dtype)
-        self.y_prev = torch.zeros(B, dtype=dtype)
-        self.has_prev = torch.zeros(B, dtype=torch.bool)
+        register_state(
+            self,
+            params=self.gains_init.expand(B, 3).clone(),
+            integ=torch.zeros(B, dtype=dtype),
+            y_prev=torch.zeros(B, dtype=dtype),
+            has_prev=torch.zeros(B, dtype=torch.bool),
+        )
         self._zeros = torch.zeros(B, dtype=dtype)
 
     def _design(self) -> torch.Tensor:
@@ -151,34 +155,36 @@ class AdaptiveWrapper(ControllerWrapper):
         return self.rls.theta
 
     def control(self, e, y_meas, r, action):
-        # self.u is u_{k-1}: the base class rotates it after this call. A bit-identical
+        # st.u is u_{k-1}: the base class rotates it after this call. A bit-identical
         # repeat of the measurement is the receiver holding its last packet: no new sample.
-        fresh = self.has_prev & ((y_meas - self.y_prev).abs() > self.cfg.dead_zone)
-        self.rls.update(self.y_prev, self.u, y_meas, mask=fresh)
-        self.params = self._design()
+        st = self.st
+        fresh = st.has_prev & ((y_meas - st.y_prev).abs() > self.cfg.dead_zone)
+        self.rls.update(st.y_prev, st.u, y_meas, mask=fresh)
+        st.params = self._design()
         z = self._zeros
-        u, self.integ, _ = pid_law(
+        u, st.integ, _ = pid_law(
             e,
             e,
-            self.integ,
+            st.integ,
             z,
-            self.params,
+            st.params,
             Ts=self.Ts,
             alpha_d=1.0,
             i_max=self.cfg.i_max,
             u_min=self.u_min,
             u_max=self.u_max,
         )
-        self.y_prev = y_meas.clone()
-        self.has_prev = torch.ones_like(self.has_prev)
+        st.y_prev = y_meas.clone()
+        st.has_prev = torch.ones_like(st.has_prev)
         return u
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
+        st = self.st
         self.rls.reset(mask)
-        self.params = torch.where(mask.unsqueeze(-1), self.gains_init, self.params)
-        self.integ = torch.where(mask, 0.0, self.integ)
-        self.y_prev = torch.where(mask, td.get("y_meas"), self.y_prev)
-        self.has_prev = self.has_prev & ~mask
+        st.params = torch.where(mask.unsqueeze(-1), self.gains_init, st.params)
+        st.integ = torch.where(mask, 0.0, st.integ)
+        st.y_prev = torch.where(mask, td.get("y_meas"), st.y_prev)
+        st.has_prev = st.has_prev & ~mask
 
     @classmethod
     def from_config(cls, ctx: BuildContext) -> AdaptiveWrapper:

@@ -23,6 +23,7 @@ from torchrl.envs import Transform
 
 from cps_bench.controllers.action_modes import ActionMap
 from cps_bench.controllers.features import N_FEATURES, InnovationFeatures
+from cps_bench.envs.state import FreshOnLoad, register_state, reset_mask
 
 
 @dataclass(frozen=True)
@@ -64,8 +65,9 @@ def tunable_from_config(cls, ctx: BuildContext):
 class _PlainState:
     """Mixin: reassigning an existing plain attribute skips nn.Module's bookkeeping.
 
-    Per-step state (tensors, counters) is reassigned every step; ``nn.Module.__setattr__``
-    costs microseconds per call, which adds up on the env's hot path.
+    For per-step bookkeeping that is not the episode's state (timings, caches, scratch
+    tensors of one step): ``nn.Module.__setattr__`` costs microseconds per call, which adds
+    up on the env's hot path. The state itself is in buffers (``self.st``).
     """
 
     def __setattr__(self, name, value):
@@ -155,11 +157,15 @@ class RunningNorm(_PlainState, nn.Module):
         return ((x - self._loc) * self._scale).clamp(-self.clip, self.clip)
 
 
-class ControllerWrapper(_PlainState, Transform):
+class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
     """Base class: parameters nudged by the action, a control law, the observation.
 
-    Subclasses set ``param_names``, ``param_low``, ``param_high`` and ``params`` ([B, P])
-    and implement :meth:`control` and :meth:`reset_state`.
+    Subclasses set ``param_names``, ``param_low``, ``param_high`` and the state buffer
+    ``params`` ([B, P]) and implement :meth:`control` and :meth:`reset_state`. The
+    per-episode state is in registered buffers, read and replaced through ``self.st``
+    (:class:`~cps_bench.envs.state.BufferState`): ``st.u``, ``st.u_prev``, ``st.params`` and
+    the subclass's own (``register_state(self, ...)``). The normaliser's frozen flag and
+    the fallback count are the module's extra state, so ``state_dict`` holds it all.
 
     Args:
         action_scale: Δ, the action bound per parameter (``a ∈ [-Δ, Δ]``); an empty
@@ -202,8 +208,10 @@ class ControllerWrapper(_PlainState, Transform):
         self.emit_raw = False  # also write "observation_raw" (normalised by the learner)
         self.detector_features = False  # obs=extended with a detector: its statistic and alarm
         self._det_rows: list[torch.Tensor] = []
-        self.u_prev = torch.zeros(B, dtype=dtype)
-        self.u = torch.zeros(B, dtype=dtype)
+        self.st = register_state(
+            self, u_prev=torch.zeros(B, dtype=dtype), u=torch.zeros(B, dtype=dtype)
+        )
+        self.fallbacks = 0  # failed solves held at u_{k-1} (the MPC-based controllers)
         self._no_params = torch.zeros(B, 0, dtype=dtype)
         self.last_compute_ns = 0  # wall time of the last control computation (whole batch)
         self.compute_ns_max = 0
@@ -255,8 +263,8 @@ class ControllerWrapper(_PlainState, Transform):
 
     def integral_state(self) -> torch.Tensor:
         """The controller's integral of the measured error, ``[B]`` (0 if it keeps none)."""
-        integ = getattr(self, "integ", None)
-        return self.u.new_zeros(self.num_envs) if integ is None else integ
+        integ = getattr(self.st, "integ", None)
+        return self.st.u.new_zeros(self.num_envs) if integ is None else integ
 
     # -- parameters --------------------------------------------------------------------------
     @property
@@ -266,8 +274,8 @@ class ControllerWrapper(_PlainState, Transform):
     def scaled_params(self) -> torch.Tensor:
         """The parameters scaled to [0, 1] by their bounds, ``[B, P]``."""
         if not self.n_params:
-            return self.u.new_zeros(self.num_envs, 0)
-        return (self.params - self.param_low) / (self.param_high - self.param_low)
+            return self.st.u.new_zeros(self.num_envs, 0)
+        return (self.st.params - self.param_low) / (self.param_high - self.param_low)
 
     def param_features(self) -> torch.Tensor:
         """Parameters as observed, ``[B, P]``: scaled to [0, 1] (``obs=paper``) or, with
@@ -276,11 +284,18 @@ class ControllerWrapper(_PlainState, Transform):
         if self.features is None or not self.n_params:
             return self.scaled_params()
         eps = 1e-3 * (self.param_high - self.param_low)
-        return torch.log((self.params + eps) / (self.param_init + eps))
+        return torch.log((self.st.params + eps) / (self.param_init + eps))
 
     def freeze_norm(self, frozen: bool = True) -> None:
         """Freeze (evaluation) or unfreeze (training) the observation normalisation."""
         self.norm.frozen = frozen
+
+    def get_extra_state(self) -> dict:
+        return {"norm_frozen": bool(self.norm.frozen), "fallbacks": int(self.fallbacks)}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.norm.frozen = bool(state["norm_frozen"])
+        self.fallbacks = int(state["fallbacks"])
 
     # -- specs -------------------------------------------------------------------------------
     @property
@@ -315,7 +330,8 @@ class ControllerWrapper(_PlainState, Transform):
         self.last_compute_ns = dt = time.perf_counter_ns() - t0
         if dt > self.compute_ns_max:
             self.compute_ns_max = dt
-        self.u_prev, self.u = self.u, u
+        st = self.st
+        st.u_prev, st.u = st.u, u
         tensordict.set("action", u.unsqueeze(-1))
         return tensordict
 
@@ -323,10 +339,11 @@ class ControllerWrapper(_PlainState, Transform):
         """The features the norm acts on, feature-major ``[4 (+5), B]``: ``z = (y_meas, r, e,
         u_{k-1})``, with ``obs=extended`` also ``(ν, mean |ν|, mean ν², h, I)`` and, with a
         detector (:meth:`observe_detector`), its statistic and alarm ``(S, alarm)``."""
-        rows = [y_meas, r, r - y_meas, self.u]
+        u = self.st.u
+        rows = [y_meas, r, r - y_meas, u]
         if self.features is not None:
             if mask is None:
-                f = self.features.step(y_meas, self.u)
+                f = self.features.step(y_meas, u)
             else:
                 f = self.features.reset(mask, y_meas)
             rows += [*f.unbind(0), self.integral_state()]
@@ -361,8 +378,9 @@ class ControllerWrapper(_PlainState, Transform):
         td.set("observation", obs)
         if self.emit_raw:
             td.set("observation_raw", self._raw)
-        td.set(("controller", "u"), self.u)
-        td.set(("controller", "params"), self.params if self.n_params else self._no_params)
+        st = self.st
+        td.set(("controller", "u"), st.u)
+        td.set(("controller", "params"), st.params if self.n_params else self._no_params)
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -371,14 +389,10 @@ class ControllerWrapper(_PlainState, Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
-        mask = (
-            torch.ones(self.num_envs, dtype=torch.bool)
-            if mask is None
-            else mask.reshape(self.num_envs)
-        )
-        self.u = torch.where(mask, 0.0, self.u)
-        self.u_prev = torch.where(mask, 0.0, self.u_prev)
+        mask = reset_mask(tensordict, self.num_envs)
+        st = self.st
+        st.u = torch.where(mask, 0.0, st.u)
+        st.u_prev = torch.where(mask, 0.0, st.u_prev)
         if self.action_map is not None:
             self.action_map.reset(mask)
         self.reset_state(mask, tensordict_reset)

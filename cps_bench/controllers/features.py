@@ -15,11 +15,14 @@ The wrapper adds its integral state and the parameters in log scale
 from __future__ import annotations
 
 import torch
+from torch import nn
+
+from cps_bench.envs.state import FreshOnLoad, register_state
 
 N_FEATURES = 4  # nu, mean |nu|, mean nu^2, steps since y_meas changed
 
 
-class InnovationFeatures:
+class InnovationFeatures(FreshOnLoad, nn.Module):
     """State and update of the extended features over a batch of ``num_envs`` episodes.
 
     Args:
@@ -30,25 +33,30 @@ class InnovationFeatures:
     """
 
     def __init__(self, a: float, b: float, *, num_envs: int, ema: float = 0.1, dtype=None):
+        super().__init__()
         self.a, self.b, self.ema = float(a), float(b), float(ema)
-        z = torch.zeros(num_envs, dtype=dtype)
-        self.y_prev = z.clone()
-        self.last = torch.zeros(N_FEATURES, num_envs, dtype=dtype)
+        self.st = register_state(
+            self,
+            y_prev=torch.zeros(num_envs, dtype=dtype),
+            last=torch.zeros(N_FEATURES, num_envs, dtype=dtype),
+        )
 
     def step(self, y_meas: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         """Features after a step, ``[4, B]``: ``(ν, mean |ν|, mean ν², h)``."""
-        nu = y_meas - (self.a * self.y_prev + self.b * u_prev)
-        _, m_abs, m_sq, held = self.last
+        st = self.st
+        nu = y_meas - (self.a * st.y_prev + self.b * u_prev)
+        _, m_abs, m_sq, held = st.last
         beta = self.ema
         m_abs = (1.0 - beta) * m_abs + beta * nu.abs()
         m_sq = (1.0 - beta) * m_sq + beta * nu * nu
-        held = torch.where(y_meas == self.y_prev, held + 1.0, 0.0)
-        self.y_prev = y_meas
-        self.last = torch.stack((nu, m_abs, m_sq, held))
-        return self.last
+        held = torch.where(y_meas == st.y_prev, held + 1.0, 0.0)
+        st.y_prev = y_meas
+        st.last = torch.stack((nu, m_abs, m_sq, held))
+        return st.last
 
     def reset(self, mask: torch.Tensor, y_meas: torch.Tensor) -> torch.Tensor:
         """Features at a reset: 0 for the masked episodes, unchanged for the others."""
-        self.y_prev = torch.where(mask, y_meas, self.y_prev)
-        self.last = torch.where(mask, 0.0, self.last)
-        return self.last
+        st = self.st
+        st.y_prev = torch.where(mask, y_meas, st.y_prev)
+        st.last = torch.where(mask, 0.0, st.last)
+        return st.last

@@ -26,6 +26,7 @@ from cps_bench.controllers.koopman import (
 )
 from cps_bench.controllers.mpc import MPCControllerConfig, solve_mpc
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, check
 
@@ -212,13 +213,13 @@ class KoopmanWrapper(ControllerWrapper):
         bounds = MPCControllerConfig()
         self.register_buffer("param_low", torch.tensor(bounds.w_min, dtype=dtype))
         self.register_buffer("param_high", torch.tensor(bounds.w_max, dtype=dtype))
-        self.params = torch.tensor(c.w, dtype=dtype).expand(self.num_envs, 2).clone()
-        self._w_y, self._w_du = self.params.double().unbind(-1)
-        self.fallbacks = 0
+        w = torch.tensor(c.w, dtype=dtype).expand(self.num_envs, 2).clone()
+        register_state(self, params=w)  # fixed: a buffer like every wrapper's parameters
+        self._w_y, self._w_du = w.double().unbind(-1)
 
     def control(self, e, y_meas, r, action):
         z0 = lift(y_meas.double(), self.model.n_features, y_range=self.model.y_range)
-        u_prev = self.u.double()
+        u_prev = self.st.u.double()
         u, ok = solve_mpc(self.qp, "fast", z0, r.double(), u_prev, self._w_y, self._w_du)
         if not bool(ok.all()):
             self.fallbacks += int((~ok).sum())

@@ -10,6 +10,7 @@ from tensordict import TensorDictBase
 
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
 
@@ -116,26 +117,30 @@ class MPCWrapper(ControllerWrapper):
         self.register_buffer("param_low", torch.tensor(cfg.w_min, dtype=dtype))
         self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
         self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
-        self.params = self.w_init.expand(num_envs, 2).clone()
-        self.integ = torch.zeros(num_envs, dtype=dtype)  # observed with controller.obs=extended
-        self.fallbacks = 0
+        register_state(
+            self,
+            params=self.w_init.expand(num_envs, 2).clone(),
+            integ=torch.zeros(num_envs, dtype=dtype),  # observed with controller.obs=extended
+        )
         # the log action modes set w_du only: the QP depends on rho = w_du / w_y alone
         self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=(a, b))
 
     def control(self, e, y_meas, r, action):
+        st = self.st
         if action is not None:
-            self.params = self.action_map.apply(self.params, action)
-        self.integ = (self.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
-        w_y, w_du = self.params.unbind(-1)
-        u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, self.u, w_y, w_du)
+            st.params = self.action_map.apply(st.params, action)
+        st.integ = (st.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
+        w_y, w_du = st.params.unbind(-1)
+        u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, st.u, w_y, w_du)
         if not bool(ok.all()):
             self.fallbacks += int((~ok).sum())
-            u = torch.where(ok, u, self.u)
+            u = torch.where(ok, u, st.u)
         return u.to(self.dtype)
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
-        self.params = torch.where(mask.unsqueeze(-1), self.w_init, self.params)
-        self.integ = torch.where(mask, 0.0, self.integ)
+        st = self.st
+        st.params = torch.where(mask.unsqueeze(-1), self.w_init, st.params)
+        st.integ = torch.where(mask, 0.0, st.integ)
 
     from_config = classmethod(tunable_from_config)
 

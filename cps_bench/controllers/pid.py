@@ -8,6 +8,7 @@ import torch
 from tensordict import TensorDictBase
 
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
+from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
 
@@ -132,39 +133,43 @@ class PIDWrapper(ControllerWrapper):
         self.register_buffer("param_high", torch.tensor(cfg.gains_max, dtype=dtype))
         self.gains_init = torch.tensor(init, dtype=dtype).clamp(self.param_low, self.param_high)
         B = num_envs
-        self.params = self.gains_init.expand(B, 3).clone()
-        self.integ = torch.zeros(B, dtype=dtype)
-        self.deriv = torch.zeros(B, dtype=dtype)
-        self.e_prev = torch.zeros(B, dtype=dtype)
+        register_state(
+            self,
+            params=self.gains_init.expand(B, 3).clone(),
+            integ=torch.zeros(B, dtype=dtype),
+            deriv=torch.zeros(B, dtype=dtype),
+            e_prev=torch.zeros(B, dtype=dtype),
+        )
         nominal = (1.0 - Ts / tau_mean, Ts * K / tau_mean)
         self.setup_learning(cfg, init=self.gains_init, driven=[0, 1, 2], nominal=nominal)
 
     def control(self, e, y_meas, r, action):
+        st = self.st
         if action is not None:
-            self.params = self.action_map.apply(self.params, action)
+            st.params = self.action_map.apply(st.params, action)
         cfg = self.cfg
-        u, self.integ, self.deriv = pid_law(
+        u, st.integ, st.deriv = pid_law(
             e,
-            self.e_prev,
-            self.integ,
-            self.deriv,
-            self.params,
+            st.e_prev,
+            st.integ,
+            st.deriv,
+            st.params,
             Ts=self.Ts,
             alpha_d=cfg.alpha_d,
             i_max=cfg.i_max,
             u_min=self.u_min,
             u_max=self.u_max,
         )
-        self.e_prev = e
+        st.e_prev = e
         return u
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
-        m = mask.unsqueeze(-1)
-        self.params = torch.where(m, self.gains_init, self.params)
-        self.integ = torch.where(mask, 0.0, self.integ)
-        self.deriv = torch.where(mask, 0.0, self.deriv)
+        st = self.st
+        st.params = torch.where(mask.unsqueeze(-1), self.gains_init, st.params)
+        st.integ = torch.where(mask, 0.0, st.integ)
+        st.deriv = torch.where(mask, 0.0, st.deriv)
         e0 = td.get(("ref", "r")) - td.get("y_meas")
-        self.e_prev = torch.where(mask, e0, self.e_prev)
+        st.e_prev = torch.where(mask, e0, st.e_prev)
 
     from_config = classmethod(tunable_from_config)
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -11,9 +9,10 @@ from torchrl.envs import Transform
 
 from cps_bench.config import ChannelConfig
 from cps_bench.envs.draws import Draws
+from cps_bench.envs.state import FreshOnLoad, partial_reset, register_state
 
 
-class CPSChannel(Transform):
+class CPSChannel(FreshOnLoad, Transform):
     """Noise → dropout → random delay (FIFO) → quasi-static drift, every step.
 
     Each packet ``ỹ_k = y_k + N(0, σ_n²)`` is lost with probability ``p_drop`` or
@@ -43,8 +42,9 @@ class CPSChannel(Transform):
         dt = draws.dtype
         # Arrival slots ([S + 1, B]): row (k + d) % S holds the newest packet that arrives at
         # step k + d. A packet sent at k is newer than any pending one, so it always takes its
-        # row; lost packets go to the extra row S, which is never read. Transient state.
-        self.st = SimpleNamespace(
+        # row; lost packets go to the extra row S, which is never read. Buffers (state_dict).
+        self.st = register_state(
+            self,
             pend_val=torch.zeros(S + 1, B, dtype=dt),
             pend_idx=torch.full((S + 1, B), -1, dtype=torch.int64),  # send index, -1: none
             last_val=torch.zeros(B, dtype=dt),
@@ -109,8 +109,7 @@ class CPSChannel(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
-        mask = None if mask is None else mask.reshape(self.num_envs)
+        mask = partial_reset(tensordict, self.num_envs)
         y = tensordict_reset.get(("plant", "y"))
         k = tensordict_reset.get(("plant", "k"))
         st = self.st

@@ -39,6 +39,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
 from cps_bench.config import DetectorConfig, PlantConfig
+from cps_bench.envs.state import FreshOnLoad, reset_mask
 
 
 def model_error_bound(plant: PlantConfig, max_delay: int = 0) -> float:
@@ -113,7 +114,7 @@ def alarm_step(
     return s
 
 
-class Detector(Transform):
+class Detector(FreshOnLoad, Transform):
     """A ``chi2`` or ``cusum`` residual detector; optionally replaces ``y_meas`` on alarm.
 
     Sits after the attack and before the controller wrapper. See the module docstring
@@ -232,12 +233,7 @@ class Detector(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
-        m = (
-            torch.ones(self.num_envs, dtype=torch.bool)
-            if mask is None
-            else mask.reshape(self.num_envs)
-        )
+        m = reset_mask(tensordict, self.num_envs)
         y = tensordict_reset.get("y_meas")
         self.x_hat = torch.where(m, y, self.x_hat)
         self.y_prev = torch.where(m, y, self.y_prev)

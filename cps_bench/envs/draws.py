@@ -45,6 +45,13 @@ class Draws:
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(int(seed))
 
+    def get_state(self) -> torch.Tensor:
+        """The generator's state (a uint8 tensor): part of the environment's state dict."""
+        return self.generator.get_state()
+
+    def set_state(self, state: torch.Tensor) -> None:
+        self.generator.set_state(state.clone())
+
     def uniform(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
         """U[0, 1) samples; ``name`` identifies the stream (used by scripted sources)."""
         return torch.rand(shape, generator=self.generator, dtype=self.dtype, device=self.device)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -13,9 +12,10 @@ from torchrl.envs import EnvBase
 from cps_bench.config import EpisodeConfig, PlantConfig
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.reference import normalised_time, reference_table
+from cps_bench.envs.state import FreshOnLoad, register_state, reset_mask
 
 
-class LPVPlant(EnvBase):
+class LPVPlant(FreshOnLoad, EnvBase):
     """``x_{k+1} = (1 - Ts/τ_k) x_k + (Ts K/τ_k) sat(u_k)``, ``y_k = x_k``, batched.
 
     The action is the plant input ``u`` (shape ``[num_envs, 1]``); it is saturated to
@@ -63,9 +63,11 @@ class LPVPlant(EnvBase):
         )
         self.s_table = normalised_time(self.n_steps, dtype=dtype)
         B = self.num_envs
-        # per-episode state: plain tensors replaced at every step (never mutated in place,
-        # so tensors handed out in a tensordict stay valid), outside the module's state_dict
-        self.st = SimpleNamespace(
+        # per-episode state: buffers replaced at every step (never mutated in place, so
+        # tensors handed out in a tensordict stay valid); the generator's state is the
+        # module's extra state (the draws are shared by every component of the env)
+        self.st = register_state(
+            self,
             x=torch.full((B,), float(plant.x0), dtype=dtype),
             k=torch.zeros(B, dtype=torch.int64),
             tau_ep=torch.full((B,), float(plant.tau_mean), dtype=dtype),  # episode draw
@@ -129,8 +131,7 @@ class LPVPlant(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         B, cfg, st = self.num_envs, self.cfg, self.st
-        mask = None if tensordict is None else tensordict.get("_reset", None)
-        mask = torch.ones(B, dtype=torch.bool) if mask is None else mask.reshape(B)
+        mask = reset_mask(tensordict, B)
         if cfg.tau_schedule == "sinusoid":
             phase = 2.0 * math.pi * self.draws.uniform("plant.phase", (B,))
             st.phase = torch.where(mask, phase, st.phase)
@@ -159,6 +160,12 @@ class LPVPlant(EnvBase):
             truncated=truncated.clone(),
         )
         return self._td(out)
+
+    def get_extra_state(self) -> dict:
+        return {"draws": self.draws.get_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.draws.set_state(state["draws"])
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:

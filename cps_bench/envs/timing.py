@@ -15,12 +15,13 @@ import torch
 from torch import nn
 
 from cps_bench.envs.draws import Draws
+from cps_bench.envs.state import FreshOnLoad
 from cps_bench.schemas import attack_window
 
 TIMINGS = ("random", "fixed")
 
 
-class AttackTiming(nn.Module):
+class AttackTiming(FreshOnLoad, nn.Module):
     """Per-episode attack windows ``[k_a, k_b)`` in steps (buffers ``k_a``, ``k_b``, [B]).
 
     Args:

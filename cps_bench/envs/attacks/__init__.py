@@ -18,6 +18,7 @@ from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import Transform
 
 from cps_bench.envs.draws import Draws
+from cps_bench.envs.state import FreshOnLoad, partial_reset
 from cps_bench.envs.timing import AttackTiming
 from cps_bench.registry import ATTACKS
 from cps_bench.schemas import AttackParams
@@ -45,7 +46,7 @@ class AttackContext:
     in_mix: bool
 
 
-class AttackEffect(nn.Module):
+class AttackEffect(FreshOnLoad, nn.Module):
     """One attack type acting on the episodes of the batch that carry it.
 
     Subclasses implement :meth:`draw` (magnitudes drawn at a reset with
@@ -97,7 +98,7 @@ class AttackEffect(nn.Module):
         return out
 
 
-class Attack(Transform):
+class Attack(FreshOnLoad, Transform):
     """Corrupts the measurement (or the input) inside the window ``[k_a, k_b)``.
 
     Each episode carries one attack type: fixed (``types`` of length one) or drawn
@@ -243,8 +244,7 @@ class Attack(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
-        mask = None if mask is None else mask.reshape(self.num_envs)
+        mask = partial_reset(tensordict, self.num_envs)
         if len(self.types) > 1:
             pick = self.draws.integers("attack.type", len(self.types), (self.num_envs,))
             new_ids = self._type_ids[pick]

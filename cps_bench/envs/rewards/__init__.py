@@ -11,12 +11,11 @@ The model is in docs/model.md (Rewards).
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
+from cps_bench.envs.state import FreshOnLoad, partial_reset, register_state
 from cps_bench.registry import REWARDS
 from cps_bench.schemas import RewardConfig
 
@@ -46,7 +45,7 @@ def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
     return cfg.r_fail + (cfg.r_win - cfg.r_fail) * p_obs
 
 
-class Reward(Transform):
+class Reward(FreshOnLoad, Transform):
     """``r_k = r_perf - effort - cost e_{k+1}²`` (+ ``R_T`` at the last step).
 
     ``effort`` is :func:`effort_cost` (``β_Δu |Δu|`` or ``β_Δu Δu²``, plus ``γ_u u_k²``);
@@ -73,8 +72,10 @@ class Reward(Transform):
         self.perf = REWARDS[cfg.name].impl
         self.Ts = Ts
         self.num_envs = num_envs
-        self.st = SimpleNamespace(
-            u_prev=torch.zeros(num_envs, dtype=dtype), integ=torch.zeros(num_envs, dtype=dtype)
+        self.st = register_state(
+            self,
+            u_prev=torch.zeros(num_envs, dtype=dtype),
+            integ=torch.zeros(num_envs, dtype=dtype),
         )
 
     @staticmethod
@@ -108,14 +109,13 @@ class Reward(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = partial_reset(tensordict, self.num_envs)
         e0 = self._error(tensordict_reset)
         i0 = (e0 * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         st = self.st
         if mask is None:
             st.integ, st.u_prev = i0, torch.zeros_like(st.u_prev)
         else:
-            m = mask.reshape(self.num_envs)
-            st.integ = torch.where(m, i0, st.integ)
-            st.u_prev = torch.where(m, 0.0, st.u_prev)
+            st.integ = torch.where(mask, i0, st.integ)
+            st.u_prev = torch.where(mask, 0.0, st.u_prev)
         return tensordict_reset
