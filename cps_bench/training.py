@@ -15,12 +15,14 @@ noise). It reads ``"observation"`` and writes ``"action"``; call it under
     wrapper.freeze_norm(True)
 
 Checkpoints (``job_dir/checkpoint.pt``, every ``train.checkpoint_every`` iterations and at
-the end) hold networks, optimisers, target networks, counters, the torch RNG state, the
-observation-norm statistics, the curves and (DDPG, ``algo.checkpoint_buffer``) the replay
-buffer. ``train.resume=true`` continues from it up to ``train.total_frames``. The env
-state is not saved: a resumed run starts fresh episodes from an env seeded with
-``seed + RESUME_SEED_STRIDE * iteration``, so it is reproducible but not bit-identical to an
-uninterrupted run.
+the end) hold everything the next iteration depends on: the algorithm's networks,
+optimisers and extra state (DDPG: target networks, noise, the replay buffer with
+``algo.checkpoint_buffer``), the environment's state (``env.state_dict()``: per-episode
+state, observation-norm statistics, its random generator), the collector's carried
+observation, the global RNGs, the counters, the curves and the episode statistics.
+``train.resume=true`` continues from it up to ``train.total_frames``, and ends with the same
+policy, ``policy.pt``, curves and evaluation KPIs as the uninterrupted run (bit for bit;
+``tests/agents/test_resume.py``). The loop is :mod:`cps_bench.agents.loop`.
 
 Budget: ``train.total_frames`` defaults to 96 000 frames (conf/config.yaml), 16 envs; one
 default run takes about 15-30 s on one core (RL-PID/PPO ~15 s, RL-MPC/DDPG ~25 s). Both
@@ -34,42 +36,37 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
-from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.envs import RewardSum
 
 from cps_bench.agents.common import TrainResult
 from cps_bench.agents.common import load_policy as _load_policy
+from cps_bench.agents.loop import train_loop
 from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.assembly import make_env
 from cps_bench.config import Config, to_object
+from cps_bench.envs.state import CPSEnv
 from cps_bench.registry import ALGOS
 from cps_bench.scenarios import training_config
 
-__all__ = ["RESUME_SEED_STRIDE", "TrainResult", "load_policy", "make_train_env", "train"]
-
-RESUME_SEED_STRIDE = 7919  # a resumed run reseeds its env with seed + stride * iteration
+__all__ = ["TrainResult", "load_policy", "make_train_env", "train"]
 
 
-def make_train_env(cfg: Config, *, iteration: int = 0) -> TransformedEnv:
-    """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``.
+def make_train_env(cfg: Config) -> CPSEnv:
+    """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``, seeded with ``cfg.seed``.
 
     With ``algo.critic=privileged`` it also writes ``"privileged"`` for the critic
     (:class:`cps_bench.agents.privileged.PrivilegedInfo`).
-
-    Args:
-        cfg: validated config.
-        iteration: iteration a resumed run starts at; its env is seeded with
-            ``cfg.seed + RESUME_SEED_STRIDE * iteration`` so it does not replay the first
-            episodes of the run (a fresh run uses ``cfg.seed``).
     """
-    seed = cfg.seed + RESUME_SEED_STRIDE * iteration
-    env = make_env(training_config(cfg), cfg.train.num_envs, attacks=cfg.train.attacks, seed=seed)
+    env = make_env(
+        training_config(cfg), cfg.train.num_envs, attacks=cfg.train.attacks, seed=cfg.seed
+    )
     if is_privileged(cfg.algo):
         env.append_transform(PrivilegedInfo(cfg.train.num_envs))
     env.append_transform(RewardSum())
     return env
 
 
-def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None, **kwargs) -> TrainResult:
+def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None) -> TrainResult:
     """Train ``cfg.controller`` with the registered ``cfg.algo``; write ``job_dir/policy.pt``.
 
     Args:
@@ -79,7 +76,6 @@ def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None, **kwargs) ->
             ``checkpoint.pt``.
         tracker: optional :class:`cps_bench.tracking.Tracker`; the ``train/*`` curves are
             logged through ``log_metric_series`` at each checkpoint and at the end.
-        kwargs: passed to the algorithm's trainer.
 
     Returns:
         :class:`TrainResult`.
@@ -91,11 +87,9 @@ def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None, **kwargs) ->
     if not entry.trains:
         trains = ", ".join(ALGOS.names(trains=True))
         raise ValueError(f"algo={cfg.algo.name!r} is not allowed: train needs one of {trains}")
-
-    def env_at(iteration: int = 0) -> TransformedEnv:
-        return make_train_env(cfg, iteration=iteration)
-
-    return entry.impl(cfg, job_dir=job_dir, make_env=env_at, tracker=tracker, **kwargs)
+    return train_loop(
+        cfg, entry.impl, job_dir=job_dir, make_env=lambda: make_train_env(cfg), tracker=tracker
+    )
 
 
 def load_policy(path: Path, cfg: Config) -> tuple[torch.nn.Module, dict]:

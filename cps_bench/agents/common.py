@@ -1,4 +1,7 @@
-"""Pieces shared by the PPO and DDPG trainers: networks, curves, progress, checkpoints."""
+"""Pieces shared by the PPO and DDPG trainers: networks, curves, progress, checkpoint files.
+
+The training loop itself is :mod:`cps_bench.agents.loop`.
+"""
 
 from __future__ import annotations
 
@@ -78,7 +81,23 @@ def make_mlp(in_dim: int, out_dim: int, hidden: list[int], activation: str) -> M
     )
 
 
-class BoundedMLP(nn.Module):
+class BoxMap(nn.Module):
+    """``center + half_range * x``: a point of ``[-1, 1]^d`` on the box ``[low, high]``.
+
+    Args:
+        low, high: the box ([act_dim]).
+    """
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.register_buffer("center", ((high + low) / 2).detach().clone())
+        self.register_buffer("half_range", ((high - low) / 2).detach().clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.center + self.half_range * x
+
+
+class BoundedMLP(BoxMap):
     """``center + half_range * tanh(mlp(obs))``: an MLP squashed onto a box.
 
     This is the deterministic policy of both algorithms: for PPO it is the deterministic
@@ -91,13 +110,11 @@ class BoundedMLP(nn.Module):
     """
 
     def __init__(self, mlp: nn.Module, low: torch.Tensor, high: torch.Tensor):
-        super().__init__()
+        super().__init__(low, high)
         self.mlp = mlp
-        self.register_buffer("center", ((high + low) / 2).detach().clone())
-        self.register_buffer("half_range", ((high - low) / 2).detach().clone())
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.center + self.half_range * torch.tanh(self.mlp(obs))
+        return super().forward(torch.tanh(self.mlp(obs)))
 
 
 def deterministic_policy(mlp: nn.Module, low: torch.Tensor, high: torch.Tensor) -> TensorDictModule:
@@ -190,6 +207,23 @@ class EpisodeStats:
         done = data.get(("next", "done")).squeeze(-1)
         if done.any():
             self.returns.append(data.get(("next", "episode_reward")).squeeze(-1)[done])
+
+    def state_dict(self) -> dict:
+        """What has accumulated since the last :meth:`pop` (a checkpoint between two points)."""
+        return {
+            "n_steps": self.n_steps,
+            "sums": dict(self.sums),
+            "returns": [r.clone() for r in self.returns],
+            "losses": {k: [v.clone() for v in vs] for k, vs in self.losses.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.reset()
+        self.n_steps = int(state["n_steps"])
+        self.sums.update(state["sums"])
+        self.returns = list(state["returns"])
+        for k, vs in state["losses"].items():
+            self.losses[k] = list(vs)
 
     def add_losses(self, losses: dict[str, torch.Tensor]) -> None:
         for k, v in losses.items():
@@ -367,12 +401,3 @@ def load_checkpoint(path: Path, cfg: Config) -> dict | None:
     if ckpt.get("algo") != cfg.algo.name:
         raise ValueError(f"{path} is a {ckpt.get('algo')!r} checkpoint, not {cfg.algo.name!r}")
     return ckpt
-
-
-def rng_state() -> dict:
-    """The global torch RNG state (the env keeps its own generator)."""
-    return {"torch": torch.get_rng_state()}
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])

@@ -15,10 +15,7 @@ both target networks). The noise is annealed over ``algo.noise_anneal * total_fr
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -26,31 +23,20 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.collectors import Collector
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import InitTracker
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from cps_bench.agents.common import (
-    Curves,
+    BoxMap,
     EpisodeStats,
-    Progress,
-    Rate,
-    TrainResult,
-    atomic_save,
     deterministic_policy,
     end_at_time_limit,
-    load_checkpoint,
     make_mlp,
-    rng_state,
-    save_policy,
-    set_rng_state,
 )
+from cps_bench.agents.loop import Algorithm
 from cps_bench.agents.privileged import PRIVILEGED_KEY, critic_in_dim, critic_in_keys
-from cps_bench.controllers.base import controller_of
-from cps_bench.envs.draws import seed_everything
-from cps_bench.monitor import CPUMonitor
 from cps_bench.registry import ALGOS
 from cps_bench.schemas import (
     CRITICS,
@@ -152,21 +138,16 @@ BUFFER_KEYS = [
 ]
 
 
-class Affine(nn.Module):
+class ClipToBox(BoxMap):
     """The noisy unit action clipped to ``[-1, 1]``, and ``center + half_range * x`` on the bounds.
 
     The clip is the projection onto the unit spec that the noise modules' ``safe`` option
     does (``torch.clamp``), without the spec checks of their forward hook.
     """
 
-    def __init__(self, low: torch.Tensor, high: torch.Tensor):
-        super().__init__()
-        self.register_buffer("center", (high + low) / 2)
-        self.register_buffer("half_range", (high - low) / 2)
-
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.clamp(-1.0, 1.0)
-        return x, self.center + self.half_range * x
+        return x, super().forward(x)
 
 
 def make_ddpg_models(env, algo: DDPGConfig):
@@ -207,7 +188,7 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
             sigma=algo.noise_sigma,
             dt=algo.ou_dt,
             action_key=UNIT_KEY,
-            safe=False,  # Affine clips to [-1, 1]
+            safe=False,  # ClipToBox clips to [-1, 1]
         )
     else:
         noise = AdditiveGaussianModule(
@@ -217,10 +198,10 @@ def make_exploration(env, actor, algo: DDPGConfig, total_frames: int):
             annealing_num_steps=anneal,
             std=algo.noise_sigma,
             action_key=UNIT_KEY,
-            safe=False,  # Affine clips to [-1, 1]
+            safe=False,  # ClipToBox clips to [-1, 1]
         )
     low, high = env.action_spec_unbatched.space.low, env.action_spec_unbatched.space.high
-    to_env = TensorDictModule(Affine(low, high), [UNIT_KEY], [UNIT_KEY, "action"])
+    to_env = TensorDictModule(ClipToBox(low, high), [UNIT_KEY], [UNIT_KEY, "action"])
     return TensorDictSequential(actor, noise, to_env), noise
 
 
@@ -344,162 +325,99 @@ def sample_batch(buffer, algo: DDPGConfig, wrapper, size: int | None = None) -> 
     return batch
 
 
-def train_ddpg(
-    cfg: Config,
-    *,
-    job_dir: Path,
-    make_env: Callable,
-    tracker=None,
-    stop_after: int | None = None,
-) -> TrainResult:
-    """Train RL-<controller> with DDPG; write ``policy.pt`` (and ``checkpoint.pt``) in ``job_dir``.
+class DDPG(Algorithm):
+    """DDPG's part of the training loop (:func:`cps_bench.agents.loop.train_loop`).
 
-    Args:
-        cfg: validated config with ``cfg.algo`` a :class:`DDPGConfig`.
-        job_dir: output folder.
-        make_env: ``make_env(iteration=i)``, the training env of a run resumed at iteration ``i``.
-        tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves.
-        stop_after: stop after this many iterations of this call (tests: an interrupted run).
+    Built from the training env (``InitTracker`` appended for the OU noise): actor, critic,
+    the exploration policy and its noise, ``DDPGLoss`` with target networks and their soft
+    update, two Adam optimisers and the replay buffer. Per batch: store it, anneal the
+    noise, and once ``algo.warmup_frames`` are in, ``algo.updates_per_batch`` gradient steps.
+    A point of the curves is logged once per finished round of episodes. Its checkpoint
+    state: loss module (networks and target networks), optimisers, noise, update count
+    and (``algo.checkpoint_buffer``) the replay buffer.
     """
-    algo: DDPGConfig = cfg.algo
-    job_dir = Path(job_dir)
-    ckpt_path = job_dir / "checkpoint.pt"
-    ckpt = load_checkpoint(ckpt_path, cfg)
-    seed_everything(cfg.seed)
-    start_iter = ckpt["iteration"] if ckpt else 0
-    frames = ckpt["frames"] if ckpt else 0
 
-    # Create env (with InitTracker for the OU noise), models, loss, optimisers and buffer
-    env = make_env(iteration=start_iter)
-    env.append_transform(InitTracker())
-    wrapper = controller_of(env)
-    actor, critic, actor_mlp = make_ddpg_models(env, algo)
-    explore, noise = make_exploration(env, actor, algo, cfg.train.total_frames)
-    loss_module, target_updater = make_loss(actor, critic, algo)
-    optim_actor = torch.optim.Adam(
-        loss_module.actor_network_params.values(True, True), lr=algo.lr_actor, foreach=True
-    )
-    optim_critic = torch.optim.Adam(
-        loss_module.value_network_params.values(True, True), lr=algo.lr_critic, foreach=True
-    )
-    buffer = make_replay_buffer(algo)
-    keys = buffer_keys(algo)
+    name = "ddpg"
+    activation = ACTIVATION
 
-    # Restore a checkpoint
-    if ckpt:
-        loss_module.load_state_dict(ckpt["loss_module"])
-        optim_actor.load_state_dict(ckpt["optim_actor"])
-        optim_critic.load_state_dict(ckpt["optim_critic"])
-        noise.load_state_dict(ckpt["noise"])
-        wrapper.norm.load_state_dict(ckpt["norm"])
-        if "buffer" in ckpt:
-            buffer.load_state_dict(ckpt["buffer"])
-        set_rng_state(ckpt["rng"])
-    curves = Curves(tracker, ckpt["curves"] if ckpt else None)
-
-    # Create collector
-    remaining = cfg.train.total_frames - frames  # <= 0: a finished run was resumed
-    collector = None
-    if remaining > 0:
-        collector = Collector(
-            env,
-            explore,
-            frames_per_batch=algo.frames_per_batch,
-            total_frames=remaining,
-            trust_policy=True,
-            auto_register_policy_transforms=False,
+    def __init__(self, cfg: Config, env):
+        env.append_transform(InitTracker())
+        super().__init__(cfg, env)
+        algo: DDPGConfig = self.algo
+        actor, critic, self.actor_mlp = make_ddpg_models(env, algo)
+        self.policy, self.noise = make_exploration(env, actor, algo, cfg.train.total_frames)
+        self.loss_module, self.target_updater = make_loss(actor, critic, algo)
+        lm = self.loss_module
+        self.optim_actor = torch.optim.Adam(
+            lm.actor_network_params.values(True, True), lr=algo.lr_actor, foreach=True
         )
+        self.optim_critic = torch.optim.Adam(
+            lm.value_network_params.values(True, True), lr=algo.lr_critic, foreach=True
+        )
+        self.buffer = make_replay_buffer(algo)
+        self.keys = buffer_keys(algo)
+        self.n_updates = 0
 
-    stats, rate = EpisodeStats(), Rate()
-    bar = Progress(cfg, initial=frames, desc=f"ddpg/{cfg.controller.name}")
-    it = start_iter
-    n_updates = ckpt["updates"] if ckpt else 0
-    state = dict(
-        loss_module=loss_module,
-        optim_actor=optim_actor,
-        optim_critic=optim_critic,
-        noise=noise,
-        wrapper=wrapper,
-        buffer=buffer,
-        curves=curves,
-    )
-    t0 = time.perf_counter()
-    with CPUMonitor() as mon:
-        for data in collector if collector is not None else ():
-            n = data.numel()
-            frames += n
-            stats.add_batch(data)
-            rate.add(n)
-            if algo.time_limit_terminal:
-                data = end_at_time_limit(data)
-            buffer.extend(data.reshape(-1).select(*keys))
-            anneal_noise(noise, n)
-            if algo.obs_norm == "frozen" and frames >= algo.warmup_frames:
-                wrapper.freeze_norm(True)
-
-            # Updates after the warm-up
-            if frames >= algo.warmup_frames:
-                losses = []
-                # every batch of this round at once (same indices as one sample() per update)
-                batches = sample_batch(
-                    buffer, algo, wrapper, algo.batch_size * algo.updates_per_batch
+    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
+        algo, wrapper = self.algo, self.wrapper
+        if algo.time_limit_terminal:
+            data = end_at_time_limit(data)
+        self.buffer.extend(data.reshape(-1).select(*self.keys))
+        anneal_noise(self.noise, data.numel())
+        if algo.obs_norm == "frozen" and frames >= algo.warmup_frames:
+            wrapper.freeze_norm(True)
+        if frames < algo.warmup_frames:
+            return {}
+        # every batch of this round at once (same indices as one sample() per update)
+        n = algo.batch_size * algo.updates_per_batch
+        losses = []
+        for batch in sample_batch(self.buffer, algo, wrapper, n).split(algo.batch_size):
+            self.n_updates += 1
+            losses.append(
+                ddpg_update(
+                    self.loss_module,
+                    self.optim_actor,
+                    self.optim_critic,
+                    self.target_updater,
+                    batch,
+                    algo.max_grad_norm,
+                    update_actor=self.n_updates % algo.policy_delay == 0,
+                    action_l2=algo.action_l2,
                 )
-                for batch in batches.split(algo.batch_size):
-                    n_updates += 1
-                    losses.append(
-                        ddpg_update(
-                            loss_module,
-                            optim_actor,
-                            optim_critic,
-                            target_updater,
-                            batch,
-                            algo.max_grad_norm,
-                            update_actor=n_updates % algo.policy_delay == 0,
-                            action_l2=algo.action_l2,
-                        )
-                    )
-                losses = torch.stack(losses)
-                stats.add_losses({k: v[~v.isnan()] for k, v in zip(LOSS_NAMES, losses.unbind(-1))})
-            it += 1
+            )
+        losses = torch.stack(losses)
+        return {k: v[~v.isnan()] for k, v in zip(LOSS_NAMES, losses.unbind(-1))}
 
-            # Log once per finished round of episodes
-            if stats.episodes:
-                metrics = stats.pop()
-                metrics.update(frames_per_s=rate.tick(), noise=_noise_level(noise))
-                curves.add(frames, metrics)
-                bar.update(0, curves.last("episode_return"))
-            bar.update(n, None)
+    def ready_to_log(self, stats: EpisodeStats) -> bool:
+        return stats.episodes > 0
 
-            # Checkpoint
-            if it % cfg.train.checkpoint_every == 0:
-                _save_checkpoint(ckpt_path, cfg, it, frames, n_updates, **state)
-                curves.flush()
-            if stop_after is not None and it - start_iter >= stop_after:
-                break
-    if collector is not None:
-        collector.shutdown()
-    bar.close()
-    train_time = time.perf_counter() - t0
-    if stop_after is None or frames >= cfg.train.total_frames:
-        _save_checkpoint(ckpt_path, cfg, it, frames, n_updates, **state)
-    curves.flush()
+    def metrics(self) -> dict[str, float]:
+        return {"noise": _noise_level(self.noise)}
 
-    # Deterministic policy and policy.pt
-    spec = env.action_spec_unbatched
-    policy = deterministic_policy(actor_mlp, spec.space.low.clone(), spec.space.high.clone())
-    norm_state = {k: v.clone() for k, v in wrapper.norm.state_dict().items()}
-    policy_path = job_dir / "policy.pt"
-    save_policy(
-        policy_path,
-        policy,
-        cfg=cfg,
-        norm_state=norm_state,
-        hidden=algo.hidden,
-        activation=ACTIVATION,
-    )
-    return TrainResult(
-        policy, norm_state, frames, train_time, mon.mean_pct, curves.as_dict(), policy_path
-    )
+    def state_dict(self) -> dict:
+        state = {
+            "updates": self.n_updates,
+            "loss_module": self.loss_module.state_dict(),
+            "optim_actor": self.optim_actor.state_dict(),
+            "optim_critic": self.optim_critic.state_dict(),
+            "noise": self.noise.state_dict(),
+        }
+        if self.algo.checkpoint_buffer:
+            state["buffer"] = self.buffer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.n_updates = state["updates"]
+        self.loss_module.load_state_dict(state["loss_module"])
+        self.optim_actor.load_state_dict(state["optim_actor"])
+        self.optim_critic.load_state_dict(state["optim_critic"])
+        self.noise.load_state_dict(state["noise"])
+        if "buffer" in state:
+            self.buffer.load_state_dict(state["buffer"])
+
+    def deterministic_policy(self) -> TensorDictModule:
+        spec = self.env.action_spec_unbatched
+        return deterministic_policy(self.actor_mlp, spec.space.low.clone(), spec.space.high.clone())
 
 
 def _noise_level(noise) -> float:
@@ -507,37 +425,4 @@ def _noise_level(noise) -> float:
     return float(level)
 
 
-def _save_checkpoint(
-    path,
-    cfg,
-    it,
-    frames,
-    updates,
-    *,
-    loss_module,
-    optim_actor,
-    optim_critic,
-    noise,
-    wrapper,
-    buffer,
-    curves,
-) -> None:
-    ckpt = {
-        "algo": "ddpg",
-        "iteration": it,
-        "frames": frames,
-        "updates": updates,
-        "loss_module": loss_module.state_dict(),
-        "optim_actor": optim_actor.state_dict(),
-        "optim_critic": optim_critic.state_dict(),
-        "noise": noise.state_dict(),
-        "norm": wrapper.norm.state_dict(),
-        "rng": rng_state(),
-        "curves": curves.as_dict(),
-    }
-    if cfg.algo.checkpoint_buffer:
-        ckpt["buffer"] = buffer.state_dict()
-    atomic_save(ckpt, path, keep_previous=True)
-
-
-ALGOS.register("ddpg", schema=DDPGConfig, impl=train_ddpg, order=20, trains=True)
+ALGOS.register("ddpg", schema=DDPGConfig, impl=DDPG, order=20, trains=True)

@@ -23,42 +23,22 @@ network (``center + half_range * tanh(loc)``), i.e. what the policy returns unde
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
-from torchrl.collectors import Collector
 from torchrl.envs import ExplorationType
 from torchrl.envs.utils import exploration_type
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from cps_bench.agents.common import (
-    Curves,
-    EpisodeStats,
-    Progress,
-    Rate,
-    TrainResult,
-    atomic_save,
-    deterministic_policy,
-    end_at_time_limit,
-    load_checkpoint,
-    make_mlp,
-    rng_state,
-    save_policy,
-    set_rng_state,
-)
+from cps_bench.agents.common import BoxMap, deterministic_policy, end_at_time_limit, make_mlp
+from cps_bench.agents.loop import Algorithm
 from cps_bench.agents.privileged import critic_in_dim, critic_in_keys
-from cps_bench.controllers.base import controller_of
-from cps_bench.envs.draws import seed_everything
-from cps_bench.monitor import CPUMonitor
 from cps_bench.registry import ALGOS
 from cps_bench.schemas import (
     CRITICS,
@@ -146,8 +126,7 @@ class TanhGaussianSampler(nn.Module):
     def __init__(self, loc_scale: nn.Module, low: torch.Tensor, high: torch.Tensor):
         super().__init__()
         self.loc_scale = loc_scale
-        self.register_buffer("center", ((high + low) / 2).detach().clone())
-        self.register_buffer("half_range", ((high - low) / 2).detach().clone())
+        self.to_box = BoxMap(low, high)
 
     def forward(self, obs: torch.Tensor):
         loc, scale = self.loc_scale(obs)
@@ -158,7 +137,7 @@ class TanhGaussianSampler(nn.Module):
             noise = torch.zeros_like(loc)
             z = loc
         log_prob = (-0.5 * noise * noise - scale.log() - _HALF_LOG_2PI).sum(-1)
-        return z, log_prob, self.center + self.half_range * torch.tanh(z)
+        return z, log_prob, self.to_box(torch.tanh(z))
 
 
 def make_policy(env, actor: ProbabilisticActor) -> TensorDictModule:
@@ -271,18 +250,6 @@ def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
     return loss, adv
 
 
-def make_collector(env, policy, algo: PPOConfig, frames: int) -> Collector:
-    """A single-process collector of ``frames`` frames in batches of ``frames_per_batch``."""
-    return Collector(
-        env,
-        policy,
-        frames_per_batch=algo.frames_per_batch,
-        total_frames=frames,
-        trust_policy=True,
-        auto_register_policy_transforms=False,
-    )
-
-
 def ppo_update(
     loss_module: ClipPPOLoss,
     optimizer: torch.optim.Optimizer,
@@ -304,121 +271,67 @@ def ppo_update(
 LOSS_NAMES = ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")
 
 
-def train_ppo(
-    cfg: Config,
-    *,
-    job_dir: Path,
-    make_env: Callable,
-    tracker=None,
-    stop_after: int | None = None,
-) -> TrainResult:
-    """Train RL-<controller> with PPO; write ``policy.pt`` (and ``checkpoint.pt``) in ``job_dir``.
+class PPO(Algorithm):
+    """PPO's part of the training loop (:func:`cps_bench.agents.loop.train_loop`).
 
-    Args:
-        cfg: validated config with ``cfg.algo`` a :class:`PPOConfig`.
-        job_dir: output folder.
-        make_env: ``make_env(iteration=i)``, the training env of a run resumed at iteration ``i``.
-        tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves.
-        stop_after: stop after this many iterations of this call (tests: an interrupted run).
+    Built from the training env: actor (Gaussian on the pre-tanh action), critic, the clipped
+    loss with its GAE estimator and one Adam over both networks. Per batch: the learning
+    rate of the linear schedule, advantages once, then ``algo.epochs`` passes over one
+    permutation each. Its checkpoint state is the loss module (both networks) and the
+    optimiser.
     """
-    algo: PPOConfig = cfg.algo
-    job_dir = Path(job_dir)
-    ckpt_path = job_dir / "checkpoint.pt"
-    ckpt = load_checkpoint(ckpt_path, cfg)
-    seed_everything(cfg.seed)
-    start_iter = ckpt["iteration"] if ckpt else 0
-    frames = ckpt["frames"] if ckpt else 0
 
-    # Create env, models, loss and optimiser
-    env = make_env(iteration=start_iter)
-    wrapper = controller_of(env)
-    actor, critic, loc_net = make_ppo_models(env, algo)
-    loss_module, adv_module = make_loss(actor, critic, algo)
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=algo.lr, eps=1e-5, fused=True)
-    n_mb = algo.frames_per_batch // algo.minibatch_size
-    total_iters = math.ceil(cfg.train.total_frames / algo.frames_per_batch)
-    total_updates = total_iters * algo.epochs * n_mb
+    name = "ppo"
+    activation = ACTIVATION
 
-    # Restore a checkpoint
-    if ckpt:
-        loss_module.load_state_dict(ckpt["loss_module"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        wrapper.norm.load_state_dict(ckpt["norm"])
-        set_rng_state(ckpt["rng"])
-    curves = Curves(tracker, ckpt["curves"] if ckpt else None)
+    def __init__(self, cfg: Config, env):
+        super().__init__(cfg, env)
+        algo: PPOConfig = self.algo
+        self.actor, critic, self.loc_net = make_ppo_models(env, algo)
+        self.loss_module, self.adv_module = make_loss(self.actor, critic, algo)
+        params = self.loss_module.parameters()
+        self.optimizer = torch.optim.Adam(params, lr=algo.lr, eps=1e-5, fused=True)
+        self.n_mb = algo.frames_per_batch // algo.minibatch_size
+        total_iters = math.ceil(cfg.train.total_frames / algo.frames_per_batch)
+        self.total_updates = total_iters * algo.epochs * self.n_mb
+        self.policy = make_policy(env, self.actor)
+        self.step = torch.compile(ppo_update) if algo.compile else ppo_update
+        self.lr = algo.lr
 
-    # Create collector
-    remaining = cfg.train.total_frames - frames  # <= 0: a finished run was resumed
-    policy = make_policy(env, actor)
-    collector = make_collector(env, policy, algo, remaining) if remaining > 0 else None
-    update = ppo_update
-    if algo.compile:
-        update = torch.compile(ppo_update)
+    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
+        algo = self.algo
+        # the learning rate of this iteration, then advantages once per batch
+        alpha = 1.0 - (iteration * algo.epochs * self.n_mb) / self.total_updates
+        self.lr = algo.lr * max(alpha, 0.0) if algo.anneal_lr else algo.lr
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr
+        if algo.time_limit_terminal:
+            data = end_at_time_limit(data)
+        with torch.no_grad():
+            data = self.adv_module(data)
+        # epochs over one permutation each
+        flat = data.reshape(-1).select(*_loss_keys(self.loss_module), strict=False)
+        losses = []
+        for _ in range(algo.epochs):
+            for mb in flat[torch.randperm(flat.shape[0])].split(algo.minibatch_size):
+                losses.append(self.step(self.loss_module, self.optimizer, mb, algo.max_grad_norm))
+        return dict(zip(LOSS_NAMES, torch.stack(losses).mean(0)))
 
-    stats, rate = EpisodeStats(), Rate()
-    bar = Progress(cfg, initial=frames, desc=f"ppo/{cfg.controller.name}")
-    it = start_iter
-    t0 = time.perf_counter()
-    with CPUMonitor() as mon:
-        for data in collector if collector is not None else ():
-            frames += data.numel()
-            stats.add_batch(data)
-            rate.add(data.numel())
+    def metrics(self) -> dict[str, float]:
+        return {"lr": self.lr}
 
-            # Advantages once per batch, then epochs over one permutation each
-            alpha = 1.0 - (it * algo.epochs * n_mb) / total_updates if algo.anneal_lr else 1.0
-            for group in optimizer.param_groups:
-                group["lr"] = algo.lr * max(alpha, 0.0)
-            if algo.time_limit_terminal:
-                data = end_at_time_limit(data)
-            with torch.no_grad():
-                data = adv_module(data)
-            flat = data.reshape(-1).select(*_loss_keys(loss_module), strict=False)
-            losses = []
-            for _ in range(algo.epochs):
-                for mb in flat[torch.randperm(flat.shape[0])].split(algo.minibatch_size):
-                    losses.append(update(loss_module, optimizer, mb, algo.max_grad_norm))
-            losses = torch.stack(losses).mean(0)
-            it += 1
+    def state_dict(self) -> dict:
+        return {
+            "loss_module": self.loss_module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+        }
 
-            # Log
-            stats.add_losses(dict(zip(LOSS_NAMES, losses)))
-            metrics = stats.pop()
-            metrics.update(frames_per_s=rate.tick(), lr=algo.lr * max(alpha, 0.0))
-            curves.add(frames, metrics)
-            bar.update(data.numel(), curves.last("episode_return"))
+    def load_state_dict(self, state: dict) -> None:
+        self.loss_module.load_state_dict(state["loss_module"])
+        self.optimizer.load_state_dict(state["optimizer"])
 
-            # Checkpoint
-            if it % cfg.train.checkpoint_every == 0:
-                _save_checkpoint(
-                    ckpt_path, cfg, it, frames, loss_module, optimizer, wrapper, curves
-                )
-                curves.flush()
-            if stop_after is not None and it - start_iter >= stop_after:
-                break
-    if collector is not None:
-        collector.shutdown()
-    bar.close()
-    train_time = time.perf_counter() - t0
-    if stop_after is None or frames >= cfg.train.total_frames:
-        _save_checkpoint(ckpt_path, cfg, it, frames, loss_module, optimizer, wrapper, curves)
-    curves.flush()
-
-    # Deterministic policy and policy.pt
-    policy = deterministic_policy(loc_net, *_bounds(env))
-    norm_state = {k: v.clone() for k, v in wrapper.norm.state_dict().items()}
-    policy_path = job_dir / "policy.pt"
-    save_policy(
-        policy_path,
-        policy,
-        cfg=cfg,
-        norm_state=norm_state,
-        hidden=algo.hidden,
-        activation=ACTIVATION,
-    )
-    return TrainResult(
-        policy, norm_state, frames, train_time, mon.mean_pct, curves.as_dict(), policy_path
-    )
+    def deterministic_policy(self) -> TensorDictModule:
+        return deterministic_policy(self.loc_net, *_bounds(self.env))
 
 
 def _bounds(env) -> tuple[torch.Tensor, torch.Tensor]:
@@ -432,21 +345,4 @@ def _loss_keys(loss_module: ClipPPOLoss) -> list:
     return keys + [vk.advantage, vk.value_target, vk.value, vk.sample_log_prob]
 
 
-def _save_checkpoint(path, cfg, it, frames, loss_module, optimizer, wrapper, curves) -> None:
-    atomic_save(
-        {
-            "algo": "ppo",
-            "iteration": it,
-            "frames": frames,
-            "loss_module": loss_module.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "norm": wrapper.norm.state_dict(),
-            "rng": rng_state(),
-            "curves": curves.as_dict(),
-        },
-        path,
-        keep_previous=True,
-    )
-
-
-ALGOS.register("ppo", schema=PPOConfig, impl=train_ppo, order=10, trains=True)
+ALGOS.register("ppo", schema=PPOConfig, impl=PPO, order=10, trains=True)

@@ -116,7 +116,7 @@ def test_resume_reaches_full_budget(tmp_path, algo):
     assert frames[0] <= 2400  # the curves of the first part are kept
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["frames"] == 4800
     if algo == "ddpg":
-        assert "buffer" in ckpt
+        assert "buffer" in ckpt["algo_state"]
 
 
 def test_resume_without_checkpoint_starts_fresh(tmp_path):

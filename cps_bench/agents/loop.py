@@ -1,0 +1,312 @@
+"""The training loop of every algorithm: collect → update → log → checkpoint → resume → policy.
+
+In the spirit of BenchMARL's ``Experiment``: the loop owns the collector, the counters,
+the curves, the checkpoints and the final ``policy.pt``; an :class:`Algorithm` (PPO, DDPG)
+owns its models, loss modules, optimisers and whatever else it must carry between batches
+(DDPG: replay buffer, target networks, exploration noise), and says how one collected
+batch updates them.
+
+Checkpoints (``job_dir/checkpoint.pt``, every ``train.checkpoint_every`` iterations and at
+the end; the one before is kept as ``checkpoint.prev.pt``) hold everything the next
+iteration depends on, so a run resumed with ``train.resume=true`` continues the very same
+stream and ends bit-identical to the uninterrupted run:
+
+* the algorithm's state (:meth:`Algorithm.state_dict`);
+* the environment's state (``env.state_dict()``: every component's per-episode state, the
+  observation-norm statistics and the env's random generator, :mod:`cps_bench.envs.state`);
+* the collector's carried tensordict (the observation the next step starts from, with the
+  episode return so far and the noise state the policy keeps there) and its trajectory
+  counter;
+* the global RNGs (python, numpy, torch), the counters, the curves and the episode
+  statistics accumulated since the last logged point.
+
+A checkpoint of another format (written by an older version) stops the run with one line
+(:class:`~cps_bench.agents.common.CheckpointError`).
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+
+from cps_bench.agents.common import (
+    CheckpointError,
+    Curves,
+    EpisodeStats,
+    Progress,
+    Rate,
+    TrainResult,
+    atomic_save,
+    load_checkpoint,
+    save_policy,
+)
+from cps_bench.controllers.base import controller_of
+from cps_bench.envs.draws import seed_everything
+from cps_bench.monitor import CPUMonitor
+
+if TYPE_CHECKING:
+    from cps_bench.config import Config
+
+CHECKPOINT = "checkpoint.pt"
+CHECKPOINT_FORMAT = 2  # 1: no env / collector / RNG state (resume was not bit-identical)
+
+
+class Algorithm:
+    """The algorithm-specific part of a training run; subclasses read top to bottom.
+
+    The constructor builds everything from the training env (it may append transforms
+    to it first, e.g. DDPG's ``InitTracker``) and sets :attr:`policy`, the collection
+    policy. The loop then calls :meth:`update` once per collected batch.
+
+    Args:
+        cfg: validated config (``cfg.algo`` is the algorithm's schema).
+        env: the training env.
+    """
+
+    name: ClassVar[str]
+    activation: ClassVar[str]  # of the actor's MLP, stored in policy.pt
+    policy: nn.Module  # what the collector runs
+
+    def __init__(self, cfg: Config, env):
+        self.cfg = cfg
+        self.algo = cfg.algo
+        self.env = env
+        self.wrapper = controller_of(env)
+
+    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
+        """Learn from one collected batch; return the losses to log (``name -> tensor``)."""
+        raise NotImplementedError
+
+    def ready_to_log(self, stats: EpisodeStats) -> bool:
+        """Whether this iteration adds a point to the curves (default: every iteration)."""
+        return True
+
+    def metrics(self) -> dict[str, float]:
+        """Algorithm-specific values logged with each point (learning rate, noise level)."""
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything of the algorithm the next iteration depends on (checkpoints)."""
+        raise NotImplementedError
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def deterministic_policy(self) -> TensorDictModule:
+        """The evaluated policy (:func:`~cps_bench.agents.common.deterministic_policy`)."""
+        raise NotImplementedError
+
+
+@dataclass
+class LoopState:
+    """Counters, curves and statistics of a run (restored from a checkpoint on resume)."""
+
+    curves: Curves
+    iteration: int = 0
+    frames: int = 0
+    stats: EpisodeStats = field(default_factory=EpisodeStats)
+    rate: Rate = field(default_factory=Rate)  # wall clock: not part of the checkpoint
+
+    @classmethod
+    def restore(cls, ckpt: dict | None, tracker) -> LoopState:
+        if ckpt is None:
+            return cls(Curves(tracker))
+        state = cls(Curves(tracker, ckpt["curves"]), ckpt["iteration"], ckpt["frames"])
+        state.stats.load_state_dict(ckpt["stats"])
+        return state
+
+
+# --------------------------------------------------------------------------- RNGs, collector
+
+
+def rng_state() -> dict:
+    """The global python, numpy and torch RNG states as tensors (``weights_only`` loads them)."""
+    version, words, gauss = random.getstate()
+    _, keys, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "python": torch.tensor(words, dtype=torch.int64),
+        "python_meta": [version, gauss],
+        "numpy": torch.from_numpy(keys.astype(np.int64)),
+        "numpy_meta": [int(pos), int(has_gauss), float(cached)],
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    version, gauss = state["python_meta"]
+    random.setstate((version, tuple(int(w) for w in state["python"].tolist()), gauss))
+    pos, has_gauss, cached = state["numpy_meta"]
+    keys = state["numpy"].numpy().astype(np.uint32)
+    np.random.set_state(("MT19937", keys, pos, has_gauss, cached))
+
+
+def make_collector(env, policy, frames_per_batch: int, frames: int) -> Collector:
+    """A single-process collector of ``frames`` frames in batches of ``frames_per_batch``."""
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=frames,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+    )
+
+
+def collector_state(collector: Collector) -> dict:
+    """The carried tensordict (flat keys) and the trajectory counter of ``collector``."""
+    carrier = collector._carrier.flatten_keys("/")
+    out = {"carrier": {k: v.clone() for k, v in carrier.items()}}
+    if collector.track_traj_ids:
+        out["traj_pool"] = collector._traj_pool.state_dict()
+    return out
+
+
+def load_collector_state(collector: Collector, state: dict) -> None:
+    """Replace the carrier ``collector`` made with its own reset by the checkpoint's."""
+    old = collector._carrier
+    carrier = TensorDict(state["carrier"], batch_size=old.batch_size, device=old.device)
+    collector._carrier = carrier.unflatten_keys("/")
+    if collector.track_traj_ids:
+        collector._traj_pool.load_state_dict(state["traj_pool"])
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def check_format(ckpt: dict, path: Path) -> None:
+    """A checkpoint written by another version stops the run with one line."""
+    got = ckpt.get("format", 1)
+    if got != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            path,
+            f"checkpoint format {got}, this version resumes format {CHECKPOINT_FORMAT} only; "
+            "delete it or run with train.resume=false",
+        )
+
+
+def save_checkpoint(path: Path, algo: Algorithm, state: LoopState, env, collector) -> None:
+    """Write the checkpoint of the run as it is now (see the module docstring)."""
+    ckpt = {
+        "format": CHECKPOINT_FORMAT,
+        "algo": algo.name,
+        "iteration": state.iteration,
+        "frames": state.frames,
+        "curves": state.curves.as_dict(),
+        "stats": state.stats.state_dict(),
+        "rng": rng_state(),
+        "env": env.state_dict(),
+        "collector": collector_state(collector) if collector is not None else None,
+        "algo_state": algo.state_dict(),
+    }
+    atomic_save(ckpt, path, keep_previous=True)
+
+
+def resume(ckpt: dict, algo: Algorithm, env, collector) -> None:
+    """Put the algorithm, the env, the collector and the RNGs back where the checkpoint was.
+
+    Called after the collector is built: its own reset (and the models' initialisation)
+    consumed random numbers and changed the env, which this undoes.
+    """
+    algo.load_state_dict(ckpt["algo_state"])
+    env.load_state_dict(ckpt["env"])
+    if collector is not None:
+        load_collector_state(collector, ckpt["collector"])
+    set_rng_state(ckpt["rng"])
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+def train_loop(
+    cfg: Config, algorithm: type[Algorithm], *, job_dir: Path, make_env, tracker=None
+) -> TrainResult:
+    """Train ``cfg.controller`` with ``algorithm``; write ``policy.pt`` and ``checkpoint.pt``.
+
+    Args:
+        cfg: validated config.
+        algorithm: the registered :class:`Algorithm` subclass of ``cfg.algo``.
+        job_dir: output folder.
+        make_env: ``make_env()`` builds the training env.
+        tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves
+            (logged at each checkpoint and at the end).
+    """
+    job_dir = Path(job_dir)
+    path = job_dir / CHECKPOINT
+    ckpt = load_checkpoint(path, cfg)
+    if ckpt is not None:
+        check_format(ckpt, path)
+    seed_everything(cfg.seed)
+    env = make_env()
+    algo = algorithm(cfg, env)
+    state = LoopState.restore(ckpt, tracker)
+    remaining = cfg.train.total_frames - state.frames  # <= 0: a finished run was resumed
+    collector = None
+    if remaining > 0:
+        collector = make_collector(env, algo.policy, cfg.algo.frames_per_batch, remaining)
+    if ckpt is not None:
+        resume(ckpt, algo, env, collector)
+    bar = Progress(cfg, initial=state.frames, desc=f"{algo.name}/{cfg.controller.name}")
+    t0 = time.perf_counter()
+    try:
+        with CPUMonitor() as mon:
+            for data in collector if collector is not None else ():
+                iterate(cfg, algo, state, data, bar)
+                if state.iteration % cfg.train.checkpoint_every == 0:
+                    save_checkpoint(path, algo, state, env, collector)
+                    state.curves.flush()
+        train_time = time.perf_counter() - t0
+        if collector is not None or ckpt is None:  # (a finished run resumed keeps its own)
+            save_checkpoint(path, algo, state, env, collector)
+    finally:
+        if collector is not None:
+            collector.shutdown()
+        bar.close()
+    state.curves.flush()
+    return finish(cfg, algo, state, job_dir, train_time, mon.mean_pct)
+
+
+def iterate(cfg: Config, algo: Algorithm, state: LoopState, data: TensorDictBase, bar) -> None:
+    """One iteration on a collected batch: statistics, the update, a point of the curves."""
+    n = data.numel()
+    state.frames += n
+    state.stats.add_batch(data)
+    state.rate.add(n)
+    losses = algo.update(data, iteration=state.iteration, frames=state.frames)
+    if losses:
+        state.stats.add_losses(losses)
+    state.iteration += 1
+    ret = None
+    if algo.ready_to_log(state.stats):
+        metrics = state.stats.pop()
+        metrics.update(frames_per_s=state.rate.tick(), **algo.metrics())
+        state.curves.add(state.frames, metrics)
+        ret = state.curves.last("episode_return")
+    bar.update(n, ret)
+
+
+def finish(cfg, algo: Algorithm, state: LoopState, job_dir: Path, train_time, cpu_pct):
+    """The deterministic policy, ``policy.pt`` and the :class:`TrainResult`."""
+    policy = algo.deterministic_policy()
+    norm_state = {k: v.clone() for k, v in algo.wrapper.norm.state_dict().items()}
+    policy_path = job_dir / "policy.pt"
+    save_policy(
+        policy_path,
+        policy,
+        cfg=cfg,
+        norm_state=norm_state,
+        hidden=cfg.algo.hidden,
+        activation=algo.activation,
+    )
+    curves = state.curves.as_dict()
+    return TrainResult(policy, norm_state, state.frames, train_time, cpu_pct, curves, policy_path)

@@ -1,0 +1,151 @@
+"""A run killed after a checkpoint and resumed ends bit-identical to the uninterrupted run.
+
+The kill is simulated by the ``kill_after`` fixture: the checkpoint writer of the training
+loop writes the n-th checkpoint, then raises (as if the process died right after it).
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from cps_bench.agents import loop
+from cps_bench.agents.common import CheckpointError, atomic_save
+from cps_bench.config import load
+from cps_bench.evaluate import evaluate
+from cps_bench.training import load_policy, train
+from tests.pins.make_pins import WALL_CLOCK
+
+TIMING = ("per_s", "time", "cpu")  # wall-clock curves
+
+
+class Killed(Exception):
+    """The simulated kill."""
+
+
+@pytest.fixture
+def kill_after(monkeypatch):
+    """``kill_after(n)``: the run dies right after writing its n-th checkpoint."""
+
+    def arm(n: int) -> None:
+        count = [0]
+
+        def save(obj, path, **kwargs):
+            atomic_save(obj, path, **kwargs)
+            count[0] += 1
+            if count[0] == n:
+                raise Killed(f"killed after checkpoint {n}")
+
+        monkeypatch.setattr(loop, "atomic_save", save)
+
+    return arm
+
+
+def _cfg(algo: str, *extra: str):
+    return load(["controller=pid", f"algo={algo}", "debug=smoke", *extra])
+
+
+def _equal(a, b, path: str = "") -> list[str]:
+    """Paths where two nested checkpoint structures differ (tensors with torch.equal)."""
+    if isinstance(a, torch.Tensor):
+        same = isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+        return [] if same else [path]
+    if isinstance(a, dict):
+        if set(a) != set(b):
+            return [f"{path}: keys {sorted(map(str, set(a) ^ set(b)))}"]
+        return [d for k in a for d in _equal(a[k], b[k], f"{path}/{k}")]
+    if isinstance(a, (list, tuple)):
+        if len(a) != len(b):
+            return [f"{path}: length"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _equal(x, y, f"{path}[{i}]")]
+    return [] if a == b else [f"{path}: {a!r} != {b!r}"]
+
+
+def _kpis(cfg, policy_path) -> dict:
+    policy, norm = load_policy(policy_path, cfg)
+    with torch.no_grad():
+        ev = evaluate(cfg, policy=policy, norm_state=norm)
+    # NaN (a KPI without a value, e.g. detection without a detector) as a string: equal to itself
+    return {
+        r["scenario"]: {k: str(v) if v != v else v for k, v in r.items() if k not in WALL_CLOCK}
+        for r in ev.rows
+    }
+
+
+@pytest.mark.parametrize(("algo", "kill_at"), [("ppo", 1), ("ddpg", 5)])
+def test_resumed_run_is_bit_identical(tmp_path, kill_after, algo, kill_at):
+    torch.set_num_threads(1)
+    cfg = _cfg(algo)
+    full = train(cfg, job_dir=tmp_path / "full")
+
+    kill_after(kill_at)
+    with pytest.raises(Killed):
+        train(cfg, job_dir=tmp_path / "cut")
+    ckpt = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    every = cfg.train.checkpoint_every
+    assert ckpt["iteration"] == kill_at * every
+    assert 0 < ckpt["frames"] < cfg.train.total_frames
+    if algo == "ddpg":  # mid-episode, after the warm-up: buffer, noise and updates in use
+        assert ckpt["frames"] % (cfg.episode.steps * cfg.train.num_envs) != 0
+        assert ckpt["algo_state"]["updates"] > 0
+
+    resumed = train(_cfg(algo, "train.resume=true"), job_dir=tmp_path / "cut")
+    assert resumed.frames == full.frames == cfg.train.total_frames
+    p_full, p_res = full.policy.state_dict(), resumed.policy.state_dict()
+    assert p_full.keys() == p_res.keys()
+    for k in p_full:
+        assert torch.equal(p_full[k], p_res[k]), k
+    for k in full.norm_state:
+        assert torch.equal(full.norm_state[k], resumed.norm_state[k]), k
+    blob_full = torch.load(full.policy_path, weights_only=True)
+    blob_res = torch.load(resumed.policy_path, weights_only=True)
+    assert _equal(blob_full, blob_res) == []
+    curves = {k: v for k, v in full.curves.items() if not any(t in k for t in TIMING)}
+    assert curves == {k: v for k, v in resumed.curves.items() if k in curves}
+    assert len(curves["train/mse"]) >= 2
+    # the final checkpoints agree too: algorithm, env, carried observation, RNGs, statistics
+    end_full = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)
+    end_res = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    if algo == "ddpg":  # the replay buffer: its filled part (the rest is allocated memory)
+        buf_full, buf_res = (
+            end_full["algo_state"].pop("buffer"),
+            end_res["algo_state"].pop("buffer"),
+        )
+        n = buf_full["_storage"]["_len"]
+        assert n == buf_res["_storage"]["_len"] == cfg.train.total_frames
+        filled = [
+            {k: v[:n] for k, v in b["_storage"]["_storage"].items()} for b in (buf_full, buf_res)
+        ]
+        assert _equal(*filled) == [] and _equal(buf_full["_writer"], buf_res["_writer"]) == []
+    for part in ("algo_state", "env", "collector", "rng", "stats"):
+        assert _equal(end_full[part], end_res[part], part) == [], part
+    # and so do the evaluation KPIs of policy.pt
+    assert _kpis(cfg, full.policy_path) == _kpis(cfg, resumed.policy_path)
+
+
+def test_resume_without_the_saved_state_differs(tmp_path, kill_after):
+    """The restored state matters: dropping the env state from the checkpoint changes the run."""
+    cfg = _cfg("ppo")
+    full = train(cfg, job_dir=tmp_path / "full")
+    kill_after(1)
+    with pytest.raises(Killed):
+        train(cfg, job_dir=tmp_path / "cut")
+    path = tmp_path / "cut" / "checkpoint.pt"
+    ckpt = torch.load(path, weights_only=True)
+    fresh_env = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["env"]
+    ckpt["env"] = {k: v for k, v in fresh_env.items()}  # the env state of another moment
+    atomic_save(ckpt, path)
+    resumed = train(_cfg("ppo", "train.resume=true"), job_dir=tmp_path / "cut")
+    p_full, p_res = full.policy.state_dict(), resumed.policy.state_dict()
+    assert any(not torch.equal(p_full[k], p_res[k]) for k in p_full)
+
+
+def test_older_checkpoint_format_is_one_clear_error(tmp_path):
+    job = tmp_path / "job"
+    atomic_save({"algo": "ppo", "iteration": 2, "frames": 2400}, job / "checkpoint.pt")
+    with pytest.raises(CheckpointError) as err:
+        train(_cfg("ppo", "train.resume=true"), job_dir=job)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert msg.startswith("train.resume=True is not allowed: ")
+    assert "checkpoint format 1, this version resumes format 2 only" in msg
