@@ -257,11 +257,12 @@ def train_loop(
     if ckpt is not None:
         resume(ckpt, algo, env, collector)
     bar = Progress(cfg, initial=state.frames, desc=f"{algo.name}/{cfg.controller.name}")
+    state.rate = Rate()
     t0 = time.perf_counter()
     try:
         with CPUMonitor() as mon:
             for data in collector if collector is not None else ():
-                iterate(cfg, algo, state, data, bar)
+                iterate(algo, state, data, bar)
                 if state.iteration % cfg.train.checkpoint_every == 0:
                     save_checkpoint(path, algo, state, env, collector)
                     state.curves.flush()
@@ -276,7 +277,7 @@ def train_loop(
     return finish(cfg, algo, state, job_dir, train_time, mon.mean_pct)
 
 
-def iterate(cfg: Config, algo: Algorithm, state: LoopState, data: TensorDictBase, bar) -> None:
+def iterate(algo: Algorithm, state: LoopState, data: TensorDictBase, bar) -> None:
     """One iteration on a collected batch: statistics, the update, a point of the curves."""
     n = data.numel()
     state.frames += n

@@ -125,7 +125,7 @@ def test_rls_partial_reset_and_mask() -> None:
 
 def test_control_model_clamps_without_touching_estimate() -> None:
     rls = BatchedRLS(3, forgetting=1.0, p0=1.0, theta0=(0.5, 0.1))
-    rls._theta = torch.tensor([[1.2, -0.3], [-0.1, 0.0], [0.9, 0.05]])
+    rls.st.est = torch.tensor([[1.2, -0.3], [-0.1, 0.0], [0.9, 0.05]])
     a, b = rls.control_model()
     assert torch.allclose(a, torch.tensor([0.9999, 0.0, 0.9]))
     assert torch.allclose(b, torch.tensor([1e-4, 1e-4, 0.05]))
