@@ -17,6 +17,7 @@ from cps_bench.training import load_policy, train
 from tests.pins.make_pins import WALL_CLOCK
 
 TIMING = ("per_s", "time", "cpu")  # wall-clock curves
+ALGOS = ("ppo", "ddpg")
 
 
 class Killed(Exception):
@@ -61,7 +62,18 @@ def _equal(a, b, path: str = "") -> list[str]:
     return [] if a == b else [f"{path}: {a!r} != {b!r}"]
 
 
-def _kpis(cfg, policy_path) -> dict:
+EVAL = ("eval.scenarios=[none,dos]", "eval.heldout=[replay]")  # three scenarios suffice
+
+
+@pytest.fixture(scope="module")
+def full_runs(tmp_path_factory) -> dict:
+    """The uninterrupted smoke run of each algorithm, shared by the tests here."""
+    torch.set_num_threads(1)
+    return {a: train(_cfg(a), job_dir=tmp_path_factory.mktemp(f"full_{a}")) for a in ALGOS}
+
+
+def _kpis(algo: str, policy_path) -> dict:
+    cfg = _cfg(algo, *EVAL)
     policy, norm = load_policy(policy_path, cfg)
     with torch.no_grad():
         ev = evaluate(cfg, policy=policy, norm_state=norm)
@@ -73,10 +85,9 @@ def _kpis(cfg, policy_path) -> dict:
 
 
 @pytest.mark.parametrize(("algo", "kill_at"), [("ppo", 1), ("ddpg", 5)])
-def test_resumed_run_is_bit_identical(tmp_path, kill_after, algo, kill_at):
-    torch.set_num_threads(1)
+def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kill_at):
     cfg = _cfg(algo)
-    full = train(cfg, job_dir=tmp_path / "full")
+    full = full_runs[algo]
 
     kill_after(kill_at)
     with pytest.raises(Killed):
@@ -104,7 +115,7 @@ def test_resumed_run_is_bit_identical(tmp_path, kill_after, algo, kill_at):
     assert curves == {k: v for k, v in resumed.curves.items() if k in curves}
     assert len(curves["train/mse"]) >= 2
     # the final checkpoints agree too: algorithm, env, carried observation, RNGs, statistics
-    end_full = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)
+    end_full = torch.load(full.policy_path.with_name("checkpoint.pt"), weights_only=True)
     end_res = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
     if algo == "ddpg":  # the replay buffer: its filled part (the rest is allocated memory)
         buf_full, buf_res = (
@@ -120,20 +131,20 @@ def test_resumed_run_is_bit_identical(tmp_path, kill_after, algo, kill_at):
     for part in ("algo_state", "env", "collector", "rng", "stats"):
         assert _equal(end_full[part], end_res[part], part) == [], part
     # and so do the evaluation KPIs of policy.pt
-    assert _kpis(cfg, full.policy_path) == _kpis(cfg, resumed.policy_path)
+    assert _kpis(algo, full.policy_path) == _kpis(algo, resumed.policy_path)
 
 
-def test_resume_without_the_saved_state_differs(tmp_path, kill_after):
-    """The restored state matters: dropping the env state from the checkpoint changes the run."""
+def test_resume_with_another_env_state_differs(tmp_path, full_runs, kill_after):
+    """The restored env state matters: another moment's env state gives another policy."""
     cfg = _cfg("ppo")
-    full = train(cfg, job_dir=tmp_path / "full")
+    full = full_runs["ppo"]
     kill_after(1)
     with pytest.raises(Killed):
         train(cfg, job_dir=tmp_path / "cut")
     path = tmp_path / "cut" / "checkpoint.pt"
     ckpt = torch.load(path, weights_only=True)
-    fresh_env = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["env"]
-    ckpt["env"] = {k: v for k, v in fresh_env.items()}  # the env state of another moment
+    end = torch.load(full.policy_path.with_name("checkpoint.pt"), weights_only=True)
+    ckpt["env"] = end["env"]  # the env state at the end of the run
     atomic_save(ckpt, path)
     resumed = train(_cfg("ppo", "train.resume=true"), job_dir=tmp_path / "cut")
     p_full, p_res = full.policy.state_dict(), resumed.policy.state_dict()
