@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -109,3 +112,16 @@ def test_reset_mask():
     td = TensorDict({"_reset": torch.tensor([[True], [False]])}, batch_size=[2])
     assert torch.equal(reset_mask(td, 2), torch.tensor([True, False]))
     assert torch.equal(reset_mask(TensorDict({}, batch_size=[2]), 2), torch.tensor([True, True]))
+
+
+def test_copies_keep_the_view_on_their_own_buffers():
+    env = make_env(load(["controller=pid"]), B)
+    env.reset()
+    wrapper, channel = env.transform[2], env.transform[0]
+    dup = copy.deepcopy(wrapper)
+    assert dup.st.__dict__ is dup._buffers and dup.st.__dict__ is not wrapper._buffers
+    dup.st.u = torch.full((B,), 7.0)
+    assert torch.equal(dup.state_dict()["u"], torch.full((B,), 7.0))
+    assert not torch.equal(wrapper.st.u, dup.st.u)
+    back = pickle.loads(pickle.dumps(channel))
+    assert back.st.__dict__ is back._buffers
