@@ -27,7 +27,8 @@ The claims (paper wording shortened):
 3. ``pro`` and ``lin`` converge faster but are less robust: frames to 90 % of the final
    training return and ``rei``, ``{pro, lin}`` minus ``{exp, lya}``, both < 0.
 4. RL-MPC is more resilient than RL-PID: ``rei(mpc/a/r) - rei(pid/a/r) > 0``.
-5. RL-PID trains faster than RL-MPC: ``train_time_s(pid/a/r) - train_time_s(mpc/a/r) < 0``.
+5. RL-PID trains faster than RL-MPC: ``train_cpu_s(pid/a/r) - train_cpu_s(mpc/a/r) < 0`` (the
+   training's CPU time, which other load on a shared machine changes far less than wall time).
 6. PPO's KPIs vary less across seeds than DDPG's: mean over (controller, reward) and over
    ``all.mse``, ``all.rei`` of ``log(std_seeds(ppo) / std_seeds(ddpg)) < 0``, the CI from
    resampling the seeds.
@@ -290,12 +291,12 @@ def claim_mpc_resilient(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOO
 def claim_pid_faster(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> Claim:
     _, algos, rewards = _pairs(configs)
     groups = [([("pid", a, r)], [("mpc", a, r)]) for a in algos for r in rewards]
-    get = _kpi("all", "train_time_s")
-    test = _pooled(configs, groups, get, "train_time_s: RL-PID − RL-MPC", -1, n_boot, seed)
+    get = _kpi("all", "train_cpu_s")
+    test = _pooled(configs, groups, get, "train_cpu_s: RL-PID − RL-MPC", -1, n_boot, seed)
     return Claim(
         5,
         "RL-PID trains faster than RL-MPC",
-        "training wall time of RL-PID minus RL-MPC [s], same algorithm, reward and seed (< 0)",
+        "training CPU time of RL-PID minus RL-MPC [s], same algorithm, reward and seed (< 0)",
         _single([test]),
     )
 

@@ -38,7 +38,7 @@ def _kpis(controller: str, algo: str, reward: str, i: int) -> dict[str, dict[str
         mse = TRAINED_MSE[controller] - (0.1 if reward == "pro" else 0.0) + eps
         rei = TRAINED_REI[controller] + eps + (LYA_NOISE[i] if reward == "lya" else 0.0)
         train = (110.0 if controller == "pid" else 100.0) + PATTERN[i]
-    row = {"mse": mse, "rei": rei, "train_time_s": train}
+    row = {"mse": mse, "rei": rei, "train_cpu_s": train}
     return {"all": row, "all_heldout": {**row, "mse": 2 * mse}}
 
 
@@ -186,9 +186,9 @@ def _write(d: Path, job: report.Job) -> None:
     (d / "eval").mkdir()
     with (d / "eval" / "kpis.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["scenario", "mse", "rei", "train_time_s"])
+        w.writerow(["scenario", "mse", "rei", "train_cpu_s"])
         for sc, row in job.kpis.items():
-            w.writerow([sc, row["mse"], row["rei"], row["train_time_s"]])
+            w.writerow([sc, row["mse"], row["rei"], row["train_cpu_s"]])
     if job.curves:
         (d / "train").mkdir()
         with (d / "train" / "curves.csv").open("w", newline="") as f:
