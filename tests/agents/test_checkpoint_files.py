@@ -87,6 +87,7 @@ def test_cli_corrupt_checkpoint_is_one_line_exit_2(tmp_path):
     )
     assert proc.returncode == 2, proc.stderr[-2000:]
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, proc.stderr[-2000:]
     assert errors == [
         f"error: train.resume=True is not allowed: {job / 'checkpoint.pt'} cannot be read "
         + errors[0].split("cannot be read ", 1)[1]
