@@ -226,6 +226,9 @@ def roc_figures(out: Path, configs: Sequence) -> list[Path]:
     by_det: dict[str, list[str]] = {}
     for label in curves:
         by_det.setdefault(split(label)[1].split("-")[0], []).append(label)
+    # one colour per scenario, the same in every panel (tab20: the 13 scenarios stay distinct)
+    names = sorted({sc for c in curves.values() for sc in c})
+    colour = {sc: plt.get_cmap("tab20")(i % 20) for i, sc in enumerate(names)}
     files = []
     for det, labels in by_det.items():
         n = len(labels)
@@ -235,7 +238,9 @@ def roc_figures(out: Path, configs: Sequence) -> list[Path]:
         for ax, label in zip(axes.flat, labels):
             for sc, d in curves[label].items():
                 o = np.argsort(d["fa"])
-                (line,) = ax.plot(d["fa"][o], d["det_rate"][o], marker=".", lw=1.0, label=sc)
+                (line,) = ax.plot(
+                    d["fa"][o], d["det_rate"][o], marker=".", lw=1.0, label=sc, color=colour[sc]
+                )
                 i = np.flatnonzero(np.isclose(d["factor"], 1.0))
                 if i.size:
                     ax.plot(
