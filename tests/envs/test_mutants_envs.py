@@ -1,0 +1,57 @@
+"""Env behaviour that surviving mutants showed untested: the detector's delay-widened
+residual scale, the reward's error on an unknown shape."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cps_bench.config import load
+from cps_bench.envs.detector import make_detector
+from cps_bench.envs.rewards import perf_reward
+from cps_bench.registry import REWARDS
+from cps_bench.schemas import ConfigError
+
+SIGMA = 0.01
+
+
+def _z_after_one_step(overrides: list[str]) -> float:
+    """``z_1`` of the detector ``make_detector`` builds, from ``x̂ = 0`` with ``u_0 = 1``, ``y_1 = 0.5``."""
+    cfg = load(["detector=cusum", *overrides])
+    det = make_detector(cfg, num_envs=1, dtype=torch.float64, threshold=1e9, sigma=SIGMA)
+    det._inv_call(TensorDict({"action": torch.ones(1, 1, dtype=torch.float64)}, [1]))
+    out = det._call(TensorDict({"y_meas": torch.tensor([0.5], dtype=torch.float64)}, [1]))
+    return float(out["detector", "z"][0])
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_detector_scale_widens_with_the_lossy_channels_delay(delay):
+    # plant defaults: Ts 0.1, K 1.5, tau 2 +- 0.5; nominal model a = 0.95, b = 0.075
+    Ts, K, tm, ts = 0.1, 1.5, 2.0, 0.5
+    res = 0.5 - (Ts * K / tm) * 1.0  # y_1 - (a * 0 + b * u_0)
+    mismatch = Ts / (tm - ts) - Ts / tm
+
+    def z_by_hand(d: int) -> float:
+        delta = mismatch + d * Ts / (tm - ts)
+        return res / math.sqrt(SIGMA**2 + (delta * K * 1.0) ** 2)  # m = K u - x̂ = K
+
+    lossy = _z_after_one_step(["channel=lossy", f"channel.max_delay={delay}"])
+    assert lossy == pytest.approx(z_by_hand(delay), rel=1e-12)
+    # on the ideal channel the packet delay does not count, whatever max_delay says
+    ideal = _z_after_one_step(["channel=ideal", f"channel.max_delay={delay}"])
+    assert ideal == pytest.approx(z_by_hand(0), rel=1e-12)
+    assert abs(lossy) < abs(ideal)  # the wider scale makes the same residual less alarming
+
+
+def test_perf_reward_unknown_shape_names_the_key():
+    e = torch.zeros(2)
+    with pytest.raises(ConfigError) as exc:
+        perf_reward("nope", e, e, e, e, load([]).reward)
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert msg.startswith("reward.name='nope' is not allowed: one of ")
+    for name in REWARDS.names():
+        assert name in msg
