@@ -1,5 +1,5 @@
 """Env behaviour that surviving mutants showed untested: the detector's delay-widened
-residual scale, the reward's error on an unknown shape."""
+residual scale, the reward's error on an unknown shape, a non-strict partial state load."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.envs.detector import make_detector
 from cps_bench.envs.rewards import perf_reward
@@ -55,3 +56,24 @@ def test_perf_reward_unknown_shape_names_the_key():
     assert msg.startswith("reward.name='nope' is not allowed: one of ")
     for name in REWARDS.names():
         assert name in msg
+
+
+def test_env_load_state_dict_non_strict_loads_a_partial_state():
+    cfg = load(["controller=pid"])
+    src = make_env(cfg, 2, attacks=["fdi"], seed=0)
+    dst = make_env(cfg, 2, attacks=["fdi"], seed=1)
+    zeros = torch.zeros(src.action_spec.shape, dtype=src.action_spec.dtype)
+    for env in (src, dst):
+        td = env.reset()
+        for _ in range(3):
+            td = env.step(td.set("action", zeros))["next"]
+    sd = src.state_dict()
+    tau_before = dst.base_env.tau_ep.clone()
+    assert not torch.equal(sd["base_env.tau_ep"], tau_before)  # the seeds drew other plants
+    del sd["base_env.tau_ep"], sd["transforms.3.integ"]  # a partial state of plant and reward
+    assert not torch.equal(dst.base_env.x, src.base_env.x)
+    dst.load_state_dict(sd, strict=False)
+    assert torch.equal(dst.base_env.x, src.base_env.x)  # the keys given are loaded
+    assert torch.equal(dst.base_env.tau_ep, tau_before)  # the missing one is kept
+    with pytest.raises(RuntimeError, match="tau_ep"):  # strict (the default) refuses it
+        dst.load_state_dict(sd)
