@@ -170,3 +170,13 @@ def test_batched_solver_is_exact_for_a_bound_that_is_no_float32_number() -> None
     u0, ok = qp.solve_batch(*(torch.as_tensor(v) for v in (x0, r, up, wy, wd)))
     assert bool(ok.all()) and qp.clarabel_calls == 0
     np.testing.assert_allclose(u0.numpy(), ref[:, 0], rtol=0, atol=1e-12)
+
+
+def test_integral_state_is_zero_for_a_controller_that_keeps_none() -> None:
+    """The Koopman MPC has no error integral: it reports zeros ``[B]``, not an error."""
+    env = make_env(load(["controller=koopman", "controller.id_steps=400"]), 3)
+    ctrl = controller_of(env)
+    env.rollout(3)
+    integ = ctrl.integral_state()
+    assert integ.shape == (3,) and integ.dtype == ctrl.dtype
+    assert torch.equal(integ, torch.zeros(3, dtype=ctrl.dtype))
