@@ -31,6 +31,8 @@ BAD = [
     (["controller=adaptive", "controller.cl_damping=-1"], "controller.cl_damping", -1.0, "> 0"),
     (["controller=adaptive", "controller.dead_zone=-0.01"], "controller.dead_zone", -0.01, ">= 0"),
     (["controller=koopman", "controller.id_episodes=0"], "controller.id_episodes", 0, ">= 1"),
+    (["algo=ppo", "algo.entropy_coef=-0.01"], "algo.entropy_coef", -0.01, ">= 0"),
+    (["controller.i_max=-2"], "controller.i_max", -2.0, "> 0"),
 ]
 
 
@@ -79,3 +81,15 @@ def test_koopman_identifies_from_a_single_episode():
     assert np.isfinite(Y).all() and np.isfinite(Y_next).all()
     # one episode is a single time series: each next measurement is the following sample
     np.testing.assert_array_equal(Y_next[:-1], Y[1:])
+
+
+@pytest.mark.parametrize("key", ["controller.i_max", "controller.simc_tau_c"])
+def test_pid_positive_limits_give_the_documented_line(key):
+    """A PID limit at 0 gives exactly ``<key>=0.0 is not allowed: must be > 0``.
+
+    The same wording as every other "> 0" check of the project (``schemas.positive``), so
+    the one-line errors read alike whichever key is wrong.
+    """
+    with pytest.raises(ConfigError) as exc:
+        load([f"{key}=0"])
+    assert str(exc.value) == f"{key}=0.0 is not allowed: must be > 0"
