@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import random
+import re
 import sys
 from collections import Counter
 from pathlib import Path
@@ -67,8 +68,14 @@ def wilson(k: int, n: int) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def score(names: list[str], mutants: Path, equivalent: set[str]) -> dict:
-    """Per-module and stratified core survival rates of the sampled ``names``."""
+def score(
+    names: list[str], mutants: Path, equivalent: set[str], new_kills: set[str] = frozenset()
+) -> dict:
+    """Per-module and stratified core survival rates of the sampled ``names``.
+
+    ``new_kills``: survivors that a test written after the run kills (checked with mutmut's
+    trampoline, ``MUTANT_UNDER_TEST=<name> pytest <test>``; listed in docs/mutation.md).
+    """
     from mutmut.stats import status_by_exit_code
 
     by_module = all_mutants(mutants)
@@ -79,8 +86,15 @@ def score(names: list[str], mutants: Path, equivalent: set[str]) -> dict:
         status = status_by_exit_code[codes.get(name)]
         if name in equivalent:
             status = "equivalent"
+        elif name in new_kills and status in ("survived", "no tests"):
+            status = "killed"
         strata.setdefault(module_of[name], Counter())[status] += 1
-    rows, total = [], sum(len(by_module[m]) for m in strata)
+
+    def checked(st: Counter) -> int:
+        return sum(v for k, v in st.items() if k not in ("not checked", "equivalent"))
+
+    # the core estimate covers the modules with at least one checked mutant
+    rows, total = [], sum(len(by_module[m]) for m, st in strata.items() if checked(st))
     est, var = 0.0, 0.0
     for module, st in sorted(strata.items()):
         killed = st["killed"] + st["timeout"]
@@ -108,7 +122,10 @@ def score(names: list[str], mutants: Path, equivalent: set[str]) -> dict:
             fpc = (big_n - n) / (big_n - 1) if big_n > 1 else 0.0
             var += w * w * p * (1 - p) / n * fpc
     half = Z95 * math.sqrt(var)
+    uncovered = [r["module"] for r in rows if not r["ci_pct"]]
     core = {
+        "checked": sum(r["killed"] + r["surviving"] for r in rows),
+        "uncovered_modules": uncovered,
         "survival_pct": round(100 * est, 1),
         "ci_pct": [round(100 * max(0.0, est - half), 1), round(100 * min(1.0, est + half), 1)],
         "mutants": total,
@@ -122,6 +139,14 @@ def _equivalent(doc: Path) -> set[str]:
     from mutation_scores import equivalent_names
 
     return equivalent_names(doc)
+
+
+def _new_kills(doc: Path) -> set[str]:
+    """Mutant names on the lines ``* `<name>` — killed by tests/...`` of ``doc``."""
+    if not doc.exists():
+        return set()
+    pat = re.compile(r"`(cps_bench\.[^`]+__mutmut_\d+)` — killed by tests/")
+    return {m.group(1) for line in doc.read_text().splitlines() if (m := pat.search(line))}
 
 
 def generate() -> None:
@@ -158,7 +183,7 @@ def main() -> None:
         print("\n".join(sample(all_mutants(args.mutants), args.per_module, args.seed)))
     else:
         names = [n for n in args.names.read_text().split() if n]
-        res = score(names, args.mutants, _equivalent(args.doc))
+        res = score(names, args.mutants, _equivalent(args.doc), _new_kills(args.doc))
         print(
             "| module | mutants | sampled | killed | surviving (no test) | equivalent | survival [95 % CI] |"
         )
@@ -172,9 +197,14 @@ def main() -> None:
             )
         core = res["core"]
         print(
-            f"\ncore (stratified, {core['sampled']} of {core['mutants']} mutants): "
-            f"{core['survival_pct']} % surviving [{core['ci_pct'][0]}, {core['ci_pct'][1]}]"
+            f"\ncore (stratified over the modules with a checked mutant; {core['checked']} "
+            f"checked of {core['sampled']} sampled): {core['survival_pct']} % surviving "
+            f"[{core['ci_pct'][0]}, {core['ci_pct'][1]}]"
         )
+        if core["uncovered_modules"]:
+            print(
+                "not covered (no sampled mutant checked): " + ", ".join(core["uncovered_modules"])
+            )
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(res, indent=1) + "\n")
 
