@@ -387,10 +387,10 @@ class MPCQP:
         self._rho(w_y, w_du)
         prob = self.cvxpy_problem
         _, par, u = self._cvx
-        par["x0"].value = np.asarray(x0, dtype=float).reshape(self.n)
-        par["r"].value, par["u_prev"].value = float(r), float(u_prev)
-        par["w_y"].value, par["w_du"].value = float(w_y), float(w_du)
-        try:
+        try:  # a non-finite value is refused by the parameter itself: a failed solve too
+            par["x0"].value = np.asarray(x0, dtype=float).reshape(self.n)
+            par["r"].value, par["u_prev"].value = float(r), float(u_prev)
+            par["w_y"].value, par["w_du"].value = float(w_y), float(w_du)
             prob.solve(solver="CLARABEL", **CLARABEL_TOLS)
         except Exception:  # cvxpy.SolverError and friends
             return self._hold(u_prev), False

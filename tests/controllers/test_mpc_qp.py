@@ -205,3 +205,12 @@ def test_bad_weights(w_y: float, w_du: float) -> None:
             solve(1.0, 1.0, 0.5, w_y, w_du)
     with pytest.raises(ValueError, match="weights w_y and w_du must be finite and > 0"):
         qp.solve_batch(torch.ones(2, 1), torch.ones(2), torch.ones(2), w_y, torch.full((2,), w_du))
+
+
+def test_cvxpy_reference_holds_the_input_on_a_non_finite_state() -> None:
+    # a NaN measurement is a failed solve on the reference path too (not an exception)
+    qp = nominal(5, 2)
+    u, ok = qp.solve_cvxpy([float("nan")], 2.0, 3.0, 1.0, 0.1)
+    assert not ok and np.array_equal(u, np.full(qp.nu, 3.0))
+    u, ok = qp.solve_cvxpy([1.0], 2.0, 3.0, 1.0, 0.1)  # the next finite solve is unaffected
+    assert ok and np.isfinite(u).all()
