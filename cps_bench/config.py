@@ -422,6 +422,7 @@ class Config:
         check(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
         check(self.threads >= 1, "threads", self.threads, "must be >= 1")
         _check_attack_windows(self)
+        _check_oracle(self)
         self.algo.check_budget(self.train)
 
 
@@ -453,6 +454,28 @@ def _check_window(cfg: Config, at: AttackConfig, replay: bool, where: str = "") 
             f"replay records one window length before the attack: the onset (step {k_a}) "
             f"must be >= the longest attack ({longest} steps){where}",
         )
+
+
+def _check_oracle(cfg: Config) -> None:
+    """``controller.oracle=true``: the fixed MPC only, without a detector (it sees the truth)."""
+    if not cfg.controller.oracle:
+        return
+    from cps_bench.controllers.oracle import ORACLE_CONTROLLERS, has_true_model
+
+    name = cfg.controller.name
+    why = (
+        f"only controller={'|'.join(ORACLE_CONTROLLERS)} has an oracle (got controller={name})"
+        if name not in ORACLE_CONTROLLERS
+        else f"the oracle is a fixed baseline: needs algo=none (got algo={cfg.algo.name})"
+        if cfg.algo.name != "none"
+        else "the oracle reads the true output: needs detector=none "
+        f"(got detector={cfg.detector.name})"
+        if cfg.detector.name != "none"
+        else "the plant provides no true model for the oracle"
+        if not has_true_model(cfg.plant)
+        else None
+    )
+    check(why is None, "controller.oracle", True, why or "")
 
 
 def _check_attack_windows(cfg: Config) -> None:

@@ -25,6 +25,9 @@ Output (default ``<sweep dir>/report/``):
   baseline of its kind, paired over seeds (:mod:`cps_bench.report_paired`).
 * ``claims.md`` — the paper's claims as holds / does not hold / undecided, with the statistic
   and CI behind each verdict (:mod:`cps_bench.report_claims`).
+* ``oracle_gap.csv`` and a "Gap to the oracle" section of ``kpis.md`` when the sweep has the
+  oracle (``mpc_oracle/none``): every configuration's paired MSE gap to it per scenario
+  (:mod:`cps_bench.report_oracle`).
 * ``detection.csv``, ``roc_<detector>.png`` and a "Detection" section of ``kpis.md`` when the
   sweep has runs with a detector: each against its twin without (:mod:`cps_bench.report_detection`).
 * ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
@@ -44,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cps_bench import report_claims, report_detection, report_paired
+from cps_bench import report_claims, report_detection, report_oracle, report_paired
 from cps_bench import report_plots as rp
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
@@ -90,6 +93,7 @@ OUTPUT_PATTERNS = (
     "error_bars.png",
     "paired.csv",
     "claims.md",
+    "oracle_gap.csv",
 )
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
 
@@ -189,6 +193,8 @@ def load_job(job_dir: Path) -> Job:
         raise ValueError("controller.name missing in .hydra/config.yaml")
     if controller == "pid" and algo == "none" and _cfg_get(cfg, "controller.tuning") == "simc":
         controller = "pid_simc"  # the SIMC-tuned fixed PID, a baseline of its own
+    if controller == "mpc" and _cfg_get(cfg, "controller.oracle"):
+        controller = "mpc_oracle"  # the oracle (true output and model), a baseline of its own
     detector = str(_cfg_get(cfg, "detector.name", "none") or "none")
     if (
         detector != "none"
@@ -596,6 +602,11 @@ def build_report(
     det_files, det_md = report_detection.write(out, configs, n_boot, seed)
     res.files += det_files
     sections += det_md
+    gap_files, gap_md = report_oracle.write(
+        out, configs, scenarios_of(configs) if configs else [], n_boot, seed
+    )
+    res.files += gap_files
+    sections += gap_md
     res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs, sections))
     if tracking_uri is not None and parent_run_id is not None:
         _log_report(tracking_uri, parent_run_id, res)

@@ -38,7 +38,8 @@ def say(msg: str) -> None:
 def run_name(cfg: Config) -> str:
     det = cfg.detector
     tail = "" if det.name == "none" else f"__{det.name}-{det.response}"
-    return f"{cfg.controller.name}__{cfg.algo.name}__{cfg.reward.name}{tail}__s{cfg.seed}"
+    ctrl = cfg.controller.name + ("-oracle" if cfg.controller.oracle else "")
+    return f"{ctrl}__{cfg.algo.name}__{cfg.reward.name}{tail}__s{cfg.seed}"
 
 
 def write_curves(curves: dict[str, list[tuple[int, float]]], path: Path) -> Path:

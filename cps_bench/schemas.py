@@ -162,6 +162,9 @@ class ControllerConfig:
     residual_scale: list[float] = field(default_factory=list)  # c, per driven parameter
     revert: float = 0.05  # log_increment: pull of log theta back towards log theta_0 per step
     obs: str = "extended"  # extended | paper (cps_bench/controllers/features.py)
+    # the MPC with the true output and plant parameters, no attack on its loop (the bound of
+    # the optimality gap; cps_bench/controllers/oracle.py); every other controller refuses it
+    oracle: bool = False
 
     def _check_action_mode(self, n_driven: int) -> None:
         one_of("controller.action_mode", self.action_mode, ACTION_MODES)

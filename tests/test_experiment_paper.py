@@ -35,8 +35,13 @@ def _jobs() -> list[dict[str, str]]:
 
 def test_paper_grid_seeds_and_baselines():
     jobs = _jobs()
-    assert len(jobs) == 2 * 2 * 4 * 5 + 4 * 5 + 5  # 80 trained, 20 + 5 baselines
-    assert Counter(j["seed"] for j in jobs) == {str(s): 21 for s in range(5)}
+    assert len(jobs) == 2 * 2 * 4 * 5 + 4 * 5 + 5 + 5  # 80 trained, 20 + 5 baselines, oracle
+    assert Counter(j["seed"] for j in jobs) == {str(s): 22 for s in range(5)}
+    oracle = [j for j in jobs if j.get("controller.oracle") == "True"]
+    assert len(oracle) == 5 and all(
+        j["controller"] == "mpc" and j["algo"] == "none" for j in oracle
+    )
+    assert load(["experiment=paper", *(f"{k}={v}" for k, v in oracle[0].items())]).controller.oracle
     simc = [j for j in jobs if j.get("controller.tuning") == "simc"]
     assert len(simc) == 5 and all(j["controller"] == "pid" and j["algo"] == "none" for j in simc)
     trained = Counter(
@@ -49,7 +54,7 @@ def test_paper_grid_seeds_and_baselines():
     }
     assert {r for _, _, r in trained} == {"exp", "pro", "lya", "lin"}
     fixed = Counter(j["controller"] for j in jobs if j["algo"] == "none")
-    assert fixed == {"pid": 10, "mpc": 5, "adaptive": 5, "koopman": 5}
+    assert fixed == {"pid": 10, "mpc": 10, "adaptive": 5, "koopman": 5}
 
 
 def test_paper_job_composes_with_16_episodes():
@@ -77,7 +82,7 @@ def square():
 
 def test_a_registered_reward_joins_the_paper_grid(square):
     jobs = _jobs()
-    assert len(jobs) == 2 * 2 * 5 * 5 + 4 * 5 + 5  # every trained configuration gets it
+    assert len(jobs) == 2 * 2 * 5 * 5 + 4 * 5 + 5 + 5  # every trained configuration gets it
     toy = [j for j in jobs if j.get("reward") == "square"]
     assert len(toy) == 2 * 2 * 5 and all(j["algo"] in ("ppo", "ddpg") for j in toy)
     assert Counter(j["controller"] for j in toy) == {"pid": 10, "mpc": 10}

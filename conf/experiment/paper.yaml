@@ -1,7 +1,8 @@
 # @package _global_
 # The paper's study: RL-PID and RL-MPC x PPO and DDPG x the four rewards (80 trained runs),
 # plus five baselines (fixed PID with manual and with SIMC gains, fixed MPC, adaptive,
-# Koopman; 25 runs), x seeds 0-4, at the default budgets; 16 evaluation episodes per scenario.
+# Koopman; 25 runs) and the oracle (the MPC with the true output and plant model, no attack
+# on its loop: the reference of the optimality gap; 5 runs), x seeds 0-4, at the default budgets; 16 evaluation episodes per scenario.
 # The grids name the registry's options (${cps_bench.choices:<kind>[,<flag>]}: every registered
 # controller, the tunable ones, the training algorithms, every reward), so a registered
 # component joins the study without an edit here.
@@ -17,6 +18,7 @@ hydra:
     grids:  # baselines first: a sweep cut short still has the references of its pairs
       - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
+      - {controller: mpc, controller.oracle: true, algo: none, seed: "0,1,2,3,4"}  # the bound
       - seed: "0,1,2,3,4"
         controller: ${cps_bench.choices:controller,tunable}
         algo: ${cps_bench.choices:algo,trains}

@@ -323,7 +323,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
     # -- the two paths -----------------------------------------------------------------------
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         t0 = time.perf_counter_ns()
-        y = tensordict.get("y_meas")
+        y = self.measurement(tensordict)
         r = tensordict.get(("ref", "r"))
         action = tensordict.get("action") if self.tunable else None
         u = self.control(r - y, y, r, action)
@@ -334,6 +334,10 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         st.u_prev, st.u = st.u, u
         tensordict.set("action", u.unsqueeze(-1))
         return tensordict
+
+    def measurement(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """What the control law acts on: ``y_meas`` (the oracle reads the true output)."""
+        return tensordict.get("y_meas")
 
     def raw_features(self, y_meas, r, mask: torch.Tensor | None = None) -> torch.Tensor:
         """The features the norm acts on, feature-major ``[4 (+5), B]``: ``z = (y_meas, r, e,

@@ -29,6 +29,9 @@ class MPCControllerConfig(ControllerConfig):
     i_max: float = 10.0  # clamp of the running error integral used by reward=lya
     solver: str = "fast"  # fast (batched exact QP) | clarabel (direct) | cvxpy (reference)
     residual_scale: list[float] = field(default_factory=lambda: [2.0])  # on rho = w_du / w_y
+    # with oracle=true: bound (w_y = w_max[0], w_du = w_min[1]: the smallest move penalty any
+    # RL-MPC can set, the MSE bound) | fixed (w_init: the fixed MPC's cost, information only)
+    oracle_weights: str = "bound"
 
     def __post_init__(self) -> None:
         check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
@@ -44,6 +47,7 @@ class MPCControllerConfig(ControllerConfig):
         self._check_action_scale(2)
         self._check_action_mode(1)
         one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
+        one_of("controller.oracle_weights", self.oracle_weights, ("bound", "fixed"))
 
 
 def solve_mpc(
@@ -145,11 +149,24 @@ class MPCWrapper(ControllerWrapper):
     from_config = classmethod(tunable_from_config)
 
 
+def build_mpc(ctx):
+    """``controller=mpc``: the MPC wrapper, or with ``controller.oracle=true`` the oracle."""
+    if not ctx.cfg.controller.oracle:
+        return MPCWrapper.from_config(ctx)
+    from cps_bench.controllers.oracle import OracleMPCWrapper
+
+    p = ctx.cfg.plant
+    return OracleMPCWrapper(
+        ctx.cfg.controller, plant_cfg=p, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds
+    )
+
+
 CONTROLLERS.register(
     "mpc",
     schema=MPCControllerConfig,
-    impl=MPCWrapper.from_config,
+    impl=build_mpc,
     order=20,
     tunable=True,
     style={"color": "tab:brown", "ls": "-."},
+    variants={"mpc_oracle": {"color": "tab:gray", "ls": ":"}},  # controller.oracle=true
 )

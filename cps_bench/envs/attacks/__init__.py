@@ -148,6 +148,9 @@ class Attack(FreshOnLoad, Transform):
                 f"attack types {list(types)} must be a non-empty subset of {ATTACKS.names()}"
             )
         self.actuator = actuator
+        # the oracle's input is not attacked: the effect is computed (its draws are taken,
+        # its window flagged) but the commanded input reaches the plant unaltered
+        self.protect_actuator = False
         self.draws = draws
         self.num_envs = B = int(num_envs)
         self.timing = AttackTiming(cfg, n_steps=n_steps, num_envs=B, draws=draws)
@@ -238,7 +241,8 @@ class Attack(FreshOnLoad, Transform):
         k = tensordict.get(("plant", "k"))
         u = tensordict.get("action")
         u_att, _ = self.corrupt(k, u.reshape(self.num_envs))
-        tensordict.set("action", u_att.reshape(u.shape))
+        if not self.protect_actuator:
+            tensordict.set("action", u_att.reshape(u.shape))
         return tensordict
 
     def _reset(
