@@ -117,6 +117,15 @@ def _hydra_groups(argv: list[str]) -> list[str]:
     return [a for a in argv if a.startswith("hydra/") and "=" in a]
 
 
+def _sweeper_args(argv: list[str]) -> list[str]:
+    """The sweeper's overrides of the command line (``hydra/sweeper=``, ``hydra.sweeper.*``)."""
+    return [
+        a
+        for a in argv
+        if a.lstrip("+~").startswith(("hydra/sweeper=", "hydra.sweeper.")) and "=" in a
+    ]
+
+
 def _unknown_keys(node: DictConfig, schema: type, prefix: str = "") -> list[str]:
     """Keys of ``node`` that its dataclass ``schema`` does not declare (``+key=...`` typos)."""
     fields = {f.name: f for f in dataclasses.fields(schema)}
@@ -156,11 +165,15 @@ def check_tracking(cfg: DictConfig) -> str | None:
     return None if why is None else f"tracking.uri={cfg.tracking.uri} is not allowed: {why}"
 
 
-def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
+def expand(
+    overrides: list[str], multirun: bool, hydra_args: list[str] | tuple[str, ...] = ()
+) -> list[list[str]]:
     """Every job's overrides (a single one unless ``multirun``).
 
     A multirun crosses the command line with the sweeper's ``params`` and, for
     ``hydra/sweeper=grids`` (named experiments), with each of its ``grids``.
+    ``hydra_args`` are the command line's ``hydra/sweeper=...`` and ``hydra.sweeper.*``
+    overrides (a grid given on the command line is checked like one in a yaml).
     """
     if not multirun:
         return [overrides]
@@ -176,7 +189,7 @@ def expand(overrides: list[str], multirun: bool) -> list[list[str]]:
         else o.input_line
         for o in parsed
     ]
-    sweeper = compose(first, return_hydra=True).hydra.sweeper
+    sweeper = compose([*first, *hydra_args], return_hydra=True).hydra.sweeper
     params = dict(sweeper.get("params") or {})
     grids = list(sweeper.get("grids") or [])
     return expand_grids(overrides, grids or None, params)
@@ -194,7 +207,7 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
     try:
         if _hydra_groups(argv):
             compose(_hydra_groups(argv), return_hydra=True)
-        jobs = expand(overrides, multirun)
+        jobs = expand(overrides, multirun, _sweeper_args(argv))
         uris: dict[str, DictConfig] = {}
         for job in jobs:
             cfg = compose(job)

@@ -100,3 +100,25 @@ def test_grid_values_resolve_through_the_registry():
     )
     with pytest.raises(ConfigError, match="the kind is one of attack, reward, controller, algo"):
         expand_grids([], [{"reward": "${cps_bench.choices:rewards}"}])
+
+
+def test_a_bad_grid_on_the_command_line_gets_the_one_line_error():
+    from cps_bench.cli import precheck
+
+    base = ["-m", "hydra/sweeper=grids", "tracking.enabled=false"]
+    bad_choice = "hydra.sweeper.grids=[{controller: nosuch, algo: none}]"
+    assert precheck([*base, bad_choice], store=False) == (
+        "controller=nosuch is not an option: one of " + ", ".join(sorted_controllers())
+    )
+    bad_value = "hydra.sweeper.grids=[{controller: pid, algo: none, eval.episodes: -3}]"
+    assert precheck([*base, bad_value], store=False) == (
+        "eval.episodes=-3 is not allowed: must be >= 1"
+    )
+    good = "hydra.sweeper.grids=[{controller: pid, algo: none, seed: '0,1'}]"
+    assert precheck([*base, good], store=False) is None
+
+
+def sorted_controllers() -> list[str]:
+    from cps_bench.registry import CONTROLLERS
+
+    return sorted(CONTROLLERS.names())

@@ -124,6 +124,9 @@ def deterministic_policy(mlp: nn.Module, low: torch.Tensor, high: torch.Tensor) 
     )
 
 
+POLICY_FORMAT = 1  # bumped when policy.pt changes in a way load_policy cannot read
+
+
 def save_policy(
     path: Path,
     policy: TensorDictModule,
@@ -136,7 +139,7 @@ def save_policy(
     """Write ``policy.pt``: plain tensors and containers, loadable with ``weights_only=True``."""
     net: BoundedMLP = policy.module
     blob = {
-        "format": 1,
+        "format": POLICY_FORMAT,
         "algo": cfg.algo.name,
         "controller": cfg.controller.name,
         "obs_dim": int(net.mlp.in_features),
@@ -163,6 +166,12 @@ def load_policy(path: Path, cfg: Config | None = None) -> tuple[TensorDictModule
         load into the evaluation env's controller wrapper (then freeze it).
     """
     blob = torch.load(Path(path), weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
+        found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise ValueError(
+            f"{path} is not a policy of format {POLICY_FORMAT} (found format {found!r}); "
+            "retrain with this version"
+        )
     if cfg is not None:
         for key, want in (("algo", cfg.algo.name), ("controller", cfg.controller.name)):
             if blob[key] != want:

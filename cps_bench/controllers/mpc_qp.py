@@ -335,7 +335,9 @@ class MPCQP:
         """
         rho = self._rho(w_y, w_du)
         H, f, tol_g = self.qp_data(x0, r, u_prev, rho)
-        return self._clarabel(H, f, tol_g, u_prev)
+        u, ok = self._clarabel(H, f, tol_g, u_prev)
+        self.fallbacks += not ok
+        return u, ok
 
     # ------------------------------------------------------------------ cvxpy reference
     @property
@@ -393,8 +395,10 @@ class MPCQP:
             par["w_y"].value, par["w_du"].value = float(w_y), float(w_du)
             prob.solve(solver="CLARABEL", **CLARABEL_TOLS)
         except Exception:  # cvxpy.SolverError and friends
+            self.fallbacks += 1
             return self._hold(u_prev), False
         if prob.status != "optimal" or u.value is None:
+            self.fallbacks += 1
             return self._hold(u_prev), False
         return np.asarray(u.value, dtype=float).copy(), True
 

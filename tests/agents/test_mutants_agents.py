@@ -8,6 +8,7 @@ import os
 import sys
 from types import SimpleNamespace
 
+import pytest
 import torch
 
 from cps_bench.agents.common import (
@@ -54,6 +55,13 @@ def test_policy_file_is_plain_and_self_describing(tmp_path):
     obs = torch.randn(5, 3)
     assert torch.equal(loaded.module(obs), policy.module(obs))
     assert torch.equal(norm_state["loc"], norm["loc"])
+
+    # a policy.pt of another format is refused with a line naming the file and the format
+    torch.save({**blob, "format": 2}, path)
+    with pytest.raises(
+        ValueError, match=r"policy.pt is not a policy of format 1 \(found format 2\)"
+    ):
+        load_policy(path, cfg)
 
 
 class _Terminal(io.StringIO):

@@ -214,3 +214,15 @@ def test_cvxpy_reference_holds_the_input_on_a_non_finite_state() -> None:
     assert not ok and np.array_equal(u, np.full(qp.nu, 3.0))
     u, ok = qp.solve_cvxpy([1.0], 2.0, 3.0, 1.0, 0.1)  # the next finite solve is unaffected
     assert ok and np.isfinite(u).all()
+
+
+@pytest.mark.parametrize("path", ["fast", "clarabel", "cvxpy"])
+def test_every_path_counts_its_failed_solves_in_fallbacks(path: str) -> None:
+    # a NaN state cannot be solved on any path: each such solve is one fallback
+    qp = nominal(5, 2)
+    solve = {"fast": qp.solve_fast, "clarabel": qp.solve_clarabel, "cvxpy": qp.solve_cvxpy}[path]
+    for expected in (1, 2):
+        u, ok = solve([float("nan")], 2.0, 3.0, 1.0, 0.1)
+        assert not ok and qp.fallbacks == expected and np.array_equal(u, np.full(qp.nu, 3.0))
+    u, ok = solve([1.0], 2.0, 3.0, 1.0, 0.1)
+    assert ok and qp.fallbacks == 2
