@@ -356,3 +356,9 @@ def format_table(rows: list[dict]) -> str:
             cells.append(f"{v:>11.4g}" if isinstance(v, float) else f"{v:>11}")
         lines.append("".join(cells))
     return "\n".join(lines)
+
+
+if __name__ == "__main__":  # python -m cps_bench.evaluate <job dir> [overrides]: evaluate-only
+    from cps_bench.reevaluate import cli
+
+    cli()

@@ -1,0 +1,252 @@
+"""Evaluate-only runs: ``python -m cps_bench.evaluate <job dir> [overrides] [--out DIR]``.
+
+Re-evaluates the controller of a finished job — a trained policy (``policy.pt`` with its
+frozen observation normaliser) or a fixed baseline (``algo=none``) — under other scenarios,
+magnitudes, channel or plant parameters (cross-evaluation), e.g.::
+
+    python -m cps_bench.evaluate outputs/2026-12-13/10-00-00_mpc_ppo_lya_s0 attack.bias=1.0
+    python -m cps_bench.evaluate <job dir> channel.p_drop=0.3 'eval.heldout=[]'
+
+The configuration is the job's own (``.hydra/overrides.yaml`` composed again, then any
+value whose default has changed since the job ran is taken from its ``.hydra/config.yaml``)
+with the new overrides on top. A job with a calibrated detector keeps its calibration
+(``detector_calibration.json``) unless an override touches ``detector``. Training-phase
+KPIs (``train_time_s``, ``train_cpu_s``, ``cpu_pct`` of a trained job) are the source's.
+With no overrides the KPIs of ``eval/kpis.csv`` are reproduced exactly, except the
+measured compute times (``step_time_*``, a baseline's ``cpu_pct``).
+
+Output: a new job directory (default ``outputs/reeval/<date>/<time>_<run name>``) with
+``.hydra/config.yaml`` and ``overrides.yaml``, ``source.json`` (where it came from),
+``eval/``, ``plots/`` and a copy of ``policy.pt``, so it can itself be re-evaluated or
+read by the report; and an MLflow run ``<run name>__reeval`` tagged ``source_run_id``,
+``source_job_dir`` and ``reeval_overrides``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import torch
+import yaml
+from omegaconf import DictConfig, OmegaConf
+
+from cps_bench.config import ConfigError, to_object
+
+TRAINING_KPIS = ("train_time_s", "train_cpu_s", "cpu_pct")
+
+
+class ReevalError(Exception):
+    """A bad command line: the message is the one line after ``error: ``."""
+
+
+def _fail(key: str, value: object, why: str) -> ReevalError:
+    return ReevalError(f"{key}={value} is not allowed: {why}")
+
+
+def parse_args(argv: list[str]) -> tuple[Path, list[str], Path | None]:
+    """``(job dir, overrides, --out)`` from the command line."""
+    out, rest, it = None, [], iter(argv)
+    for a in it:
+        if a == "--out" or a.startswith("--out="):
+            value = a.split("=", 1)[1] if "=" in a else next(it, "")
+            if not value:
+                raise _fail("--out", "", "needs a directory")
+            out = Path(value)
+        elif a.startswith("-"):
+            raise _fail(a, "", "unknown option (usage: <job dir> [overrides] [--out DIR])")
+        else:
+            rest.append(a)
+    if not rest:
+        raise ReevalError("job_dir= is not allowed: give the job directory to re-evaluate")
+    job_dir, overrides = Path(rest[0]), rest[1:]
+    if not job_dir.is_dir():
+        raise _fail("job_dir", job_dir, "not a directory")
+    if not (job_dir / ".hydra" / "config.yaml").is_file():
+        raise _fail("job_dir", job_dir, "not a job directory (no .hydra/config.yaml)")
+    bad = [o for o in overrides if "=" not in o]
+    if bad:
+        raise _fail(bad[0], "", "an override is key=value")
+    return job_dir, overrides, out
+
+
+def _flat(node, prefix: str = "") -> dict[str, object]:
+    if isinstance(node, dict):
+        out: dict[str, object] = {}
+        for k, v in node.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: node}
+
+
+def _touched(key: str, overrides: list[str]) -> bool:
+    """Whether an override sets ``key`` or a group/node above it."""
+    for o in overrides:
+        k = o.split("=", 1)[0].lstrip("+~")
+        if key == k or key.startswith(f"{k}.") or k.startswith(f"{key}."):
+            return True
+    return False
+
+
+def compose_job(job_dir: Path, overrides: list[str]) -> tuple[DictConfig, list[str]]:
+    """The job's config with ``overrides`` on top, and the job's own overrides."""
+    from cps_bench.cli import _one_line, check_job
+    from cps_bench.config import compose
+
+    ov_path = job_dir / ".hydra" / "overrides.yaml"
+    original = (
+        [str(o) for o in (yaml.safe_load(ov_path.read_text()) or [])] if ov_path.is_file() else []
+    )
+    stored = yaml.safe_load((job_dir / ".hydra" / "config.yaml").read_text()) or {}
+    try:
+        dcfg = compose([*original, *overrides])
+        err = check_job(dcfg)
+    except ConfigError as exc:
+        raise ReevalError(str(exc)) from None
+    except Exception as exc:  # Hydra's composition and override-parser errors
+        raise ReevalError(_one_line(exc)) from None
+    if err is not None:
+        raise ReevalError(err)
+    now = _flat(OmegaConf.to_container(compose(original), resolve=True))
+    for key, value in _flat(stored).items():  # defaults changed since the job ran
+        if key in now and now[key] != value and not _touched(key, overrides):
+            OmegaConf.update(dcfg, key, value, merge=False)
+    return dcfg, original
+
+
+def _policy(job_dir: Path, cfg):
+    """``(policy, norm_state)`` of a trained job; ``(None, None)`` for a baseline."""
+    if cfg.algo.name == "none":
+        return None, None
+    path = job_dir / "policy.pt"
+    if not path.is_file():
+        raise _fail(
+            "job_dir", job_dir, f"no policy.pt (a trained algo={cfg.algo.name} job's policy)"
+        )
+    from cps_bench.assembly import make_env
+    from cps_bench.controllers.base import controller_of
+    from cps_bench.training import load_policy
+
+    try:
+        policy, norm_state = load_policy(path, cfg)
+    except ValueError as exc:
+        raise _fail("job_dir", job_dir, str(exc)) from None
+    probe = make_env(cfg, 1, detector={"threshold": 1.0, "sigma": 1.0})  # shapes only
+    want = int(controller_of(probe).norm.sum.numel())
+    got = int(norm_state["sum"].numel())
+    if got != want:
+        raise _fail(
+            "overrides", "", f"the policy observes {got} normalised features, this config gives "
+            f"{want} (an override changed the observation: controller.obs or detector)"
+        )  # fmt: skip
+    return policy, norm_state
+
+
+def _detector(job_dir: Path, cfg, overrides: list[str], out_dir: Path, say):
+    """The source's detector calibration (unless ``detector`` is overridden), else a new one."""
+    from cps_bench.detection import CALIBRATION_FILE, Calibration, calibrate_run
+
+    if cfg.detector.name == "none":
+        return cfg
+    path = job_dir / CALIBRATION_FILE
+    if path.is_file() and not _touched("detector", overrides):
+        cal = Calibration(**json.loads(path.read_text()))
+        cal.save(out_dir / CALIBRATION_FILE)
+        say(f"[cps_bench] detector calibration of the source: threshold={cal.threshold:.4g}")
+        return cal.apply(cfg)
+    return calibrate_run(cfg, out_dir, None, say)
+
+
+def _source_training(job_dir: Path, algo: str) -> dict[str, float]:
+    from cps_bench.report import read_kpis
+
+    path = job_dir / "eval" / "kpis.csv"
+    if algo == "none" or not path.is_file():
+        return {}
+    row = read_kpis(path).get("all", {})
+    return {k: row[k] for k in TRAINING_KPIS if k in row}
+
+
+def default_out(name: str) -> Path:
+    return (
+        Path("outputs")
+        / "reeval"
+        / time.strftime("%Y-%m-%d")
+        / f"{time.strftime('%H-%M-%S')}_{name}"
+    )
+
+
+def _write_job_files(out_dir: Path, dcfg: DictConfig, overrides: list[str], source: dict) -> None:
+    hydra_dir = out_dir / ".hydra"
+    hydra_dir.mkdir(parents=True, exist_ok=True)
+    (hydra_dir / "config.yaml").write_text(OmegaConf.to_yaml(dcfg, resolve=True))
+    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    (out_dir / "source.json").write_text(json.dumps(source, indent=2) + "\n")
+
+
+def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None, say=print) -> Path:
+    """Re-evaluate the job in ``job_dir`` under ``overrides`` into a new directory (returned)."""
+    from cps_bench import jobs, run, tracking
+    from cps_bench.envs.draws import seed_everything
+
+    dcfg, original = compose_job(job_dir, overrides)
+    try:
+        cfg = to_object(dcfg)
+    except ConfigError as exc:
+        raise ReevalError(str(exc)) from None
+    policy, norm_state = _policy(job_dir, cfg)
+    name = run.run_name(cfg)
+    out_dir = Path(out_dir) if out_dir is not None else default_out(name)
+    if (out_dir / "eval" / "kpis.csv").exists():
+        raise _fail("--out", out_dir, "holds an evaluation already")
+    source_state = jobs.read_state(job_dir) or {}
+    source = {
+        "source_job_dir": str(job_dir.resolve()),
+        "source_run_id": source_state.get("run_id") or "",
+        "overrides": overrides,
+        "source_overrides": original,
+    }
+    _write_job_files(out_dir, dcfg, [*original, *overrides], source)
+    if policy is not None:
+        shutil.copy2(job_dir / "policy.pt", out_dir / "policy.pt")
+    torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+    say(
+        f"[cps_bench] re-evaluating {job_dir} -> {out_dir}"
+        + (f" with {' '.join(overrides)}" if overrides else "")
+    )
+    uri = cfg.tracking.uri or tracking.default_uri()
+    tags = {
+        **run.job_tags(cfg, out_dir, jobs.config_hash(dcfg)),
+        "source_run_id": source["source_run_id"],
+        "source_job_dir": source["source_job_dir"],
+        "reeval_overrides": " ".join(overrides),
+    }
+    params = tracking.flatten(OmegaConf.to_container(dcfg, resolve=True))
+    with tracking.Tracker(uri, cfg.tracking.experiment, f"{name}__reeval", params=params,
+                          tags=tags, enabled=cfg.tracking.enabled) as tr:  # fmt: skip
+        cfg = _detector(job_dir, cfg, overrides, out_dir, say)
+        trained = run.Trained(policy, norm_state, **_source_training(job_dir, cfg.algo.name))
+        ev = run.evaluate_phase(cfg, trained)
+        run.log_results(tr, ev, out_dir, name)
+        tr.log_artifact(out_dir / "source.json")
+        if tr.run_id:
+            say(
+                f"[cps_bench] MLflow run {tr.run_id} in {uri} (source run {source['source_run_id'] or '?'})"
+            )
+    jobs.write_state(out_dir, status="FINISHED", name=name, run_id=tr.run_id, ended=time.time(),
+                     mse=float(ev.all_row["mse"]), source=source)  # fmt: skip
+    return out_dir
+
+
+def cli(argv: list[str] | None = None) -> None:
+    """The command line; bad input ends in one ``error: ...`` line and exit status 2."""
+    try:
+        job_dir, overrides, out = parse_args(sys.argv[1:] if argv is None else argv)
+        reevaluate(job_dir, overrides, out, say=lambda m: print(m, flush=True))
+    except ReevalError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
