@@ -8,6 +8,8 @@ overrides of the default config), e.g.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import gymnasium
@@ -21,26 +23,62 @@ from cps_bench.controllers.base import controller_of
 from cps_bench.scenarios import training_config
 
 ENV_IDS = {"cps_bench/RLPID-v0": "pid", "cps_bench/RLMPC-v0": "mpc"}
+INTERFACES = ("v1", "v0")
+CALIB_SEED = 20_261_214  # the generator seed of the v1 normaliser's calibration episodes
+CALIB_EPISODES = 16
+_NORM_CACHE: dict[str, dict[str, torch.Tensor]] = {}
+
+
+def fixed_norm_state(cfg: Config, attacks: list[str]) -> dict[str, torch.Tensor]:
+    """The v1 normaliser: fitted on the fixed controller's episodes, the same for every seed.
+
+    :data:`CALIB_EPISODES` episodes of ``training_config(cfg)`` (the training attack mix and
+    magnitudes) at the zero action, generator seeded :data:`CALIB_SEED`; cached per config.
+    """
+    from cps_bench.evaluate import zero_policy
+
+    key = repr((replace(cfg, seed=0), sorted(attacks)))
+    if key not in _NORM_CACHE:
+        env = make_env(training_config(cfg), CALIB_EPISODES, attacks=attacks, seed=CALIB_SEED)
+        with torch.no_grad():
+            env.rollout(cfg.episode.steps, zero_policy(env), break_when_any_done=False)
+        state = controller_of(env).norm.state_dict()
+        _NORM_CACHE[key] = {k: v.clone() for k, v in state.items()}
+    return _NORM_CACHE[key]
 
 
 class CPSGymEnv(gymnasium.Env):
     """``make_env(cfg, 1, attacks=cfg.train.attacks)`` behind the gymnasium API.
 
-    The agent's action is the controller wrapper's action (gain or weight increments,
-    ``Box(-Δ, Δ)``); the observation is the wrapper's (``[z normalised online, parameters
-    scaled to [0, 1], s_k]``, float32), the reward the configured one. Episodes never
-    terminate; they are truncated after ``episode.steps`` steps (stepping on without a reset
-    raises). ``info`` carries the true output ``y``, the measurement ``y_meas`` the
-    controller used, the input ``u`` it commanded and the ground-truth ``attack`` flag.
+    The agent's action is the controller wrapper's action (``Box(-1, 1)`` for the default
+    residual mode, ``Box(-Δ, Δ)`` for increments); the observation is the wrapper's
+    (``[z normalised, parameters, s_k]``, float32), the reward the configured one. ``info``
+    carries the true output ``y``, the measurement ``y_meas`` the controller used, the input
+    ``u`` it commanded and the ground-truth ``attack`` flag. Stepping on after the end of an
+    episode without a reset raises.
+
+    ``interface`` (docs/gym.md):
+
+    * ``v1`` (default): the observation normaliser is **fixed**: fitted once per config on
+      :data:`CALIB_EPISODES` episodes of the fixed controller (zero action) of the training
+      distribution with the generator seeded :data:`CALIB_SEED`, then frozen, so every
+      instance of a config, in training and in evaluation, maps a state to the same
+      observation (:meth:`norm_state` is what :func:`cps_bench.evaluate.evaluate` needs).
+      The episode **terminates** after ``episode.steps`` steps: the observation holds the
+      time ``s_k = k/N``, so the horizon is part of the task (the last step does not
+      bootstrap), as in cps_bench's own training (``algo.time_limit_terminal``).
+    * ``v0`` (the first adapter): the normaliser adapts online in every instance (each of a
+      vector of envs with its own statistics; a seeded reset clears them) and the episode is
+      *truncated* after ``episode.steps`` steps.
 
     Seeding: ``reset(seed=s)`` re-seeds the environment's generator (plant draws, channel,
-    attacks) and, unless the wrapper's normalisation is frozen, clears the online
-    observation statistics, so that a seeded reset restarts the whole stream reproducibly.
-    ``reset()`` without a seed goes on with the stream.
+    attacks), so that a seeded reset restarts the whole stream reproducibly; ``reset()``
+    without a seed goes on with the stream.
 
     Args:
         cfg: the validated config (controller, reward, channel, ...).
         attacks: attack types drawn per episode; default ``cfg.train.attacks``.
+        interface: ``v1`` | ``v0``.
 
     Example:
         >>> from cps_bench.config import load
@@ -52,12 +90,20 @@ class CPSGymEnv(gymnasium.Env):
 
     metadata: dict[str, Any] = {"render_modes": []}
 
-    def __init__(self, cfg: Config, *, attacks: list[str] | None = None):
+    def __init__(self, cfg: Config, *, attacks: list[str] | None = None, interface: str = "v1"):
         super().__init__()
+        if interface not in INTERFACES:
+            raise ValueError(
+                f"interface={interface!r} is not allowed: one of {', '.join(INTERFACES)}"
+            )
         self.cfg = cfg
+        self.interface = interface
         types = list(cfg.train.attacks) if attacks is None else list(attacks)
         self.env = make_env(training_config(cfg), 1, attacks=types)
         self.wrapper = w = controller_of(self.env)
+        if interface == "v1":
+            w.norm.load_state_dict(fixed_norm_state(cfg, types))
+            w.freeze_norm(True)
         spec = self.env.action_spec
         self._action_dtype = spec.dtype
         self.action_space = spaces.Box(
@@ -80,11 +126,18 @@ class CPSGymEnv(gymnasium.Env):
         self._ended = True
 
     # -- helpers -----------------------------------------------------------------------------
-    def _obs(self, td) -> np.ndarray:
+    def _agent_obs(self, obs: np.ndarray) -> np.ndarray:
+        """The wrapper's observations ``[..., dim]`` as the agent receives them."""
         # Clipping only acts for a frozen, never fitted normaliser (raw z) or params outside
         # their bounds; the copy makes every returned array independent of the tensors.
-        obs = td.get("observation")[0].numpy()
         return np.clip(obs, self._obs_low, self._obs_high)
+
+    def _env_action(self, action: np.ndarray) -> torch.Tensor:
+        """The agent's actions ``[..., action_dim]`` as the wrapper's action tensor."""
+        return torch.as_tensor(np.asarray(action, dtype=np.float32), dtype=self._action_dtype)
+
+    def _obs(self, td) -> np.ndarray:
+        return self._agent_obs(td.get("observation")[0].numpy())
 
     @staticmethod
     def _info(td) -> dict[str, Any]:
@@ -99,6 +152,27 @@ class CPSGymEnv(gymnasium.Env):
         norm = self.wrapper.norm
         if not norm.frozen:  # through load_state_dict, so that derived caches are dropped too
             norm.load_state_dict({k: torch.zeros_like(v) for k, v in norm.state_dict().items()})
+
+    def norm_state(self) -> dict[str, torch.Tensor]:
+        """The observation normaliser's state now (v1: the fixed one), for the evaluation."""
+        return {k: v.clone() for k, v in self.wrapper.norm.state_dict().items()}
+
+    def torchrl_policy(self, predict: Callable[[np.ndarray], np.ndarray]):
+        """A policy for :func:`cps_bench.evaluate.evaluate` from ``predict(obs) -> action``.
+
+        ``predict`` is the agent as it was trained on this adapter (e.g.
+        ``lambda o: model.predict(o, deterministic=True)[0]``); it receives the batch of
+        observations exactly as :meth:`step` returns them and its actions are mapped as
+        :meth:`step` maps them, so the evaluation scores what the agent learned.
+        """
+
+        def policy(td):
+            obs = self._agent_obs(td.get("observation").numpy())
+            act = np.asarray(predict(obs), dtype=np.float32).reshape(obs.shape[0], -1)
+            td.set("action", self._env_action(act).to(td.get("observation").dtype))
+            return td
+
+        return policy
 
     # -- gymnasium API -----------------------------------------------------------------------
     def reset(
@@ -116,7 +190,7 @@ class CPSGymEnv(gymnasium.Env):
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._ended:
             raise RuntimeError("the episode has ended (or not started): call reset() first")
-        a = torch.as_tensor(np.asarray(action, dtype=np.float32), dtype=self._action_dtype)
+        a = self._env_action(action)
         td = self._td
         td.set("action", a.reshape(1, -1))
         # TransformedEnv._step is what env.step wraps (minus shape/done bookkeeping that the
@@ -125,6 +199,8 @@ class CPSGymEnv(gymnasium.Env):
         self._td = nxt
         truncated = bool(nxt.get("truncated").item())
         terminated = bool(nxt.get("terminated").item())
+        if self.interface == "v1":  # the horizon is part of the task (s_k is observed)
+            terminated, truncated = terminated or truncated, False
         self._ended = truncated or terminated
         return self._obs(nxt), nxt.get("reward").item(), terminated, truncated, self._info(nxt)
 

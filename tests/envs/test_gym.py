@@ -52,16 +52,20 @@ def test_spaces_follow_config() -> None:
     np.testing.assert_allclose(env.action_space.high, np.ones(3), rtol=1e-6)
 
 
-def test_episode_is_truncated_after_300_steps() -> None:
-    env = gymnasium.make("cps_bench/RLPID-v0", disable_env_checker=True).unwrapped
+@pytest.mark.parametrize("interface", ["v1", "v0"])
+def test_episode_ends_after_300_steps(interface: str) -> None:
+    """v1: the horizon terminates the episode (s_k is observed); v0: it was truncated."""
+    env = gymnasium.make(
+        "cps_bench/RLPID-v0", disable_env_checker=True, interface=interface
+    ).unwrapped
     env.action_space.seed(0)
     obs, info = env.reset(seed=0)
     assert set(info) == {"y", "y_meas", "u", "attack"}
     for k in range(1, 301):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert obs in env.observation_space and isinstance(reward, float)
-        assert terminated is False
-        assert truncated is (k == 300), k
+        assert terminated is (k == 300 and interface == "v1"), k
+        assert truncated is (k == 300 and interface == "v0"), k
     with pytest.raises(RuntimeError, match="reset"):
         env.step(env.action_space.sample())
     env.reset()
@@ -73,7 +77,7 @@ def test_overrides_reach_the_config() -> None:
     assert env.cfg.episode.steps == 40
     env.reset(seed=1)
     steps = 1
-    while not env.step(np.zeros(3, np.float32))[3]:
+    while not env.step(np.zeros(3, np.float32))[2]:
         steps += 1
     assert steps == 40
 
@@ -99,7 +103,7 @@ def test_same_seed_same_first_observations() -> None:
 def test_matches_torchrl_rollout() -> None:
     """The adapter's fast step path gives the same stream as the TorchRL env it wraps."""
     cfg = load(["controller=pid", "seed=3"])
-    gym_env = CPSGymEnv(cfg)
+    gym_env = CPSGymEnv(cfg, interface="v0")
     env = make_env(training_config(cfg), 1, attacks=cfg.train.attacks)
     env.set_seed(11)
     td = env.reset()
@@ -116,3 +120,54 @@ def test_matches_torchrl_rollout() -> None:
         assert reward == nxt["reward"].item()
         assert info["y"] == nxt["plant", "y"].item() and info["u"] == nxt["controller", "u"].item()
         td = nxt
+
+
+def test_v1_normaliser_is_fixed_and_shared_by_every_instance() -> None:
+    from cps_bench.envs.gym import CALIB_EPISODES
+
+    a = gymnasium.make("cps_bench/RLPID-v0", overrides=["seed=1"]).unwrapped
+    b = gymnasium.make("cps_bench/RLPID-v0", overrides=["seed=2"]).unwrapped
+    state = a.norm_state()
+    assert float(state["count"]) == CALIB_EPISODES * 301  # 16 episodes: reset + 300 steps
+    for key, value in b.norm_state().items():
+        torch.testing.assert_close(value, state[key], rtol=0, atol=0)
+    a.reset(seed=0)
+    for _ in range(400):  # more than one episode, through an unseeded reset
+        if a.step(a.action_space.sample())[2]:
+            a.reset()
+    torch.testing.assert_close(a.norm_state()["sum"], state["sum"], rtol=0, atol=0)
+    # the agent's view of a state is the same whichever instance and history produced it
+    np.testing.assert_array_equal(_first_obs(a, 5), _first_obs(b, 5))
+    # the fitted features are centred on the calibration distribution: the first one, y_meas
+    # (a level of 1-2), has mean 0 and unit variance over those episodes
+    n = float(state["count"])
+    mean = float(state["sum"][0]) / n
+    var = float(state["sum_sq"][0]) / n - mean**2
+    assert 1.0 < mean < 2.0 and 0.05 < var < 1.0
+
+
+def test_v0_normaliser_adapts_per_instance() -> None:
+    a = gymnasium.make("cps_bench/RLPID-v0", interface="v0").unwrapped
+    a.reset(seed=0)
+    first = a.norm_state()["count"].item()
+    a.step(np.zeros(3, np.float32))
+    assert a.norm_state()["count"].item() == first + 1
+
+
+@pytest.mark.parametrize("interface", ["v1", "v0"])
+def test_torchrl_policy_scores_the_agent_as_it_was_trained(interface: str) -> None:
+    """The zero action through the adapter's policy is the fixed controller, bit for bit."""
+    from cps_bench.evaluate import evaluate
+
+    cfg = load(["controller=mpc", "eval.episodes=2", "eval.heldout=[]", "eval.timing_steps=5"])
+    env = CPSGymEnv(cfg, interface=interface)
+    seen = []
+
+    def predict(obs):
+        seen.append(obs.shape)
+        return np.zeros((obs.shape[0], 1), np.float32)
+
+    ev = evaluate(cfg, policy=env.torchrl_policy(predict), norm_state=env.norm_state())
+    fixed = evaluate(cfg)
+    assert [r["mse"] for r in ev.rows] == [r["mse"] for r in fixed.rows]
+    assert seen[0] == (2, env.observation_space.shape[0])
