@@ -10,7 +10,9 @@ each, evaluation seed ``seed + eval.seed_offset``) through the adapter's own
 agent trained with; the observation normaliser of env 0, frozen; and, as a user who
 re-creates the env gets it, the normaliser of a new env of the id), on the same draws as the
 fixed controller (``policy=None``, same config and seed), so ``ratio = mse(SB3) /
-mse(fixed)`` is a paired comparison.
+mse(fixed)`` is a paired comparison. Besides, :func:`gym_user_eval` measures what a
+gymnasium user would: the MSE over 16 seeded episodes of a new env of the id, the agent
+against the zero action.
 
 ``--interface`` selects the adapter's interface: ``v1`` (the default of ``CPSGymEnv``) or
 ``v0`` (the one the first measurement used; see ``cps_bench/envs/gym.py``).
@@ -73,15 +75,46 @@ def train_sb3(controller: str, seed: int, interface: str, overrides: list[str], 
     return model, env0, timing
 
 
-def fresh_norm_state(controller: str, seed: int, interface: str, overrides: list[str]) -> dict:
-    """The observation normaliser of a new env of the id, as a user re-creating it gets it."""
+def new_env(controller: str, seed: int, interface: str, overrides: list[str]):
+    """A new env of the id, as a user re-creating it to evaluate gets it."""
     import gymnasium
 
     import cps_bench.envs.gym  # noqa: F401
 
-    env = gymnasium.make(ENV_IDS[controller], overrides=[f"seed={seed}", *overrides],
-                         interface=interface)  # fmt: skip
-    return env.unwrapped.wrapper.norm.state_dict()
+    return gymnasium.make(
+        ENV_IDS[controller], overrides=[f"seed={seed}", *overrides], interface=interface
+    )
+
+
+def fresh_norm_state(controller: str, seed: int, interface: str, overrides: list[str]) -> dict:
+    """The observation normaliser of a new env of the id (before any step)."""
+    return new_env(controller, seed, interface, overrides).unwrapped.wrapper.norm.state_dict()
+
+
+GYM_EVAL_SEED = 1_000_000
+
+
+def gym_user_eval(env, predict, episodes: int = 16) -> dict[str, float]:
+    """What a gymnasium user measures: MSE of ``r - y`` (from ``info``) over ``episodes``
+    seeded episodes (``reset(seed=GYM_EVAL_SEED + i)``, the training distribution) of a
+    new env of the id, for the agent and for the zero action (the fixed controller)."""
+    import numpy as np
+
+    zero = np.zeros(env.action_space.shape, np.float32)
+    out = {}
+    for name, act in (("sb3", predict), ("fixed", lambda obs: zero)):
+        se, n = 0.0, 0
+        for i in range(episodes):
+            obs, info = env.reset(seed=GYM_EVAL_SEED + i)
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(act(obs))
+                se += (info["r"] - info["y"]) ** 2
+                n += 1
+                done = terminated or truncated
+        out[name] = se / n
+    out["ratio"] = out["sb3"] / out["fixed"]
+    return out
 
 
 def kpis(ev) -> dict:
@@ -100,6 +133,10 @@ def run_one(controller: str, seed: int, interface: str, overrides: list[str], fr
     policy = env0.torchrl_policy(lambda obs: model.predict(obs, deterministic=True)[0])
     sb3 = kpis(evaluate(cfg, policy=policy, norm_state=env0.wrapper.norm.state_dict()))
     sb3_fresh = kpis(evaluate(cfg, policy=policy, norm_state=fresh))
+    user = gym_user_eval(
+        new_env(controller, seed, interface, overrides),
+        lambda obs: model.predict(obs, deterministic=True)[0],
+    )
     out = {
         "controller": controller,
         "seed": seed,
@@ -109,6 +146,7 @@ def run_one(controller: str, seed: int, interface: str, overrides: list[str], fr
         "sb3_fresh_env": sb3_fresh,
         "ratio_all_mse": sb3["all.mse"] / fixed["all.mse"],
         "ratio_all_mse_fresh_env": sb3_fresh["all.mse"] / fixed["all.mse"],
+        "gym_user_eval": user,
         "ratio_all_heldout_mse": sb3["all_heldout.mse"] / fixed["all_heldout.mse"],
         **timing,
     }
@@ -116,7 +154,8 @@ def run_one(controller: str, seed: int, interface: str, overrides: list[str], fr
         f"[sb3] {controller} seed={seed} interface={interface}: all.mse {sb3['all.mse']:.4f} "
         f"vs fixed {fixed['all.mse']:.4f} ({out['ratio_all_mse']:.3f}x), held out "
         f"{out['ratio_all_heldout_mse']:.3f}x; with a new env's normaliser "
-        f"{out['ratio_all_mse_fresh_env']:.3f}x; {timing['train_cpu_s']:.0f} CPU s",
+        f"{out['ratio_all_mse_fresh_env']:.3f}x; gym-user evaluation {user['ratio']:.3f}x; "
+        f"{timing['train_cpu_s']:.0f} CPU s",
         flush=True,
     )
     return out
@@ -138,6 +177,11 @@ def summary(runs: list[dict]) -> dict:
                 r["ratio_all_heldout_mse"] for r in rs
             ),
             "seeds_better_all_mse": sum(r["ratio_all_mse"] < 1 for r in rs),
+            "median_ratio_gym_user_eval": statistics.median(
+                r["gym_user_eval"]["ratio"] for r in rs if "gym_user_eval" in r
+            )
+            if any("gym_user_eval" in r for r in rs)
+            else None,
         }
         for g, rs in groups.items()
     }

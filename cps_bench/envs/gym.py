@@ -53,7 +53,7 @@ class CPSGymEnv(gymnasium.Env):
     The agent's action is the controller wrapper's action (``Box(-1, 1)`` for the default
     residual mode, ``Box(-Δ, Δ)`` for increments); the observation is the wrapper's
     (``[z normalised, parameters, s_k]``, float32), the reward the configured one. ``info``
-    carries the true output ``y``, the measurement ``y_meas`` the controller used, the input
+    carries the reference ``r``, the true output ``y``, the measurement ``y_meas`` the controller used, the input
     ``u`` it commanded and the ground-truth ``attack`` flag. Stepping on after the end of an
     episode without a reset raises.
 
@@ -142,6 +142,7 @@ class CPSGymEnv(gymnasium.Env):
     @staticmethod
     def _info(td) -> dict[str, Any]:
         return {
+            "r": td.get(("ref", "r")).item(),
             "y": td.get(("plant", "y")).item(),
             "y_meas": td.get("y_meas").item(),
             "u": td.get(("controller", "u")).item(),

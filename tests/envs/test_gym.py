@@ -60,7 +60,7 @@ def test_episode_ends_after_300_steps(interface: str) -> None:
     ).unwrapped
     env.action_space.seed(0)
     obs, info = env.reset(seed=0)
-    assert set(info) == {"y", "y_meas", "u", "attack"}
+    assert set(info) == {"r", "y", "y_meas", "u", "attack"}
     for k in range(1, 301):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert obs in env.observation_space and isinstance(reward, float)
