@@ -60,9 +60,13 @@ def hms(seconds: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
+ORACLE_TAG = "-oracle__"  # in the run name of controller.oracle=true (cps_bench.run.run_name)
+
+
 def snapshot(sweep_dir: Path, total: int, t0: float, parallel: int = 1) -> Snapshot:
     """Counts of the jobs that ended since ``t0`` (wall clock), ETA from their durations.
 
+    The best job is the lowest ``all.mse`` but the oracle's (the bound of the others).
     The ETA is the remaining jobs times the mean duration of the jobs that ran to the
     end, divided by how many ran at once (``parallel``, at least the jobs running now).
     """
@@ -71,7 +75,8 @@ def snapshot(sweep_dir: Path, total: int, t0: float, parallel: int = 1) -> Snaps
     for name, st in jobs.states(sweep_dir).items():
         status = st.get("status")
         mse = st.get("mse")
-        if status in jobs.DONE and mse is not None and math.isfinite(mse) and mse < best[0]:
+        ok = status in jobs.DONE and mse is not None and math.isfinite(mse)
+        if ok and mse < best[0] and ORACLE_TAG not in st.get("name", name):  # not the bound
             best = (float(mse), st.get("name", name))
         if status == "RUNNING" and st.get("started", 0) >= t0:
             running += 1

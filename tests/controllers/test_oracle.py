@@ -35,6 +35,13 @@ def test_oracle_is_refused_outside_the_fixed_mpc(overrides, reason):
     assert "\n" not in msg
 
 
+def test_run_name_marks_the_oracle():
+    from cps_bench.run import run_name
+
+    assert run_name(_oracle()) == "mpc-oracle__none__lya__s3"
+    assert run_name(load(["controller=mpc", "seed=3"])) == "mpc__none__lya__s3"
+
+
 def test_bad_oracle_weights_name_the_key():
     with pytest.raises(
         ConfigError, match=r"^controller.oracle_weights='best' is not allowed: one of bound, fixed"
