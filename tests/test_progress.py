@@ -36,14 +36,7 @@ def test_snapshot_counts_eta_and_best(tmp_path):
     assert s.metrics()["sweep/eta_s"] == pytest.approx(140.0)
     assert progress.snapshot(tmp_path, total=3, t0=t0).eta_s == 0.0  # nothing left
     # the oracle (controller.oracle=true) is the bound, never the best job of a sweep
-    _job(
-        tmp_path,
-        "5_o",
-        status="FINISHED",
-        ended=t0 + 60,
-        mse=0.01,
-        name="mpc-oracle__none__lya__s0",
-    )
+    _job(tmp_path, "mpc-oracle__none__lya__s0", status="FINISHED", ended=t0 + 60, mse=0.01)
     s = progress.snapshot(tmp_path, total=10, t0=t0)
     assert (s.best_mse, s.best_job) == (0.1, "4_e") and s.done == 3
 
