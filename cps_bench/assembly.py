@@ -85,7 +85,8 @@ def make_env(
         ),
     ]
     # the oracle (controller.oracle=true) commands the plant input without an attack on it
-    transforms[1].protect_actuator = controller and bool(cfg.controller.oracle)
+    attack = next(t for t in transforms if isinstance(t, Attack))
+    attack.protect_actuator = controller and bool(cfg.controller.oracle)
     if controller and cfg.detector.name != "none":
         transforms.append(make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {})))
     if controller:

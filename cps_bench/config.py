@@ -462,20 +462,16 @@ def _check_oracle(cfg: Config) -> None:
         return
     from cps_bench.controllers.oracle import ORACLE_CONTROLLERS, has_true_model
 
-    name = cfg.controller.name
-    why = (
-        f"only controller={'|'.join(ORACLE_CONTROLLERS)} has an oracle (got controller={name})"
-        if name not in ORACLE_CONTROLLERS
-        else f"the oracle is a fixed baseline: needs algo=none (got algo={cfg.algo.name})"
-        if cfg.algo.name != "none"
-        else "the oracle reads the true output: needs detector=none "
-        f"(got detector={cfg.detector.name})"
-        if cfg.detector.name != "none"
-        else "the plant provides no true model for the oracle"
-        if not has_true_model(cfg.plant)
-        else None
-    )
-    check(why is None, "controller.oracle", True, why or "")
+    name, algo, det = cfg.controller.name, cfg.algo.name, cfg.detector.name
+    allowed = "|".join(ORACLE_CONTROLLERS)
+    key = "controller.oracle"
+    check(name in ORACLE_CONTROLLERS, key, True,
+          f"only controller={allowed} has an oracle (got controller={name})")  # fmt: skip
+    check(algo == "none", key, True,
+          f"the oracle is a fixed baseline: needs algo=none (got algo={algo})")  # fmt: skip
+    check(det == "none", key, True,
+          f"the oracle reads the true output: needs detector=none (got detector={det})")  # fmt: skip
+    check(has_true_model(cfg.plant), key, True, "the plant provides no true model for the oracle")
 
 
 def _check_attack_windows(cfg: Config) -> None:
