@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from cps_bench.config import ConfigError, load
-from cps_bench.controllers.oracle import OracleMPCWrapper, lpv_true_model
+from cps_bench.controllers.mpc import OracleMPCWrapper
+from cps_bench.controllers.oracle import lpv_true_model
 from cps_bench.evaluate import evaluate, run_scenario
 
 SMALL = ["eval.episodes=4", "eval.timing_steps=20", "seed=3"]
