@@ -147,3 +147,14 @@ def test_module_entry_point(tmp_path):
     assert proc.stderr.strip() == (
         f"error: job_dir={tmp_path} is not allowed: not a job directory (no .hydra/config.yaml)"
     )
+
+
+def test_a_detector_keeps_its_calibration(jobs):
+    root, uri, _, _ = jobs
+    common = [*SMALL, f"tracking.uri={uri}", "debug=smoke", "detector.calib_episodes=4"]
+    job = _job(root, "mpc_cusum", ["controller=mpc", "detector=cusum", *common])
+    out = reevaluate.reevaluate(job, [], root / "re_cusum", say=lambda m: None)
+    cal = "detector_calibration.json"
+    assert (out / cal).read_text() == (job / cal).read_text()
+    assert _differing(_kpis(job), _kpis(out)) <= MEASURED | {"cpu_pct"}
+    assert _kpis(out)["fdi"]["det_rate"] == _kpis(job)["fdi"]["det_rate"] != "nan"
