@@ -19,6 +19,7 @@ against the zero action.
 
     nice -n 10 python experiments/sb3_adapter.py --controllers pid mpc --seeds 0 1 2 \
         --out experiments/results/sb3_adapter.json
+    python experiments/sb3_adapter.py --merge a.json b.json --out experiments/results/sb3_adapter.json
 """
 
 from __future__ import annotations
@@ -161,27 +162,29 @@ def run_one(controller: str, seed: int, interface: str, overrides: list[str], fr
     return out
 
 
+def _median(values: list) -> float | None:
+    values = [v for v in values if v is not None]
+    return statistics.median(values) if values else None
+
+
 def summary(runs: list[dict]) -> dict:
+    """Per controller and interface: the medians over seeds (None where not measured)."""
     groups: dict[str, list[dict]] = {}
     for r in runs:
         groups.setdefault(f"{r['controller']}/{r['interface']}", []).append(r)
     return {
         g: {
             "seeds": [r["seed"] for r in rs],
-            "median_ratio_all_mse": statistics.median(r["ratio_all_mse"] for r in rs),
             "ratios_all_mse": [round(r["ratio_all_mse"], 4) for r in rs],
-            "median_ratio_all_mse_fresh_env": statistics.median(
-                r["ratio_all_mse_fresh_env"] for r in rs
+            "median_ratio_all_mse": _median([r["ratio_all_mse"] for r in rs]),
+            "median_ratio_all_heldout_mse": _median([r["ratio_all_heldout_mse"] for r in rs]),
+            "median_ratio_all_mse_fresh_env": _median(
+                [r.get("ratio_all_mse_fresh_env") for r in rs]
             ),
-            "median_ratio_all_heldout_mse": statistics.median(
-                r["ratio_all_heldout_mse"] for r in rs
+            "median_ratio_gym_user_eval": _median(
+                [r["gym_user_eval"]["ratio"] if "gym_user_eval" in r else None for r in rs]
             ),
             "seeds_better_all_mse": sum(r["ratio_all_mse"] < 1 for r in rs),
-            "median_ratio_gym_user_eval": statistics.median(
-                r["gym_user_eval"]["ratio"] for r in rs if "gym_user_eval" in r
-            )
-            if any("gym_user_eval" in r for r in rs)
-            else None,
         }
         for g, rs in groups.items()
     }
@@ -210,7 +213,13 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=SETTINGS["total_frames"])
     p.add_argument("--override", nargs="*", default=[], help="Hydra overrides of the task")
     p.add_argument("--out", type=Path, default=Path("experiments/results/sb3_adapter.json"))
+    p.add_argument("--merge", nargs="+", type=Path, help="merge the runs of these result files")
     args = p.parse_args()
+    if args.merge:  # runs measured by parallel invocations, into one file
+        runs = [r for f in args.merge for r in json.loads(f.read_text())["runs"]]
+        out = save(args, sorted(runs, key=lambda r: (r["controller"], r["interface"], r["seed"])))
+        print(json.dumps(out["summary"], indent=1))
+        return
     torch.set_num_threads(1)
     runs = json.loads(args.out.read_text()).get("runs", []) if args.out.is_file() else []
     for controller in args.controllers:
