@@ -88,8 +88,14 @@ def test_a_baseline_is_re_evaluated_too(jobs):
     assert _differing(_kpis(fixed), _kpis(out)) <= MEASURED | {"cpu_pct"}
     lossy = reevaluate.reevaluate(fixed, ["channel.p_drop=0.6"], root / "re_drop", say=print)
     assert _kpis(lossy)["none"]["mse"] != _kpis(fixed)["none"]["mse"]
-    # the re-evaluation is itself a job directory: it can be re-evaluated again
-    again = reevaluate.reevaluate(lossy, [], root / "re_drop_again", say=lambda m: None)
+    assert (lossy / ".hydra" / "config.yaml").is_file()  # a job directory of its own
+
+
+@pytest.mark.slow
+def test_a_re_evaluation_can_be_re_evaluated(jobs):
+    root, _, _, fixed = jobs
+    lossy = reevaluate.reevaluate(fixed, ["channel.p_drop=0.6"], root / "re_d", say=print)
+    again = reevaluate.reevaluate(lossy, [], root / "re_d_again", say=lambda m: None)
     assert _differing(_kpis(lossy), _kpis(again)) <= MEASURED | {"cpu_pct"}
 
 
@@ -149,6 +155,7 @@ def test_module_entry_point(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_a_detector_keeps_its_calibration(jobs):
     root, uri, _, _ = jobs
     common = [*SMALL, f"tracking.uri={uri}", "debug=smoke", "detector.calib_episodes=4"]
