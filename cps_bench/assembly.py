@@ -20,7 +20,7 @@ from cps_bench.envs.attacks import Attack
 from cps_bench.envs.channel import CPSChannel
 from cps_bench.envs.detector import make_detector
 from cps_bench.envs.draws import Draws
-from cps_bench.envs.plant import LPVPlant
+from cps_bench.envs.plants import plant_class
 from cps_bench.envs.rewards import Reward
 from cps_bench.envs.state import CPSEnv
 from cps_bench.registry import CONTROLLERS
@@ -38,7 +38,7 @@ def make_env(
     draws: Draws | None = None,
     detector: dict | None = None,
 ) -> CPSEnv:
-    """Build plant → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
+    """Build plant (``cfg.plant``, a registered one) → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
 
     The result is a ``TransformedEnv`` (:class:`~cps_bench.envs.state.CPSEnv`) whose
     ``state_dict`` holds the whole state of the environment: every component's buffers and
@@ -71,7 +71,9 @@ def make_env(
     seed = cfg.seed if seed is None else seed
     draws = draws if draws is not None else Draws(seed, dtype=dtype)
     n = cfg.episode.steps
-    plant = LPVPlant(cfg.plant, cfg.episode, num_envs=num_envs, draws=draws, dtype=dtype)
+    plant = plant_class(cfg.plant)(
+        cfg.plant, cfg.episode, num_envs=num_envs, draws=draws, dtype=dtype
+    )
     transforms = [
         CPSChannel(cfg.channel, n_steps=n, num_envs=num_envs, draws=draws),
         Attack(

@@ -20,7 +20,8 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, load_all
+from cps_bench.envs.plants.lpv import PlantConfig
+from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, PLANTS, REWARDS, load_all
 from cps_bench.scenarios import HELDOUT
 from cps_bench.schemas import (
     ACTION_MODES,
@@ -30,6 +31,7 @@ from cps_bench.schemas import (
     AttackParams,
     ConfigError,
     ControllerConfig,
+    PlantParams,
     RewardConfig,
     attack_window,
     check,
@@ -49,54 +51,19 @@ __all__ = [
     "CONTROLLERS",
     "CRITICS",
     "OBS_MODES",
+    "PLANTS",
     "REWARDS",
     "AlgoConfig",
     "AttackConfig",
     "Config",
     "ConfigError",
     "ControllerConfig",
+    "PlantConfig",
     "RewardConfig",
     "compose",
     "load",
     "to_object",
 ]
-
-
-@dataclass
-class PlantConfig:
-    """First-order LPV plant (docs/model.md, Plant)."""
-
-    name: str = "lpv"
-    Ts: float = 0.1
-    K: float = 1.5
-    tau_mean: float = 2.0
-    tau_std: float = 0.5
-    tau_schedule: str = "episode"  # episode | sinusoid
-    tau_period: float = 10.0  # T_tau in seconds, for tau_schedule=sinusoid
-    u_min: float = 0.0
-    u_max: float = 10.0
-    x0: float = 0.0
-
-    def __post_init__(self) -> None:
-        for k in ("Ts", "K", "tau_mean", "tau_std", "tau_period", "u_min", "u_max", "x0"):
-            finite(f"plant.{k}", getattr(self, k))
-        check(self.Ts > 0, "plant.Ts", self.Ts, "must be > 0")
-        check(self.tau_std >= 0, "plant.tau_std", self.tau_std, "must be >= 0")
-        check(
-            self.tau_mean - self.tau_std > self.Ts,
-            "plant.tau_mean",
-            self.tau_mean,
-            f"plant.tau_mean - plant.tau_std must be > plant.Ts={self.Ts} "
-            f"(got tau_std={self.tau_std}); else the discretisation is unstable",
-        )
-        check(self.tau_period > 0, "plant.tau_period", self.tau_period, "must be > 0")
-        one_of("plant.tau_schedule", self.tau_schedule, ("episode", "sinusoid"))
-        check(
-            self.u_min < self.u_max,
-            "plant.u_min",
-            self.u_min,
-            f"must be < plant.u_max={self.u_max}",
-        )
 
 
 @dataclass
@@ -403,7 +370,7 @@ class TrackingConfig:
 @dataclass
 class Config:
     seed: int = 0
-    plant: PlantConfig = field(default_factory=PlantConfig)
+    plant: PlantParams = MISSING  # the registered plant's schema (plant=lpv by default)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     attack: AttackConfig = MISSING
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
@@ -423,6 +390,20 @@ class Config:
         check(self.threads >= 1, "threads", self.threads, "must be >= 1")
         _check_attack_windows(self)
         self.algo.check_budget(self.train)
+        _check_plant(self)
+
+
+def _check_plant(cfg: Config) -> None:
+    """What cannot run on the configured plant stops here (one line naming the key)."""
+    entry = PLANTS[cfg.plant.name]
+    cfg.controller.check_plant(cfg.plant, entry.impl.nominal_model(cfg.plant))
+    check(
+        cfg.detector.name == "none" or entry.meta.get("detector", False),
+        "detector",
+        cfg.detector.name,
+        f"not with plant={cfg.plant.name}: the residual detector's model-error bound is "
+        "derived for the first-order LPV plant (plant=lpv; docs/plants.md)",
+    )
 
 
 def trained_attacks() -> tuple[str, ...]:
@@ -490,7 +471,7 @@ _STORED: list[tuple[int, ...]] = []
 
 
 def _versions() -> tuple[int, ...]:
-    return tuple(r.version for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS))
+    return tuple(r.version for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS, PLANTS))
 
 
 def register_configs() -> None:
@@ -504,7 +485,7 @@ def register_configs() -> None:
         return
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    cs.store(group="plant", name="plant_schema", node=PlantConfig)
+    cs.store(group="plant", name="plant_schema", node=PlantConfig)  # = lpv_schema (older yaml)
     cs.store(group="channel", name="channel_schema", node=ChannelConfig)
     cs.store(group="detector", name="detector_schema", node=DetectorConfig)
     schema = attack_schema()
@@ -512,7 +493,8 @@ def register_configs() -> None:
     for entry in ATTACKS.entries():
         if not (CONF_DIR / "attack" / f"{entry.name}.yaml").exists():
             cs.store(group="attack", name=entry.name, node=schema(name=entry.name))
-    for group, reg in (("reward", REWARDS), ("controller", CONTROLLERS), ("algo", ALGOS)):
+    groups = (("reward", REWARDS), ("controller", CONTROLLERS), ("algo", ALGOS), ("plant", PLANTS))
+    for group, reg in groups:
         for entry in reg.entries():
             cs.store(group=group, name=f"{entry.name}_schema", node=entry.schema)
             if not (CONF_DIR / group / f"{entry.name}.yaml").exists():
@@ -524,9 +506,12 @@ def register_configs() -> None:
 register_configs()
 
 
+KINDS = (("controller", CONTROLLERS), ("algo", ALGOS), ("reward", REWARDS), ("plant", PLANTS))
+
+
 def _check_kinds(obj: Config) -> None:
     """Each registered node is the schema of its ``name`` (``reward.name=x`` alone is not)."""
-    for kind, reg in (("controller", CONTROLLERS), ("algo", ALGOS), ("reward", REWARDS)):
+    for kind, reg in KINDS:
         node = getattr(obj, kind)
         want = reg[node.name].schema
         if type(node) is not want:
@@ -545,7 +530,7 @@ def to_object(cfg: DictConfig | Config) -> Config:
     if isinstance(cfg, Config):
         return cfg
     register_configs()
-    for kind, reg in (("controller", CONTROLLERS), ("algo", ALGOS), ("reward", REWARDS)):
+    for kind, reg in KINDS:
         node = cfg.get(kind)
         if isinstance(node, DictConfig) and "name" in node:
             reg.check(kind, node.name)

@@ -1,4 +1,4 @@
-"""Registries of the pluggable components: attacks, rewards, controllers, algorithms.
+"""Registries of the pluggable components: plants, attacks, rewards, controllers, algorithms.
 
 Each component is one module that registers itself, in the spirit of gymnasium's
 ``register`` and Hydra's ConfigStore::
@@ -147,8 +147,11 @@ ATTACKS = Registry("attack", "cps_bench.envs.attacks")
 REWARDS = Registry("reward", "cps_bench.envs.rewards")
 CONTROLLERS = Registry("controller", "cps_bench.controllers")
 ALGOS = Registry("algo", "cps_bench.agents")
+PLANTS = Registry("plant", "cps_bench.envs.plants")
 
-REGISTRIES: dict[str, Registry] = {r.kind: r for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS)}
+REGISTRIES: dict[str, Registry] = {
+    r.kind: r for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS, PLANTS)
+}
 
 
 def load_all() -> None:

@@ -10,6 +10,7 @@ the project, so every layer can use it (the model is described in docs/model.md)
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +23,16 @@ class ConfigError(ValueError):
     def __init__(self, key: str, value: Any, allowed: str):
         self.key, self.value, self.allowed = key, value, allowed
         super().__init__(f"{key}={value!r} is not allowed: {allowed}")
+
+
+_WARNED: set[str] = set()
+
+
+def warn_once(message: str) -> None:
+    """Print ``warning: <message>`` to stderr, once per process (a config is built many times)."""
+    if message not in _WARNED:
+        _WARNED.add(message)
+        print(f"warning: {message}", file=sys.stderr, flush=True)
 
 
 def check(ok: bool, key: str, value: Any, allowed: str) -> None:
@@ -114,6 +125,30 @@ class AttackParams:
 
 
 @dataclass
+class PlantParams:
+    """Base of a plant's schema (``plant=<name>``); every plant declares ``Ts``, ``u_min``, ``u_max``.
+
+    The fields are the plant's own (its module's schema): the base holds the name and the
+    checks every plant shares (:meth:`check_common`, called by the subclass's
+    ``__post_init__``).
+    """
+
+    name: str = MISSING
+
+    def check_common(self, *keys: str) -> None:
+        """``Ts > 0``, ``u_min < u_max`` and every key in ``keys`` finite."""
+        for k in ("Ts", "u_min", "u_max", *keys):
+            finite(f"plant.{k}", getattr(self, k))
+        check(self.Ts > 0, "plant.Ts", self.Ts, "must be > 0")
+        check(
+            self.u_min < self.u_max,
+            "plant.u_min",
+            self.u_min,
+            f"must be < plant.u_max={self.u_max}",
+        )
+
+
+@dataclass
 class RewardConfig:
     """Fields shared by every reward option: effort regularisers and the terminal reward.
 
@@ -162,6 +197,10 @@ class ControllerConfig:
     residual_scale: list[float] = field(default_factory=list)  # c, per driven parameter
     revert: float = 0.05  # log_increment: pull of log theta back towards log theta_0 per step
     obs: str = "extended"  # extended | paper (cps_bench/controllers/features.py)
+
+    def check_plant(self, plant: Any, model: Any) -> None:
+        """Cross-check against the configured plant (``cfg.plant``, its nominal model);
+        raise :class:`ConfigError` if this controller cannot run on it."""
 
     def _check_action_mode(self, n_driven: int) -> None:
         one_of("controller.action_mode", self.action_mode, ACTION_MODES)

@@ -18,7 +18,7 @@ from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, check
+from cps_bench.schemas import ControllerConfig, check, warn_once
 
 
 @dataclass
@@ -54,6 +54,21 @@ class AdaptiveControllerConfig(ControllerConfig):
         check(self.gain_max > 0, "controller.gain_max", self.gain_max, "must be > 0")
         check(self.dead_zone >= 0, "controller.dead_zone", self.dead_zone, "must be >= 0")
         self._check_no_action("the adaptive baseline has no learnable parameter")
+
+    def check_plant(self, plant, model) -> None:
+        """Runs on every plant; says so where its first-order ARX model does not fit."""
+        if model.n > 1:
+            warn_once(
+                f"controller=adaptive identifies the first-order model y+ = a y + b u; "
+                f"plant={plant.name} has {model.n} states, so its pole placement designs for "
+                "the wrong structure (docs/plants.md)"
+            )
+        elif model.is_affine:
+            warn_once(
+                f"controller=adaptive identifies y+ = a y + b u through the origin; "
+                f"plant={plant.name} is nonlinear (an offset and a gain that change with the "
+                "operating point), so the estimate follows the operating point (docs/plants.md)"
+            )
 
 
 class AdaptiveWrapper(ControllerWrapper):

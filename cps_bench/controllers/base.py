@@ -22,7 +22,8 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import Transform
 
 from cps_bench.controllers.action_modes import ActionMap
-from cps_bench.controllers.features import N_FEATURES, InnovationFeatures
+from cps_bench.controllers.features import N_FEATURES, InnovationFeatures, make_features
+from cps_bench.envs.plants import LinearModel, plant_class
 from cps_bench.envs.state import FreshOnLoad, register_state, reset_mask
 
 
@@ -45,6 +46,16 @@ class BuildContext:
     open_loop_env: Callable[..., Any]
 
     @property
+    def plant(self):
+        """The configured plant's class (:class:`~cps_bench.envs.plants.Plant`)."""
+        return plant_class(self.cfg.plant)
+
+    @property
+    def model(self) -> LinearModel:
+        """The plant's nominal discrete linear model (what the controllers design with)."""
+        return self.plant.nominal_model(self.cfg.plant)
+
+    @property
     def bounds(self) -> dict:
         """``u_min``, ``u_max``, ``num_envs``, ``dtype``: the keyword arguments every wrapper takes."""
         p = self.cfg.plant
@@ -53,8 +64,9 @@ class BuildContext:
 
 def tunable_from_config(cls, ctx: BuildContext):
     """``from_config`` of the wrappers whose parameters the agent tunes (PID, MPC)."""
-    p = ctx.cfg.plant
-    wrapper = cls(ctx.cfg.controller, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds)
+    wrapper = cls(
+        ctx.cfg.controller, Ts=ctx.cfg.plant.Ts, model=ctx.model, **cls.extra(ctx), **ctx.bounds
+    )
     # DDPG with algo.obs_norm=sample normalises stored raw observations itself
     wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
     if ctx.cfg.detector.name != "none":  # the agent sees the detector's statistic (obs=extended)
@@ -227,14 +239,19 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         """Reset the per-episode state of the masked episodes (``td`` = reset output)."""
         raise NotImplementedError
 
+    @classmethod
+    def extra(cls, ctx: BuildContext) -> dict:
+        """Keyword arguments of the constructor beyond config, ``Ts``, model and bounds."""
+        return {}
+
     def setup_learning(
-        self, cfg, *, init: torch.Tensor, driven: list[int], nominal: tuple[float, float]
+        self, cfg, *, init: torch.Tensor, driven: list[int], nominal: LinearModel
     ) -> None:
         """The action map (``cfg.action_mode``) and the observation (``cfg.obs``).
 
         Call after ``param_low``/``param_high`` are set. ``init`` is the fixed start,
-        ``driven`` the parameters the log action modes set, ``nominal`` the model ``(a, b)``
-        of the innovation feature.
+        ``driven`` the parameters the log action modes set, ``nominal`` the model of the
+        innovation feature.
         """
         self.param_init = init
         self.action_map = ActionMap(
@@ -251,8 +268,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         self.action_dim = self.action_map.action_dim
         self.action_high = self.action_map.high_action.clone()
         if cfg.obs == "extended":
-            a, b = nominal
-            self.features = InnovationFeatures(a, b, num_envs=self.num_envs, dtype=self.dtype)
+            self.features = make_features(nominal, num_envs=self.num_envs, dtype=self.dtype)
             self.norm = RunningNorm(4 + N_FEATURES + 1)
 
     def observe_detector(self) -> None:

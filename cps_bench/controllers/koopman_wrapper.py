@@ -26,9 +26,10 @@ from cps_bench.controllers.koopman import (
 )
 from cps_bench.controllers.mpc import MPCControllerConfig, solve_mpc
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.envs.plants import plant_class
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, check
+from cps_bench.schemas import ControllerConfig, check, warn_once
 
 
 @dataclass
@@ -69,6 +70,14 @@ class KoopmanControllerConfig(ControllerConfig):
         )
         self._check_no_action("the Koopman baseline has fixed weights")
 
+    def check_plant(self, plant, model) -> None:
+        """Runs on every plant; says so where lifting ``y_meas`` alone does not fit."""
+        if model.n > 1:
+            warn_once(
+                f"controller=koopman lifts y_meas alone; plant={plant.name} has {model.n} "
+                "states, so the lifted model cannot represent the unmeasured one (docs/plants.md)"
+            )
+
 
 ID_SEED_OFFSET = 7919  # the identification experiment's seed is cfg.seed + this
 
@@ -76,7 +85,8 @@ ID_SEED_OFFSET = 7919  # the identification experiment's seed is cfg.seed + this
 def excitation_range(cfg) -> tuple[float, float]:
     """Input range of the identification experiment.
 
-    ``controller.id_u_range`` when given, else ``[u_min, min(u_max, 4 / K)]``: inputs whose
+    ``controller.id_u_range`` when given, else ``[u_min, min(u_max, 4 / K)]`` (``K`` the
+    plant's nominal gain, :meth:`~cps_bench.envs.plants.Plant.simc_model`): inputs whose
     nominal steady state ``K u`` spans the operating range ``[0, 4]`` of the lifting (and of
     the MAM limits), so the data covers where the loop works and the features are fitted
     where they are defined. Either way the range is intersected with ``[u_min, u_max]``.
@@ -85,7 +95,7 @@ def excitation_range(cfg) -> tuple[float, float]:
     if len(c.id_u_range):
         lo, hi = (float(v) for v in c.id_u_range)
     else:
-        lo, hi = p.u_min, Y_RANGE[1] / p.K
+        lo, hi = p.u_min, Y_RANGE[1] / plant_class(p).simc_model(p).K
     lo, hi = max(lo, p.u_min), min(hi, p.u_max)
     if not hi > lo:
         raise ValueError(

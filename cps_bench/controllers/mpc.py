@@ -9,7 +9,9 @@ import torch
 from tensordict import TensorDictBase
 
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
+from cps_bench.controllers.estimator import KalmanFilter
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.envs.plants import LinearModel
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
@@ -29,6 +31,11 @@ class MPCControllerConfig(ControllerConfig):
     i_max: float = 10.0  # clamp of the running error integral used by reward=lya
     solver: str = "fast"  # fast (batched exact QP) | clarabel (direct) | cvxpy (reference)
     residual_scale: list[float] = field(default_factory=lambda: [2.0])  # on rho = w_du / w_y
+    # state estimate: auto (x = y_meas if the plant's state is its output, else kalman) |
+    # measured | kalman (steady-state Kalman filter on y_meas, cps_bench/controllers/estimator.py)
+    estimator: str = "auto"
+    kf_q: float = 1e-4  # Kalman filter design: process noise variance per state
+    kf_r: float = 1e-4  # Kalman filter design: measurement noise variance
 
     def __post_init__(self) -> None:
         check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
@@ -44,6 +51,25 @@ class MPCControllerConfig(ControllerConfig):
         self._check_action_scale(2)
         self._check_action_mode(1)
         one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
+        one_of("controller.estimator", self.estimator, ESTIMATORS)
+        check(self.kf_q > 0, "controller.kf_q", self.kf_q, "must be > 0")
+        check(self.kf_r > 0, "controller.kf_r", self.kf_r, "must be > 0")
+
+    def check_plant(self, plant, model: LinearModel) -> None:
+        check(
+            self.estimator != "measured" or model.state_is_output,
+            "controller.estimator",
+            self.estimator,
+            f"plant={plant.name} has {model.n} states and measures one output: use auto or kalman",
+        )
+
+
+ESTIMATORS = ("auto", "measured", "kalman")
+
+
+def uses_kalman(cfg: MPCControllerConfig, model: LinearModel) -> bool:
+    """Whether the MPC estimates its state with the Kalman filter (``controller.estimator``)."""
+    return cfg.estimator == "kalman" or (cfg.estimator == "auto" and not model.state_is_output)
 
 
 def solve_mpc(
@@ -78,13 +104,17 @@ def solve_mpc(
 class MPCWrapper(ControllerWrapper):
     """RL-MPC: ``W_{k+1} = clip(W_k + a_k, W_min, W_max)``, then the QP (docs/model.md, Controllers).
 
-    The MPC predicts with the nominal model ``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` from
-    ``x̂ = y_meas`` and applies ``u_0*``. A failed or inaccurate solve holds ``u_{k-1}``
-    and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu (scaled), s_k]``.
+    The MPC predicts with the plant's nominal model (``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` on
+    ``plant=lpv``; in deviations from the operating point of a linearised model) from
+    ``x̂ = y_meas`` when the plant's state is its output, else from the Kalman filter's
+    estimate (``controller.estimator``), and applies ``u_0*``. A failed or inaccurate solve
+    holds ``u_{k-1}`` and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu
+    (scaled), s_k]``.
 
     Args:
-        cfg: MPC parameters (horizons, weights, bounds, solver).
-        Ts, K, tau_mean: sampling time and nominal plant.
+        cfg: MPC parameters (horizons, weights, bounds, solver, estimator).
+        Ts: sampling time.
+        model: the plant's nominal model.
         u_min, u_max: input bounds.
         num_envs: batch size.
     """
@@ -96,8 +126,7 @@ class MPCWrapper(ControllerWrapper):
         cfg: MPCControllerConfig,
         *,
         Ts: float,
-        K: float,
-        tau_mean: float,
+        model: LinearModel,
         u_min: float,
         u_max: float,
         num_envs: int,
@@ -111,9 +140,13 @@ class MPCWrapper(ControllerWrapper):
             num_envs=num_envs,
             dtype=dtype,
         )
-        self.cfg = cfg
-        a, b = 1.0 - Ts / tau_mean, Ts * K / tau_mean
-        self.qp = MPCQP([[a]], [[b]], [[1.0]], ny=cfg.ny, nu=cfg.nu, u_min=u_min, u_max=u_max)
+        self.cfg, m = cfg, model
+        lo, hi = u_min - m.u_op, u_max - m.u_op  # the QP works in deviations
+        self.qp = MPCQP(m.A, m.B, m.C, ny=cfg.ny, nu=cfg.nu, u_min=lo, u_max=hi)
+        self.shift = (float(m.x_op[0]), m.u_op, m.y_op) if m.is_affine else None
+        self.kf = None
+        if uses_kalman(cfg, m):
+            self.kf = KalmanFilter(m, q=cfg.kf_q, r=cfg.kf_r, num_envs=num_envs, dtype=dtype)
         self.register_buffer("param_low", torch.tensor(cfg.w_min, dtype=dtype))
         self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
         self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
@@ -123,7 +156,7 @@ class MPCWrapper(ControllerWrapper):
             integ=torch.zeros(num_envs, dtype=dtype),  # observed with controller.obs=extended
         )
         # the log action modes set w_du only: the QP depends on rho = w_du / w_y alone
-        self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=(a, b))
+        self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=m)
 
     def control(self, e, y_meas, r, action):
         st = self.st
@@ -131,7 +164,18 @@ class MPCWrapper(ControllerWrapper):
             st.params = self.action_map.apply(st.params, action)
         st.integ = (st.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         w_y, w_du = st.params.unbind(-1)
-        u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, st.u, w_y, w_du)
+        if self.kf is not None:
+            self.kf.update(y_meas, st.u)  # st.u: the input applied at k-1
+            x = self.kf.estimate()
+        else:
+            x = y_meas
+        if self.shift is None:
+            u, ok = solve_mpc(self.qp, self.cfg.solver, x, r, st.u, w_y, w_du)
+        else:
+            x_op, u_op, y_op = self.shift
+            dx = x if self.kf is not None else x - x_op
+            u, ok = solve_mpc(self.qp, self.cfg.solver, dx, r - y_op, st.u - u_op, w_y, w_du)
+            u = u + u_op
         if not bool(ok.all()):
             self.fallbacks += int((~ok).sum())
             u = torch.where(ok, u, st.u)
@@ -141,6 +185,8 @@ class MPCWrapper(ControllerWrapper):
         st = self.st
         st.params = torch.where(mask.unsqueeze(-1), self.w_init, st.params)
         st.integ = torch.where(mask, 0.0, st.integ)
+        if self.kf is not None:
+            self.kf.reset(mask, td.get("y_meas"))
 
     from_config = classmethod(tunable_from_config)
 

@@ -8,6 +8,7 @@ import torch
 from tensordict import TensorDictBase
 
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
+from cps_bench.envs.plants import LinearModel, SIMCModel
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
@@ -52,14 +53,26 @@ def pid_law(
     return u, integ, deriv
 
 
-def simc_gains(K: float, tau: float, *, theta: float, tau_c: float) -> tuple[float, float, float]:
-    """SIMC PI gains (Skogestad 2003) for ``K e^{-θs}/(τ s + 1)``: ``(K_p, K_i, 0)``.
+def simc_gains(
+    K: float, tau: float, *, theta: float, tau_c: float, tau2: float = 0.0
+) -> tuple[float, float, float]:
+    """SIMC gains (Skogestad 2003) for ``K e^{-θs}/((τ s + 1)(τ2 s + 1))``: ``(K_p, K_i, K_d)``.
 
-    ``K_c = τ / (K (τ_c + θ))``, ``τ_I = min(τ, 4 (τ_c + θ))``, ``K_i = K_c / τ_I``.
+    ``K_c = τ / (K (τ_c + θ))``, ``τ_I = min(τ, 4 (τ_c + θ))``; a first-order model
+    (``τ2 = 0``) gives the PI ``(K_c, K_c/τ_I, 0)``. A second-order model adds the derivative
+    time ``τ_D = τ2`` of SIMC's series (cascade) PID ``K_c (1 + 1/(τ_I s)) (τ_D s + 1)``,
+    written in the parallel form of :func:`pid_law`: ``K_p = K_c (1 + τ_D/τ_I)``,
+    ``K_i = K_c/τ_I``, ``K_d = K_c τ_D``.
+
+    Example:
+        >>> [round(g, 4) for g in simc_gains(1.5, 2.0, theta=0.1, tau_c=1.0, tau2=0.5)]
+        [1.5152, 0.6061, 0.6061]
     """
     kc = tau / (K * (tau_c + theta))
     tau_i = min(tau, 4.0 * (tau_c + theta))
-    return kc, kc / tau_i, 0.0
+    if tau2 == 0.0:
+        return kc, kc / tau_i, 0.0
+    return kc * (1.0 + tau2 / tau_i), kc / tau_i, kc * tau2
 
 
 @dataclass
@@ -98,7 +111,9 @@ class PIDWrapper(ControllerWrapper):
     Args:
         cfg: PID parameters; with ``tuning=simc`` the starting gains come from SIMC on
             the nominal model.
-        Ts, K, tau_mean: sampling time and nominal plant (for SIMC).
+        Ts: sampling time.
+        model: the plant's nominal model (the innovation feature).
+        simc: the plant's SIMC description (``tuning=simc``).
         u_min, u_max: input bounds.
         num_envs: batch size.
     """
@@ -110,8 +125,8 @@ class PIDWrapper(ControllerWrapper):
         cfg: PIDControllerConfig,
         *,
         Ts: float,
-        K: float,
-        tau_mean: float,
+        model: LinearModel,
+        simc: SIMCModel,
         u_min: float,
         u_max: float,
         num_envs: int,
@@ -128,7 +143,9 @@ class PIDWrapper(ControllerWrapper):
         self.cfg = cfg
         init = list(cfg.gains_init)
         if cfg.tuning == "simc":
-            init = list(simc_gains(K, tau_mean, theta=Ts, tau_c=cfg.simc_tau_c))
+            init = list(
+                simc_gains(simc.K, simc.tau1, theta=Ts, tau_c=cfg.simc_tau_c, tau2=simc.tau2)
+            )
         self.register_buffer("param_low", torch.tensor(cfg.gains_min, dtype=dtype))
         self.register_buffer("param_high", torch.tensor(cfg.gains_max, dtype=dtype))
         self.gains_init = torch.tensor(init, dtype=dtype).clamp(self.param_low, self.param_high)
@@ -140,8 +157,7 @@ class PIDWrapper(ControllerWrapper):
             deriv=torch.zeros(B, dtype=dtype),
             e_prev=torch.zeros(B, dtype=dtype),
         )
-        nominal = (1.0 - Ts / tau_mean, Ts * K / tau_mean)
-        self.setup_learning(cfg, init=self.gains_init, driven=[0, 1, 2], nominal=nominal)
+        self.setup_learning(cfg, init=self.gains_init, driven=[0, 1, 2], nominal=model)
 
     def control(self, e, y_meas, r, action):
         st = self.st
@@ -170,6 +186,10 @@ class PIDWrapper(ControllerWrapper):
         st.deriv = torch.where(mask, 0.0, st.deriv)
         e0 = td.get(("ref", "r")) - td.get("y_meas")
         st.e_prev = torch.where(mask, e0, st.e_prev)
+
+    @classmethod
+    def extra(cls, ctx) -> dict:
+        return {"simc": ctx.plant.simc_model(ctx.cfg.plant)}
 
     from_config = classmethod(tunable_from_config)
 
