@@ -396,6 +396,8 @@ class Config:
 def _check_plant(cfg: Config) -> None:
     """What cannot run on the configured plant stops here (one line naming the key)."""
     entry = PLANTS[cfg.plant.name]
+    if type(cfg.plant) is not entry.schema:
+        return  # plant.name=<other> on a node of another plant: _check_kinds says so
     cfg.controller.check_plant(cfg.plant, entry.impl.nominal_model(cfg.plant))
     check(
         cfg.detector.name == "none" or entry.meta.get("detector", False),

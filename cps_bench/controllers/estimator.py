@@ -28,7 +28,7 @@ from cps_bench.envs.state import FreshOnLoad, register_state
 
 
 def kalman_gain(
-    model: LinearModel, *, q: float, r: float, tol: float = 1e-12, max_iter: int = 100_000
+    model: LinearModel, *, q: float, r: float, tol: float = 1e-13, max_iter: int = 100_000
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(L [n], P [n, n])``: the steady-state filter gain and a-priori covariance.
 
@@ -49,7 +49,7 @@ def kalman_gain(
         S = float((C @ P @ C.T)[0, 0]) + r
         P_next = A @ P @ A.T - (A @ P @ C.T) @ (C @ P @ A.T) / S + Q
         P_next = 0.5 * (P_next + P_next.T)
-        if np.max(np.abs(P_next - P)) <= tol * max(1.0, np.max(np.abs(P))):
+        if np.max(np.abs(P_next - P)) <= tol * np.max(np.abs(P)):
             P = P_next
             break
         P = P_next

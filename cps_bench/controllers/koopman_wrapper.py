@@ -26,7 +26,7 @@ from cps_bench.controllers.koopman import (
 )
 from cps_bench.controllers.mpc import MPCControllerConfig, solve_mpc
 from cps_bench.controllers.mpc_qp import MPCQP
-from cps_bench.envs.plants import plant_class
+from cps_bench.envs.plants import nominal_gain
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, check, warn_once
@@ -86,7 +86,7 @@ def excitation_range(cfg) -> tuple[float, float]:
     """Input range of the identification experiment.
 
     ``controller.id_u_range`` when given, else ``[u_min, min(u_max, 4 / K)]`` (``K`` the
-    plant's nominal gain, :meth:`~cps_bench.envs.plants.Plant.simc_model`): inputs whose
+    plant's nominal gain, :func:`~cps_bench.envs.plants.nominal_gain`): inputs whose
     nominal steady state ``K u`` spans the operating range ``[0, 4]`` of the lifting (and of
     the MAM limits), so the data covers where the loop works and the features are fitted
     where they are defined. Either way the range is intersected with ``[u_min, u_max]``.
@@ -95,7 +95,7 @@ def excitation_range(cfg) -> tuple[float, float]:
     if len(c.id_u_range):
         lo, hi = (float(v) for v in c.id_u_range)
     else:
-        lo, hi = p.u_min, Y_RANGE[1] / plant_class(p).simc_model(p).K
+        lo, hi = p.u_min, Y_RANGE[1] / nominal_gain(p)
     lo, hi = max(lo, p.u_min), min(hi, p.u_max)
     if not hi > lo:
         raise ValueError(

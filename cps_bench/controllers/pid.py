@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
-from cps_bench.envs.plants import LinearModel, SIMCModel
+from cps_bench.envs.plants import LinearModel, SIMCModel, simc_model
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
@@ -99,6 +99,15 @@ class PIDControllerConfig(ControllerConfig):
         check(self.i_max > 0, "controller.i_max", self.i_max, "must be > 0")
         check(self.simc_tau_c > 0, "controller.simc_tau_c", self.simc_tau_c, "must be > 0")
 
+    def check_plant(self, plant, model) -> None:
+        check(
+            self.tuning != "simc" or simc_model(plant) is not None,
+            "controller.tuning",
+            self.tuning,
+            f"plant={plant.name} gives no SIMC model (its class has no simc_model): "
+            "use controller.tuning=manual",
+        )
+
 
 class PIDWrapper(ControllerWrapper):
     """RL-PID (docs/model.md, Controllers): the action increments the gains, the PID law acts on ``y_meas``.
@@ -126,7 +135,7 @@ class PIDWrapper(ControllerWrapper):
         *,
         Ts: float,
         model: LinearModel,
-        simc: SIMCModel,
+        simc: SIMCModel | None,
         u_min: float,
         u_max: float,
         num_envs: int,
@@ -189,7 +198,7 @@ class PIDWrapper(ControllerWrapper):
 
     @classmethod
     def extra(cls, ctx) -> dict:
-        return {"simc": ctx.plant.simc_model(ctx.cfg.plant)}
+        return {"simc": simc_model(ctx.cfg.plant)}
 
     from_config = classmethod(tunable_from_config)
 

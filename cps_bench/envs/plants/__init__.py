@@ -152,7 +152,10 @@ class Plant(FreshOnLoad, EnvBase):
 
     @classmethod
     def simc_model(cls, cfg: Any) -> SIMCModel:
-        """The nominal model as SIMC reads it (gain and time constants)."""
+        """The nominal model as SIMC reads it (gain and time constants).
+
+        Optional: a plant without one refuses ``controller.tuning=simc``.
+        """
         raise NotImplementedError
 
     def true_model(self) -> dict[str, torch.Tensor]:
@@ -265,6 +268,20 @@ def plant_class(cfg_plant: Any) -> type[Plant]:
 def nominal_model(cfg_plant: Any) -> LinearModel:
     """The nominal model of the configured plant (what every controller designs with)."""
     return plant_class(cfg_plant).nominal_model(cfg_plant)
+
+
+def simc_model(cfg_plant: Any) -> SIMCModel | None:
+    """The configured plant's SIMC description, ``None`` if its class gives none."""
+    try:
+        return plant_class(cfg_plant).simc_model(cfg_plant)
+    except NotImplementedError:
+        return None
+
+
+def nominal_gain(cfg_plant: Any) -> float:
+    """The nominal steady-state gain: the SIMC ``K`` if given, else the model's DC gain."""
+    simc = simc_model(cfg_plant)
+    return simc.K if simc is not None else nominal_model(cfg_plant).dc_gain()
 
 
 def batched_model(model: LinearModel, batch: int) -> dict[str, torch.Tensor]:
