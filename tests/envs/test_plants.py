@@ -34,6 +34,12 @@ def rk4(f, x: np.ndarray, T: float, n: int) -> np.ndarray:
     return x
 
 
+def fixed(env, steps: int = 300):
+    """A rollout of the fixed controller (zero action: its parameters stay at the start)."""
+    zero = torch.zeros(env.action_spec.shape)
+    return env.rollout(steps, policy=lambda td: td.set("action", zero), break_when_any_done=False)
+
+
 def drive(env, inputs: np.ndarray) -> np.ndarray:
     """The true outputs ``y_1 .. y_N`` of ``env`` (batch 1) for the inputs ``u_0 .. u_{N-1}``."""
     td = env.reset()
@@ -210,7 +216,7 @@ def test_mpc_on_second_order_runs_the_kalman_filter_and_tracks():
     env = make_env(load([*over, "plant.tau2_std=0"]), 2)
     w = controller_of(env)
     assert w.kf is not None
-    td = env.rollout(300, break_when_any_done=False)
+    td = fixed(env)
     y, r = td["next", "plant", "y"], td["next", "ref", "r"]
     assert float((y[:, -50:] - r[:, -50:]).abs().max()) < 0.02
     # x̂ of the filter is the plant's state at the end (noiseless, exact model)
@@ -225,7 +231,7 @@ def test_mpc_on_second_order_runs_the_kalman_filter_and_tracks():
 @pytest.mark.parametrize("controller", ["pid", "mpc", "adaptive"])
 def test_every_baseline_tracks_on_every_plant(plant, controller):
     env = make_env(load([f"plant={plant}", f"controller={controller}", "channel=ideal"]), 4)
-    td = env.rollout(300, break_when_any_done=False)
+    td = fixed(env)
     y, r = td["next", "plant", "y"], td["next", "ref", "r"]
     assert torch.isfinite(y).all()
     assert float((y[:, -30:] - r[:, -30:]).abs().mean()) < 0.1, plant
