@@ -82,7 +82,8 @@ def test_second_order_true_model_is_the_step_that_acts():
     for _ in range(4):
         td = env.step(td.set("action", torch.full((3, 1), 2.0, dtype=torch.float64)))["next"]
     m = env.true_model()
-    x = env.st.x.clone()
+    x = env.true_state()
+    assert x.shape == (3, 2) and x.dtype == torch.float64
     u = torch.tensor([1.0, 3.0, 5.0], dtype=torch.float64)
     td = env.step(td.set("action", u.unsqueeze(-1)))["next"]
     pred = (m["A"] @ x.unsqueeze(-1) + m["B"] * u.view(3, 1, 1)).squeeze(-1)

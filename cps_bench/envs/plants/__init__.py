@@ -7,7 +7,8 @@ classmethod of the plant class: a function of the config alone, the same in ever
 its SIMC description (:meth:`Plant.simc_model`), the input bounds and ``Ts``.
 :meth:`Plant.true_model` gives the *true* linear model of every episode at the current step
 (the per-episode parameters; for a nonlinear plant the linearisation at the current state):
-what an oracle may know, never a regular controller.
+with :meth:`Plant.true_state`, what an oracle may know, never a regular controller (a
+transform reaches the plant as ``self.parent.base_env``).
 
 Registering a plant (the module's last lines)::
 
@@ -162,6 +163,11 @@ class Plant(FreshOnLoad, EnvBase):
         """The true discrete model of every episode now: ``A [B,n,n]``, ``B [B,n,1]``,
         ``C [B,1,n]``, ``x_op [B,n]``, ``u_op [B]``, ``y_op [B]`` (float64)."""
         raise NotImplementedError
+
+    def true_state(self) -> torch.Tensor:
+        """The true state ``x_k`` of every episode, ``[B, n]`` float64 (the layout of
+        :meth:`true_model`; what an oracle starts its prediction from)."""
+        return self.st.x.to(torch.float64).reshape(self.num_envs, -1)
 
     def draw_episodes(self, mask: torch.Tensor) -> None:
         """Draw the parameters and reset the state of the masked episodes (not ``st.k``)."""
