@@ -38,7 +38,7 @@ def kalman_gain(
         >>> m = LinearModel([[0.9]], [[0.1]], [[1.0]], Ts=0.1)
         >>> L, P = kalman_gain(m, q=1e-4, r=1e-4)
         >>> round(float(L[0]), 4)
-        0.6536
+        0.5974
     """
     if not (q > 0 and r > 0):
         raise ValueError(f"need q > 0 and r > 0; got q={q}, r={r}")

@@ -262,3 +262,16 @@ def test_what_the_plants_refuse_and_warn(capsys):
     assert (
         "warning: controller=adaptive identifies the first-order model" in capsys.readouterr().err
     )
+
+
+@pytest.mark.parametrize(
+    "module",
+    ["cps_bench.envs.plants.lpv", "cps_bench.envs.plants.second_order",
+     "cps_bench.envs.plants.tank", "cps_bench.controllers.estimator", "cps_bench.controllers.pid"],
+)  # fmt: skip
+def test_the_examples_in_the_docstrings_hold(module):
+    import doctest
+    import importlib
+
+    res = doctest.testmod(importlib.import_module(module))
+    assert res.attempted >= 1 and res.failed == 0

@@ -59,12 +59,7 @@ class LPVPlant(Plant):
     truncated after ``episode.steps`` steps. ``("plant", "tau")`` is the τ that acts on the
     next input. The other keys: :class:`~cps_bench.envs.plants.Plant`.
 
-    Args:
-        plant: plant parameters.
-        episode: episode length and reference schedule.
-        num_envs: number of parallel episodes (the batch size).
-        draws: source of randomness (shared with the other components).
-        dtype: floating dtype.
+    The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
     Example:
         >>> from cps_bench.config import EpisodeConfig

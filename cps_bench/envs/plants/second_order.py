@@ -68,12 +68,7 @@ def zoh(tau1: torch.Tensor, tau2: torch.Tensor, K: float, Ts: float):
 class SecondOrderPlant(Plant):
     """The two-lag plant of the module docstring, batched; ``("plant", "tau")`` is ``τ1``.
 
-    Args:
-        plant: plant parameters.
-        episode: episode length and reference schedule.
-        num_envs: number of parallel episodes (the batch size).
-        draws: source of randomness (shared with the other components).
-        dtype: floating dtype.
+    The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
     Example:
         >>> from cps_bench.config import EpisodeConfig

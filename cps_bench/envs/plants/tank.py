@@ -95,12 +95,7 @@ def linearised(h: float, c: float, area: float, Ts: float) -> tuple[float, float
 class TankPlant(Plant):
     """The tank of the module docstring, batched; ``("plant", "tau")`` is the local ``τ(h)``.
 
-    Args:
-        plant: plant parameters.
-        episode: episode length and reference schedule.
-        num_envs: number of parallel episodes (the batch size).
-        draws: source of randomness (shared with the other components).
-        dtype: floating dtype.
+    The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
     Example:
         >>> from cps_bench.config import EpisodeConfig
