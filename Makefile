@@ -39,11 +39,13 @@ format: $(VENV) ## apply ruff fixes and formatting
 
 NPROC := $(shell nproc 2>/dev/null || echo 2)
 
-sweep: $(VENV) ## the paper study (experiment=paper), jobs in parallel on all cores, then the report
-	$(PYTHON) -m cps_bench.run -m experiment=paper hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC)
+PLANT_ARG := $(if $(PLANT),plant=$(PLANT))
 
-smoke: $(VENV) ## the paper grid at the smoke budget (minutes)
-	$(PYTHON) -m cps_bench.run -m experiment=smoke hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC)
+sweep: $(VENV) ## the paper study (experiment=paper; PLANT=<name> for another plant), parallel, then the report
+	$(PYTHON) -m cps_bench.run -m experiment=paper hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC) $(PLANT_ARG)
+
+smoke: $(VENV) ## the paper grid at the smoke budget (minutes; PLANT=<name> for another plant)
+	$(PYTHON) -m cps_bench.run -m experiment=smoke hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC) $(PLANT_ARG)
 
 bench: $(VENV) ## run the benchmarks (JSON under experiments/results/)
 	mkdir -p experiments/results

@@ -275,3 +275,18 @@ def test_the_examples_in_the_docstrings_hold(module):
 
     res = doctest.testmod(importlib.import_module(module))
     assert res.attempted >= 1 and res.failed == 0
+
+
+@pytest.mark.parametrize("plant", ["second_order", "tank"])
+def test_the_paper_study_runs_on_a_plant_with_one_override(plant):
+    from tests.test_experiment_paper import sweeper_jobs
+
+    jobs = sweeper_jobs(["experiment=paper", f"plant={plant}"])
+    assert len(jobs) == len(sweeper_jobs(["experiment=paper"]))
+    assert {j["plant"] for j in jobs} == {plant}
+    kinds = {
+        tuple(sorted((k, v) for k, v in j.items() if k not in ("seed", "reward"))) for j in jobs
+    }
+    for kind in kinds:  # every kind of job composes and validates on the plant
+        cfg = load([f"{k}={v}" for k, v in kind])
+        assert cfg.plant.name == plant and cfg.eval.episodes == 16
