@@ -290,3 +290,26 @@ def test_the_paper_study_runs_on_a_plant_with_one_override(plant):
     for kind in kinds:  # every kind of job composes and validates on the plant
         cfg = load([f"{k}={v}" for k, v in kind])
         assert cfg.plant.name == plant and cfg.eval.episodes == 16
+
+
+@pytest.mark.parametrize("plant", ["second_order", "tank"])
+def test_the_env_state_of_a_plant_round_trips(plant):
+    """A second env loaded with the first one's state continues with identical steps
+    (plant parameters and state, the Kalman filter, the generator: what checkpoints hold)."""
+    cfg = load([f"plant={plant}", "controller=mpc", "controller.estimator=kalman"])
+    a, b = make_env(cfg, 3), make_env(cfg, 3, seed=99)
+    rng = torch.Generator().manual_seed(0)
+    actions = [torch.rand(3, 1, generator=rng) * 2 - 1 for _ in range(30)]
+    td = a.reset()
+    for act in actions[:10]:
+        td = a.step(td.set("action", act))["next"]
+    b.reset()
+    b.load_state_dict(a.state_dict())
+    tb = td.clone()
+    for act in actions[10:]:
+        td = a.step(td.set("action", act))["next"]
+        tb = b.step(tb.set("action", act))["next"]
+        assert torch.equal(td["plant", "y"], tb["plant", "y"])
+        assert torch.equal(td["y_meas"], tb["y_meas"])
+        assert torch.equal(td["controller", "u"], tb["controller", "u"])
+    assert any(k.endswith("kf.x") for k in a.state_dict())
