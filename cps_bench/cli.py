@@ -64,8 +64,12 @@ def _options(group: str) -> list[str]:
         return files
 
 
-def _one_line(exc: BaseException) -> str:
-    """A one-line description of a composition error that names the key."""
+def _one_line(exc: BaseException, overrides: list[str] = ()) -> str:
+    """A one-line description of a composition error that names the key.
+
+    ``overrides``: the command line's; its group choices (``plant=tank``) select the node
+    whose keys an unknown key's message lists.
+    """
     msg = str(exc)
     m = re.search(r"Could not find '([^']+)/([^']+)'", msg)
     if m:
@@ -75,8 +79,13 @@ def _one_line(exc: BaseException) -> str:
     if m:
         key = m.group(1)
         parent = key.rsplit(".", 1)[0] if "." in key else ""
+        groups = [
+            o
+            for o in overrides
+            if "=" in o and "." not in o.split("=", 1)[0] and "," not in o and o[0] not in "+~"
+        ]
         try:
-            node = compose([])
+            node = compose(groups)
             for part in parent.split(".") if parent else []:
                 node = node[part]
             allowed = ", ".join(sorted(str(k) for k in node))
@@ -218,7 +227,7 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
     except ConfigError as exc:
         return str(exc)
     except Exception as exc:  # Hydra's composition and override-parser errors
-        return _one_line(exc)
+        return _one_line(exc, overrides)
     if store:
         for cfg in uris.values():
             err = check_tracking(cfg)

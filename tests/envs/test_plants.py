@@ -313,3 +313,16 @@ def test_the_env_state_of_a_plant_round_trips(plant):
         assert torch.equal(td["y_meas"], tb["y_meas"])
         assert torch.equal(td["controller", "u"], tb["controller", "u"])
     assert any(k.endswith("kf.x") for k in a.state_dict())
+
+
+def test_an_unknown_plant_key_lists_the_selected_plants_keys():
+    from cps_bench.cli import precheck
+
+    msg = precheck(["plant=tank", "plant.K=2"], store=False)
+    assert msg == (
+        "plant.K is not a configuration key: keys of plant are Ts, area, c_mean, c_std, h0, "
+        "h_op, name, substeps, u_max, u_min"
+    )
+    assert precheck(["plant=second_order", "plant.tau_mean=2"], store=False).endswith(
+        "keys of plant are K, Ts, name, tau1_mean, tau1_std, tau2_mean, tau2_std, u_max, u_min"
+    )
