@@ -5,11 +5,13 @@ of the same environment with the same actions:
 
 * **A** resets the masked episodes at step ``K1``;
 * **B** resets all episodes at step ``K1`` (a full reset draws the same random numbers);
-* **C** never resets, and replays A's random numbers except those A drew during its reset.
+* **C** never resets, and replays A's random numbers except those A drew during its reset;
+* **D** is a new environment whose first reset gets the random numbers of A's reset.
 
-After the reset, A's masked episodes must equal B's (a reset episode is a fresh episode:
-plant, channel FIFO, attack type and hold, controller parameters and state, the reward's
-``u_prev`` and integral), and A's other episodes must equal C's (a reset leaves the other
+After the reset, A's masked episodes must equal B's and D's (a reset episode is a fresh
+episode: plant, channel FIFO, attack type and hold, controller parameters and state,
+detector estimate and statistic, the reward's ``u_prev`` and integral; D also catches a
+reset that leaves stale state in every episode alike), and A's other episodes must equal C's (a reset leaves the other
 episodes alone). Every output is compared exactly: measurement, observation, command,
 parameters, attack flags and reward.
 """
@@ -41,6 +43,15 @@ KEYS = [
     ("attack", "active"),
     "reward",
 ]
+DETECTOR_KEYS = [("detector", k) for k in ("y_hat", "residual", "z", "stat", "alarm")]
+# the detector (its estimate, statistic and alarm; with response=model it rewrites y_meas),
+# the extended observation's innovation features and log_increment's log factor
+EXTRA = {
+    "cusum": ["detector=cusum", "detector.threshold=2.0", "detector.sigma=0.05",
+              "controller.obs=extended", "controller.action_mode=log_increment"],
+    "chi2": ["detector=chi2", "detector.threshold=3.0", "detector.sigma=0.05",
+             "detector.response=model"],
+}  # fmt: skip
 
 
 class RecordingDraws(Draws):
@@ -88,7 +99,7 @@ class ReplayDraws(Draws):
         return self._next(name, shape)
 
 
-def _cfg(controller: str, target: str):
+def _cfg(controller: str, target: str, extra: str | None = None):
     over = [
         f"controller={controller}",
         "channel=lossy",
@@ -105,7 +116,7 @@ def _cfg(controller: str, target: str):
     ]
     if controller == "koopman":
         over.append("controller.id_steps=400")
-    return load(over)
+    return load([*over, *EXTRA.get(extra, [])])
 
 
 def _actions(env, n: int) -> list[torch.Tensor]:
@@ -125,7 +136,7 @@ def _build(cfg, draws):
     return env
 
 
-def _run(env, actions, reset: str | None):
+def _run(env, actions, reset: str | None, keys=KEYS):
     """Reset, K1 steps, optional reset ("mask" | "all") at K1, K2 steps; outputs after K1."""
     td = env.reset()
     for a in actions[:K1]:
@@ -140,18 +151,20 @@ def _run(env, actions, reset: str | None):
     for a in actions[K1 : K1 + K2]:
         td.set("action", a)
         nxt = env.step(td)["next"]
-        outs.append(nxt.select(*KEYS).clone())
+        outs.append(nxt.select(*keys).clone())
         td = nxt
     return td, outs
 
 
 @pytest.mark.parametrize(
-    ("controller", "target"),
-    [("pid", "sensor"), ("pid", "actuator"), ("mpc", "sensor"), ("adaptive", "sensor"),
-     ("koopman", "sensor")],
+    ("controller", "target", "extra"),
+    [("pid", "sensor", None), ("pid", "actuator", None), ("mpc", "sensor", None),
+     ("adaptive", "sensor", None), ("koopman", "sensor", None), ("pid", "sensor", "cusum"),
+     ("mpc", "sensor", "chi2")],
 )  # fmt: skip
-def test_masked_reset_is_fresh_for_masked_and_untouched_for_others(controller, target):
-    cfg = _cfg(controller, target)
+def test_masked_reset_is_fresh_for_masked_and_untouched_for_others(controller, target, extra):
+    cfg = _cfg(controller, target, extra)
+    keys = KEYS + (DETECTOR_KEYS if extra else [])
     rec = RecordingDraws(11)
     env_a = _build(cfg, rec)
     actions = _actions(env_a, K1 + K2)
@@ -169,18 +182,26 @@ def test_masked_reset_is_fresh_for_masked_and_untouched_for_others(controller, t
     for a in actions[K1 : K1 + K2]:
         td_a.set("action", a)
         nxt = env_a.step(td_a)["next"]
-        outs_a.append(nxt.select(*KEYS).clone())
+        outs_a.append(nxt.select(*keys).clone())
         td_a = nxt
     log = rec.log
 
-    _, outs_b = _run(_build(cfg, Draws(11)), actions, "all")
-    _, outs_c = _run(_build(cfg, ReplayDraws(log[:n0] + log[n1:])), actions, None)
+    _, outs_b = _run(_build(cfg, Draws(11)), actions, "all", keys)
+    _, outs_c = _run(_build(cfg, ReplayDraws(log[:n0] + log[n1:])), actions, None, keys)
+    # D: a new env whose first reset gets the draws of A's reset (fresh, never used)
+    env_d, outs_d = _build(cfg, ReplayDraws(log[n0:])), []
+    td_d = env_d.reset()
+    for a in actions[K1 : K1 + K2]:
+        td_d.set("action", a)
+        td_d = env_d.step(td_d)["next"]
+        outs_d.append(td_d.select(*keys).clone())
 
     m, keep = MASK, ~MASK
-    for t, (a, b, c) in enumerate(zip(outs_a, outs_b, outs_c)):
-        for key in KEYS:
-            va, vb, vc = a.get(key), b.get(key), c.get(key)
+    for t, (a, b, c, d) in enumerate(zip(outs_a, outs_b, outs_c, outs_d)):
+        for key in keys:
+            va, vb, vc, vd = a.get(key), b.get(key), c.get(key), d.get(key)
             assert torch.equal(va[m], vb[m]), f"step {t} after the reset, {key}: reset episodes"
+            assert torch.equal(va[m], vd[m]), f"step {t} after the reset, {key}: not fresh"
             assert torch.equal(va[keep], vc[keep]), f"step {t} after the reset, {key}: others"
     # the comparison is not vacuous: the reset episodes differ from their old course
     ya = torch.stack([o.get("y_meas") for o in outs_a])
