@@ -58,8 +58,8 @@ def sample(by_module: dict[str, list[str]], per_module: int, seed: int) -> list[
     return picked
 
 
-def wilson(k: int, n: int) -> tuple[float, float]:
-    """95 % Wilson interval of a proportion ``k / n``."""
+def wilson(k: float, n: float) -> tuple[float, float]:
+    """95 % Wilson interval of a proportion ``k / n`` (``n`` may be an effective size)."""
     if n == 0:
         return (math.nan, math.nan)
     p, z2 = k / n, Z95**2
@@ -95,7 +95,7 @@ def score(
 
     # the core estimate covers the modules with at least one checked mutant
     rows, total = [], sum(len(by_module[m]) for m, st in strata.items() if checked(st))
-    est, var = 0.0, 0.0
+    est, var, w2n = 0.0, 0.0, 0.0
     for module, st in sorted(strata.items()):
         killed = st["killed"] + st["timeout"]
         live = st["survived"] + st["no tests"] + st["suspicious"]
@@ -121,13 +121,20 @@ def score(
             est += w * p
             fpc = (big_n - n) / (big_n - 1) if big_n > 1 else 0.0
             var += w * w * p * (1 - p) / n * fpc
+            w2n += w * w / n
     half = Z95 * math.sqrt(var)
+    # the normal interval collapses to a point when no checked mutant survives; the Wilson
+    # interval on Kish's effective sample size 1 / sum(w_h^2 / n_h) does not
+    n_eff = 1.0 / w2n if w2n else 0.0
+    lo_w, hi_w = wilson(est * n_eff, n_eff)
     uncovered = [r["module"] for r in rows if not r["ci_pct"]]
     core = {
         "checked": sum(r["killed"] + r["surviving"] for r in rows),
         "uncovered_modules": uncovered,
         "survival_pct": round(100 * est, 1),
         "ci_pct": [round(100 * max(0.0, est - half), 1), round(100 * min(1.0, est + half), 1)],
+        "n_eff": round(n_eff, 1),
+        "wilson_eff_pct": [round(100 * lo_w, 1), round(100 * hi_w, 1)] if n_eff else None,
         "mutants": total,
         "sampled": len(names),
     }
@@ -199,7 +206,8 @@ def main() -> None:
         print(
             f"\ncore (stratified over the modules with a checked mutant; {core['checked']} "
             f"checked of {core['sampled']} sampled): {core['survival_pct']} % surviving "
-            f"[{core['ci_pct'][0]}, {core['ci_pct'][1]}]"
+            f"[{core['ci_pct'][0]}, {core['ci_pct'][1]}] (normal); Wilson on the effective "
+            f"sample size {core['n_eff']}: {core['wilson_eff_pct']}"
         )
         if core["uncovered_modules"]:
             print(
