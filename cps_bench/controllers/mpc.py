@@ -8,9 +8,10 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from cps_bench.controllers import oracle
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
+from cps_bench.controllers.estimator import KalmanFilter
 from cps_bench.controllers.mpc_qp import MPCQP
+from cps_bench.envs.plants import LinearModel
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
 from cps_bench.schemas import ControllerConfig, box, check, one_of
@@ -33,6 +34,11 @@ class MPCControllerConfig(ControllerConfig):
     # with oracle=true: bound (w_y = w_max[0], w_du = w_min[1]: the smallest move penalty any
     # RL-MPC can set, the MSE bound) | fixed (w_init: the fixed MPC's cost, information only)
     oracle_weights: str = "bound"
+    # state estimate: auto (x = y_meas if the plant's state is its output, else kalman) |
+    # measured | kalman (steady-state Kalman filter on y_meas, cps_bench/controllers/estimator.py)
+    estimator: str = "auto"
+    kf_q: float = 1e-4  # Kalman filter design: process noise variance per state
+    kf_r: float = 1e-4  # Kalman filter design: measurement noise variance
 
     def __post_init__(self) -> None:
         check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
@@ -49,6 +55,25 @@ class MPCControllerConfig(ControllerConfig):
         self._check_action_mode(1)
         one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
         one_of("controller.oracle_weights", self.oracle_weights, ("bound", "fixed"))
+        one_of("controller.estimator", self.estimator, ESTIMATORS)
+        check(self.kf_q > 0, "controller.kf_q", self.kf_q, "must be > 0")
+        check(self.kf_r > 0, "controller.kf_r", self.kf_r, "must be > 0")
+
+    def check_plant(self, plant, model: LinearModel) -> None:
+        check(
+            self.estimator != "measured" or model.state_is_output,
+            "controller.estimator",
+            self.estimator,
+            f"plant={plant.name} has {model.n} states and measures one output: use auto or kalman",
+        )
+
+
+ESTIMATORS = ("auto", "measured", "kalman")
+
+
+def uses_kalman(cfg: MPCControllerConfig, model: LinearModel) -> bool:
+    """Whether the MPC estimates its state with the Kalman filter (``controller.estimator``)."""
+    return cfg.estimator == "kalman" or (cfg.estimator == "auto" and not model.state_is_output)
 
 
 def solve_mpc(
@@ -83,13 +108,17 @@ def solve_mpc(
 class MPCWrapper(ControllerWrapper):
     """RL-MPC: ``W_{k+1} = clip(W_k + a_k, W_min, W_max)``, then the QP (docs/model.md, Controllers).
 
-    The MPC predicts with the nominal model ``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` from
-    ``x̂ = y_meas`` and applies ``u_0*``. A failed or inaccurate solve holds ``u_{k-1}``
-    and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu (scaled), s_k]``.
+    The MPC predicts with the plant's nominal model (``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` on
+    ``plant=lpv``; in deviations from the operating point of a linearised model) from
+    ``x̂ = y_meas`` when the plant's state is its output, else from the Kalman filter's
+    estimate (``controller.estimator``), and applies ``u_0*``. A failed or inaccurate solve
+    holds ``u_{k-1}`` and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu
+    (scaled), s_k]``.
 
     Args:
-        cfg: MPC parameters (horizons, weights, bounds, solver).
-        Ts, K, tau_mean: sampling time and nominal plant.
+        cfg: MPC parameters (horizons, weights, bounds, solver, estimator).
+        Ts: sampling time.
+        model: the plant's nominal model.
         u_min, u_max: input bounds.
         num_envs: batch size.
     """
@@ -101,8 +130,7 @@ class MPCWrapper(ControllerWrapper):
         cfg: MPCControllerConfig,
         *,
         Ts: float,
-        K: float,
-        tau_mean: float,
+        model: LinearModel,
         u_min: float,
         u_max: float,
         num_envs: int,
@@ -116,9 +144,13 @@ class MPCWrapper(ControllerWrapper):
             num_envs=num_envs,
             dtype=dtype,
         )
-        self.cfg = cfg
-        a, b = 1.0 - Ts / tau_mean, Ts * K / tau_mean
-        self.qp = MPCQP([[a]], [[b]], [[1.0]], ny=cfg.ny, nu=cfg.nu, u_min=u_min, u_max=u_max)
+        self.cfg, m = cfg, model
+        lo, hi = u_min - m.u_op, u_max - m.u_op  # the QP works in deviations
+        self.qp = MPCQP(m.A, m.B, m.C, ny=cfg.ny, nu=cfg.nu, u_min=lo, u_max=hi)
+        self.shift = (float(m.x_op[0]), m.u_op, m.y_op) if m.is_affine else None
+        self.kf = None
+        if uses_kalman(cfg, m):
+            self.kf = KalmanFilter(m, q=cfg.kf_q, r=cfg.kf_r, num_envs=num_envs, dtype=dtype)
         self.register_buffer("param_low", torch.tensor(cfg.w_min, dtype=dtype))
         self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
         self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
@@ -128,7 +160,7 @@ class MPCWrapper(ControllerWrapper):
             integ=torch.zeros(num_envs, dtype=dtype),  # observed with controller.obs=extended
         )
         # the log action modes set w_du only: the QP depends on rho = w_du / w_y alone
-        self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=(a, b))
+        self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=m)
 
     def control(self, e, y_meas, r, action):
         st = self.st
@@ -136,7 +168,18 @@ class MPCWrapper(ControllerWrapper):
             st.params = self.action_map.apply(st.params, action)
         st.integ = (st.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         w_y, w_du = st.params.unbind(-1)
-        u, ok = solve_mpc(self.qp, self.cfg.solver, y_meas, r, st.u, w_y, w_du)
+        if self.kf is not None:
+            self.kf.update(y_meas, st.u)  # st.u: the input applied at k-1
+            x = self.kf.estimate()
+        else:
+            x = y_meas
+        if self.shift is None:
+            u, ok = solve_mpc(self.qp, self.cfg.solver, x, r, st.u, w_y, w_du)
+        else:
+            x_op, u_op, y_op = self.shift
+            dx = x if self.kf is not None else x - x_op
+            u, ok = solve_mpc(self.qp, self.cfg.solver, dx, r - y_op, st.u - u_op, w_y, w_du)
+            u = u + u_op
         if not bool(ok.all()):
             self.fallbacks += int((~ok).sum())
             u = torch.where(ok, u, st.u)
@@ -146,6 +189,8 @@ class MPCWrapper(ControllerWrapper):
         st = self.st
         st.params = torch.where(mask.unsqueeze(-1), self.w_init, st.params)
         st.integ = torch.where(mask, 0.0, st.integ)
+        if self.kf is not None:
+            self.kf.reset(mask, td.get("y_meas"))
 
     from_config = classmethod(tunable_from_config)
 
@@ -154,35 +199,34 @@ class OracleMPCWrapper(MPCWrapper):
     """``controller.oracle=true``: the MPC on the true state with the true model of each
     episode (definition in :mod:`cps_bench.controllers.oracle` and docs/observations.md).
 
-    One :class:`MPCQP` per distinct model, cached (the models of a batch of
-    ``tau_schedule=episode`` episodes are fixed for the episode); each episode's QP is
-    solved by the exact single-instance path. A failed solve holds ``u_{k-1}``, as the MPC's.
+    Every step it reads the plant's :meth:`~cps_bench.envs.plants.Plant.true_model` and
+    :meth:`~cps_bench.envs.plants.Plant.true_state` (the plant is the environment's base
+    env) and solves each episode's QP, in deviations from the model's operating point, by
+    the exact single-instance path; one :class:`MPCQP` per distinct model, cached. A failed
+    solve holds ``u_{k-1}``, as the MPC's.
     """
 
     MAX_CACHE = 4096
 
-    def __init__(self, cfg, *, plant_cfg, **kwargs):
+    def __init__(self, cfg, **kwargs):
         if cfg.oracle_weights == "bound":
             cfg = replace(cfg, w_init=[cfg.w_max[0], cfg.w_min[1]])
         super().__init__(cfg, **kwargs)
-        self.plant_cfg = plant_cfg
-        self.true_model = oracle.TRUE_MODELS[oracle.plant_name(plant_cfg)]
         self._qps: dict[bytes, MPCQP] = {}
-        self._model: tuple[np.ndarray, ...] | None = None
+        self._plant = None
 
     def measurement(self, td: TensorDictBase) -> torch.Tensor:
-        """The true output (and, kept for :meth:`control`, the true model of the step)."""
-        self._model = self.true_model(td, self.plant_cfg)
+        """The true output ``y_k`` (no channel, no sensor attack)."""
         return td.get(("plant", "y"))
 
-    def _qp(self, A: np.ndarray, Bm: np.ndarray, C: np.ndarray) -> MPCQP:
-        key = np.concatenate([A.ravel(), Bm.ravel(), C.ravel()]).tobytes()
+    def _qp(self, A: np.ndarray, Bm: np.ndarray, C: np.ndarray, u_op: float) -> MPCQP:
+        key = np.concatenate([A.ravel(), Bm.ravel(), C.ravel(), [u_op]]).tobytes()
         qp = self._qps.get(key)
         if qp is None:
             if len(self._qps) >= self.MAX_CACHE:
                 self._qps.clear()
-            cfg = self.cfg
-            qp = MPCQP(A, Bm, C, ny=cfg.ny, nu=cfg.nu, u_min=self.u_min, u_max=self.u_max)
+            cfg, lo, hi = self.cfg, self.u_min - u_op, self.u_max - u_op
+            qp = MPCQP(A, Bm, C, ny=cfg.ny, nu=cfg.nu, u_min=lo, u_max=hi)
             self._qps[key] = qp
         return qp
 
@@ -191,28 +235,26 @@ class OracleMPCWrapper(MPCWrapper):
         if action is not None:
             st.params = self.action_map.apply(st.params, action)
         st.integ = (st.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
-        A, Bm, C, x = self._model
-        rs, us = r.double().numpy(), st.u.double().numpy()
+        if self._plant is None:  # the base env of the environment this transform is in
+            self._plant = self.parent.base_env
+        m = {k: v.numpy() for k, v in self._plant.true_model().items()}
+        x = self._plant.true_state().numpy() - m["x_op"]
+        rs, us = r.double().numpy() - m["y_op"], st.u.double().numpy() - m["u_op"]
         w = st.params.double().numpy()
         u = np.empty(self.num_envs)
         ok = np.empty(self.num_envs, dtype=bool)
         for i in range(self.num_envs):
-            seq, ok[i] = self._qp(A[i], Bm[i], C[i]).solve_fast(
-                x[i], float(rs[i]), float(us[i]), float(w[i, 0]), float(w[i, 1])
-            )
-            u[i] = seq[0] if ok[i] else us[i]
+            qp = self._qp(m["A"][i], m["B"][i], m["C"][i], float(m["u_op"][i]))
+            seq, ok[i] = qp.solve_fast(x[i], float(rs[i]), float(us[i]), w[i, 0], w[i, 1])
+            u[i] = (seq[0] if ok[i] else us[i]) + m["u_op"][i]
         self.fallbacks += int((~ok).sum())
         return torch.from_numpy(u).to(self.dtype)
 
 
 def build_mpc(ctx):
     """``controller=mpc``: the MPC wrapper, or with ``controller.oracle=true`` the oracle."""
-    if not ctx.cfg.controller.oracle:
-        return MPCWrapper.from_config(ctx)
-    p = ctx.cfg.plant
-    return OracleMPCWrapper(
-        ctx.cfg.controller, plant_cfg=p, Ts=p.Ts, K=p.K, tau_mean=p.tau_mean, **ctx.bounds
-    )
+    cls = OracleMPCWrapper if ctx.cfg.controller.oracle else MPCWrapper
+    return cls.from_config(ctx)
 
 
 CONTROLLERS.register(

@@ -8,7 +8,6 @@ import torch
 
 from cps_bench.config import ConfigError, load
 from cps_bench.controllers.mpc import OracleMPCWrapper
-from cps_bench.controllers.oracle import lpv_true_model
 from cps_bench.evaluate import evaluate, run_scenario
 
 SMALL = ["eval.episodes=4", "eval.timing_steps=20", "seed=3"]
@@ -50,19 +49,14 @@ def test_bad_oracle_weights_name_the_key():
         _oracle("controller.oracle_weights=best")
 
 
-def test_lpv_true_model_is_the_plants_step():
-    td = {("plant", "tau"): torch.tensor([1.0, 2.0]), ("plant", "y"): torch.tensor([0.5, 1.5])}
-    plant = load([]).plant
-    A, B, C, x = lpv_true_model(_TD(td), plant)
-    np.testing.assert_allclose(A[:, 0, 0], [1 - plant.Ts / 1.0, 1 - plant.Ts / 2.0])
-    np.testing.assert_allclose(B[:, 0], [plant.Ts * plant.K / 1.0, plant.Ts * plant.K / 2.0])
-    np.testing.assert_allclose(C, [[1.0], [1.0]])
-    np.testing.assert_allclose(x[:, 0], [0.5, 1.5])
-
-
-class _TD(dict):
-    def get(self, key):
-        return self[key]
+@pytest.mark.parametrize("plant", ["second_order", "tank"])
+def test_the_oracle_runs_on_every_plant_and_bounds_the_mpc(plant):
+    """The plant's true model (two states; the tank's linearisation) behind the oracle."""
+    suite = ["eval.scenarios=[none,fdi]", "eval.heldout=[]", f"plant={plant}"]
+    oracle = {r["scenario"]: r["mse"] for r in evaluate(_oracle(*suite)).rows}
+    mpc = {r["scenario"]: r["mse"] for r in evaluate(load(["controller=mpc", *SMALL, *suite])).rows}
+    for sc in oracle:
+        assert oracle[sc] <= mpc[sc] * (1 + REL_TOL), (plant, sc, oracle[sc], mpc[sc])
 
 
 def test_nothing_of_the_attack_reaches_the_oracle_but_its_window():
