@@ -216,8 +216,12 @@ def main() -> None:
     p.add_argument("--merge", nargs="+", type=Path, help="merge the runs of these result files")
     args = p.parse_args()
     if args.merge:  # runs measured by parallel invocations, into one file
-        runs = [r for f in args.merge for r in json.loads(f.read_text())["runs"]]
-        out = save(args, sorted(runs, key=lambda r: (r["controller"], r["interface"], r["seed"])))
+        by_key = {  # a run measured twice: the later file's
+            (r["controller"], r["interface"], r["seed"]): r
+            for f in args.merge
+            for r in json.loads(f.read_text())["runs"]
+        }
+        out = save(args, [by_key[k] for k in sorted(by_key)])
         print(json.dumps(out["summary"], indent=1))
         return
     torch.set_num_threads(1)
