@@ -276,58 +276,53 @@ def write_roc(result: EvalResult, out_dir: Path) -> Path | None:
     return write_rows(out_dir / "roc.csv", ROC_COLUMNS, rows)
 
 
+def _text(values: np.ndarray) -> list[str]:
+    """``repr(float(v))`` of every value, flattened (``tolist`` gives python floats: same text)."""
+    return list(map(repr, values.astype(float).ravel().tolist()))
+
+
+def _ints(values: np.ndarray) -> list[str]:
+    return list(map(str, values.astype(np.int64).ravel().tolist()))
+
+
+def _scenario_rows(res: ScenarioResult, Ts: float) -> list[tuple]:
+    """The ``trajectories.csv`` rows of one scenario, episode-major (as text, column-wise).
+
+    The same text as formatting each cell on its own (``repr(float(x))``, ``int(x)``), built a
+    column at a time: a job writes 13 scenarios x 16 episodes x 300 steps of them.
+    """
+    a = res.arrays
+    E, N = a["y"].shape
+    cols = [[res.scenario] * (E * N), _ints(np.repeat(np.arange(E), N))]
+    cols.append(_ints(np.tile(np.arange(N), E)))
+    cols.append([repr(round(k * Ts, 10)) for k in range(N)] * E)
+    cols += [_text(a[k]) for k in ("r", "y", "y_meas", "u", "tau")]
+    cols += [_ints(a["attack"]), _ints(np.repeat(a["k_a"], N)), _ints(np.repeat(a["k_b"], N))]
+    idx = {name: i for i, name in enumerate(res.param_names)}
+    for p in PARAM_COLUMNS:
+        cols.append(_text(a["params"][:, :, idx[p]]) if p in idx else [""] * (E * N))
+    if "alarm" in a:
+        cols += [_ints(a["alarm"]), _text(a["det_stat"])]
+    else:
+        cols += [[""] * (E * N)] * 2
+    return list(zip(*cols))
+
+
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
     """``trajectories.csv`` and ``kpis.csv`` (docs/model.md, Outputs; and ``roc.csv``) into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_roc(result, out_dir)
     traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
+    header = ["scenario", "episode", "k", "t", *TRAJ_FIELDS, *WINDOW_FIELDS, *PARAM_COLUMNS]
     with traj_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(
-            [
-                "scenario",
-                "episode",
-                "k",
-                "t",
-                *TRAJ_FIELDS,
-                *WINDOW_FIELDS,
-                *PARAM_COLUMNS,
-                *DETECTOR_FIELDS,
-            ]
-        )
+        w.writerow([*header, *DETECTOR_FIELDS])
         for res in result.scenarios:
-            a = res.arrays
-            E, N = a["y"].shape
-            idx = {name: i for i, name in enumerate(res.param_names)}
-            for e in range(E):
-                for k in range(N):
-                    params = [
-                        repr(float(a["params"][e, k, idx[p]])) if p in idx else ""
-                        for p in PARAM_COLUMNS
-                    ]
-                    det = (
-                        [int(a["alarm"][e, k]), repr(float(a["det_stat"][e, k]))]
-                        if "alarm" in a
-                        else ["", ""]
-                    )
-                    w.writerow(
-                        [
-                            res.scenario,
-                            e,
-                            k,
-                            repr(round(k * result.Ts, 10)),
-                            repr(float(a["r"][e, k])),
-                            repr(float(a["y"][e, k])),
-                            repr(float(a["y_meas"][e, k])),
-                            repr(float(a["u"][e, k])),
-                            repr(float(a["tau"][e, k])),
-                            int(a["attack"][e, k]),
-                            int(a["k_a"][e]),
-                            int(a["k_b"][e]),
-                            *params,
-                            *det,
-                        ]
-                    )
+            rows = _scenario_rows(res, result.Ts)
+            if set(res.scenario) & set(',"\r\n'):  # a name csv would quote
+                w.writerows(rows)
+            else:  # numbers and plain names: csv's own text, joined directly
+                f.write("".join(",".join(row) + "\r\n" for row in rows))
     write_rows(kpi_path, CSV_COLUMNS, result.rows)
     return traj_path, kpi_path
 

@@ -1,4 +1,10 @@
-"""Figures of one run: the dynamic response per scenario (matplotlib, Agg backend)."""
+"""Figures of one run: the dynamic response per scenario (matplotlib, Agg backend).
+
+Every job draws one figure per scenario (13 in the paper study), so the layout is fixed
+margins in inches (:func:`_fixed_layout`) rather than ``tight_layout``, which draws the
+figure once more to measure its text: a third of the drawing time of a figure
+(``experiments/job_overhead.py`` times a job's phases).
+"""
 
 from __future__ import annotations
 
@@ -17,13 +23,21 @@ def _shade(ax, window: tuple[int, int], Ts: float, label: str | None = None) -> 
     ax.axvspan(window[0] * Ts, window[1] * Ts, color="tab:red", alpha=0.12, lw=0, label=label)
 
 
+def _fixed_layout(fig, height_in: float) -> None:
+    """Margins for the response figure: room for the title, tick labels and the x label."""
+    fig.subplots_adjust(
+        left=0.085, right=0.985, top=1 - 0.42 / height_in, bottom=0.5 / height_in, hspace=0.12
+    )
+
+
 def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: Path) -> Path:
     """y, y_meas and r over time (episode 0, band = min/max over episodes), u, parameters."""
     a, Ts = res.arrays, result.Ts
     E, N = a["y"].shape
     t = np.arange(N) * Ts
     n_rows = 3 if res.param_names else 2
-    fig, axes = plt.subplots(n_rows, 1, figsize=(8, 2.2 * n_rows + 0.6), sharex=True)
+    height = 2.2 * n_rows + 0.6
+    fig, axes = plt.subplots(n_rows, 1, figsize=(8, height), sharex=True)
     ax = axes[0]
     window = (int(a["k_a"][0]), int(a["k_b"][0])) if res.scenario != "none" else None
     if window:
@@ -61,7 +75,7 @@ def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: 
         ax.legend(loc="upper right", fontsize=7, ncol=len(res.param_names))
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{title} — scenario {res.scenario}", fontsize=10)
-    fig.tight_layout()
+    _fixed_layout(fig, height)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -109,6 +109,47 @@ def test_write_csvs_trajectories_by_hand(tmp_path):
     assert [float(r["mse"]) for r in kp] == [1.5, 2.5, 2.0]
 
 
+def _cell_by_cell(result: EvalResult) -> str:
+    """trajectories.csv as the former writer made it: one csv row per step, each cell formatted
+    on its own (``repr(float(x))``, ``int(x)``)."""
+    import io
+
+    out = io.StringIO()
+    w = csv.writer(out)
+    w.writerow(["scenario", "episode", "k", "t", "r", "y", "y_meas", "u", "tau", "attack",
+                "k_a", "k_b", "kp", "ki", "kd", "w_y", "w_du", "alarm", "det_stat"])  # fmt: skip
+    for res in result.scenarios:
+        a, idx = res.arrays, {n: i for i, n in enumerate(res.param_names)}
+        for e in range(a["y"].shape[0]):
+            for k in range(a["y"].shape[1]):
+                par = [repr(float(a["params"][e, k, idx[p]])) if p in idx else ""
+                       for p in ("kp", "ki", "kd", "w_y", "w_du")]  # fmt: skip
+                det = ([int(a["alarm"][e, k]), repr(float(a["det_stat"][e, k]))]
+                       if "alarm" in a else ["", ""])  # fmt: skip
+                w.writerow([res.scenario, e, k, repr(round(k * result.Ts, 10)),
+                            *(repr(float(a[f][e, k])) for f in ("r", "y", "y_meas", "u", "tau")),
+                            int(a["attack"][e, k]), int(a["k_a"][e]), int(a["k_b"][e]),
+                            *par, *det])  # fmt: skip
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("name", ["fdi", 'odd,"name'])
+def test_write_csvs_trajectories_text_is_the_cell_by_cell_text(tmp_path, name):
+    """The column-wise writer gives the very bytes of formatting each cell on its own, for
+    float32-valued draws (long reprs), a detector, and a scenario name csv has to quote."""
+    rng = np.random.default_rng(3)
+    res = _result()
+    res.scenarios[0].scenario = name
+    for sc in res.scenarios:
+        for key in ("r", "y", "y_meas", "u", "tau", "params", "det_stat"):
+            if key in sc.arrays:
+                draw = rng.normal(size=sc.arrays[key].shape).astype(np.float32)
+                sc.arrays[key] = draw.astype(np.float64)
+    res.Ts = 0.1
+    traj, _ = write_csvs(res, tmp_path)
+    assert traj.read_bytes().decode() == _cell_by_cell(res)
+
+
 def test_write_csvs_writes_roc_rows(tmp_path):
     write_csvs(_result(), tmp_path)
     with (tmp_path / "roc.csv").open(newline="") as f:
