@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -299,6 +300,83 @@ def ddpg_update(
     return torch.stack((loss_value, loss_actor)).detach()
 
 
+def _mlp(x: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
+    """TorchRL's ``MLP`` (Linear, ReLU, ..., Linear) on its parameter list, in layer order."""
+    n = len(params) // 2
+    for i in range(n):
+        x = F.linear(x, params[2 * i], params[2 * i + 1])
+        if i < n - 1:
+            x = torch.relu(x)
+    return x
+
+
+class TensorUpdate:
+    """:func:`ddpg_update` on plain tensors: the same operations in the same order, without
+    ``DDPGLoss``'s TensorDict selections, parameter swaps (``to_module``) and value estimator.
+
+    It reads the loss module's own parameter objects (online, target and the optimisers'),
+    so the loss module, its state dict and the checkpoints are those of the TorchRL path;
+    ``tests/agents/test_ddpg_parts.py`` holds it to :func:`ddpg_update` bit for bit over a
+    run of updates. The critic reads ``cat(critic inputs, action_unit)`` (TorchRL's ``MLP``
+    concatenates its inputs), the target is TorchRL's TD(0) ``r + gamma * (1 - terminated)
+    * Q'(s', pi'(s'))``, the losses ``mse`` and ``-Q(s, pi(s))`` averaged over the batch.
+    """
+
+    def __init__(self, loss_module: DDPGLoss, algo: DDPGConfig, critic_keys: list):
+        lm = loss_module
+        self.actor = list(lm.actor_network_params.values(True, True))
+        self.critic = list(lm.value_network_params.values(True, True))
+        self.target_actor = list(lm.target_actor_network_params.values(True, True))
+        self.target_critic = list(lm.target_value_network_params.values(True, True))
+        self.gamma = lm.value_estimator.gamma
+        self.keys = [k for k in critic_keys if k != UNIT_KEY]  # the critic's state inputs
+        self.loss = F.mse_loss if algo.loss_function == "l2" else F.smooth_l1_loss
+        self.algo = algo
+
+    def actor_forward(self, obs: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
+        return torch.tanh(_mlp(obs, params))
+
+    def _q(self, batch, a: torch.Tensor, params: list[torch.Tensor], nxt: bool = False):
+        state = [batch.get(("next", k) if nxt else k) for k in self.keys]
+        return _mlp(torch.cat([*state, a], -1), params)
+
+    def critic_loss(self, batch: TensorDictBase) -> torch.Tensor:
+        with torch.no_grad():
+            a_next = self.actor_forward(batch.get(("next", "observation")), self.target_actor)
+            q_next = self._q(batch, a_next, self.target_critic, nxt=True)
+            not_terminated = (~batch.get(("next", "terminated"))).int()
+            target = batch.get(("next", "reward")) + self.gamma * not_terminated * q_next
+        pred = self._q(batch, batch.get(UNIT_KEY), self.critic).squeeze(-1)
+        return self.loss(pred, target.squeeze(-1), reduction="none").mean()
+
+    def actor_loss(self, batch: TensorDictBase) -> torch.Tensor:
+        obs = batch.get("observation")
+        a = self.actor_forward(obs, self.actor)
+        q = self._q(batch, a, [p.detach() for p in self.critic]).squeeze(-1)
+        loss = (-q).mean()
+        if self.algo.action_l2 > 0:  # a second actor forward, as ddpg_update's
+            loss = loss + self.algo.action_l2 * self.actor_forward(obs, self.actor).square().mean()
+        return loss
+
+    def __call__(self, optim_actor, optim_critic, target_updater, batch, *, update_actor=True):
+        """One update as :func:`ddpg_update`; returns ``[loss_value, loss_actor]``."""
+        max_norm = self.algo.max_grad_norm
+        loss_value = self.critic_loss(batch)
+        loss_value.backward()
+        nn.utils.clip_grad_norm_(self.critic, max_norm)
+        optim_critic.step()
+        optim_critic.zero_grad(set_to_none=True)
+        if not update_actor:
+            return torch.stack((loss_value.detach(), torch.full_like(loss_value, float("nan"))))
+        loss_actor = self.actor_loss(batch)
+        loss_actor.backward()
+        nn.utils.clip_grad_norm_(self.actor, max_norm)
+        optim_actor.step()
+        optim_actor.zero_grad(set_to_none=True)
+        target_updater.step()
+        return torch.stack((loss_value, loss_actor)).detach()
+
+
 LOSS_NAMES = ("loss_value", "loss_actor")
 RAW_KEY = "observation_raw"
 
@@ -357,6 +435,7 @@ class DDPG(Algorithm):
         self.buffer = make_replay_buffer(algo)
         self.keys = buffer_keys(algo)
         self.n_updates = 0
+        self.step = TensorUpdate(self.loss_module, algo, critic_in_keys(algo, UNIT_KEY))
 
     def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
         algo, wrapper = self.algo, self.wrapper
@@ -374,15 +453,12 @@ class DDPG(Algorithm):
         for batch in sample_batch(self.buffer, algo, wrapper, n).split(algo.batch_size):
             self.n_updates += 1
             losses.append(
-                ddpg_update(
-                    self.loss_module,
+                self.step(
                     self.optim_actor,
                     self.optim_critic,
                     self.target_updater,
                     batch,
-                    algo.max_grad_norm,
                     update_actor=self.n_updates % algo.policy_delay == 0,
-                    action_l2=algo.action_l2,
                 )
             )
         losses = torch.stack(losses)

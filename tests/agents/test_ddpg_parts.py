@@ -86,3 +86,67 @@ def test_one_sample_per_round_draws_the_same_batches():
     assert len(one) == 8
     for x, y in zip(one, each, strict=True):
         assert torch.equal(x["x"], y["x"])
+
+
+def _random_batch(n: int, g: torch.Generator, obs_dim: int, act_dim: int):
+    from tensordict import TensorDict
+
+    def nxt():
+        return {
+            "observation": torch.randn(n, obs_dim, generator=g),
+            "privileged": torch.randn(n, 2, generator=g),
+            "reward": torch.randn(n, 1, generator=g),
+            "terminated": torch.rand(n, 1, generator=g) < 0.2,
+            "done": torch.zeros(n, 1, dtype=torch.bool),
+        }
+
+    td = {
+        "observation": torch.randn(n, obs_dim, generator=g),
+        "privileged": torch.randn(n, 2, generator=g),
+        UNIT: torch.rand(n, act_dim, generator=g) * 2 - 1,
+        "next": nxt(),
+    }
+    return TensorDict(td, [n])
+
+
+UNIT = D.UNIT_KEY
+
+
+@pytest.mark.parametrize(
+    "over", [[], ["algo.loss_function=smooth_l1", "algo.action_l2=0", "algo.critic=actor_obs"]]
+)
+def test_tensor_update_is_ddpg_update(over):
+    """TensorUpdate (the trainer's step) gives ddpg_update's losses, parameters, target
+    parameters and optimiser states bit for bit over a run of updates, actor every other one."""
+    from cps_bench.envs.draws import seed_everything
+
+    cfg = load(["controller=pid", "algo=ddpg", "train.num_envs=2", *over])
+    algos = []
+    for _ in range(2):
+        seed_everything(0)
+        algos.append(D.DDPG(cfg, make_train_env(cfg)))
+    ref, ours = algos
+    obs_dim = ref.env.observation_spec["observation"].shape[-1]
+    gens = [torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)]
+    for i in range(12):
+        b_ref, b_ours = (_random_batch(64, g, obs_dim, 3) for g in gens)
+        lr = D.ddpg_update(ref.loss_module, ref.optim_actor, ref.optim_critic, ref.target_updater,
+                           b_ref, cfg.algo.max_grad_norm, update_actor=i % 2 == 0,
+                           action_l2=cfg.algo.action_l2)  # fmt: skip
+        lo = ours.step(ours.optim_actor, ours.optim_critic, ours.target_updater, b_ours,
+                       update_actor=i % 2 == 0)  # fmt: skip
+        assert torch.equal(lr.nan_to_num(7.0), lo.nan_to_num(7.0)), i
+    moved = 0.0
+    for name in ("actor_network_params", "value_network_params"):
+        for tgt in (name, f"target_{name}"):
+            a, b = getattr(ref.loss_module, tgt), getattr(ours.loss_module, tgt)
+            for k, v in a.items(True, True):
+                assert torch.equal(v, b.get(k)), (tgt, k)
+    for k, v in ref.loss_module.actor_network_params.items(True, True):
+        moved += float((v - ref.loss_module.target_actor_network_params.get(k)).abs().sum())
+    assert moved > 1e-3  # the updates changed the actor (its target lags)
+    for o in ("optim_actor", "optim_critic"):
+        sa, sb = getattr(ref, o).state_dict()["state"], getattr(ours, o).state_dict()["state"]
+        assert len(sa) == 6
+        for i in sa:
+            assert torch.equal(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"])
