@@ -78,6 +78,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--reference", type=Path, default=None, help="a finished paper sweep dir")
     ap.add_argument("--rounds", type=int, default=1, help="old/new pairs, alternating")
+    ap.add_argument("--first", choices=("old", "new"), default="old", help="side of round 0")
     ap.add_argument("--controller", default="pid")
     ap.add_argument("--algos", default="none,ppo,ddpg")
     ap.add_argument("--seeds", default="0,1,2,3,4")
@@ -89,6 +90,8 @@ def main() -> None:
     runs = []
     for r in range(args.rounds):
         order = [("old", args.old), ("new", args.new)]
+        if args.first == "new":
+            order.reverse()
         for label, tree in order if r % 2 == 0 else order[::-1]:
             res = run_tree(tree.resolve(), f"{label}{r}", work, args)
             res["side"] = label
