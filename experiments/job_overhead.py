@@ -43,7 +43,7 @@ def timed(owner, name: str, label: str) -> None:
 
 
 def instrument() -> None:
-    from cps_bench import evaluate, plots, run, tracking
+    from cps_bench import detection, evaluate, plots, run, tracking
 
     timed(tracking.Tracker, "__enter__", "tracker_start")
     timed(tracking.Tracker, "__exit__", "tracker_end")
@@ -52,7 +52,7 @@ def instrument() -> None:
     timed(tracking.Tracker, "log_metrics", "log_metrics")
     timed(run, "train_phase", "train_phase")
     timed(run, "evaluate_phase", "evaluate_phase")
-    timed(run, "calibrate_run", "calibrate") if hasattr(run, "calibrate_run") else None
+    timed(detection, "calibrate_run", "calibrate")  # imported by execute at each call
     timed(evaluate, "write_csvs", "write_csvs")
     timed(plots, "plot_run", "plot_run")
     timed(evaluate, "format_table", "format_table")
@@ -86,8 +86,8 @@ def main() -> None:
         row = {"job": i, "wall_s": wall, **TIMES}
         inner = row.get("train_phase", 0) + row.get("evaluate_phase", 0)
         row["other_s"] = wall - inner - sum(
-            row.get(k, 0) for k in ("write_csvs", "plot_run", "tracker_start", "tracker_end",
-                                    "log_artifact", "log_metrics")
+            row.get(k, 0) for k in ("calibrate", "write_csvs", "plot_run", "tracker_start",
+                                    "tracker_end", "log_artifact", "log_metrics")
         )  # fmt: skip
         rows.append(row)
     torch.set_num_threads(1)
