@@ -102,6 +102,7 @@ def test_guide_plant_baselines_evaluate_end_to_end(guide):
         assert 0.0 < ev.all_row["mse"] < 0.2, controller  # tracks the reference 1 -> 2
 
 
+@pytest.mark.slow  # a training run (~5 s); the guide's baselines run in the fast suite
 def test_guide_plant_smoke_training(guide, tmp_path):
     _, path = guide
     cfg = load(["plant=msd", path, "controller=pid", "algo=ppo", "debug=smoke"])

@@ -154,7 +154,10 @@ def test_v0_normaliser_adapts_per_instance() -> None:
     assert a.norm_state()["count"].item() == first + 1
 
 
-@pytest.mark.parametrize("interface", ["v1", "v0"])
+@pytest.mark.parametrize(
+    "interface",
+    ["v1", pytest.param("v0", marks=pytest.mark.slow)],  # v0: the former adapter
+)
 def test_torchrl_policy_scores_the_agent_as_it_was_trained(interface: str) -> None:
     """The zero action through the adapter's policy is the fixed controller, bit for bit."""
     from cps_bench.evaluate import evaluate
