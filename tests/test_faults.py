@@ -71,6 +71,7 @@ def test_unknown_keys_and_launchers_named_in_one_line():
     assert prepare(["sweep.resume=true"])[1].startswith("sweep.resume=true is not allowed")
 
 
+@pytest.mark.slow  # command-line runs in subprocesses
 def test_bad_input_exits_2_with_one_line_and_no_run(tmp_path):
     for args, start in [
         (["tracking.uri=ftp://nowhere/x"], "error: tracking.uri=ftp://nowhere/x is not allowed"),

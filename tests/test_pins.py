@@ -71,12 +71,14 @@ def test_smoke_training_is_pinned(controller, algo):
     assert not bad, "\n".join(bad[:20])
 
 
+@pytest.mark.slow  # the former (fixed-timing) pins; the current ones run in make test
 @pytest.mark.parametrize("controller", BASELINES)
 def test_fixed_timing_reproduces_the_former_baseline_pins(controller):
     bad = _compare(baseline_pins(controller, FIXED), PINNED_FIXED[f"baseline/{controller}"])
     assert not bad, "\n".join(bad[:20])
 
 
+@pytest.mark.slow  # the former (fixed-timing) pins; the current ones run in make test
 @pytest.mark.parametrize(("controller", "algo"), TRAINED)
 def test_fixed_timing_reproduces_the_former_training_pins(controller, algo):
     got = train_pins(controller, algo, FIXED)

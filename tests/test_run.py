@@ -159,6 +159,7 @@ BAD_CLI = [
 ]
 
 
+@pytest.mark.slow  # command-line runs in subprocesses
 def test_bad_config_one_line_no_traceback_no_run(tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     for overrides, key in BAD_CLI:

@@ -63,6 +63,7 @@ def test_only_the_previous_left_is_used(tmp_path):
     assert load_checkpoint(path, _cfg())["iteration"] == 7
 
 
+@pytest.mark.slow  # command-line runs in subprocesses
 def test_cli_corrupt_checkpoint_is_one_line_exit_2(tmp_path):
     job = tmp_path / "job"
     job.mkdir()
