@@ -23,7 +23,7 @@ hydra:
   job:
     chdir: false
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${controller.name}_${algo.name}_${reward.name}_s${seed}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${controller.name}_${algo.name}_${reward.name}_${cps_bench.seed_label:${seed},${seeds}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${controller.name}_${algo.name}_${reward.name}_s${seed}
+    subdir: ${hydra.job.num}_${controller.name}_${algo.name}_${reward.name}_${cps_bench.seed_label:${seed},${seeds}}

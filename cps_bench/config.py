@@ -370,6 +370,9 @@ class TrackingConfig:
 @dataclass
 class Config:
     seed: int = 0
+    # a seed set: the seeds of one configuration in one process, batched (overrides ``seed``;
+    # each seed gets its own job dir ``<job>/seed_<k>`` and MLflow run; docs/model.md, Seed sets)
+    seeds: typing.Optional[list[int]] = None  # noqa: UP045  (OmegaConf needs Optional)
     plant: PlantParams = MISSING  # the registered plant's schema (plant=lpv by default)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     attack: AttackConfig = MISSING
@@ -388,10 +391,32 @@ class Config:
     def __post_init__(self) -> None:
         check(self.seed >= 0, "seed", self.seed, "must be a non-negative integer")
         check(self.threads >= 1, "threads", self.threads, "must be >= 1")
+        _check_seeds(self)
         _check_attack_windows(self)
         _check_oracle(self)
         self.algo.check_budget(self.train)
         _check_plant(self)
+
+
+def _check_seeds(cfg: Config) -> None:
+    """``seeds``: null, or distinct non-negative integers; a set runs without a detector."""
+    if cfg.seeds is None:
+        return
+    seeds = list(cfg.seeds)
+    check(
+        len(seeds) >= 1 and all(isinstance(s, int) and s >= 0 for s in seeds),
+        "seeds",
+        seeds,
+        "null or a list of non-negative integers, e.g. [0,1,2,3,4]",
+    )
+    check(len(set(seeds)) == len(seeds), "seeds", seeds, "must not repeat a seed")
+    check(
+        cfg.detector.name == "none",
+        "seeds",
+        seeds,
+        f"not with detector={cfg.detector.name} (each seed calibrates its own threshold): "
+        "run one job per seed (seed=0,1,...)",
+    )
 
 
 def _check_plant(cfg: Config) -> None:

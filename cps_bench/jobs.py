@@ -85,3 +85,31 @@ def states(sweep_dir: Path) -> dict[str, dict]:
         if state is not None:
             out[path.parent.name] = state
     return out
+
+
+def members(job_dir: Path) -> list[Path]:
+    """The seed directories of a seed-set job (``[]`` for a single-seed job)."""
+    state = read_state(job_dir) or {}
+    return [job_dir / name for name in state.get("members") or []]
+
+
+def expand_sets(dirs: list[Path]) -> list[Path]:
+    """Job directories with every seed set replaced by its seed directories (one per run)."""
+    out: list[Path] = []
+    for d in dirs:
+        out.extend(members(d) or [d])
+    return out
+
+
+def run_states(sweep_dir: Path) -> dict[str, dict]:
+    """``{path below the sweep dir: state}`` of every run: a set's seeds one by one."""
+    out = {}
+    for name, state in states(sweep_dir).items():
+        inner = state.get("members") or []
+        if not inner:
+            out[name] = state
+        for m in inner:
+            st = read_state(sweep_dir / name / m)
+            if st is not None:
+                out[f"{name}/{m}"] = st
+    return out

@@ -184,6 +184,25 @@ def choices(kind: str, *where: str) -> str:
     return ",".join(names)
 
 
+def seed_label(seed: int, seeds=None) -> str:
+    """The seed part of a job's directory name: ``s3`` for ``seed=3``, ``s0-4`` for a set.
+
+    Example:
+        >>> seed_label(3), seed_label(0, [0, 1, 2, 3, 4]), seed_label(0, [1, 5])
+        ('s3', 's0-4', 's1_5')
+    """
+    if seeds is None:
+        return f"s{seed}"
+    seeds = [int(s) for s in seeds]
+    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"s{seeds[0]}-{seeds[-1]}"
+    return "s" + "_".join(str(s) for s in seeds)
+
+
+if not OmegaConf.has_resolver("cps_bench.seed_label"):
+    # hydra.run.dir / hydra.sweep.subdir: ..._s3 for one seed, ..._s0-4 for a seed set
+    OmegaConf.register_new_resolver("cps_bench.seed_label", seed_label)
+
 if not OmegaConf.has_resolver("cps_bench.choices"):
     # ${cps_bench.choices:reward} -> "exp,pro,lya,lin" (the experiment grids read the registry)
     OmegaConf.register_new_resolver("cps_bench.choices", choices)

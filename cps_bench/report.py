@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cps_bench import report_claims, report_detection, report_oracle, report_paired
+from cps_bench import jobs, report_claims, report_detection, report_oracle, report_paired
 from cps_bench import report_plots as rp
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
@@ -221,6 +221,7 @@ def find_job_dirs(sweep_dir: Path, exclude: Path | None = None) -> list[Path]:
     """Directories holding ``eval/kpis.csv`` or ``.hydra/config.yaml``, below ``sweep_dir``."""
     dirs = {p.parent.parent for p in sweep_dir.rglob("kpis.csv") if p.parent.name == "eval"}
     dirs |= {p.parent.parent for p in sweep_dir.rglob("config.yaml") if p.parent.name == ".hydra"}
+    dirs -= {d for d in dirs if jobs.members(d)}  # a seed set: its seed dirs are the jobs
     if exclude is not None:
         ex = exclude.resolve()
         dirs = {d for d in dirs if d.resolve() != ex and ex not in d.resolve().parents}

@@ -26,7 +26,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from cps_bench import jobs
+from cps_bench import jobs, seedset
 from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
 from cps_bench.envs.draws import seed_everything
 
@@ -264,6 +264,8 @@ def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) ->
     from cps_bench.sweep import parent_run_id
 
     parent = parent_run_id(sweep_dir)
+    if seedset.is_set(dcfg):
+        return set_job(dcfg, job_dir, job_num, parent)
     done = finished_before(dcfg, job_dir, parent)
     if done is not None:
         print(f"[cps_bench] job {job_num} ({job_dir.name}) already FINISHED: skipped", flush=True)
@@ -291,6 +293,34 @@ def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) ->
     return float(row["mse"])
 
 
+def set_job(dcfg: DictConfig, job_dir: Path, job_num: int, parent: str | None) -> float:
+    """A seed set in a multirun: the seeds that FINISHED before are skipped, never fatal."""
+    todo = seedset.unfinished_seeds(dcfg, job_dir, parent)
+    if not todo:
+        print(f"[cps_bench] job {job_num} ({job_dir.name}) already FINISHED: skipped", flush=True)
+        jobs.write_state(job_dir, status="SKIPPED", ended=time.time())
+        return float("nan")
+    if len(todo) < len(dcfg.seeds):
+        print(f"[cps_bench] job {job_num} ({job_dir.name}): running seeds {todo} "
+              "(the others FINISHED before)", flush=True)  # fmt: skip
+    (job_dir / "error.txt").unlink(missing_ok=True)
+    try:
+        with sigterm_as_exit():
+            rows = seedset.execute_set(dcfg, job_dir, parent=parent, only=todo)
+    except Exception as exc:
+        (job_dir / "error.txt").write_text(traceback.format_exc())
+        seedset.fail_members(dcfg, job_dir, todo, repr(exc))
+        jobs.write_state(job_dir, status="FAILED", ended=time.time(), error=repr(exc))
+        print(
+            f"error: job {job_num} ({job_dir.name}) failed: {exc!r}; "
+            f"traceback in {job_dir / 'error.txt'}",
+            file=sys.stderr,
+            flush=True,
+        )
+        return float("nan")
+    return min(float(r["mse"]) for r in rows)
+
+
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(dcfg: DictConfig) -> float:
     from hydra.types import RunMode
@@ -301,6 +331,9 @@ def main(dcfg: DictConfig) -> float:
         return sweep_job(dcfg, job_dir, hc.job.num, Path(hc.sweep.dir))
     try:
         with sigterm_as_exit():
+            if seedset.is_set(dcfg):
+                rows = seedset.execute_set(dcfg, job_dir)
+                return min(float(r["mse"]) for r in rows)
             row = execute(dcfg, job_dir)
     except ConfigError as exc:  # reached only when the precheck was bypassed
         print(f"error: {exc}", file=sys.stderr)

@@ -33,8 +33,11 @@ EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}  # UI: m
 
 
 def job_dirs(sweep_dir: Path) -> list[Path]:
-    """The job directories of a sweep (those Hydra wrote a ``.hydra`` folder into)."""
-    return sorted(p.parent for p in sweep_dir.glob("*/.hydra"))
+    """The job directories of a sweep (those Hydra wrote a ``.hydra`` folder into), a seed
+    set's replaced by its seed directories (one per run; :mod:`cps_bench.seedset`)."""
+    from cps_bench.jobs import expand_sets
+
+    return expand_sets(sorted(p.parent for p in sweep_dir.glob("*/.hydra")))
 
 
 def parent_run_id(sweep_dir: Path | None) -> str | None:
@@ -166,7 +169,7 @@ class SweepCallback(Callback):
         jobs_ = job_dirs(sweep_dir)
         failed = [j for j in jobs_ if not (j / "eval" / "kpis.csv").is_file()]
         wall = time.perf_counter() - self.t0
-        summary = summarise(jobs_, wall)
+        summary = summarise(jobs_, wall, sweep_dir)
         (sweep_dir / "report").mkdir(exist_ok=True)
         (sweep_dir / "report" / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
         reachable = self.parent is not None and tracking.check_uri(self.uri) is None
@@ -195,7 +198,7 @@ class SweepCallback(Callback):
         print(
             f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs_) - len(failed)}/{len(jobs_)} "
             f"jobs finished"
-            + (f"; failed: {', '.join(j.name for j in failed)}" if failed else "")
+            + (f"; failed: {', '.join(_rel(j, sweep_dir) for j in failed)}" if failed else "")
             + f"; report in {sweep_dir / 'report'}",
             flush=True,
         )
@@ -227,19 +230,27 @@ class SweepCallback(Callback):
         return True
 
 
+def _rel(job_dir: Path, sweep_dir: Path) -> str:
+    """A job dir as the sweep names it: ``3_pid_ppo_lya_s0-4/seed_2`` for a set's seed."""
+    return str(job_dir.relative_to(sweep_dir)) if sweep_dir in job_dir.parents else job_dir.name
+
+
 def parent_run_id_file(sweep_dir: Path) -> str | None:
     """The parent run id recorded in a sweep directory (a resumed sweep), or None."""
     path = sweep_dir / PARENT_FILE
     return (path.read_text().strip() or None) if path.is_file() else None
 
 
-def summarise(jobs: list[Path], wall: float) -> dict:
+def summarise(jobs: list[Path], wall: float, sweep_dir: Path | None = None) -> dict:
     """Per-job timings (from each job's ``timing.json``) and the sweep totals."""
     rows = []
     for j in jobs:
         t = j / "timing.json"
         rows.append(
-            {"job": j.name, **(json.loads(t.read_text()) if t.is_file() else {"failed": True})}
+            {
+                "job": _rel(j, sweep_dir) if sweep_dir else j.name,
+                **(json.loads(t.read_text()) if t.is_file() else {"failed": True}),
+            }
         )
     overhead = sum(r.get("tracking_overhead_s", 0.0) for r in rows)
     return {

@@ -136,7 +136,7 @@ def sync_sweep(sweep_dir: Path, uri: str | None = None) -> tuple[int, int]:
     parent = parent_run_id_file(sweep_dir)
     done = already = 0
     states = jobs.states(sweep_dir)
-    for name, state in states.items():
+    for name, state in jobs.run_states(sweep_dir).items():
         if state.get("status") not in jobs.DONE:
             continue
         if state.get("synced", True) and state.get("run_id"):

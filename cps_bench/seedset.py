@@ -1,0 +1,246 @@
+"""Seed sets: the seeds of one configuration in one job (``seeds=[0,1,2,3,4]``).
+
+A seed set trains and evaluates its seeds in one process: one training env of
+``len(seeds) × train.num_envs`` episodes and one evaluation env per scenario, each seed a
+group of episodes that draws exactly what the single-seed run of that seed draws (docs/model.md,
+Seed sets). What a set writes is what the single-seed jobs of its seeds write, one per seed:
+
+* ``<job dir>/seed_<k>/`` is the job directory of seed ``k``: ``.hydra/config.yaml`` and
+  ``overrides.yaml`` (``seed=<k>``, no ``seeds``), ``job.json``, ``eval/``, ``plots/``,
+  ``policy.pt``, ``train/``, ``timing.json``; the report, ``cps_bench.sync`` and
+  ``cps_bench.evaluate`` read it as they read a single-seed job's;
+* one MLflow run per seed, with the params, tags and config hash of the single-seed job
+  (``seed=<k>``), so the runs of a set and of single-seed jobs compare in one table;
+* ``<job dir>/job.json`` is the set's state: ``members`` lists the seed directories.
+
+Times are shared: a seed's ``train_time_s``, ``train_cpu_s``, ``eval_time_s`` and
+``wall_time_s`` are the set's divided by the number of seeds it ran (``timing.json`` keeps
+the set's own as ``set_*``). A set that is run again in the same sweep skips the seeds that
+finished and runs the others as a smaller set.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+
+from cps_bench import jobs
+from cps_bench.config import Config, to_object
+from cps_bench.envs.draws import seed_everything
+
+MEMBER_DIR = "seed_{}"
+
+
+@dataclass
+class Member:
+    """One seed of a set: its config (``seed=<k>``, ``seeds=null``) and job directory."""
+
+    seed: int
+    dcfg: DictConfig
+    cfg: Config
+    job_dir: Path
+    name: str
+    chash: str
+
+
+def member_config(dcfg: DictConfig, seed: int) -> DictConfig:
+    """The config of seed ``seed`` of a set: the single-seed job's (``seed=<k>``, no set)."""
+    out = copy.deepcopy(dcfg)
+    with open_dict(out):
+        out.seed = int(seed)
+        out.seeds = None
+    return out
+
+
+def member_overrides(overrides: list[str], seed: int) -> list[str]:
+    """A set's Hydra overrides as the single-seed job of ``seed`` would have them."""
+    keep = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in ("seed", "seeds")]
+    return [*keep, f"seed={int(seed)}"]
+
+
+def members_of(dcfg: DictConfig, job_dir: Path) -> list[Member]:
+    """The members of the set ``dcfg`` (its ``seeds`` in order) under ``job_dir``."""
+    from cps_bench.run import run_name
+
+    out = []
+    for seed in dcfg.seeds:
+        m = member_config(dcfg, int(seed))
+        cfg = to_object(m)
+        d = job_dir / MEMBER_DIR.format(int(seed))
+        out.append(Member(int(seed), m, cfg, d, run_name(cfg), jobs.config_hash(m)))
+    return out
+
+
+def write_member_hydra(set_dir: Path, member: Member) -> None:
+    """``<member>/.hydra/``: the config and overrides of the single-seed job of its seed."""
+    src, dst = set_dir / ".hydra", member.job_dir / ".hydra"
+    dst.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(member.dcfg, dst / "config.yaml")
+    overrides: list[str] = []
+    if (src / "overrides.yaml").is_file():
+        loaded = OmegaConf.load(src / "overrides.yaml")
+        overrides = [str(o) for o in loaded] if isinstance(loaded, ListConfig) else []
+    OmegaConf.save(
+        OmegaConf.create(member_overrides(overrides, member.seed)), dst / "overrides.yaml"
+    )
+    if (src / "hydra.yaml").is_file():
+        (dst / "hydra.yaml").write_bytes((src / "hydra.yaml").read_bytes())
+
+
+def is_set(dcfg: DictConfig) -> bool:
+    """Whether ``dcfg`` is a seed set (``seeds`` given)."""
+    return dcfg.get("seeds", None) is not None
+
+
+# --------------------------------------------------------------------------- phases
+
+
+def train_members(members: list[Member], trackers: list) -> list:
+    """Train every member (nothing for ``algo=none``); one :class:`~cps_bench.run.Trained` each."""
+    from cps_bench.run import Trained, train_phase
+
+    if members[0].cfg.algo.name == "none":
+        return [Trained() for _ in members]
+    out = []
+    for m, tr in zip(members, trackers, strict=True):
+        seed_everything(m.seed)
+        out.append(train_phase(m.cfg, m.job_dir, tr))
+    return out
+
+
+def evaluate_members(members: list[Member], trained: list) -> list:
+    """The evaluation suite of every member (its own draws: those of its seed)."""
+    from cps_bench.run import evaluate_phase
+
+    out = []
+    for m, t in zip(members, trained, strict=True):
+        seed_everything(m.seed)
+        out.append(evaluate_phase(m.cfg, t))
+    return out
+
+
+# --------------------------------------------------------------------------- the set job
+
+
+def start_members(members: list[Member], set_dir: Path, parent: str | None, stack) -> list:
+    """Member dirs, ``RUNNING`` states and one open tracker (MLflow run) per member."""
+    from cps_bench import tracking
+    from cps_bench.run import job_tags
+
+    trackers = []
+    for m in members:
+        write_member_hydra(set_dir, m)
+        uri = m.cfg.tracking.uri or tracking.default_uri()
+        jobs.write_state(m.job_dir, status="RUNNING", name=m.name, config_hash=m.chash,
+                         started=time.time(), uri=uri, experiment=m.cfg.tracking.experiment,
+                         parent_run_id=parent, seed_set=str(set_dir),
+                         **jobs.process_identity())  # fmt: skip
+        params = tracking.flatten(OmegaConf.to_container(m.dcfg, resolve=True))
+        tr = tracking.Tracker(uri, m.cfg.tracking.experiment, m.name, params=params,
+                              tags={**job_tags(m.cfg, m.job_dir, m.chash), "seed_set": set_dir.name},
+                              parent_run_id=parent, enabled=m.cfg.tracking.enabled)  # fmt: skip
+        stack.enter_context(tr)
+        jobs.write_state(m.job_dir, run_id=tr.run_id)
+        trackers.append(tr)
+    return trackers
+
+
+def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
+                only: list[int] | None = None) -> list[dict]:  # fmt: skip
+    """Run the seed set ``dcfg`` into ``job_dir`` (the seeds in ``only``, default all).
+
+    Returns the ``all`` KPI row of every member run.
+    """
+    from cps_bench.run import log_results, say
+
+    cfg = to_object(dcfg)
+    members = [m for m in members_of(dcfg, job_dir) if only is None or m.seed in only]
+    torch_threads(cfg.threads)
+    t_job = time.perf_counter()
+    names = [m.job_dir.name for m in members_of(dcfg, job_dir)]
+    jobs.write_state(job_dir, status="RUNNING", name=set_name(members), members=names,
+                     running=[m.seed for m in members], started=time.time(),
+                     **jobs.process_identity())  # fmt: skip
+    say(f"[cps_bench] seed set {set_name(members)} ({len(members)} seeds) -> {job_dir}")
+    with contextlib.ExitStack() as stack:
+        trackers = start_members(members, job_dir, parent, stack)
+        trained = train_members(members, trackers)
+        t_eval = time.perf_counter()
+        evs = evaluate_members(members, trained)
+        eval_s = time.perf_counter() - t_eval
+        for m, tr, ev in zip(members, trackers, evs, strict=True):
+            log_results(tr, ev, m.job_dir, m.name)
+        wall = time.perf_counter() - t_job
+        for tr in trackers:
+            tr.log_metrics({"job/wall_time_s": wall / len(members),
+                            "job/eval_time_s": eval_s / len(members),
+                            "job/set_wall_time_s": wall, "job/tracking_overhead_s": tr.overhead_s})  # fmt: skip
+    finish_members(members, trackers, trained, evs, wall=time.perf_counter() - t_job, eval_s=eval_s)
+    rows = [ev.all_row for ev in evs]
+    best = min(range(len(rows)), key=lambda i: float(rows[i]["mse"]))
+    jobs.write_state(job_dir, status="FINISHED", ended=time.time(),
+                     duration_s=time.perf_counter() - t_job, mse=float(rows[best]["mse"]),
+                     best=members[best].name)  # fmt: skip
+    return rows
+
+
+def finish_members(members, trackers, trained, evs, *, wall: float, eval_s: float) -> None:
+    """Every member's ``timing.json`` (its share of the set's times) and ``FINISHED`` state."""
+    from cps_bench.run import _finish_state
+
+    n = len(members)
+    for m, tr, t, ev in zip(members, trackers, trained, evs, strict=True):
+        timing = {
+            "wall_time_s": wall / n,
+            "train_time_s": t.train_time_s,
+            "train_cpu_s": t.train_cpu_s,
+            "eval_time_s": eval_s / n,
+            "tracking_overhead_s": tr.overhead_s,
+            "set_wall_time_s": wall,
+            "set_eval_time_s": eval_s,
+            "set_seeds": n,
+        }
+        (m.job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
+        _finish_state(m.job_dir, tr, ev.all_row, wall / n)
+
+
+def set_name(members: list[Member]) -> str:
+    """``pid__ppo__lya__s0-4``: a member's run name with the set's seed label."""
+    from cps_bench.registry import seed_label
+
+    head = members[0].name.rsplit("__s", 1)[0]
+    return f"{head}__{seed_label(members[0].seed, [m.seed for m in members])}"
+
+
+def torch_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+def fail_members(dcfg: DictConfig, job_dir: Path, seeds: list[int], error: str) -> None:
+    """Mark the members of a crashed set that were running as ``FAILED`` (their runs are)."""
+    for seed in seeds:
+        d = job_dir / MEMBER_DIR.format(int(seed))
+        if (jobs.read_state(d) or {}).get("status") == "RUNNING":
+            jobs.write_state(d, status="FAILED", ended=time.time(), error=error)
+
+
+def unfinished_seeds(dcfg: DictConfig, job_dir: Path, parent: str | None) -> list[int]:
+    """The seeds of the set whose run has not FINISHED before in this sweep (all, first time)."""
+    from cps_bench.run import finished_before
+
+    return [
+        m.seed
+        for m in members_of(dcfg, job_dir)
+        if finished_before(m.dcfg, m.job_dir, parent) is None
+    ]
