@@ -33,8 +33,25 @@ def _jobs() -> list[dict[str, str]]:
     return sweeper_jobs(["experiment=paper"])
 
 
-def test_paper_grid_seeds_and_baselines():
+def _runs() -> list[dict[str, str]]:
+    """The paper grid's runs: each job is the seed set 0-4, one run per seed."""
+    out = []
+    for job in _jobs():
+        assert job.pop("seeds") == "[0,1,2,3,4]" and "seed" not in job
+        out += [{**job, "seed": str(s)} for s in range(5)]
+    return out
+
+
+def test_paper_grid_is_22_seed_sets():
     jobs = _jobs()
+    assert len(jobs) == 2 * 2 * 4 + 4 + 1 + 1  # 16 trained, 4 + 1 baselines, the oracle
+    assert {j["seeds"] for j in jobs} == {"[0,1,2,3,4]"}
+    dcfg = compose(["experiment=paper", *(f"{k}={v}" for k, v in jobs[0].items())])
+    assert list(dcfg.seeds) == [0, 1, 2, 3, 4]
+
+
+def test_paper_grid_seeds_and_baselines():
+    jobs = _runs()
     assert len(jobs) == 2 * 2 * 4 * 5 + 4 * 5 + 5 + 5  # 80 trained, 20 + 5 baselines, oracle
     assert Counter(j["seed"] for j in jobs) == {str(s): 22 for s in range(5)}
     oracle = [j for j in jobs if j.get("controller.oracle") == "True"]
@@ -58,7 +75,7 @@ def test_paper_grid_seeds_and_baselines():
 
 
 def test_paper_job_composes_with_16_episodes():
-    job = next(j for j in _jobs() if j.get("controller.tuning") == "simc")
+    job = next(j for j in _runs() if j.get("controller.tuning") == "simc")
     cfg = load(["experiment=paper", *(f"{k}={v}" for k, v in job.items())])
     assert cfg.controller.tuning == "simc" and cfg.eval.episodes == 16
     assert load(["experiment=paper"]).eval.episodes >= 16
@@ -81,14 +98,15 @@ def square():
 
 
 def test_a_registered_reward_joins_the_paper_grid(square):
-    jobs = _jobs()
+    jobs = _runs()
     assert len(jobs) == 2 * 2 * 5 * 5 + 4 * 5 + 5 + 5  # every trained configuration gets it
     toy = [j for j in jobs if j.get("reward") == "square"]
     assert len(toy) == 2 * 2 * 5 and all(j["algo"] in ("ppo", "ddpg") for j in toy)
     assert Counter(j["controller"] for j in toy) == {"pid": 10, "mpc": 10}
     # the smoke grid and the command-line precheck's expansion read the same registry
     smoke = sweeper_jobs(["experiment=smoke"])
-    assert sum(j.get("reward") == "square" for j in smoke) == 2 * 2 * 3
+    assert sum(j.get("reward") == "square" for j in smoke) == 2 * 2  # sets of seeds 0-2
+    assert {j["seeds"] for j in smoke} == {"[0,1,2]"}
     cfg = load(["experiment=paper", *(f"{k}={v}" for k, v in toy[0].items())])
     assert cfg.reward.name == "square"
 

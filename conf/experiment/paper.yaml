@@ -3,6 +3,9 @@
 # plus five baselines (fixed PID with manual and with SIMC gains, fixed MPC, adaptive,
 # Koopman; 25 runs) and the oracle (the MPC with the true output and plant model, no attack
 # on its loop: the reference of the optimality gap; 5 runs), x seeds 0-4, at the default budgets; 16 evaluation episodes per scenario.
+# Each configuration is one job of the seed set 0-4 (seeds=[0,1,2,3,4]: the five seeds trained and
+# evaluated together in one process, each with its own job dir seed_<k> and MLflow run; 22 jobs,
+# 110 runs). A configuration alone, one seed: its overrides with seed=<k>.
 # The grids name the registry's options (${cps_bench.choices:<kind>[,<flag>]}: every registered
 # controller, the tunable ones, the training algorithms, every reward), so a registered
 # component joins the study without an edit here.
@@ -16,10 +19,10 @@ eval:
 hydra:
   sweeper:
     grids:  # baselines first: a sweep cut short still has the references of its pairs
-      - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2,3,4"}
-      - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
-      - {controller: mpc, controller.oracle: true, algo: none, seed: "0,1,2,3,4"}  # the bound
-      - seed: "0,1,2,3,4"
+      - {controller: "${cps_bench.choices:controller}", algo: none, seeds: "[0,1,2,3,4]"}
+      - {controller: pid, controller.tuning: simc, algo: none, seeds: "[0,1,2,3,4]"}
+      - {controller: mpc, controller.oracle: true, algo: none, seeds: "[0,1,2,3,4]"}  # the bound
+      - seeds: "[0,1,2,3,4]"
         controller: ${cps_bench.choices:controller,tunable}
         algo: ${cps_bench.choices:algo,trains}
         reward: ${cps_bench.choices:reward}

@@ -1,5 +1,6 @@
 # @package _global_
-# The paper's grid at the smoke budget (debug=smoke): checks the whole pipeline in minutes.
+# The paper's grid at the smoke budget (debug=smoke), as seed sets of seeds 0-2 like
+# experiment=paper: checks the whole pipeline in minutes.
 #   python -m cps_bench.run -m experiment=smoke
 defaults:
   - override /hydra/sweeper: grids
@@ -8,8 +9,8 @@ defaults:
 hydra:
   sweeper:
     grids:
-      - {controller: "${cps_bench.choices:controller,tunable}", algo: "${cps_bench.choices:algo,trains}", reward: "${cps_bench.choices:reward}", seed: "0,1,2"}
-      - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2"}
+      - {controller: "${cps_bench.choices:controller,tunable}", algo: "${cps_bench.choices:algo,trains}", reward: "${cps_bench.choices:reward}", seeds: "[0,1,2]"}
+      - {controller: "${cps_bench.choices:controller}", algo: none, seeds: "[0,1,2]"}
   sweep:
     dir: multirun/smoke/${now:%Y-%m-%d_%H-%M-%S}
 
