@@ -245,3 +245,41 @@ def test_smoke_card_sweep(tmp_path):
     assert {k: v.n_polygons for k, v in result.radars.items()} == {"pid_ppo": 4, "pid_ddpg": 4}
     parent_arts = {a.path for a in client.list_artifacts(parents[0].info.run_id, "report")}
     assert "report/kpis.md" in parent_arts
+
+
+@pytest.mark.slow
+def test_seed_set_sweep(tmp_path):
+    """Two seed-set jobs (``seeds=[0,1]``): four runs under one parent, the report per seed."""
+    import csv
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    proc = sweep(
+        "controller=pid",
+        "algo=none,ppo",
+        "seeds=[0,1]",
+        "debug=smoke",
+        "eval.scenarios=[none,fdi]",
+        "eval.heldout=[fdi_act]",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        f"tracking.uri={uri}",
+        f"hydra.sweep.dir={tmp_path}/sweep",
+        cwd=tmp_path,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "sweep done" in proc.stdout and "4/4 jobs finished" in proc.stdout
+    client, parents, children = runs_by_status(uri)
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    assert sorted(r.info.run_name for r in children) == [
+        "pid__none__lya__s0", "pid__none__lya__s1", "pid__ppo__lya__s0", "pid__ppo__lya__s1"
+    ]  # fmt: skip
+    for run in children:
+        assert run.info.status == "FINISHED" and "kpi/all/mse" in run.data.metrics
+        assert run.data.tags["job_dir"].endswith(f"seed_{run.data.tags['seed']}")
+    sets = sorted((tmp_path / "sweep").glob("*_s0-1"))
+    assert [p.name for p in sets] == ["0_pid_none_lya_s0-1", "1_pid_ppo_lya_s0-1"]
+    assert (sets[1] / "seed_1" / "policy.pt").is_file()
+    with (tmp_path / "sweep" / "report" / "kpis.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["scenario"] == "all"]
+    assert sorted(r["n_seeds"] for r in rows) == ["2", "2"], rows
