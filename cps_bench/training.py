@@ -38,9 +38,10 @@ import torch
 from omegaconf import DictConfig
 from torchrl.envs import RewardSum
 
+from cps_bench.agents import ddpg_stacked, ppo_stacked  # noqa: F401  (register STACKED)
 from cps_bench.agents.common import TrainResult
 from cps_bench.agents.common import load_policy as _load_policy
-from cps_bench.agents.loop import train_loop
+from cps_bench.agents.loop import SeedSet, train_loop, train_seed_set
 from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.assembly import make_env
 from cps_bench.config import Config, to_object
@@ -48,7 +49,7 @@ from cps_bench.envs.state import CPSEnv
 from cps_bench.registry import ALGOS
 from cps_bench.scenarios import training_config
 
-__all__ = ["TrainResult", "load_policy", "make_train_env", "train"]
+__all__ = ["TrainResult", "load_policy", "make_train_env", "train", "train_seeds"]
 
 
 def make_train_env(cfg: Config) -> CPSEnv:
@@ -83,13 +84,74 @@ def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None) -> TrainResu
     cfg = to_object(cfg)
     job_dir = Path(job_dir)
     job_dir.mkdir(parents=True, exist_ok=True)
+    entry = _trained_entry(cfg)
+    return train_loop(
+        cfg, entry.impl, job_dir=job_dir, make_env=lambda: make_train_env(cfg), tracker=tracker
+    )
+
+
+def _trained_entry(cfg: Config):
     entry = ALGOS[cfg.algo.name]
     if not entry.trains:
         trains = ", ".join(ALGOS.names(trains=True))
         raise ValueError(f"algo={cfg.algo.name!r} is not allowed: train needs one of {trains}")
-    return train_loop(
-        cfg, entry.impl, job_dir=job_dir, make_env=lambda: make_train_env(cfg), tracker=tracker
-    )
+    return entry
+
+
+def train_seeds(
+    cfg: Config | DictConfig,
+    seeds: list[int],
+    job_dirs: list[Path],
+    trackers: list | None = None,
+    *,
+    set_dir: Path | None = None,
+    make_env=None,
+) -> list[TrainResult]:
+    """Train the seeds ``seeds`` of one configuration at once, in this process; one
+    ``policy.pt`` per seed (``job_dirs[k]``, the single-seed format).
+
+    The seeds are a batch dimension: one env of ``len(seeds) * train.num_envs`` episodes
+    (group ``k`` draws what seed ``seeds[k]``'s own training env draws, with its own
+    observation norm) and one stacked learner
+    (:mod:`cps_bench.agents.stacked`): every network parameter stacked per seed, seed
+    ``k`` starting from the networks its single-seed run starts from and drawing its
+    exploration noise, minibatch permutations and replay indices from a generator of its
+    own. Seed ``k`` follows the updates of :func:`train` with ``seed=seeds[k]`` (equal to
+    float32 rounding, the batched matmuls sum in another order; over a run the rounding
+    differences grow, as any reordering of float sums does).
+
+    Args:
+        cfg: the configuration (its ``seed`` is not used); ``algo`` trains.
+        seeds: distinct non-negative seeds.
+        job_dirs: one output folder per seed (created if needed).
+        trackers: None or one tracker (or None) per seed for its ``train/*`` curves.
+        set_dir: the set's checkpoint folder (``checkpoint.pt``); default
+            ``job_dirs[0].parent / "seedset"``.
+        make_env: ``make_env()`` builds the grouped training env; default
+            ``make_train_env(cfg, seeds=seeds)``.
+
+    Returns:
+        One :class:`TrainResult` per seed, in the order of ``seeds``:
+        ``load_policy(result.policy_path, cfg with seed=seeds[k])`` gives seed ``k``'s
+        deterministic actor and norm state. ``train_time_s`` and ``train_cpu_s`` are the
+        set's divided by the number of seeds, ``cpu_pct`` the set's; every result's
+        ``batched_policy`` is the stacked deterministic policy (group-major
+        ``"observation"`` ``[S*E, d]`` -> ``"action"``).
+    """
+    cfg = to_object(cfg)
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ValueError(f"seeds={seeds} must be distinct non-negative integers (at least one)")
+    for name, value in (("job_dirs", job_dirs), ("trackers", trackers)):
+        if value is not None and len(value) != len(seeds):
+            raise ValueError(f"{name} has {len(value)} entries, seeds={seeds} needs {len(seeds)}")
+    for d in job_dirs:
+        Path(d).mkdir(parents=True, exist_ok=True)
+    entry = _trained_entry(cfg)
+    if make_env is None:
+        make_env = lambda: make_train_env(cfg, seeds=seeds)  # noqa: E731
+    run = SeedSet(seeds, job_dirs, make_env, make_train_env, trackers, set_dir)
+    return train_seed_set(cfg, entry.impl, run)
 
 
 def load_policy(path: Path, cfg: Config) -> tuple[torch.nn.Module, dict]:

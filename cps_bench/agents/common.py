@@ -41,6 +41,13 @@ class TrainResult:
         cpu_pct: mean process CPU % over the training phase (100 % = all cores).
         curves: ``"train/<name>" -> [(frames, value)]``.
         policy_path: where ``policy.pt`` was written.
+        train_cpu_s: CPU seconds of the training phase, set by
+            :func:`cps_bench.training.train_seeds` (the set's divided by the number of
+            seeds); None from :func:`cps_bench.training.train` (the caller measures it).
+        batched_policy: from :func:`cps_bench.training.train_seeds`, the deterministic
+            policy of every seed of the set at once (the same module on each result): reads
+            a group-major ``"observation"`` ``[S*E, d]`` (group ``k`` = seed ``k``),
+            writes ``"action"``; None from :func:`cps_bench.training.train`.
     """
 
     policy: nn.Module
@@ -50,6 +57,8 @@ class TrainResult:
     cpu_pct: float
     curves: dict[str, list[tuple[int, float]]]
     policy_path: Path
+    train_cpu_s: float | None = None
+    batched_policy: nn.Module | None = None
 
 
 # --------------------------------------------------------------------------- data

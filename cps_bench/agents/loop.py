@@ -26,6 +26,7 @@ A checkpoint of another format (written by an older version) stops the run with 
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import time
 from dataclasses import dataclass, field
@@ -50,6 +51,7 @@ from cps_bench.agents.common import (
     load_checkpoint,
     save_policy,
 )
+from cps_bench.agents.stacked import STACKED, build_single, group_norm_states
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
 from cps_bench.monitor import CPUMonitor
@@ -311,3 +313,173 @@ def finish(cfg, algo: Algorithm, state: LoopState, job_dir: Path, train_time, cp
     )
     curves = state.curves.as_dict()
     return TrainResult(policy, norm_state, state.frames, train_time, cpu_pct, curves, policy_path)
+
+
+# --------------------------------------------------------------------------- seed sets
+
+SEEDSET_DIR = "seedset"  # next to the job dirs: the set's checkpoint
+
+
+@dataclass
+class SeedSet:
+    """What :func:`train_seed_set` needs beside the config.
+
+    Args:
+        seeds: the seeds, in the grouped env's group order.
+        job_dirs: one output folder per seed (``policy.pt`` of seed ``k`` in ``job_dirs[k]``).
+        make_env: ``make_env()`` builds the grouped training env (``S * train.num_envs``
+            episodes, group ``k`` drawing what seed ``seeds[k]``'s own env draws).
+        make_seed_env: ``make_seed_env(cfg_k)`` builds the single-seed training env of
+            ``cfg_k`` (seed ``k``'s learner is built on it, as its own run builds it).
+        trackers: one tracker (or None) per seed for its ``train/*`` curves.
+        set_dir: the set's checkpoint folder; default ``job_dirs[0].parent / "seedset"``.
+    """
+
+    seeds: list[int]
+    job_dirs: list[Path]
+    make_env: Any
+    make_seed_env: Any
+    trackers: list | None = None
+    set_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        self.seeds = [int(s) for s in self.seeds]
+        self.job_dirs = [Path(d) for d in self.job_dirs]
+        self.trackers = list(self.trackers) if self.trackers else [None] * len(self.seeds)
+        if self.set_dir is None:
+            self.set_dir = self.job_dirs[0].parent / SEEDSET_DIR
+        self.set_dir = Path(self.set_dir)
+
+
+def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> list[TrainResult]:
+    """Train the seeds ``run.seeds`` of ``cfg`` as one stacked learner on the grouped env.
+
+    The loop of :func:`train_loop` for a set: one collector over the grouped env with the
+    stacked collection policy, one update of every seed per batch, per-seed statistics and
+    curves (the batch split by group), one checkpoint of the whole set
+    (``run.set_dir / "checkpoint.pt"``, every ``train.checkpoint_every`` iterations and at
+    the end; ``train.resume=true`` continues from it), and per seed a ``policy.pt`` in the
+    single-seed format with its group's norm state.
+
+    Returns:
+        One :class:`TrainResult` per seed; see :func:`finish_set` for the shared costs.
+    """
+    S, path = len(run.seeds), run.set_dir / CHECKPOINT
+    ckpt = load_checkpoint(path, cfg)
+    if ckpt is not None:
+        check_format(ckpt, path)
+        if ckpt.get("seeds") != run.seeds:
+            raise CheckpointError(path, f"it holds seeds {ckpt.get('seeds')}, not {run.seeds}")
+    singles = [build_single(cfg, s, algorithm, run.make_seed_env) for s in run.seeds]
+    env = run.make_env()
+    algo = STACKED[algorithm.name](cfg, env, singles)
+    del singles
+    loops = [LoopState.restore(ckpt and ckpt["loops"][k], t) for k, t in enumerate(run.trackers)]
+    remaining = cfg.train.total_frames - loops[0].frames
+    collector = None
+    if remaining > 0:
+        fpb = cfg.algo.frames_per_batch
+        collector = make_collector(env, algo.policy, S * fpb, S * remaining)
+    if ckpt is not None:
+        resume(ckpt, algo, env, collector)
+    desc = f"{algo.name}/{cfg.controller.name} x{S} seeds"
+    bar = Progress(cfg, initial=loops[0].frames, desc=desc)
+    for st in loops:
+        st.rate = Rate()
+    t0 = time.perf_counter()
+    try:
+        with CPUMonitor() as mon:
+            for data in collector if collector is not None else ():
+                iterate_set(algo, loops, data, bar)
+                if loops[0].iteration % cfg.train.checkpoint_every == 0:
+                    save_set_checkpoint(path, run.seeds, algo, loops, env, collector)
+                    for st in loops:
+                        st.curves.flush()
+        train_time = time.perf_counter() - t0
+        if collector is not None or ckpt is None:
+            save_set_checkpoint(path, run.seeds, algo, loops, env, collector)
+    finally:
+        if collector is not None:
+            collector.shutdown()
+        bar.close()
+    for st in loops:
+        st.curves.flush()
+    return finish_set(cfg, algo, loops, run, train_time, mon)
+
+
+def iterate_set(algo, loops: list[LoopState], data: TensorDictBase, bar) -> None:
+    """One iteration of a set: per-seed statistics (group ``k`` = seed ``k``), the update of
+    every seed, a point of each seed's curves."""
+    S = len(loops)
+    n = data.numel() // S
+    per_seed = data.reshape(S, data.shape[0] // S, *data.shape[1:])
+    for k, st in enumerate(loops):
+        st.frames += n
+        st.stats.add_batch(per_seed[k])
+        st.rate.add(n)
+    losses = algo.update(data, iteration=loops[0].iteration, frames=loops[0].frames)
+    for st, loss in zip(loops, losses):
+        if loss:
+            st.stats.add_losses(loss)
+        st.iteration += 1
+    ret = None
+    if algo.ready_to_log([st.stats for st in loops]):
+        shared = algo.metrics()
+        for st in loops:
+            metrics = st.stats.pop()
+            metrics.update(frames_per_s=st.rate.tick(), **shared)
+            st.curves.add(st.frames, metrics)
+        ret = loops[0].curves.last("episode_return")
+    bar.update(n, ret)
+
+
+def save_set_checkpoint(path: Path, seeds, algo, loops: list[LoopState], env, collector) -> None:
+    """The set's checkpoint: as :func:`save_checkpoint`, with every seed's counters, curves
+    and statistics (``"loops"``) and the seeds."""
+    ckpt = {
+        "format": CHECKPOINT_FORMAT,
+        "algo": algo.name,
+        "seeds": list(seeds),
+        "loops": [
+            {
+                "iteration": st.iteration,
+                "frames": st.frames,
+                "curves": st.curves.as_dict(),
+                "stats": st.stats.state_dict(),
+            }
+            for st in loops
+        ],
+        "rng": rng_state(),
+        "env": env.state_dict(),
+        "collector": collector_state(collector) if collector is not None else None,
+        "algo_state": algo.state_dict(),
+    }
+    atomic_save(ckpt, path, keep_previous=True)
+
+
+def finish_set(cfg, algo, loops: list[LoopState], run: SeedSet, train_time, mon):
+    """Per seed: its deterministic actor, ``policy.pt`` and :class:`TrainResult`.
+
+    ``train_time_s`` and ``train_cpu_s`` are the set's divided by S (each seed's share of
+    the one process); ``cpu_pct`` is the set's (a utilisation, the same for every share).
+    ``batched_policy`` (the same module on every result) is the stacked deterministic
+    policy: it reads a group-major ``"observation"`` ``[S*E, d]`` and writes ``"action"``.
+    """
+    S = len(run.seeds)
+    batched = algo.deterministic_policy()
+    norms = group_norm_states(algo.wrapper, S)
+    out = []
+    for k, seed in enumerate(run.seeds):
+        policy = algo.seed_policy(k)
+        path = run.job_dirs[k] / "policy.pt"
+        cfg_k = dataclasses.replace(cfg, seed=seed)
+        save_policy(
+            path, policy, cfg=cfg_k, norm_state=norms[k], hidden=cfg.algo.hidden,
+            activation=algo.activation,
+        )  # fmt: skip
+        res = TrainResult(
+            policy, norms[k], loops[k].frames, train_time / S, mon.mean_pct,
+            loops[k].curves.as_dict(), path, train_cpu_s=mon.cpu_s / S, batched_policy=batched,
+        )  # fmt: skip
+        out.append(res)
+    return out
