@@ -62,6 +62,7 @@ class Trained:
     train_time_s: float = 0.0
     cpu_pct: float = float("nan")
     train_cpu_s: float = 0.0  # CPU seconds of the training process (all its threads)
+    batched_policy: Any = None  # a seed set's policy of all its seeds (cps_bench.seedset)
 
 
 def job_tags(cfg: Config, job_dir: Path, chash: str) -> dict[str, str]:

@@ -101,16 +101,29 @@ def is_set(dcfg: DictConfig) -> bool:
 # --------------------------------------------------------------------------- phases
 
 
-def train_members(members: list[Member], trackers: list) -> list:
-    """Train every member (nothing for ``algo=none``); one :class:`~cps_bench.run.Trained` each."""
-    from cps_bench.run import Trained, train_phase
+def train_members(members: list[Member], trackers: list, set_dir: Path) -> list:
+    """Train the members together (:func:`cps_bench.training.train_seeds`; nothing for
+    ``algo=none``); log each seed's policy and curves into its run. One
+    :class:`~cps_bench.run.Trained` per member, ``batched_policy`` the set's policy.
+    """
+    from cps_bench.monitor import CPUMonitor
+    from cps_bench.run import Trained, say, write_curves
+    from cps_bench.training import train_seeds
 
-    if members[0].cfg.algo.name == "none":
+    cfg = members[0].cfg
+    if cfg.algo.name == "none":
         return [Trained() for _ in members]
+    seeds = [m.seed for m in members]
+    say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames, seeds {seeds}")
+    with CPUMonitor(interval=1.0) as mon:
+        results = train_seeds(cfg, seeds, [m.job_dir for m in members], trackers,
+                              set_dir=set_dir / "train")  # fmt: skip
     out = []
-    for m, tr in zip(members, trackers, strict=True):
-        seed_everything(m.seed)
-        out.append(train_phase(m.cfg, m.job_dir, tr))
+    for m, tr, r in zip(members, trackers, results, strict=True):
+        tr.log_artifact(r.policy_path)
+        tr.log_artifact(write_curves(r.curves, m.job_dir / "train" / "curves.csv"), "train")
+        out.append(Trained(r.policy, r.norm_state, r.train_time_s, r.cpu_pct,
+                           mon.cpu_s / len(members), batched_policy=r.batched_policy))  # fmt: skip
     return out
 
 
@@ -170,7 +183,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
     say(f"[cps_bench] seed set {set_name(members)} ({len(members)} seeds) -> {job_dir}")
     with contextlib.ExitStack() as stack:
         trackers = start_members(members, job_dir, parent, stack)
-        trained = train_members(members, trackers)
+        trained = train_members(members, trackers, job_dir)
         t_eval = time.perf_counter()
         evs = evaluate_members(members, trained)
         eval_s = time.perf_counter() - t_eval
