@@ -4,11 +4,24 @@ This module sits above :mod:`cps_bench.envs` and :mod:`cps_bench.controllers`; n
 imports it. A controller that identifies a model first (Koopman) gets the plant and
 channel through :attr:`~cps_bench.controllers.base.BuildContext.open_loop_env`, which is
 built here.
+
+Several seeds in one env (``make_env(cfg, E, seeds=[s_0, ..., s_{S-1}], run_seeds=[...])``):
+the batch is ``S * E`` episodes in groups, group ``k`` being episodes ``k * E .. (k + 1) * E
+- 1``; it behaves bit for bit as the ``E`` episodes of ``make_env(cfg with seed=run_seeds[k],
+E, seed=seeds[k])`` for the same actions: its own generator
+(:class:`~cps_bench.envs.draws.GroupedDraws`), its own observation statistics
+(:meth:`~cps_bench.controllers.base.ControllerWrapper.set_groups`,
+``controller_of(env).norm.group_state(k)`` is that env's ``norm.state_dict()``), its own
+seed-dependent controller parts (Koopman's identified model). ``run_seeds`` (default
+``seeds``) is what a controller builds from, ``cfg.seed`` of the single-seed run: training
+seeds the generator with the run seed, evaluation with run seed + ``eval.seed_offset``. Not
+with a detector (its calibration is per seed).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import torch
 from omegaconf import DictConfig
@@ -19,7 +32,7 @@ from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.envs.attacks import Attack
 from cps_bench.envs.channel import CPSChannel
 from cps_bench.envs.detector import make_detector
-from cps_bench.envs.draws import Draws
+from cps_bench.envs.draws import Draws, GroupedDraws
 from cps_bench.envs.plants import plant_class
 from cps_bench.envs.rewards import Reward
 from cps_bench.envs.state import CPSEnv
@@ -35,8 +48,10 @@ def make_env(
     controller: bool = True,
     reward: bool = True,
     dtype: torch.dtype = torch.float32,
-    draws: Draws | None = None,
+    draws: Draws | GroupedDraws | None = None,
     detector: dict | None = None,
+    seeds: Sequence[int] | None = None,
+    run_seeds: Sequence[int] | None = None,
 ) -> CPSEnv:
     """Build plant (``cfg.plant``, a registered one) → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
 
@@ -58,6 +73,9 @@ def make_env(
         detector: keyword overrides of the detector (``threshold``, ``sigma``), e.g. for
             its calibration; the detector (``cfg.detector``, before the controller) is
             only added with the controller wrapper.
+        seeds: a seed set instead of ``seed``: ``num_envs`` episodes per seed, the batch
+            is ``len(seeds) * num_envs`` (the group layout is in the module docstring).
+        run_seeds: with ``seeds``, each group's run seed (its ``cfg.seed``); default ``seeds``.
 
     Example:
         >>> from cps_bench.config import load
@@ -68,8 +86,12 @@ def make_env(
     cfg = to_object(cfg)
     if num_envs < 1:
         raise ValueError(f"num_envs={num_envs} must be >= 1")
-    seed = cfg.seed if seed is None else seed
-    draws = draws if draws is not None else Draws(seed, dtype=dtype)
+    run = None  # the run seeds of a seed set
+    if seeds is not None:
+        seeds, run = seed_groups(cfg, seeds, run_seeds, seed=seed, controller=controller)
+        draws = draws if draws is not None else GroupedDraws(seeds, num_envs, dtype=dtype)
+        num_envs *= len(seeds)
+    draws = draws if draws is not None else Draws(cfg.seed if seed is None else seed, dtype=dtype)
     n = cfg.episode.steps
     plant = plant_class(cfg.plant)(
         cfg.plant, cfg.episode, num_envs=num_envs, draws=draws, dtype=dtype
@@ -87,12 +109,11 @@ def make_env(
         ),
     ]
     # the oracle (controller.oracle=true) commands the plant input without an attack on it
-    attack = next(t for t in transforms if isinstance(t, Attack))
-    attack.protect_actuator = controller and bool(cfg.controller.oracle)
+    transforms[1].protect_actuator = controller and bool(cfg.controller.oracle)
     if controller and cfg.detector.name != "none":
         transforms.append(make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {})))
     if controller:
-        transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype))
+        transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype, seeds=run))
     if reward:
         transforms.append(Reward(cfg.reward, Ts=cfg.plant.Ts, num_envs=num_envs, dtype=dtype))
     env = CPSEnv(plant, Compose(*transforms))
@@ -111,7 +132,45 @@ def open_loop_env(cfg: Config) -> Callable[..., CPSEnv]:
     return build
 
 
-def make_controller(cfg: Config, *, num_envs: int, dtype=torch.float32) -> ControllerWrapper:
-    """The registered wrapper of ``cfg.controller`` (its ``name`` selects the entry)."""
+def seed_groups(
+    cfg: Config,
+    seeds: Sequence[int],
+    run_seeds: Sequence[int] | None,
+    *,
+    seed: int | None,
+    controller: bool,
+) -> tuple[list[int], list[int]]:
+    """``(seeds, run_seeds)`` of a seed set as ints, checked (see :func:`make_env`)."""
+    if seed is not None:
+        raise ValueError(f"make_env: seed={seed} and seeds={list(seeds)}: give one of them")
+    seeds = [int(s) for s in seeds]
+    run = seeds if run_seeds is None else [int(s) for s in run_seeds]
+    if not seeds or len(run) != len(seeds):
+        raise ValueError(
+            f"make_env: seeds={seeds} must be non-empty and run_seeds={run} as long as seeds"
+        )
+    if controller and cfg.detector.name != "none":
+        raise ValueError(
+            f"detector={cfg.detector.name} is not allowed with a seed set (its calibration "
+            "is per seed): use detector=none or one seed per env"
+        )
+    return seeds, run
+
+
+def make_controller(
+    cfg: Config, *, num_envs: int, dtype=torch.float32, seeds: Sequence[int] | None = None
+) -> ControllerWrapper:
+    """The registered wrapper of ``cfg.controller`` (its ``name`` selects the entry).
+
+    With ``seeds`` (run seeds) the batch is ``len(seeds)`` groups, one per seed
+    (:meth:`ControllerWrapper.set_groups`); it is built from ``cfg`` with
+    ``seed=seeds[0]``.
+    """
     entry = CONTROLLERS[cfg.controller.name]
-    return entry.impl(BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg)))
+    if seeds is None:
+        return entry.impl(BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg)))
+    cfg = replace(cfg, seed=int(seeds[0]))
+    ctx = BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg))
+    wrapper = entry.impl(ctx)
+    wrapper.set_groups(int(num_envs) // len(seeds), seeds, ctx)
+    return wrapper

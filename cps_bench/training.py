@@ -32,6 +32,7 @@ trainers treat the episode's time limit as terminal (``algo.time_limit_terminal`
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -51,17 +52,25 @@ from cps_bench.scenarios import training_config
 __all__ = ["TrainResult", "load_policy", "make_train_env", "train"]
 
 
-def make_train_env(cfg: Config) -> CPSEnv:
+def make_train_env(cfg: Config, seeds: Sequence[int] | None = None) -> CPSEnv:
     """The training env: ``make_env`` over ``train.attacks`` plus ``RewardSum``, seeded with ``cfg.seed``.
 
     With ``algo.critic=privileged`` it also writes ``"privileged"`` for the critic
     (:class:`cps_bench.agents.privileged.PrivilegedInfo`).
+
+    With ``seeds`` (a seed set) the batch is ``len(seeds) * train.num_envs`` episodes, group
+    ``k`` (episodes ``k * train.num_envs .. (k + 1) * train.num_envs - 1``) being bit for bit
+    the training env of ``cfg`` with ``seed=seeds[k]`` (``make_env``'s ``seeds``); its
+    normaliser keeps each group's statistics (``controller_of(env).norm.group_state(k)`` is
+    seed ``k``'s ``norm_state``).
     """
-    env = make_env(
-        training_config(cfg), cfg.train.num_envs, attacks=cfg.train.attacks, seed=cfg.seed
-    )
+    E = cfg.train.num_envs
+    if seeds is None:
+        env = make_env(training_config(cfg), E, attacks=cfg.train.attacks, seed=cfg.seed)
+    else:
+        env = make_env(training_config(cfg), E, attacks=cfg.train.attacks, seeds=seeds)
     if is_privileged(cfg.algo):
-        env.append_transform(PrivilegedInfo(cfg.train.num_envs))
+        env.append_transform(PrivilegedInfo(env.batch_size[0]))
     env.append_transform(RewardSum())
     return env
 

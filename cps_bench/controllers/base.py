@@ -135,6 +135,11 @@ class RunningNorm(_PlainState, nn.Module):
         self._loc = None
 
     @property
+    def dim(self) -> int:
+        """The feature dimension."""
+        return int(self.sum.shape[-1])
+
+    @property
     def mean(self) -> torch.Tensor:
         return self.sum / self.count.clamp(min=1.0)
 
@@ -167,6 +172,148 @@ class RunningNorm(_PlainState, nn.Module):
             self._loc = mean.to(x.dtype).unsqueeze(-1)
             self._scale = (var + self.eps).sqrt().reciprocal().to(x.dtype).unsqueeze(-1)
         return ((x - self._loc) * self._scale).clamp(-self.clip, self.clip)
+
+
+class GroupedRunningNorm(RunningNorm):
+    """:class:`RunningNorm` with one set of statistics per group of episodes (several seeds).
+
+    The batch of ``groups * per`` episodes is laid out by group (group ``k`` is columns
+    ``k * per .. (k + 1) * per - 1``, as :class:`~cps_bench.envs.draws.GroupedDraws` lays out
+    the episodes); each group's statistics are updated with its own columns only and
+    normalise its own columns, exactly (bit for bit) as the single-seed :class:`RunningNorm`
+    of a ``per``-episode environment does. Buffers: ``count`` ``[groups]``, ``sum`` and
+    ``sum_sq`` ``[groups, dim]`` (float64). :meth:`group_state` / :meth:`load_group_state`
+    read and write one group in the single-seed ``state_dict`` format (what ``policy.pt``
+    stores as ``norm_state``); ``frozen`` freezes every group.
+
+    Args:
+        dim: feature dimension.
+        groups: number of groups.
+        per: episodes (columns) per group.
+        eps: variance floor.
+        clip: normalised values are clipped to ``[-clip, clip]``.
+    """
+
+    def __init__(self, dim: int, *, groups: int, per: int, eps: float = 1e-6, clip: float = 10.0):
+        super().__init__(dim, eps=eps, clip=clip)
+        self.groups, self.per = int(groups), int(per)
+        G = self.groups
+        self.count = torch.zeros(G, dtype=torch.float64)
+        self.sum = torch.zeros(G, dim, dtype=torch.float64)
+        self.sum_sq = torch.zeros(G, dim, dtype=torch.float64)
+        self._ns = [0.0] * G  # python copies of count
+
+    def _columns(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` ([dim, T * groups * per]) as ``[dim, T, groups, per]``."""
+        if x.shape[-1] % (self.groups * self.per):
+            raise ValueError(
+                f"grouped normaliser: {x.shape[-1]} columns is not a multiple of the batch "
+                f"{self.groups} groups x {self.per} episodes"
+            )
+        return x.reshape(x.shape[0], -1, self.groups, self.per)
+
+    def update(self, x: torch.Tensor) -> None:
+        """Add the columns of ``x`` ([dim, groups * per]) to their groups' statistics."""
+        if x.shape[-1] != self.groups * self.per:
+            raise ValueError(f"grouped normaliser: update needs {self.groups * self.per} columns")
+        x = x.detach().reshape(x.shape[0], self.groups, self.per)
+        self.sum += x.sum(-1, dtype=torch.float64).T
+        self.sum_sq += (x * x).sum(-1, dtype=torch.float64).T
+        self.count += self.per
+        self._ns = [n + self.per for n in self._ns]
+        self._n = min(self._ns)
+        self._loc = None
+
+    def _update_masked(self, x: torch.Tensor, mask: torch.Tensor) -> None:
+        """Each group adds its own masked columns, as its single-seed normaliser would."""
+        x = x.detach()
+        for k in range(self.groups):
+            cols = slice(k * self.per, (k + 1) * self.per)
+            xk = x[:, cols][:, mask[cols]]
+            n = xk.shape[-1]
+            if n == 0:
+                continue
+            self.sum[k] += xk.sum(-1, dtype=torch.float64)
+            self.sum_sq[k] += (xk * xk).sum(-1, dtype=torch.float64)
+            self.count[k] += n
+            self._ns[k] += n
+        self._n = min(self._ns)
+        self._loc = None
+
+    @property
+    def mean(self) -> torch.Tensor:
+        """``[groups, dim]``."""
+        return self.sum / self.count.clamp(min=1.0).unsqueeze(-1)
+
+    @property
+    def std(self) -> torch.Tensor:
+        """``[groups, dim]``."""
+        n = self.count.clamp(min=1.0).unsqueeze(-1)
+        var = (self.sum_sq / n - self.mean.square()).clamp(min=0.0)
+        return (var + self.eps).sqrt()
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        self._loc = None
+        out = nn.Module._load_from_state_dict(self, state_dict, prefix, *args, **kwargs)
+        self._ns = [float(n) for n in self.count]
+        self._n = min(self._ns)
+        return out
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Update each group with its columns of ``x`` (those in ``mask``) unless frozen; normalise."""
+        if not self.frozen:
+            if mask is None:
+                self.update(x)
+            else:
+                self._update_masked(x, mask)
+        return self.normalise(x)
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` ([dim, T * groups * per], batch-major columns) normalised by group (no update)."""
+        empty = [n == 0 for n in self._ns]
+        if all(empty):
+            return x
+        if self._loc is None or self._loc.dtype != x.dtype:
+            n = torch.tensor(self._ns, dtype=torch.float64).clamp(min=1.0).unsqueeze(-1)
+            mean = self.sum / n
+            var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
+            self._loc = mean.to(x.dtype).T.unsqueeze(-1)  # [dim, groups, 1]
+            self._scale = (var + self.eps).sqrt().reciprocal().to(x.dtype).T.unsqueeze(-1)
+        x4 = self._columns(x)
+        z = ((x4 - self._loc.unsqueeze(1)) * self._scale.unsqueeze(1)).clamp(-self.clip, self.clip)
+        if any(empty):  # a group without statistics passes through, as RunningNorm does
+            z = torch.where(torch.tensor(empty).reshape(1, 1, -1, 1), x4, z)
+        return z.reshape(x.shape)
+
+    def group_state(self, k: int) -> dict[str, torch.Tensor]:
+        """Group ``k``'s statistics in the single-seed format (``RunningNorm.state_dict()``)."""
+        return {
+            "count": self.count[k].clone(),
+            "sum": self.sum[k].clone(),
+            "sum_sq": self.sum_sq[k].clone(),
+        }
+
+    def load_group_state(self, k: int, state: dict[str, torch.Tensor]) -> None:
+        """Set group ``k``'s statistics from a single-seed ``norm_state``."""
+        dim = self.dim
+        if set(state) != {"count", "sum", "sum_sq"} or state["sum"].numel() != dim:
+            raise ValueError(
+                f"norm_state of group {k}: needs count, sum [{dim}], sum_sq [{dim}]; "
+                f"got {sorted(state)} with sum {tuple(state.get('sum', torch.empty(0)).shape)}"
+            )
+        self.count[k] = state["count"].to(torch.float64).reshape(())
+        self.sum[k] = state["sum"].to(torch.float64).reshape(dim)
+        self.sum_sq[k] = state["sum_sq"].to(torch.float64).reshape(dim)
+        self._ns[k] = float(self.count[k])
+        self._n = min(self._ns)
+        self._loc = None
+
+    def group(self, k: int) -> RunningNorm:
+        """A single-seed :class:`RunningNorm` holding a copy of group ``k``'s statistics."""
+        norm = RunningNorm(self.dim, eps=self.eps, clip=self.clip)
+        norm.load_state_dict(self.group_state(k))
+        norm.frozen = self.frozen
+        return norm
 
 
 class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
@@ -224,6 +371,8 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
             self, u_prev=torch.zeros(B, dtype=dtype), u=torch.zeros(B, dtype=dtype)
         )
         self.fallbacks = 0  # failed solves held at u_{k-1} (the MPC-based controllers)
+        self.groups: tuple[int, int] | None = None  # (groups, per) of a seed set (set_groups)
+        self.group_fallbacks: list[int] = []  # fallbacks per group
         self._no_params = torch.zeros(B, 0, dtype=dtype)
         self.last_compute_ns = 0  # wall time of the last control computation (whole batch)
         self.compute_ns_max = 0
@@ -275,7 +424,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         """With ``obs=extended``, add the detector's statistic ``S_k`` and alarm to the observation."""
         if self.features is not None and not self.detector_features:
             self.detector_features = True
-            self.norm = RunningNorm(int(self.norm.sum.numel()) + 2)
+            self.norm = RunningNorm(self.norm.dim + 2)
 
     def integral_state(self) -> torch.Tensor:
         """The controller's integral of the measured error, ``[B]`` (0 if it keeps none)."""
@@ -302,21 +451,61 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         eps = 1e-3 * (self.param_high - self.param_low)
         return torch.log((self.st.params + eps) / (self.param_init + eps))
 
+    # -- several seeds in one batch ---------------------------------------------------------
+    def set_groups(self, per: int, seeds, ctx: BuildContext | None = None) -> None:
+        """Make the batch ``len(seeds)`` groups of ``per`` episodes (one seed each).
+
+        Group ``k`` is episodes ``k * per .. (k + 1) * per - 1``; it behaves as the
+        single-seed wrapper of a ``per``-episode environment of run seed ``seeds[k]``: the
+        observation normaliser keeps statistics per group (:class:`GroupedRunningNorm`),
+        fallbacks are also counted per group (``group_fallbacks``) and a batched solver is
+        chosen by the group's size. A wrapper whose construction depends on the run seed
+        overrides this (``ctx`` is its build context). Call before the first reset.
+        """
+        groups, per = len(seeds), int(per)
+        if groups * per != self.num_envs:
+            raise ValueError(
+                f"set_groups: {groups} seeds x {per} episodes != the batch {self.num_envs}"
+            )
+        old = self.norm
+        self.norm = GroupedRunningNorm(old.dim, groups=groups, per=per, eps=old.eps, clip=old.clip)
+        self.norm.frozen = old.frozen
+        self.groups = (groups, per)
+        self.group_fallbacks = [0] * groups
+
+    @property
+    def group_size(self) -> int:
+        """Episodes per seed: ``per`` of a seed set, else the batch size."""
+        return self.num_envs if self.groups is None else self.groups[1]
+
+    def count_fallbacks(self, ok: torch.Tensor) -> None:
+        """Add the failed solves (``~ok``, [B] bool) to ``fallbacks`` (and per group)."""
+        bad = ~ok
+        self.fallbacks += int(bad.sum())
+        if self.groups is not None:
+            per_group = bad.reshape(self.groups).sum(1).tolist()
+            self.group_fallbacks = [a + b for a, b in zip(self.group_fallbacks, per_group)]
+
     def freeze_norm(self, frozen: bool = True) -> None:
         """Freeze (evaluation) or unfreeze (training) the observation normalisation."""
         self.norm.frozen = frozen
 
     def get_extra_state(self) -> dict:
-        return {"norm_frozen": bool(self.norm.frozen), "fallbacks": int(self.fallbacks)}
+        out = {"norm_frozen": bool(self.norm.frozen), "fallbacks": int(self.fallbacks)}
+        if self.groups is not None:
+            out["group_fallbacks"] = list(self.group_fallbacks)
+        return out
 
     def set_extra_state(self, state: dict) -> None:
         self.norm.frozen = bool(state["norm_frozen"])
         self.fallbacks = int(state["fallbacks"])
+        if self.groups is not None:
+            self.group_fallbacks = [int(n) for n in state["group_fallbacks"]]
 
     # -- specs -------------------------------------------------------------------------------
     @property
     def obs_dim(self) -> int:
-        return int(self.norm.sum.numel()) + self.n_params + 1
+        return self.norm.dim + self.n_params + 1
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:
         B = self.num_envs
@@ -384,7 +573,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
 
     def normalise_raw(self, raw: torch.Tensor) -> torch.Tensor:
         """``"observation_raw"`` rows (``[..., obs_dim]``) normalised with the statistics now."""
-        n = int(self.norm.sum.numel())
+        n = self.norm.dim
         flat = raw.reshape(-1, raw.shape[-1])
         z = self.norm.normalise(flat[:, :n].T).T
         return torch.cat((z, flat[:, n:]), -1).reshape(raw.shape)

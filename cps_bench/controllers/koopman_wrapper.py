@@ -10,7 +10,7 @@ Controllers) on the lifted linear model with fixed weights.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -227,14 +227,49 @@ class KoopmanWrapper(ControllerWrapper):
         register_state(self, params=w)  # fixed: a buffer like every wrapper's parameters
         self._w_y, self._w_du = w.double().unbind(-1)
 
+    def set_groups(self, per: int, seeds, ctx: BuildContext | None = None) -> None:
+        """A seed set: group ``k`` controls with the model identified with run seed ``seeds[k]``.
+
+        The model built at construction (run seed ``ctx.cfg.seed``) is reused for that seed;
+        every other seed runs its own identification (:func:`identify`).
+        """
+        if ctx is None:
+            raise ValueError("controller=koopman: set_groups needs the build context (ctx)")
+        super().set_groups(per, seeds, ctx)
+        built = {int(ctx.cfg.seed): (self.model, self.qp)}
+        c = self.cfg
+        for s in seeds:
+            if int(s) not in built:
+                m = identify(replace(ctx.cfg, seed=int(s)), ctx.open_loop_env)
+                qp = MPCQP(m.A, m.B, m.C, ny=c.ny, nu=c.nu, u_min=self.u_min, u_max=self.u_max)
+                built[int(s)] = (m, qp)
+        self.group_models = [built[int(s)] for s in seeds]
+
     def control(self, e, y_meas, r, action):
-        z0 = lift(y_meas.double(), self.model.n_features, y_range=self.model.y_range)
-        u_prev = self.st.u.double()
-        u, ok = solve_mpc(self.qp, "fast", z0, r.double(), u_prev, self._w_y, self._w_du)
+        if self.groups is None:
+            args = (y_meas, r, self.st.u, self._w_y, self._w_du)
+            u, ok = self._control(self.model, self.qp, *args)
+        else:
+            per, us, oks = self.groups[1], [], []
+            for k, (model, qp) in enumerate(self.group_models):
+                rows = slice(k * per, (k + 1) * per)
+                args = (y_meas[rows], r[rows], self.st.u[rows], self._w_y[rows], self._w_du[rows])
+                u, ok = self._control(model, qp, *args)
+                us.append(u)
+                oks.append(ok)
+            u, ok = torch.cat(us), torch.cat(oks)
         if not bool(ok.all()):
-            self.fallbacks += int((~ok).sum())
-            u = torch.where(ok, u, u_prev.clamp(self.u_min, self.u_max))
+            self.count_fallbacks(ok)
         return u.to(self.dtype)
+
+    def _control(self, model, qp, y_meas, r, u_prev, w_y, w_du):
+        """``(u_k, ok)`` of the episodes given (one model): lift, QP, ``u_{k-1}`` on failure."""
+        z0 = lift(y_meas.double(), model.n_features, y_range=model.y_range)
+        u_prev = u_prev.double()
+        u, ok = solve_mpc(qp, "fast", z0, r.double(), u_prev, w_y, w_du)
+        if not bool(ok.all()):
+            u = torch.where(ok, u, u_prev.clamp(self.u_min, self.u_max))
+        return u, ok
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         pass  # the weights are fixed; u_{k-1} is reset by the base class

@@ -84,15 +84,18 @@ def solve_mpc(
     u_prev: torch.Tensor,
     w_y: torch.Tensor,
     w_du: torch.Tensor,
+    *,
+    group: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(u_0*, ok)`` for every episode; ``solver`` is fast | clarabel | cvxpy.
 
     ``fast`` uses the exact batched active-set solver (the numpy single-instance path at
-    batch size 1); ``clarabel`` and ``cvxpy`` solve instance by instance (reference).
+    batch size 1, or for groups of one episode: ``group``, the episodes per seed of a seed
+    set, default the batch); ``clarabel`` and ``cvxpy`` solve instance by instance (reference).
     """
     B = r.shape[0]
     x = x0.reshape(B, -1)
-    if solver == "fast" and B > 1:
+    if solver == "fast" and (B if group is None else group) > 1:
         return qp.solve_batch(x, r, u_prev, w_y, w_du)
     solve = {"fast": qp.solve_fast, "clarabel": qp.solve_clarabel, "cvxpy": qp.solve_cvxpy}[solver]
     xs, rs, us = x.double().numpy(), r.double().numpy(), u_prev.double().numpy()
@@ -174,14 +177,17 @@ class MPCWrapper(ControllerWrapper):
         else:
             x = y_meas
         if self.shift is None:
-            u, ok = solve_mpc(self.qp, self.cfg.solver, x, r, st.u, w_y, w_du)
+            u, ok = solve_mpc(
+                self.qp, self.cfg.solver, x, r, st.u, w_y, w_du, group=self.group_size
+            )
         else:
             x_op, u_op, y_op = self.shift
             dx = x if self.kf is not None else x - x_op
-            u, ok = solve_mpc(self.qp, self.cfg.solver, dx, r - y_op, st.u - u_op, w_y, w_du)
+            args = (dx, r - y_op, st.u - u_op, w_y, w_du)
+            u, ok = solve_mpc(self.qp, self.cfg.solver, *args, group=self.group_size)
             u = u + u_op
         if not bool(ok.all()):
-            self.fallbacks += int((~ok).sum())
+            self.count_fallbacks(ok)
             u = torch.where(ok, u, st.u)
         return u.to(self.dtype)
 
@@ -247,7 +253,7 @@ class OracleMPCWrapper(MPCWrapper):
             qp = self._qp(m["A"][i], m["B"][i], m["C"][i], float(m["u_op"][i]))
             seq, ok[i] = qp.solve_fast(x[i], float(rs[i]), float(us[i]), w[i, 0], w[i, 1])
             u[i] = (seq[0] if ok[i] else us[i]) + m["u_op"][i]
-        self.fallbacks += int((~ok).sum())
+        self.count_fallbacks(torch.from_numpy(ok))
         return torch.from_numpy(u).to(self.dtype)
 
 
