@@ -1,0 +1,152 @@
+"""train_seeds: a seed set trained in one process, against the single-seed runs.
+
+A set of one seed on that seed's own training env is the single-seed run (same draws,
+same noise, same permutations, the stacked learner's arithmetic): the whole smoke run must
+end where ``train`` ends, to float32 rounding. A set of several seeds writes one
+``policy.pt`` per seed in the single-seed format, per-seed curves, and resumes from its
+checkpoint bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cps_bench.agents import loop
+from cps_bench.agents.common import atomic_save
+from cps_bench.config import load
+from cps_bench.training import load_policy, make_train_env, train, train_seeds
+from tests.agents.test_stacked import _grouped_stand_in
+
+TIMING = ("per_s",)
+
+
+def _cfg(algo: str, *extra: str):
+    return load(["controller=pid", f"algo={algo}", "debug=smoke", *extra])
+
+
+def _curves(res) -> dict:
+    return {k: v for k, v in res.curves.items() if not any(t in k for t in TIMING)}
+
+
+def _actor(policy) -> dict:
+    return {k: v.detach().clone() for k, v in policy.module.state_dict().items()}
+
+
+@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
+    torch.set_num_threads(1)
+    cfg = _cfg(algo, "seed=3")
+    single = train(cfg, job_dir=tmp_path / "single")
+    env3 = lambda: make_train_env(cfg)  # noqa: E731  (the grouped env of one group)
+    (got,) = train_seeds(cfg, [3], [tmp_path / "set"], make_env=env3)
+    assert got.frames == single.frames == cfg.train.total_frames
+    a, b = _actor(got.policy), _actor(single.policy)
+    assert set(a) == set(b)
+    for k in b:  # a whole run of updates: float32 rounding only
+        torch.testing.assert_close(a[k], b[k], rtol=1e-3, atol=1e-5)
+    for k, v in single.norm_state.items():
+        torch.testing.assert_close(got.norm_state[k], v)
+    c1, c2 = _curves(got), _curves(single)
+    assert set(c1) == set(c2)
+    for name in c2:
+        assert [s for s, _ in c1[name]] == [s for s, _ in c2[name]]
+        torch.testing.assert_close(
+            torch.tensor([x for _, x in c1[name]]), torch.tensor([x for _, x in c2[name]]),
+            rtol=1e-3, atol=1e-4,
+        )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def seed_set(tmp_path_factory):
+    """A smoke set of 3 seeds (PPO) on the stand-in grouped env."""
+    torch.set_num_threads(1)
+    cfg = _cfg("ppo")
+    root = tmp_path_factory.mktemp("set")
+    dirs = [root / f"s{k}" for k in (0, 1, 2)]
+    res = train_seeds(cfg, [0, 1, 2], dirs, make_env=lambda: _grouped_stand_in(cfg, 3))
+    return cfg, dirs, res
+
+
+def test_seed_set_writes_a_single_seed_policy_per_seed(seed_set):
+    cfg, dirs, results = seed_set
+    env = make_train_env(cfg)
+    obs = env.reset()["observation"]
+    actions = []
+    for k, (d, res) in enumerate(zip(dirs, results)):
+        assert res.policy_path == d / "policy.pt" and res.frames == cfg.train.total_frames
+        assert res.train_time_s > 0 and res.train_cpu_s > 0 and res.cpu_pct >= 0
+        blob = torch.load(res.policy_path, weights_only=True)
+        assert blob["algo"] == "ppo" and blob["controller"] == "pid"
+        policy, norm = load_policy(res.policy_path, dataclasses.replace(cfg, seed=k))
+        assert set(norm) == {"count", "sum", "sum_sq"} and norm["count"] > 0
+        td = TensorDict(observation=obs, batch_size=obs.shape[:1])
+        with torch.no_grad():
+            a = policy(td.clone())["action"]
+            torch.testing.assert_close(a, res.policy(td.clone())["action"])
+        assert env.action_spec.is_in(a)
+        actions.append(a)
+    assert not torch.equal(actions[0], actions[1])  # three different networks
+    # the batched policy: seed k's actor on group k
+    batched = results[0].batched_policy
+    assert all(r.batched_policy is batched for r in results)
+    many = TensorDict(observation=obs.repeat(3, 1), batch_size=[3 * obs.shape[0]])
+    with torch.no_grad():
+        out = batched(many)["action"].reshape(3, obs.shape[0], -1)
+    for k in range(3):
+        torch.testing.assert_close(out[k], actions[k], rtol=1e-5, atol=1e-6)
+
+
+def test_seed_set_curves_per_seed(seed_set):
+    cfg, _, results = seed_set
+    names = {"train/episode_return", "train/mse", "train/loss_objective", "train/lr"}
+    for res in results:
+        assert names <= set(res.curves)
+        steps = [s for s, _ in res.curves["train/episode_return"]]
+        assert steps == [1200, 2400, 3600, 4800]
+    returns = [tuple(x for _, x in r.curves["train/episode_return"]) for r in results]
+    assert len(set(returns)) == 3  # each seed its own episodes
+    assert results[0].curves["train/lr"] == results[1].curves["train/lr"]
+
+
+@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+def test_seed_set_resumes_bit_identical(tmp_path, monkeypatch, algo):
+    torch.set_num_threads(1)
+    cfg = _cfg(algo)
+    make = lambda: _grouped_stand_in(cfg, 2)  # noqa: E731
+    full = train_seeds(cfg, [0, 1], [tmp_path / "a0", tmp_path / "a1"], make_env=make)
+
+    class Killed(Exception):
+        pass
+
+    count = [0]
+
+    def save(obj, path, **kw):
+        atomic_save(obj, path, **kw)
+        count[0] += 1
+        if count[0] == 1:
+            raise Killed
+
+    monkeypatch.setattr(loop, "atomic_save", save)
+    dirs = [tmp_path / "b0", tmp_path / "b1"]
+    with pytest.raises(Killed):
+        train_seeds(cfg, [0, 1], dirs, make_env=make)
+    resumed = train_seeds(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, resume=True)), [0, 1], dirs, make_env=make)  # fmt: skip
+    for a, b in zip(full, resumed):
+        x, y = _actor(a.policy), _actor(b.policy)
+        assert all(torch.equal(x[k], y[k]) for k in x)
+        assert _curves(a) == _curves(b)
+        assert all(torch.equal(a.norm_state[k], b.norm_state[k]) for k in a.norm_state)
+
+
+def test_train_seeds_bad_input(tmp_path):
+    cfg = _cfg("ppo")
+    with pytest.raises(ValueError, match="distinct"):
+        train_seeds(cfg, [1, 1], [tmp_path / "a", tmp_path / "b"])
+    with pytest.raises(ValueError, match="job_dirs"):
+        train_seeds(cfg, [0, 1], [tmp_path / "a"])
+    with pytest.raises(ValueError, match="algo='none'"):
+        train_seeds(load(["algo=none"]), [0], [tmp_path / "a"])
