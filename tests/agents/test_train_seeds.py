@@ -1,8 +1,8 @@
 """train_seeds: a seed set trained in one process, against the single-seed runs.
 
 A set of one seed on that seed's own training env is the single-seed run (same draws,
-same noise, same permutations, the stacked learner's arithmetic): the whole smoke run must
-end where ``train`` ends, to float32 rounding. A set of several seeds writes one
+same noise, same permutations; a batched matmul over one seed is the same kernel as the
+single-seed one): the whole smoke run ends where ``train`` ends, bit for bit. A set of several seeds writes one
 ``policy.pt`` per seed in the single-seed format, per-seed curves, and resumes from its
 checkpoint bit for bit.
 """
@@ -45,19 +45,13 @@ def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
     (got,) = train_seeds(cfg, [3], [tmp_path / "set"], make_env=env3)
     assert got.frames == single.frames == cfg.train.total_frames
     a, b = _actor(got.policy), _actor(single.policy)
-    assert set(a) == set(b)
-    for k in b:  # a whole run of updates: float32 rounding only
-        torch.testing.assert_close(a[k], b[k], rtol=1e-3, atol=1e-5)
-    for k, v in single.norm_state.items():
-        torch.testing.assert_close(got.norm_state[k], v)
-    c1, c2 = _curves(got), _curves(single)
-    assert set(c1) == set(c2)
-    for name in c2:
-        assert [s for s, _ in c1[name]] == [s for s, _ in c2[name]]
-        torch.testing.assert_close(
-            torch.tensor([x for _, x in c1[name]]), torch.tensor([x for _, x in c2[name]]),
-            rtol=1e-3, atol=1e-4,
-        )  # fmt: skip
+    assert set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in b)
+    assert all(torch.equal(got.norm_state[k], v) for k, v in single.norm_state.items())
+    assert _curves(got) == _curves(single)
+    blob_set = torch.load(got.policy_path, weights_only=True)
+    blob_single = torch.load(single.policy_path, weights_only=True)
+    assert set(blob_set) == set(blob_single)
+    assert all(torch.equal(blob_set["actor"][k], v) for k, v in blob_single["actor"].items())
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +109,7 @@ def test_seed_set_curves_per_seed(seed_set):
 @pytest.mark.parametrize("algo", ["ppo", "ddpg"])
 def test_seed_set_resumes_bit_identical(tmp_path, monkeypatch, algo):
     torch.set_num_threads(1)
-    cfg = _cfg(algo)
+    cfg = _cfg(algo, "train.total_frames=2400")  # PPO: 2 batches, DDPG: 12 (6 after warm-up)
     make = lambda: _grouped_stand_in(cfg, 2)  # noqa: E731
     full = train_seeds(cfg, [0, 1], [tmp_path / "a0", tmp_path / "a1"], make_env=make)
 
