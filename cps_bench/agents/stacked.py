@@ -286,7 +286,10 @@ def group_norm_states(wrapper, S: int) -> list[dict]:
     evaluation env loads. A grouped norm keeps them stacked (``count`` ``[S]``, sums
     ``[S, dim]``); a plain one (an env of one group of statistics) is every seed's.
     """
-    state = wrapper.norm.state_dict()
+    norm = wrapper.norm
+    if hasattr(norm, "group_state"):  # a grouped norm (GroupedRunningNorm)
+        return [{k: v.detach().clone() for k, v in norm.group_state(i).items()} for i in range(S)]
+    state = norm.state_dict()
     if state["sum"].dim() == 1:
         return [{k: v.detach().clone() for k, v in state.items()} for _ in range(S)]
     return [{k: v[i].detach().clone() for k, v in state.items()} for i in range(S)]
