@@ -164,3 +164,42 @@ def test_a_crashed_set_fails_its_seeds(tmp_path, monkeypatch):
     assert "evaluation exploded" in (job / "error.txt").read_text()
     for s in (0, 1):
         assert jobs.read_state(job / f"seed_{s}")["status"] == "FAILED"
+
+
+@pytest.fixture(scope="module")
+def ppo_set(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ppo_set")
+    uri = f"sqlite:///{root}/mlflow.db"
+    common = ["controller=pid", "algo=ppo", *SMALL, f"tracking.uri={uri}", "debug=smoke"]
+    return root, uri, _job(root, "set", [*common, "seeds=[0,2]"])
+
+
+def test_a_trained_seed_evaluates_again_from_its_policy_pt(ppo_set):
+    """Each seed's ``policy.pt`` and norm, evaluated anew, give its KPIs bit for bit."""
+    from cps_bench import reevaluate
+
+    root, uri, the_set = ppo_set
+    for s in (0, 2):
+        member = the_set / f"seed_{s}"
+        assert (member / "train" / "curves.csv").is_file()
+        out = reevaluate.reevaluate(member, [], root / f"re{s}", say=lambda m: None)
+        assert _differing(_kpis(member), _kpis(out)) <= MEASURED
+        traj = (member / "eval" / "trajectories.csv").read_bytes()
+        assert (out / "eval" / "trajectories.csv").read_bytes() == traj
+    # two seeds trained apart: different policies
+    assert _kpis(the_set / "seed_0")["all"]["mse"] != _kpis(the_set / "seed_2")["all"]["mse"]
+
+
+def test_trained_set_runs_carry_policy_and_curves(ppo_set):
+    from mlflow.tracking import MlflowClient
+
+    root, uri, the_set = ppo_set
+    client = MlflowClient(uri)
+    for s in (0, 2):
+        rid = jobs.read_state(the_set / f"seed_{s}")["run_id"]
+        arts = {a.path for a in client.list_artifacts(rid)}
+        assert {"eval", "plots", "policy.pt", "train"} <= arts
+        metrics = client.get_run(rid).data.metrics
+        assert "kpi/all/mse" in metrics and any(k.startswith("train/") for k in metrics)
+        timing = json.loads((the_set / f"seed_{s}" / "timing.json").read_text())
+        assert 0 < timing["train_cpu_s"] and timing["train_time_s"] > 0
