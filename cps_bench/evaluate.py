@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import csv
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from cps_bench import kpi, kpi_detection
@@ -107,12 +108,20 @@ def run_scenario(
     what it applied (``u``, the parameters in force); the MPC fallbacks are the controller's
     counter before and after.
     """
-    E, N = cfg.eval.episodes, cfg.episode.steps
+    E = cfg.eval.episodes
     cfg_sc = scenario_config(cfg, scenario)
     env = make_env(cfg_sc, E, attacks=[cfg_sc.attack.name], seed=seed)
     ctrl = _prepare(env, norm_state)
     act = policy if policy is not None else zero_policy(env)
     fallbacks0 = getattr(ctrl, "fallbacks", 0)
+    arrays = rollout_arrays(cfg, env, act)
+    fallbacks = int(getattr(ctrl, "fallbacks", 0) - fallbacks0)
+    return scenario_result(cfg, scenario, arrays, ctrl.param_names, fallbacks)
+
+
+def rollout_arrays(cfg: Config, env, act: Policy) -> dict[str, np.ndarray]:
+    """The recorded fields of ``cfg.episode.steps`` steps of ``env`` from a reset, ``[B, N, ...]``,
+    and each episode's attack window (``k_a``, ``k_b``, ``[B]``); see :func:`run_scenario`."""
     cols: dict[str, list[torch.Tensor]] = {k: [] for k in (*TRAJ_FIELDS, "params")}
     detector = cfg.detector.name != "none"
     if detector:
@@ -121,7 +130,7 @@ def run_scenario(
     attack = next(t for t in env.transform if isinstance(t, Attack))
     windows = {"k_a": attack.k_a.numpy().copy(), "k_b": attack.k_b.numpy().copy()}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(N):
+        for _ in range(cfg.episode.steps):
             td = act(td)
             td = env.step(td)
             nxt = td.get("next")
@@ -140,25 +149,35 @@ def run_scenario(
             td = nxt
     arrays = {k: torch.stack(v, dim=1).double().numpy() for k, v in cols.items()}
     arrays.update(windows)  # each episode's own attack window [k_a, k_b), [E]
+    return arrays
+
+
+def scenario_result(
+    cfg: Config,
+    scenario: str,
+    arrays: dict[str, np.ndarray],
+    param_names: tuple[str, ...],
+    fallbacks: int,
+) -> ScenarioResult:
+    """KPIs (and detection KPIs) of one scenario's recorded episodes (:func:`rollout_arrays`)."""
     kpis = kpi.episode_kpis(
         arrays["r"],
         arrays["y"],
         arrays["u"],
         Ts=cfg.plant.Ts,
-        k_a=windows["k_a"],
-        k_b=windows["k_b"],
+        k_a=arrays["k_a"],
+        k_b=arrays["k_b"],
         pre_window=cfg.kpi.pre_window,
         post_delay=cfg.kpi.post_delay,
         e_tol=cfg.kpi.e_tol,
         mam_limits=tuple(cfg.kpi.mam_limits),
     )
-    fallbacks = int(getattr(ctrl, "fallbacks", 0) - fallbacks0)
     det, roc = kpi_detection.no_detector(), []
-    if detector:
+    if cfg.detector.name != "none":
         flag = arrays["attack"] > 0
         det = kpi_detection.detection_kpis(arrays["alarm"] > 0, flag, cfg.plant.Ts)
         roc = roc_rows(cfg, scenario, arrays["det_z"], flag)
-    return ScenarioResult(scenario, arrays, ctrl.param_names, kpis, fallbacks, det, roc)
+    return ScenarioResult(scenario, arrays, param_names, kpis, fallbacks, det, roc)
 
 
 @torch.no_grad()
@@ -223,12 +242,25 @@ def evaluate(
         res = run_scenario(cfg, sc, policy=policy, norm_state=norm_state, seed=seed)
         results.append(res)
         if progress is not None:
-            tag = " (held out)" if get_scenario(sc).heldout else ""
-            progress(
-                f"  {sc:<10} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
-                f"({time.perf_counter() - t0:.1f} s){tag}"
-            )
+            progress(_progress_line(res, time.perf_counter() - t0))
     times = step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed)
+    costs = {"train_time_s": train_time_s, "train_cpu_s": train_cpu_s, "cpu_pct": cpu_pct}
+    return eval_result(cfg, results, times, costs)
+
+
+def _progress_line(res: ScenarioResult, seconds: float) -> str:
+    tag = " (held out)" if get_scenario(res.scenario).heldout else ""
+    return (
+        f"  {res.scenario:<10} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
+        f"({seconds:.1f} s){tag}"
+    )
+
+
+def eval_result(
+    cfg: Config, results: list[ScenarioResult], times: np.ndarray, costs: dict
+) -> EvalResult:
+    """The :class:`EvalResult` of the scenarios' results, the step times (ms) and the
+    training-phase costs (``train_time_s``, ``train_cpu_s``, ``cpu_pct``): the ``kpis.csv`` rows."""
     step_ms = float(times.max())
     fixed = cfg.attack.timing == "fixed"
     window = cfg.attack.window(cfg.episode.steps) if fixed else None
@@ -237,9 +269,9 @@ def evaluate(
         "step_time_max_ms": step_ms,
         "step_time_mean_ms": float(times.mean()),
         "step_time_p99_ms": float(np.percentile(times, 99)),
-        "train_time_s": train_time_s,
-        "train_cpu_s": train_cpu_s,
-        "cpu_pct": cpu_pct,
+        "train_time_s": costs["train_time_s"],
+        "train_cpu_s": costs["train_cpu_s"],
+        "cpu_pct": costs["cpu_pct"],
     }
     for res in results:
         out.rows.append(
@@ -256,6 +288,178 @@ def evaluate(
     if cfg.eval.heldout:
         out.rows.append(_mean_row("all_heldout", results[n_in:], extra))
     return out
+
+
+class GroupedPolicy(nn.Module):
+    """One policy per seed over a seed-set batch: split by group, apply each, concatenate.
+
+    The batch is ``len(policies)`` groups of ``per`` rows (group ``k``: rows ``k * per ..
+    (k + 1) * per - 1``, the layout of ``make_env(..., seeds=...)``); policy ``k`` reads
+    group ``k``'s ``"observation"`` (``[per, d]``) and writes its ``"action"``, so each group
+    gets exactly what its policy gives at batch size ``per``. The reference for a stacked
+    (batched) policy, and what :func:`evaluate_seeds` uses when none is given.
+
+    Args:
+        policies: the deterministic policy of each seed (reading ``"observation"``, writing
+            ``"action"``).
+        per: rows (episodes) per group.
+    """
+
+    def __init__(self, policies: Sequence[Policy], per: int):
+        super().__init__()
+        self.policies = list(policies)
+        modules = [p for p in self.policies if isinstance(p, nn.Module)]
+        self.modules_ = nn.ModuleList(modules)  # so .eval() / .to() reach them
+        self.per = int(per)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        obs = td.get("observation")
+        n = len(self.policies) * self.per
+        if obs.shape[0] != n:
+            raise ValueError(
+                f"GroupedPolicy: observation of {obs.shape[0]} rows, expected {n} "
+                f"({len(self.policies)} groups x {self.per})"
+            )
+        actions = []
+        for k, policy in enumerate(self.policies):
+            rows = slice(k * self.per, (k + 1) * self.per)
+            sub = TensorDict({"observation": obs[rows]}, batch_size=[self.per])
+            actions.append(policy(sub).get("action"))
+        td.set("action", torch.cat(actions))
+        return td
+
+
+def _per_seed(value, n: int, name: str) -> list:
+    """``value`` as one entry per seed: a list of ``n`` as it is, a scalar repeated."""
+    if isinstance(value, (list, tuple)):
+        if len(value) != n:
+            raise ValueError(f"evaluate_seeds: {name} has {len(value)} entries, needs {n} (seeds)")
+        return list(value)
+    return [value] * n
+
+
+@torch.no_grad()
+def run_scenario_seeds(
+    cfg: Config,
+    scenario: str,
+    seeds: Sequence[int],
+    *,
+    policy: Policy | None,
+    norm_states: Sequence[dict | None],
+) -> list[ScenarioResult]:
+    """:func:`run_scenario` of every seed in one env of ``len(seeds) * eval.episodes`` episodes.
+
+    Group ``k`` is seed ``seeds[k]``'s evaluation: run seed ``seeds[k]``, generator seeded
+    ``seeds[k] + eval.seed_offset``, normaliser ``norm_states[k]`` (frozen); ``policy``
+    acts on the whole batch (a :class:`GroupedPolicy` or a stacked one; ``None``: the zero
+    action). Returns one :class:`ScenarioResult` per seed.
+    """
+    E, S = cfg.eval.episodes, len(seeds)
+    cfg_sc = scenario_config(cfg, scenario)
+    off = cfg.eval.seed_offset
+    env = make_env(
+        cfg_sc, E, attacks=[cfg_sc.attack.name], seeds=[s + off for s in seeds], run_seeds=seeds
+    )
+    ctrl = controller_of(env)
+    for k, state in enumerate(norm_states):
+        if state is not None:
+            ctrl.norm.load_group_state(k, state)
+    ctrl.freeze_norm(True)
+    act = policy if policy is not None else zero_policy(env)
+    fallbacks0 = list(ctrl.group_fallbacks)
+    arrays = rollout_arrays(cfg, env, act)
+    out = []
+    for k in range(S):
+        rows = slice(k * E, (k + 1) * E)
+        mine = {name: np.ascontiguousarray(a[rows]) for name, a in arrays.items()}
+        fallbacks = int(ctrl.group_fallbacks[k] - fallbacks0[k])
+        out.append(scenario_result(cfg, scenario, mine, ctrl.param_names, fallbacks))
+    return out
+
+
+def evaluate_seeds(
+    cfg: Config,
+    seeds: Sequence[int],
+    *,
+    policies: Sequence[Policy] | None = None,
+    norm_states: Sequence[dict | None] | None = None,
+    batched_policy: Policy | None = None,
+    train_time_s: float | Sequence[float] = 0.0,
+    cpu_pct: float | Sequence[float] = float("nan"),
+    train_cpu_s: float | Sequence[float] = 0.0,
+    progress: Callable[[str], None] | Sequence[Callable[[str], None] | None] | None = None,
+) -> list[EvalResult]:
+    """:func:`evaluate` of every seed of ``seeds`` at once: one env per scenario for all seeds.
+
+    Result ``k`` is ``evaluate(cfg with seed=seeds[k], policy=policies[k],
+    norm_state=norm_states[k])``: bit for bit for a baseline (no policy) in every KPI and
+    trajectory but the measured timing KPIs; with trained policies the same up to float
+    rounding if ``batched_policy`` computes in another order (the default, a
+    :class:`GroupedPolicy` of ``policies``, is exact). The step-time KPIs are measured per
+    seed with its own policy at batch size 1 (:func:`step_times_ms`). Not with a detector.
+
+    Args:
+        cfg: validated config (its ``seed`` is ignored; the seeds are ``seeds``).
+        seeds: the run seeds.
+        policies: each seed's deterministic policy; ``None`` evaluates the controller as
+            configured (zero action).
+        norm_states: each seed's normaliser state saved with its policy (entries may be
+            ``None``).
+        batched_policy: one module for the whole batch (``"observation"`` ``[S * E, d]`` to
+            ``"action"``, group ``k`` = rows ``k * E .. (k + 1) * E - 1``); needs ``policies``
+            (for the step times).
+        train_time_s, cpu_pct, train_cpu_s: the training costs, one per seed or one for all.
+        progress: called with a short message per scenario and seed; a list gives each
+            seed its own (its messages are those of :func:`evaluate`).
+    """
+    seeds = [int(s) for s in seeds]
+    S = len(seeds)
+    if cfg.detector.name != "none":
+        raise ValueError(
+            f"detector={cfg.detector.name} is not allowed in evaluate_seeds (the calibration "
+            "is per seed): evaluate each seed with evaluate()"
+        )
+    if batched_policy is not None and policies is None:
+        raise ValueError("evaluate_seeds: batched_policy needs policies (the per-seed step times)")
+    pols = _per_seed(policies, S, "policies") if policies is not None else [None] * S
+    norms = _per_seed(norm_states, S, "norm_states") if norm_states is not None else [None] * S
+    costs = [
+        {"train_time_s": a, "cpu_pct": b, "train_cpu_s": c}
+        for a, b, c in zip(
+            _per_seed(train_time_s, S, "train_time_s"),
+            _per_seed(cpu_pct, S, "cpu_pct"),
+            _per_seed(train_cpu_s, S, "train_cpu_s"),
+        )
+    ]
+    say = _seed_progress(progress, seeds)
+    act = batched_policy
+    if act is None and policies is not None:
+        act = GroupedPolicy(pols, cfg.eval.episodes)
+    results: list[list[ScenarioResult]] = [[] for _ in seeds]
+    for sc in (*cfg.eval.scenarios, *cfg.eval.heldout):
+        t0 = time.perf_counter()
+        per_seed = run_scenario_seeds(cfg, sc, seeds, policy=act, norm_states=norms)
+        seconds = time.perf_counter() - t0
+        for k, res in enumerate(per_seed):
+            results[k].append(res)
+            say(k, _progress_line(res, seconds))
+    out = []
+    for k, s in enumerate(seeds):
+        cfg_k = replace(cfg, seed=s)
+        off = cfg.eval.seed_offset
+        times = step_times_ms(cfg_k, policy=pols[k], norm_state=norms[k], seed=s + off)
+        out.append(eval_result(cfg_k, results[k], times, costs[k]))
+    return out
+
+
+def _seed_progress(progress, seeds: list[int]) -> Callable[[int, str], None]:
+    """``say(k, message)``: the seed's own callable, or the shared one with a seed tag."""
+    if progress is None:
+        return lambda k, msg: None
+    if callable(progress):
+        return lambda k, msg: progress(f"[seed {seeds[k]}]{msg}")
+    calls = _per_seed(progress, len(seeds), "progress")
+    return lambda k, msg: calls[k](msg) if calls[k] is not None else None
 
 
 def _mean_row(name: str, results: list[ScenarioResult], extra: dict) -> dict:
