@@ -128,14 +128,37 @@ def train_members(members: list[Member], trackers: list, set_dir: Path) -> list:
 
 
 def evaluate_members(members: list[Member], trained: list) -> list:
-    """The evaluation suite of every member (its own draws: those of its seed)."""
-    from cps_bench.run import evaluate_phase
+    """The evaluation suite of every member at once (:func:`cps_bench.evaluate.evaluate_seeds`):
+    one env per scenario, each seed's group with its seed's draws and its own policy (each
+    applied to its group: the exact single-seed evaluation, which ``policy.pt`` reproduces).
+    """
+    from cps_bench.evaluate import evaluate_seeds
+    from cps_bench.monitor import CPUMonitor
+    from cps_bench.run import say
 
-    out = []
-    for m, t in zip(members, trained, strict=True):
-        seed_everything(m.seed)
-        out.append(evaluate_phase(m.cfg, t))
-    return out
+    cfg = members[0].cfg
+    say(
+        f"[cps_bench] evaluating seeds {[m.seed for m in members]} on "
+        f"{', '.join(cfg.eval.scenarios)} ({cfg.eval.episodes} episodes each)"
+    )
+    trained_ = cfg.algo.name != "none"
+    seed_everything(members[0].seed)
+    with CPUMonitor() as mon:
+        evs = evaluate_seeds(
+            cfg,
+            [m.seed for m in members],
+            policies=[t.policy for t in trained] if trained_ else None,
+            norm_states=[t.norm_state for t in trained] if trained_ else None,
+            train_time_s=[t.train_time_s for t in trained],
+            cpu_pct=[t.cpu_pct for t in trained],
+            train_cpu_s=[t.train_cpu_s for t in trained],
+            progress=say,
+        )
+    if not trained_:  # no training phase: cpu_pct of the evaluation
+        for ev in evs:
+            for row in ev.rows:
+                row["cpu_pct"] = mon.mean_pct
+    return evs
 
 
 # --------------------------------------------------------------------------- the set job
