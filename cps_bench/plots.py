@@ -5,7 +5,8 @@ margins in inches (:func:`_fixed_layout`) rather than ``tight_layout``, which dr
 figure once more to measure its text: a third of the drawing time of a figure
 (``experiments/job_overhead.py`` times a job's phases); and a process draws every response
 figure of a layout on one reused :class:`ResponseFigure` (its axes and tick objects made
-once): 0.31 → 0.24 s of CPU a figure, the same pixels.
+once): 0.31 → 0.24 s of CPU a figure, the same pixels; PNG compression level 1 instead of
+6: 0.24 → 0.20 s, the files 14 % larger.
 """
 
 from __future__ import annotations
@@ -118,7 +119,8 @@ def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: 
         ax.legend(loc="upper right", fontsize=7, ncol=len(res.param_names))
     rf.autoscale(bands)
     rf.fig.suptitle(f"{title} — scenario {res.scenario}", fontsize=10)
-    rf.fig.savefig(path, dpi=110)
+    rf.fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})  # zlib level 1: encoding
+    # is a sixth of a figure's time at the default level 6, the file 14 % larger
     return path
 
 
