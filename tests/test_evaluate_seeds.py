@@ -61,12 +61,23 @@ def assert_same_result(got, want) -> None:
             assert same, (w["scenario"], key, r[key], w[key])
 
 
-@pytest.mark.parametrize("controller", ["pid", "mpc", "adaptive", "koopman"])
-def test_baselines_equal_each_seeds_evaluate(controller):
-    extra = (
-        ["controller.id_steps=200", "controller.id_episodes=4"] if controller == "koopman" else []
-    )
-    cfg = cheap(f"controller={controller}", "algo=none", *extra)
+KOOPMAN = ["controller=koopman", "controller.id_steps=200", "controller.id_episodes=4"]
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["controller=pid"],
+        ["controller=pid", "controller.tuning=simc"],
+        ["controller=mpc"],
+        ["controller=mpc", "controller.oracle=true"],
+        ["controller=adaptive"],
+        KOOPMAN,
+    ],
+    ids=["pid", "pid_simc", "mpc", "mpc_oracle", "adaptive", "koopman"],
+)
+def test_baselines_equal_each_seeds_evaluate(overrides):
+    cfg = cheap(*overrides, "algo=none")
     got = evaluate_seeds(cfg, SEEDS, train_time_s=[1.0, 2.0, 3.0], cpu_pct=50.0)
     assert len(got) == len(SEEDS)
     for k, s in enumerate(SEEDS):

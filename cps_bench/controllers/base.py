@@ -273,17 +273,29 @@ class GroupedRunningNorm(RunningNorm):
         empty = [n == 0 for n in self._ns]
         if all(empty):
             return x
-        if self._loc is None or self._loc.dtype != x.dtype:
-            n = torch.tensor(self._ns, dtype=torch.float64).clamp(min=1.0).unsqueeze(-1)
-            mean = self.sum / n
-            var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
-            self._loc = mean.to(x.dtype).T.unsqueeze(-1)  # [dim, groups, 1]
-            self._scale = (var + self.eps).sqrt().reciprocal().to(x.dtype).T.unsqueeze(-1)
+        self._fill_cache(x.dtype)
         x4 = self._columns(x)
         z = ((x4 - self._loc.unsqueeze(1)) * self._scale.unsqueeze(1)).clamp(-self.clip, self.clip)
         if any(empty):  # a group without statistics passes through, as RunningNorm does
             z = torch.where(torch.tensor(empty).reshape(1, 1, -1, 1), x4, z)
         return z.reshape(x.shape)
+
+    def _fill_cache(self, dtype: torch.dtype) -> None:
+        """loc/scale ``[dim, groups, 1]`` in ``dtype``, as :class:`RunningNorm` computes them."""
+        if self._loc is None or self._loc.dtype != dtype:
+            n = torch.tensor(self._ns, dtype=torch.float64).clamp(min=1.0).unsqueeze(-1)
+            mean = self.sum / n
+            var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
+            self._loc = mean.to(dtype).T.unsqueeze(-1)
+            self._scale = (var + self.eps).sqrt().reciprocal().to(dtype).T.unsqueeze(-1)
+
+    def normalise_group(self, k: int, x: torch.Tensor) -> torch.Tensor:
+        """``x`` ([dim, N], any N) normalised with group ``k``'s statistics (no update), as
+        that group's single-seed :class:`RunningNorm` would (e.g. replayed samples of one seed)."""
+        if self._ns[k] == 0:
+            return x
+        self._fill_cache(x.dtype)
+        return ((x - self._loc[:, k]) * self._scale[:, k]).clamp(-self.clip, self.clip)
 
     def group_state(self, k: int) -> dict[str, torch.Tensor]:
         """Group ``k``'s statistics in the single-seed format (``RunningNorm.state_dict()``)."""
@@ -571,11 +583,18 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
             self._raw = torch.cat([raw, *tail]).T
         return torch.cat([z, *tail]).T  # a transposed view: no copy
 
-    def normalise_raw(self, raw: torch.Tensor) -> torch.Tensor:
-        """``"observation_raw"`` rows (``[..., obs_dim]``) normalised with the statistics now."""
+    def normalise_raw(self, raw: torch.Tensor, group: int | None = None) -> torch.Tensor:
+        """``"observation_raw"`` rows (``[..., obs_dim]``) normalised with the statistics now.
+
+        With a seed set (:meth:`set_groups`), ``group=k`` normalises rows of seed ``k`` only
+        (any number); without it the rows must be whole batches, batch-major.
+        """
         n = self.norm.dim
         flat = raw.reshape(-1, raw.shape[-1])
-        z = self.norm.normalise(flat[:, :n].T).T
+        if group is not None:
+            z = self.norm.normalise_group(group, flat[:, :n].T).T
+        else:
+            z = self.norm.normalise(flat[:, :n].T).T
         return torch.cat((z, flat[:, n:]), -1).reshape(raw.shape)
 
     def _observe(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> TensorDictBase:

@@ -243,6 +243,9 @@ def test_grouped_norm_is_each_groups_running_norm_with_masks_and_freezing():
     halves = [x[:, : G * per], x[:, G * per :]]
     want = torch.cat([grouped.normalise(h) for h in halves], dim=1)
     assert torch.equal(fresh.normalise(x), want)
+    for k in range(G):  # one group's rows, any number, with its own statistics
+        rows = x[:, :7]
+        assert torch.equal(grouped.normalise_group(k, rows), grouped.group(k).normalise(rows))
     one = grouped.group(1)
     assert isinstance(one, RunningNorm) and one.frozen
     assert torch.equal(one.normalise(halves[0][:, per : 2 * per]), want[:, per : 2 * per])
