@@ -8,10 +8,11 @@ batched matmul sums in another order).
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import RewardSum
 
 from cps_bench.agents.common import deterministic_policy
 from cps_bench.agents.ddpg import DDPG
@@ -19,7 +20,6 @@ from cps_bench.agents.ddpg_stacked import StackedDDPG, StackedReplay
 from cps_bench.agents.loop import make_collector
 from cps_bench.agents.ppo import PPO
 from cps_bench.agents.ppo_stacked import StackedPPO
-from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.agents.stacked import (
     SeedGenerators,
     build_single,
@@ -28,11 +28,9 @@ from cps_bench.agents.stacked import (
     linear_layers,
     normalise_groups,
 )
-from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.controllers.base import RunningNorm
+from cps_bench.controllers.base import RunningNorm, controller_of
 from cps_bench.envs.draws import seed_everything
-from cps_bench.scenarios import training_config
 from cps_bench.training import make_train_env
 
 SEEDS = [0, 1, 2]
@@ -43,14 +41,9 @@ def _cfg(algo: str, ctrl: str = "pid", *extra: str):
     return load([f"controller={ctrl}", f"algo={algo}", "debug=smoke", *extra])
 
 
-def _grouped_stand_in(cfg, S: int):
-    """An env of S groups of ``train.num_envs`` episodes (the stacked learner reads its specs)."""
-    n = S * cfg.train.num_envs
-    env = make_env(training_config(cfg), n, attacks=cfg.train.attacks, seed=cfg.seed)
-    if is_privileged(cfg.algo):
-        env.append_transform(PrivilegedInfo(n))
-    env.append_transform(RewardSum())
-    return env
+def _grouped(cfg, S: int = len(SEEDS)):
+    """The grouped training env of ``SEEDS[:S]`` (the stacked learner reads its specs)."""
+    return make_train_env(cfg, seeds=SEEDS[:S])
 
 
 def _singles(cfg, algorithm):
@@ -93,7 +86,7 @@ class _Wrapper:
 def _prepared(cfg, algorithm, stacked_cls):
     singles = _singles(cfg, algorithm)
     data = [_collect(s) for s in singles]
-    stacked = stacked_cls(cfg, _grouped_stand_in(cfg, len(SEEDS)), singles)
+    stacked = stacked_cls(cfg, _grouped(cfg), singles)
     stacked.wrapper = _Wrapper(_GroupNorm([controller_norm(s.algo) for s in singles]))
     rngs = [torch.get_rng_state() for _ in SEEDS]
     for k in range(len(SEEDS)):  # a different stream per seed, from here on
@@ -135,7 +128,7 @@ def _ppo_single_params(algo: PPO) -> list[torch.Tensor]:
 @pytest.mark.parametrize("ctrl", ["pid", "mpc"])
 def test_stacked_ppo_initial_parameters_are_the_single_seed_ones(ctrl):
     cfg = _cfg("ppo", ctrl)
-    stacked = StackedPPO(cfg, _grouped_stand_in(cfg, 3), _singles(cfg, PPO))
+    stacked = StackedPPO(cfg, _grouped(cfg), _singles(cfg, PPO))
     for k, seed in enumerate(SEEDS):
         seed_everything(seed)  # the single-seed run's own construction (train_loop)
         cfg_k = load([f"controller={ctrl}", "algo=ppo", "debug=smoke", f"seed={seed}"])
@@ -189,7 +182,7 @@ def test_stacked_deterministic_policy_is_each_seeds_policy(algo):
     cfg = _cfg(algo)
     cls, stk = (PPO, StackedPPO) if algo == "ppo" else (DDPG, StackedDDPG)
     singles = _singles(cfg, cls)
-    stacked = stk(cfg, _grouped_stand_in(cfg, 3), singles)
+    stacked = stk(cfg, _grouped(cfg), singles)
     with torch.no_grad():  # some training so the actors are not near zero
         for p in stacked.actor_params():
             p.add_(0.3 * torch.randn_like(p))
@@ -206,7 +199,7 @@ def test_stacked_deterministic_policy_is_each_seeds_policy(algo):
     single = singles[0].algo.deterministic_policy()
     assert set(stacked.seed_policy(0).module.state_dict()) == set(single.module.state_dict())
     # an untrained stack: seed k's policy is exactly the single-seed one
-    fresh = stk(cfg, _grouped_stand_in(cfg, 3), _singles(cfg, cls))
+    fresh = stk(cfg, _grouped(cfg), _singles(cfg, cls))
     for k, s in enumerate(_singles(cfg, cls)):
         a, b = fresh.seed_policy(k).module.state_dict(), s.algo.deterministic_policy().module.state_dict()  # fmt: skip
         assert all(torch.equal(a[n], b[n]) for n in b)
@@ -307,6 +300,31 @@ def test_group_norm_normalise_is_running_norm_of_each_group():
         want = torch.cat((n.normalise(raw[k, :, :4].T).T, raw[k, :, 4:]), -1)
         torch.testing.assert_close(out[k], want, rtol=0, atol=0)
         assert all(torch.equal(v, n.state_dict()[key]) for key, v in group_norm_states(wrapper, 3)[k].items())  # fmt: skip
+
+
+def test_normalise_groups_with_the_grouped_envs_norm():
+    """On the grouped env's own norm (``GroupedRunningNorm``) after a few steps: each group's
+    samples normalised as that seed's single-seed env's norm normalises them."""
+    cfg = _cfg("ddpg")
+    grouped = _grouped(cfg)
+    singles = [make_train_env(dataclasses.replace(cfg, seed=s)) for s in SEEDS]
+    n_act = grouped.action_spec.shape[-1]
+    grouped.reset()
+    for env in singles:
+        env.reset()
+    for _ in range(3):
+        a = torch.zeros(len(SEEDS) * cfg.train.num_envs, n_act)
+        grouped.step(grouped.reset().set("action", a))
+        for env in singles:
+            env.step(env.reset().set("action", a[: cfg.train.num_envs]))
+    wrapper = controller_of(grouped)
+    raw = torch.randn(len(SEEDS), 9, wrapper.obs_dim) * 3
+    out = normalise_groups(wrapper, raw)
+    states = group_norm_states(wrapper, len(SEEDS))
+    for k, env in enumerate(singles):
+        single = controller_of(env)
+        assert all(torch.equal(states[k][n], v) for n, v in single.norm.state_dict().items())
+        torch.testing.assert_close(out[k], single.normalise_raw(raw[k]), rtol=0, atol=0)
 
 
 def test_stacked_replay_writes_and_samples_as_torchrl():

@@ -19,7 +19,6 @@ from cps_bench.agents import loop
 from cps_bench.agents.common import atomic_save
 from cps_bench.config import load
 from cps_bench.training import load_policy, make_train_env, train, train_seeds
-from tests.agents.test_stacked import _grouped_stand_in
 
 TIMING = ("per_s",)
 
@@ -54,14 +53,37 @@ def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
     assert all(torch.equal(blob_set["actor"][k], v) for k, v in blob_single["actor"].items())
 
 
+@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+def test_a_seed_set_is_its_single_seed_runs(tmp_path, algo):
+    """Three seeds as a set against the three single-seed runs: the same runs to float32
+    rounding (the batched matmuls and per-seed reductions sum in another order, and those
+    differences are carried through the run); the curves agree to 1e-4."""
+    torch.set_num_threads(1)
+    cfg, seeds = _cfg(algo), [0, 1, 2]
+    results = train_seeds(cfg, seeds, [tmp_path / f"set{s}" for s in seeds])
+    for s, got in zip(seeds, results):
+        single = train(dataclasses.replace(cfg, seed=s), job_dir=tmp_path / f"single{s}")
+        a, b = _actor(got.policy), _actor(single.policy)
+        for k in b:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
+        for k, v in single.norm_state.items():
+            torch.testing.assert_close(got.norm_state[k], v, rtol=1e-5, atol=1e-8)
+        c1, c2 = _curves(got), _curves(single)
+        assert set(c1) == set(c2)
+        for name in c2:
+            assert [x for x, _ in c1[name]] == [x for x, _ in c2[name]]
+            v1, v2 = (torch.tensor([y for _, y in c[name]]) for c in (c1, c2))
+            torch.testing.assert_close(v1, v2, rtol=1e-4, atol=1e-6)
+
+
 @pytest.fixture(scope="module")
 def seed_set(tmp_path_factory):
-    """A smoke set of 3 seeds (PPO) on the stand-in grouped env."""
+    """A smoke set of 3 seeds (PPO)."""
     torch.set_num_threads(1)
     cfg = _cfg("ppo")
     root = tmp_path_factory.mktemp("set")
     dirs = [root / f"s{k}" for k in (0, 1, 2)]
-    res = train_seeds(cfg, [0, 1, 2], dirs, make_env=lambda: _grouped_stand_in(cfg, 3))
+    res = train_seeds(cfg, [0, 1, 2], dirs)
     return cfg, dirs, res
 
 
@@ -110,8 +132,7 @@ def test_seed_set_curves_per_seed(seed_set):
 def test_seed_set_resumes_bit_identical(tmp_path, monkeypatch, algo):
     torch.set_num_threads(1)
     cfg = _cfg(algo, "train.total_frames=2400")  # PPO: 2 batches, DDPG: 12 (6 after warm-up)
-    make = lambda: _grouped_stand_in(cfg, 2)  # noqa: E731
-    full = train_seeds(cfg, [0, 1], [tmp_path / "a0", tmp_path / "a1"], make_env=make)
+    full = train_seeds(cfg, [0, 1], [tmp_path / "a0", tmp_path / "a1"])
 
     class Killed(Exception):
         pass
@@ -127,8 +148,8 @@ def test_seed_set_resumes_bit_identical(tmp_path, monkeypatch, algo):
     monkeypatch.setattr(loop, "atomic_save", save)
     dirs = [tmp_path / "b0", tmp_path / "b1"]
     with pytest.raises(Killed):
-        train_seeds(cfg, [0, 1], dirs, make_env=make)
-    resumed = train_seeds(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, resume=True)), [0, 1], dirs, make_env=make)  # fmt: skip
+        train_seeds(cfg, [0, 1], dirs)
+    resumed = train_seeds(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, resume=True)), [0, 1], dirs)  # fmt: skip
     for a, b in zip(full, resumed):
         x, y = _actor(a.policy), _actor(b.policy)
         assert all(torch.equal(x[k], y[k]) for k in x)
