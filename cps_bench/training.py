@@ -5,6 +5,10 @@ The entry point calls :func:`train` and, for evaluation, :func:`load_policy`::
     result = train(cfg, job_dir=job_dir, tracker=tracker)   # writes job_dir/policy.pt
     policy, norm_state = load_policy(result.policy_path, cfg)
 
+or, for the seeds of one configuration at once (a seed set, :func:`train_seeds`)::
+
+    results = train_seeds(cfg, seeds, job_dirs, trackers)   # one policy.pt per job dir
+
 The policy is deterministic (PPO: the tanh of the Gaussian mean on the action bounds, the
 ``ExplorationType.DETERMINISTIC`` action of the trained actor; DDPG: the actor without
 noise). It reads ``"observation"`` and writes ``"action"``; call it under

@@ -10,9 +10,9 @@ Each side is timed around the whole call (the envs and learners built, training,
 seconds; medians over ``--repeats``. Process start, imports and evaluation are not in
 either side (the sweep pays them per job; a set pays them once).
 
-The grouped env is ``make_train_env(cfg, seeds=seeds)`` when the installed version has it;
-otherwise a stand-in of the same size (``make_env`` with ``S x num_envs`` episodes and one
-shared observation norm: the same work per step, not the same draws), named in the JSON.
+The grouped env is ``make_train_env(cfg, seeds=seeds)`` (group ``k`` draws what seed ``k``'s
+own env draws); on a version without it, a stand-in of the same size (``make_env`` with
+``S x num_envs`` episodes and one shared observation norm), named in the JSON.
 
     python experiments/bench_seed_train.py --out experiments/results/bench_seed_train.json
 """
