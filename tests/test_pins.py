@@ -2,7 +2,10 @@
 
 A refactor must not change results. The comparison is to a relative 1e-12 (absolute
 1e-12 near zero): only a different float summation order in a reduction could
-legitimately move the last bits. A change of results by design regenerates the pins
+legitimately move the last bits. The training pins compare to a relative 1e-4 (absolute
+1e-8): their float32 matmuls run different kernels on different CPUs (seen: up to 1.8e-5
+relative after a smoke run on an AMD EPYC without AVX-512 against the machine the pins were
+made on; every value of a changed algorithm moves by orders of magnitude more). A change of results by design regenerates the pins
 (``python tests/pins/make_pins.py``) in a commit that says why.
 """
 
@@ -24,6 +27,7 @@ from tests.pins.make_pins import (
 )
 
 REL = ABS = 1e-12
+TRAIN_REL, TRAIN_ABS = 1e-4, 1e-8  # float32 kernels differ across CPUs (module docstring)
 PINNED = json.loads(PINS.read_text())
 # Pinned before random attack timing became the default: FIXED must still give them.
 PINNED_FIXED = json.loads(PINS_FIXED.read_text())
@@ -32,7 +36,7 @@ PINNED_FIXED = json.loads(PINS_FIXED.read_text())
 RENAMED = {"rei": "rei_rel"}
 
 
-def _compare(got, want, path: str = "") -> list[str]:
+def _compare(got, want, path: str = "", rel: float = REL, abs_: float = ABS) -> list[str]:
     if isinstance(want, dict):
         assert isinstance(got, dict), path
         # a pin taken before a rename compares its old key with the new name
@@ -43,18 +47,20 @@ def _compare(got, want, path: str = "") -> list[str]:
         bad = [f"{path}: pinned keys missing {missing}"] if missing else []
         for k, n in names.items():
             if n in got:
-                bad += _compare(got[n], want[k], f"{path}/{n}")
+                bad += _compare(got[n], want[k], f"{path}/{n}", rel, abs_)
         return bad
     if isinstance(want, list):
         if len(got) != len(want):
             return [f"{path}: length {len(got)} != {len(want)}"]
         return [
-            b for i, (g, w) in enumerate(zip(got, want)) for b in _compare(g, w, f"{path}[{i}]")
+            b
+            for i, (g, w) in enumerate(zip(got, want))
+            for b in _compare(g, w, f"{path}[{i}]", rel, abs_)
         ]
     if isinstance(want, float) and math.isnan(want):
         return [] if math.isnan(got) else [f"{path}: {got!r} != nan"]
     if isinstance(want, float):
-        ok = math.isclose(got, want, rel_tol=REL, abs_tol=ABS)
+        ok = math.isclose(got, want, rel_tol=rel, abs_tol=abs_)
         return [] if ok else [f"{path}: {got!r} != {want!r}"]
     return [] if got == want else [f"{path}: {got!r} != {want!r}"]
 
@@ -67,7 +73,8 @@ def test_baseline_kpis_are_pinned(controller):
 
 @pytest.mark.parametrize(("controller", "algo"), TRAINED)
 def test_smoke_training_is_pinned(controller, algo):
-    bad = _compare(train_pins(controller, algo), PINNED[f"train/{controller}_{algo}"])
+    got = train_pins(controller, algo)
+    bad = _compare(got, PINNED[f"train/{controller}_{algo}"], rel=TRAIN_REL, abs_=TRAIN_ABS)
     assert not bad, "\n".join(bad[:20])
 
 
@@ -82,7 +89,7 @@ def test_fixed_timing_reproduces_the_former_baseline_pins(controller):
 @pytest.mark.parametrize(("controller", "algo"), TRAINED)
 def test_fixed_timing_reproduces_the_former_training_pins(controller, algo):
     got = train_pins(controller, algo, FIXED)
-    bad = _compare(got, PINNED_FIXED[f"train/{controller}_{algo}"])
+    bad = _compare(got, PINNED_FIXED[f"train/{controller}_{algo}"], rel=TRAIN_REL, abs_=TRAIN_ABS)
     assert not bad, "\n".join(bad[:20])
 
 
@@ -91,3 +98,13 @@ def test_the_comparison_can_fail():
     got = json.loads(json.dumps(want))
     got["all"]["mse"] *= 1 + 1e-9
     assert _compare(got, want) == [f"/all/mse: {got['all']['mse']!r} != {want['all']['mse']!r}"]
+
+
+def test_the_training_comparison_can_fail():
+    want = PINNED["train/pid_ppo"]
+    got = json.loads(json.dumps(want))
+    got["kpis"]["all"]["mse"] *= 1 + 1e-3
+    bad = _compare(got, want, rel=TRAIN_REL, abs_=TRAIN_ABS)
+    assert bad == [
+        f"/kpis/all/mse: {got['kpis']['all']['mse']!r} != {want['kpis']['all']['mse']!r}"
+    ]
