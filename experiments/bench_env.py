@@ -37,6 +37,7 @@ from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.rewards import perf_reward, terminal_reward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
 
@@ -109,71 +110,96 @@ def time_blocks(fn, n_steps: int, blocks: int) -> list[tuple[float, float]]:
     return out
 
 
-def bench(num_envs: int, min_time: float, cfg) -> dict:
+def stepper(env, actions):
+    """``step_and_maybe_reset`` of ``env`` with the cycled ``actions``, as a no-argument call."""
+    state = {"td": env.reset(), "i": 0}
+
+    def fn():
+        td = state["td"]
+        td.set("action", actions[state["i"] & 7])
+        state["i"] += 1
+        _, state["td"] = env.step_and_maybe_reset(td)
+
+    return fn
+
+
+def variants(num_envs: int, cfg) -> dict:
+    """The timed calls: ``{name: no-argument step}``, every one on its own env."""
     torch.manual_seed(0)
     env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     actions = [env.action_spec.rand() for _ in range(8)]
-    td = env.reset()
-    i = 0
-
-    def full():
-        nonlocal td, i
-        td.set("action", actions[i & 7])
-        i += 1
-        _, td = env.step_and_maybe_reset(td)
+    out = {"full": stepper(env, actions)}
 
     raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     raw_env.reset()
     raw = make_raw_step(raw_env)
-    state = {"y": raw_env.transform[0].st.last_val.clone()}
-    j = 0
+    state = {"y": raw_env.transform[0].st.last_val.clone(), "j": 0}
 
     def raw_fn():
-        nonlocal j
-        _, _, state["y"] = raw(actions[j & 7], state["y"])
-        j += 1
+        _, _, state["y"] = raw(actions[state["j"] & 7], state["y"])
+        state["j"] += 1
 
-    kern = CPSKernel(cfg, num_envs, list(cfg.train.attacks))
-    kern.reset()
-    np_actions = [a.numpy().astype(float) for a in actions]
-    m = 0
+    out["raw"] = raw_fn
+    n = cfg.episode.steps
+    spec_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    out["floor"] = stepper(floor_transformed_env(spec_env, n), actions)
+    out["floor_base"] = stepper(floor_env(spec_env, n), actions)
+    for dt in ("float64", "float32"):
+        kern = CPSKernel(cfg, num_envs, list(cfg.train.attacks), dtype=dt)
+        kern.reset()
+        np_actions = [a.numpy().astype(dt) for a in actions]
+        out[f"numpy_{dt}"] = kernel_stepper(kern, np_actions)
+    return out
+
+
+def kernel_stepper(kern, np_actions):
+    """One kernel step (reset at the last step of an episode), as a no-argument call."""
+    state = {"m": 0}
 
     def np_fn():
-        nonlocal m
-        _, _, last = kern.step(np_actions[m & 7])
-        m += 1
+        _, _, last = kern.step(np_actions[state["m"] & 7])
+        state["m"] += 1
         if last:
             kern.reset()
 
-    for f in (full, raw_fn, np_fn):  # warm-up
+    return np_fn
+
+
+NUMPY = "numpy_float64"  # the reference kernel (float64, as the numpy env is written)
+
+
+def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
+    """Median wall and CPU ms per step of every variant, interleaved over ``rounds``."""
+    fns = variants(num_envs, cfg)
+    for f in fns.values():  # warm-up
         for _ in range(20):
             f()
     t0 = time.perf_counter()
-    full()
+    fns["full"]()
     per = max(time.perf_counter() - t0, 1e-6)
-    n_steps = max(5, min(2000, int(min_time / 5 / per)))
-    full_t, raw_t, np_t = [], [], []
-    for _ in range(5):  # interleave so machine noise hits all alike
-        full_t += time_blocks(full, n_steps, 1)
-        raw_t += time_blocks(raw_fn, n_steps, 1)
-        np_t += time_blocks(np_fn, n_steps, 1)
-    f_med, r_med, n_med = (statistics.median(w for w, _ in t) for t in (full_t, raw_t, np_t))
-    f_cpu, r_cpu, n_cpu = (statistics.median(c for _, c in t) for t in (full_t, raw_t, np_t))
-    return {
-        "full_cpu_ms_per_step": f_cpu * 1e3,
-        "numpy_cpu_ms_per_step": n_cpu * 1e3,
-        "raw_cpu_ms_per_step": r_cpu * 1e3,
-        "full_over_numpy_speed_cpu": n_cpu / f_cpu,
-        "num_envs": num_envs,
-        "full_steps_per_s": num_envs / f_med,
-        "numpy_steps_per_s": num_envs / n_med,
-        "raw_steps_per_s": num_envs / r_med,
-        "full_ms_per_step": f_med * 1e3,
-        "numpy_ms_per_step": n_med * 1e3,
-        "raw_ms_per_step": r_med * 1e3,
-        "full_over_numpy_speed": n_med / f_med,
-        "overhead_ratio": f_med / r_med,
-    }
+    n_steps = max(5, min(2000, int(min_time / rounds / per)))
+    times: dict[str, list] = {name: [] for name in fns}
+    for _ in range(rounds):  # interleave so machine noise hits all alike
+        for name, f in fns.items():
+            times[name] += time_blocks(f, n_steps, 1)
+    row: dict = {"num_envs": num_envs, "steps_per_block": n_steps, "rounds": rounds}
+    for name, t in times.items():
+        wall = statistics.median(w for w, _ in t)
+        cpu = statistics.median(c for _, c in t)
+        row[f"{name}_ms_per_step"] = wall * 1e3
+        row[f"{name}_cpu_ms_per_step"] = cpu * 1e3
+        row[f"{name}_steps_per_s"] = num_envs / wall
+    for name in fns:
+        if name != NUMPY:  # speed relative to the float64 kernel, >= 1: faster
+            row[f"{name}_over_numpy_speed"] = (
+                row[f"{NUMPY}_ms_per_step"] / row[f"{name}_ms_per_step"]
+            )
+            row[f"{name}_over_numpy_speed_cpu"] = (
+                row[f"{NUMPY}_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
+            )
+    row["full_over_numpy32_speed"] = row["numpy_float32_ms_per_step"] / row["full_ms_per_step"]
+    row["overhead_ratio"] = row["full_ms_per_step"] / row["raw_ms_per_step"]
+    return row
 
 
 def main() -> None:
@@ -182,24 +208,23 @@ def main() -> None:
     ap.add_argument("--sizes", default="16,4096")
     ap.add_argument("--min-time", type=float, default=1.0, help="seconds per variant and size")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved timing blocks per variant")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = load(["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK])
     rows = []
+    names = ("full", "raw", "floor", "floor_base", "numpy_float64", "numpy_float32")
     print(
-        f"{'num_envs':>9} {'full steps/s':>14} {'numpy steps/s':>14} {'raw steps/s':>14}"
-        f" {'full ms':>9} {'numpy ms':>9} {'full/numpy':>11} {'full/raw t':>11}"
+        f"{'num_envs':>9} "
+        + " ".join(f"{n + ' ms':>18}" for n in names)
+        + "  full/numpy64 full/numpy32"
     )
     for n in [int(s) for s in args.sizes.split(",")]:
-        row = bench(n, args.min_time, cfg)
+        row = bench(n, args.min_time, cfg, args.rounds)
         rows.append(row)
-        print(
-            f"{n:>9} {row['full_steps_per_s']:>14,.0f} {row['numpy_steps_per_s']:>14,.0f}"
-            f" {row['raw_steps_per_s']:>14,.0f} {row['full_ms_per_step']:>9.3f}"
-            f" {row['numpy_ms_per_step']:>9.3f} {row['full_over_numpy_speed']:>11.2f}"
-            f" {row['overhead_ratio']:>11.2f}",
-            flush=True,
-        )
+        cells = " ".join(f"{row[f'{m}_ms_per_step']:>18.3f}" for m in names)
+        ratios = f"{row['full_over_numpy_speed']:>12.2f} {row['full_over_numpy32_speed']:>11.2f}"
+        print(f"{n:>9} {cells}  {ratios}", flush=True)
     result = {
         "env": "lpv + lossy channel + attack mix + RL-PID + lya reward, random actions",
         "threads": args.threads,

@@ -41,19 +41,23 @@ PAPER_TASK = [
 
 
 class NumpyDraws:
-    """Random numbers from one ``numpy.random.Generator`` (the stream names are ignored)."""
+    """Random numbers from one ``numpy.random.Generator`` (the stream names are ignored).
 
-    def __init__(self, seed: int = 0):
+    ``dtype`` is the floating dtype of the uniform and normal draws (float64 or float32).
+    """
+
+    def __init__(self, seed: int = 0, dtype="float64"):
         self.rng = np.random.default_rng(seed)
+        self.dtype = np.dtype(dtype)
 
     def seed(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
 
     def uniform(self, name: str, shape) -> np.ndarray:
-        return self.rng.random(shape)
+        return self.rng.random(shape, dtype=self.dtype)
 
     def normal(self, name: str, shape) -> np.ndarray:
-        return self.rng.standard_normal(shape)
+        return self.rng.standard_normal(shape, dtype=self.dtype)
 
     def integers(self, name: str, high: int, shape) -> np.ndarray:
         return self.rng.integers(0, high, shape)
@@ -72,26 +76,31 @@ class CPSKernel:
         cfg: a validated ``cps_bench`` config (``controller=pid``, ``attack.target=sensor``).
         num_envs: batch size B.
         attacks: attack types, one drawn per episode at each reset.
-        draws: random source (default :class:`NumpyDraws` of ``cfg.seed``).
+        draws: random source (default :class:`NumpyDraws` of ``cfg.seed`` and ``dtype``).
+        dtype: floating dtype of the state and arithmetic (``float64``, or ``float32`` as
+            ``make_env``'s default); the normaliser's sums are float64 either way, as in
+            ``RunningNorm``.
     """
 
-    def __init__(self, cfg, num_envs: int, attacks=None, draws=None):
+    def __init__(self, cfg, num_envs: int, attacks=None, draws=None, dtype="float64"):
         p, ch, at, c, rw = cfg.plant, cfg.channel, cfg.attack, cfg.controller, cfg.reward
         if c.name != "pid" or at.target != "sensor":
             raise ValueError("the numpy env implements controller=pid, attack.target=sensor")
         self.cfg, self.B = cfg, int(num_envs)
-        self.draws = draws if draws is not None else NumpyDraws(cfg.seed)
+        self.dt = dt = np.dtype(dtype)
+        self.draws = draws if draws is not None else NumpyDraws(cfg.seed, dt)
         self.types = list(attacks if attacks is not None else [at.name])
         self.N = N = int(cfg.episode.steps)
-        self.r_tab = _reference(N, p.Ts, cfg.episode.ref_times, cfg.episode.ref_values)
-        self.s_tab = np.arange(N + 1) / N
+        self.r_tab = _reference(N, p.Ts, cfg.episode.ref_times, cfg.episode.ref_values).astype(dt)
+        self.s_tab = (np.arange(N + 1) / N).astype(dt)
         self.k_a, self.k_b = round(at.start * N), round(at.end * N)
         self.S = int(ch.max_delay) + 1
         k_all = np.arange(N + 1)
-        self.bias_tab = ch.drift_rate * np.maximum(k_all - round(ch.drift_start * N), 0)
-        self.lo, self.hi = np.asarray(c.gains_min, float), np.asarray(c.gains_max, float)
-        self.gains0 = np.clip(np.asarray(c.gains_init, float), self.lo, self.hi)
-        self.action_high = np.asarray(c.action_scale, float)
+        bias = ch.drift_rate * np.maximum(k_all - round(ch.drift_start * N), 0)
+        self.bias_tab = bias.astype(dt)
+        self.lo, self.hi = np.asarray(c.gains_min, dt), np.asarray(c.gains_max, dt)
+        self.gains0 = np.clip(np.asarray(c.gains_init, dt), self.lo, self.hi)
+        self.action_high = np.asarray(c.action_scale, dt)
         self.p, self.ch, self.at, self.c, self.rw = p, ch, at, c, rw
         self.norm_n, self.norm_sum, self.norm_sq = 0.0, np.zeros(4), np.zeros(4)
         self.frozen = False
@@ -132,11 +141,12 @@ class CPSKernel:
         z = np.stack((self.y_meas, np.full(self.B, r), r - self.y_meas, self.u))  # [4, B]
         if not self.frozen:
             self.norm_n += self.B
-            self.norm_sum += z.sum(1)
-            self.norm_sq += (z * z).sum(1)
+            self.norm_sum += z.sum(1, dtype=np.float64)
+            self.norm_sq += (z * z).sum(1, dtype=np.float64)
         mean = self.norm_sum / self.norm_n
         std = np.sqrt(np.maximum(self.norm_sq / self.norm_n - mean * mean, 0.0) + 1e-6)
-        z = np.clip((z - mean[:, None]) / std[:, None], -10.0, 10.0)
+        loc, scale = mean.astype(self.dt)[:, None], std.astype(self.dt)[:, None]
+        z = np.clip((z - loc) / scale, -10.0, 10.0)
         gains = (self.gains - self.lo) / (self.hi - self.lo)
         return np.concatenate((z.T, gains, np.full((self.B, 1), self.s_tab[self.k])), axis=1)
 
@@ -148,8 +158,10 @@ class CPSKernel:
             self.phase = 2.0 * math.pi * d.uniform("plant.phase", (B,))
         else:
             self.tau = p.tau_mean + p.tau_std * (2.0 * d.uniform("plant.xi", (B,)) - 1.0)
-        self.k, self.x = 0, np.full(B, float(p.x0))
-        self.pend_val, self.pend_idx = np.zeros((self.S + 1, B)), np.full((self.S + 1, B), -1)
+        dt = self.dt
+        self.k, self.x = 0, np.full(B, float(p.x0), dtype=dt)
+        self.pend_val = np.zeros((self.S + 1, B), dtype=dt)
+        self.pend_idx = np.full((self.S + 1, B), -1)
         self.last_val, self.last_idx = self.x.copy(), np.full(B, -1)
         y_meas = self._measure(self.x)
         if len(self.types) > 1:
@@ -157,15 +169,15 @@ class CPSKernel:
         else:
             ids = np.full(B, self.types[0])
         at = self.at
-        self.c_drift = (ids == "drift") * (at.rate * p.Ts)
-        self.c_noise = (ids == "noise") * (at.gain * self.ch.noise_std)
-        self.c_fdi = (ids == "fdi") * at.bias
+        self.c_drift = ((ids == "drift") * (at.rate * p.Ts)).astype(dt)
+        self.c_noise = ((ids == "noise") * (at.gain * self.ch.noise_std)).astype(dt)
+        self.c_fdi = ((ids == "fdi") * at.bias).astype(dt)
         self.dos, self.attack_id = ids == "dos", ids
-        self.hold = np.zeros(B)
+        self.hold = np.zeros(B, dtype=dt)
         self.y_meas = self._attack(y_meas)
-        self.u = np.zeros(B)
+        self.u = np.zeros(B, dtype=dt)
         self.gains = np.tile(self.gains0, (B, 1))
-        self.integ, self.deriv = np.zeros(B), np.zeros(B)
+        self.integ, self.deriv = np.zeros(B, dtype=dt), np.zeros(B, dtype=dt)
         self.e_prev = self.r_tab[0] - self.y_meas
         rw = self.rw
         self.r_integ = np.clip(self.e_prev * p.Ts, -rw.i_max, rw.i_max)
