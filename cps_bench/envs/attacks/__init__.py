@@ -94,6 +94,7 @@ class AttackEffect(FreshOnLoad, nn.Module):
         ``value`` is the uncorrupted value, ``[k_a, k_b)`` each episode's window and
         ``at_start`` marks the episodes at ``k = k_a``.
         An episode carries one type, so an additive effect is zero on the others.
+        Called at every step (and reset) for the types of the episode mix only.
         """
         return out
 
@@ -105,8 +106,8 @@ class Attack(FreshOnLoad, Transform):
     uniformly from ``types`` at every reset (the training mix), and its own window
     ``[k_a, k_b)`` (:class:`~cps_bench.envs.timing.AttackTiming`, ``attack.timing``).
     With ``attack.magnitudes=random`` every reset draws each registered type's magnitudes
-    (in the registry's order, for the whole batch). The types' effects are applied in the
-    registry's order, each on its own episodes.
+    (in the registry's order, for the whole batch). The effects of the mix's types are
+    applied in the registry's order, each on its own episodes.
 
     With ``target="sensor"`` it rewrites ``"y_meas"`` after the channel; with
     ``target="actuator"`` it rewrites the plant input (``"action"`` on the inverse
@@ -166,6 +167,9 @@ class Attack(FreshOnLoad, Transform):
             )
             for n in names
         )
+        # the types of the mix: only their effects act (an effect outside it carries no
+        # episode, so applying it would change nothing but its own unread state)
+        self._mix_effects = [eff for eff in self.effects if eff.ctx.in_mix]
         self.register_buffer("_type_ids", torch.tensor([ATTACKS.index(t) for t in self.types]))
         self.register_buffer("ids", torch.zeros(B, dtype=torch.int64))
         self.register_buffer("attacked", torch.zeros(B, dtype=torch.bool))
@@ -213,7 +217,7 @@ class Attack(FreshOnLoad, Transform):
         if mask is not None:
             at_start = at_start & mask
         out = value
-        for eff in self.effects:
+        for eff in self._mix_effects:
             out = eff.apply(
                 out, value=value, k=k, k_a=k_a, k_b=k_b, window=window, at_start=at_start
             )
