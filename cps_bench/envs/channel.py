@@ -54,6 +54,10 @@ class CPSChannel(FreshOnLoad, Transform):
         # drift bias per step index k = 0..N (one table lookup instead of four ops)
         k_all = torch.arange(n_steps + 1)
         self.bias_table = cfg.drift_rate * (k_all - self.k_drift).clamp(min=0).to(dt)
+        # i % S for i in 0..2S-1: the arrival row (now + d) % S and the next slot (now + 1) % S
+        # as one lookup each (int % and compare-and-select cost more tensor ops)
+        self.wrap = torch.arange(2 * S) % S
+        self.succ = self.wrap[1 : S + 1].clone()
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec["y_meas"] = Unbounded(observation_spec.shape, dtype=self.draws.dtype)
@@ -78,25 +82,24 @@ class CPSChannel(FreshOnLoad, Transform):
         lost = drop_u < cfg.p_drop
         if mask is not None:
             lost = lost | ~mask
-        at = st.now + delay
-        at = torch.where(at >= S, at - S, at)  # (k + d) % S
+        at = self.wrap.index_select(0, st.now + delay)  # (k + d) % S
         row = at.masked_fill_(lost, S).unsqueeze(0)
         st.pend_val.scatter_(0, row, (y + cfg.noise_std * noise).unsqueeze(0))
         st.pend_idx.scatter_(0, row, k.unsqueeze(0))
         now = st.now.unsqueeze(0)
         cand_idx = st.pend_idx.gather(0, now)[0]
         cand_val = st.pend_val.gather(0, now)[0]
-        keep = torch.full_like(now, -1) if mask is None else torch.where(mask, -1, cand_idx)
-        st.pend_idx.scatter_(0, now, keep.reshape(1, B))  # the row is free for step k + S
+        if mask is None:  # the row is free for step k + S
+            st.pend_idx.scatter_(0, now, -1)
+        else:
+            st.pend_idx.scatter_(0, now, torch.where(mask, -1, cand_idx).reshape(1, B))
         fresh = cand_idx > st.last_idx
         if mask is not None:
             fresh = fresh & mask
         st.last_val = torch.where(fresh, cand_val, st.last_val)
         st.last_idx = torch.where(fresh, cand_idx, st.last_idx)
-        nxt = st.now + 1
-        st.now = (
-            nxt.masked_fill_(nxt == S, 0) if mask is None else torch.where(mask, nxt % S, st.now)
-        )
+        nxt = self.succ.index_select(0, st.now)  # (k + 1) % S
+        st.now = nxt if mask is None else torch.where(mask, nxt, st.now)
         k = k.clamp(max=self.bias_table.numel() - 1)
         return st.last_val + self.bias_table.index_select(0, k)
 

@@ -132,10 +132,25 @@ class LPVPlant(Plant):
             st.tau_ep = torch.where(mask, cfg.tau_mean + cfg.tau_std * xi, st.tau_ep)
         st.x = torch.where(mask, torch.full_like(st.x, cfg.x0), st.x)
 
+    def _coefficients(self, tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(1 - Ts/τ, Ts K/τ)``; for ``tau_schedule=episode`` computed once per draw of τ.
+
+        The cache is keyed on the buffer's identity and version (a reset or a load replaces
+        it, an in-place change bumps its version), so it always matches the state.
+        """
+        cfg = self.cfg
+        if cfg.tau_schedule == "sinusoid":
+            return 1.0 - cfg.Ts / tau, cfg.Ts * cfg.K / tau
+        cache = self.__dict__.get("_coef_cache")
+        if cache is None or cache[0] is not tau or cache[1] != tau._version:
+            cache = (tau, tau._version, 1.0 - cfg.Ts / tau, cfg.Ts * cfg.K / tau)
+            self.__dict__["_coef_cache"] = cache
+        return cache[2], cache[3]
+
     def advance(self, u: torch.Tensor) -> None:
-        cfg, st = self.cfg, self.st
-        tau = self.tau_at(st.k)
-        st.x = (1.0 - cfg.Ts / tau) * st.x + (cfg.Ts * cfg.K / tau) * u
+        st = self.st
+        a, b = self._coefficients(self.tau_at(st.k))
+        st.x = a * st.x + b * u
 
 
 # detector: the residual detector (cps_bench/envs/detector.py) is derived for this plant
