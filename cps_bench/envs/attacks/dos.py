@@ -20,8 +20,9 @@ class DoS(AttackEffect):
         self.mine = mine
 
     def apply(self, out, *, value, k, k_a, k_b, window, at_start):
-        self.hold = torch.where(at_start, value, self.hold)
-        return torch.where(window & self.mine, self.hold, out)
+        # the buffer dict directly: nn.Module.__setattr__ costs microseconds on the hot path
+        hold = self._buffers["hold"] = torch.where(at_start, value, self._buffers["hold"])
+        return torch.where(window & self.mine, hold, out)
 
 
 ATTACKS.register("dos", impl=DoS, order=30)

@@ -28,7 +28,8 @@ class Replay(AttackEffect):
     def apply(self, out, *, value, k, k_a, k_b, window, at_start):
         n = self.tape.shape[1]
         step = k.reshape(-1, 1).clamp(0, n - 1)
-        self.tape = self.tape.scatter(1, step, value.reshape(-1, 1).to(self.tape.dtype))
+        tape = self._buffers["tape"]  # (nn.Module.__setattr__ is slow on the hot path)
+        self._buffers["tape"] = tape.scatter(1, step, value.reshape(-1, 1).to(tape.dtype))
         src = (k - (k_b - k_a)).reshape(-1, 1).clamp(0, n - 1)
         played = self.tape.gather(1, src).reshape(value.shape).to(value.dtype)
         return torch.where(window & self.mine, played, out)

@@ -26,7 +26,7 @@ def lya_reward(e, e_prev, integ, integ_prev, cfg: LyaRewardConfig) -> torch.Tens
     v_prev = e_prev * e_prev + cfg.lambda_i * integ_prev * integ_prev
     v = e * e + cfg.lambda_i * integ * integ
     g = cfg.shaping_gamma  # 1.0: the paper's difference; < 1: potential-based shaping
-    return cfg.kappa * (v_prev - g * v)
+    return cfg.kappa * (v_prev - v if g == 1.0 else v_prev - g * v)  # 1.0 * v is v
 
 
 REWARDS.register("lya", schema=LyaRewardConfig, impl=lya_reward, order=30, color="tab:green")
