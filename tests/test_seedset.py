@@ -202,4 +202,4 @@ def test_trained_set_runs_carry_policy_and_curves(ppo_set):
         metrics = client.get_run(rid).data.metrics
         assert "kpi/all/mse" in metrics and any(k.startswith("train/") for k in metrics)
         timing = json.loads((the_set / f"seed_{s}" / "timing.json").read_text())
-        assert 0 < timing["train_cpu_s"] and timing["train_time_s"] > 0
+        assert timing["train_cpu_s"] > 0 and timing["train_time_s"] > 0
