@@ -53,7 +53,7 @@ def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
     assert all(torch.equal(blob_set["actor"][k], v) for k, v in blob_single["actor"].items())
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_a_seed_set_is_its_single_seed_runs(tmp_path, algo):
     """Three seeds as a set against the three single-seed runs: the same runs to float32
     rounding (the batched matmuls and per-seed reductions sum in another order, and those
