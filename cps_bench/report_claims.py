@@ -29,6 +29,8 @@ The claims (paper wording shortened):
 4. RL-MPC is more resilient than RL-PID: ``rei(mpc/a/r) - rei(pid/a/r) > 0``.
 5. RL-PID trains faster than RL-MPC: ``train_cpu_s(pid/a/r) - train_cpu_s(mpc/a/r) < 0`` (the
    training's CPU time, which other load on a shared machine changes far less than wall time).
+   Seeds trained as a seed set share one time (the set's over its seeds), so they are not
+   separate measurements: then the CI resamples the (algorithm, reward) pairs instead.
 6. PPO's KPIs vary less across seeds than DDPG's: mean over (controller, reward) and over
    ``all.mse``, ``all.rei`` of ``log(std_seeds(ppo) / std_seeds(ddpg)) < 0``, the CI from
    resampling the seeds.
@@ -288,11 +290,34 @@ def claim_mpc_resilient(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOO
     )
 
 
+def _shared_per_set(configs: Sequence, get: Getter) -> bool:
+    """Whether every configuration's seeds have one and the same value (a seed set's share
+    of its time): then the seeds are not separate measurements."""
+    vals = [list(get(c).values()) for c in configs if c.trained]
+    return bool(vals) and all(len(v) > 1 and len(set(v)) == 1 for v in vals)
+
+
+def _per_pair(configs, groups, get: Getter, name: str, expect: int, n_boot: int, seed: int):
+    """Per (algo, reward) pair: ``mean(get(A)) - mean(get(B))``; mean and CI over the pairs."""
+    idx = _index(configs)
+    values = [
+        float(np.mean(list(get(idx[a]).values())) - np.mean(list(get(idx[b]).values())))
+        for (a,), (b,) in groups
+        if a in idx and b in idx
+    ]
+    mean, lo, hi = bootstrap_ci(values, n_boot, seed=seed)
+    return Check(name, expect, mean, lo, hi, len(values))
+
+
 def claim_pid_faster(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> Claim:
     _, algos, rewards = _pairs(configs)
     groups = [([("pid", a, r)], [("mpc", a, r)]) for a in algos for r in rewards]
     get = _kpi("all", "train_cpu_s")
-    test = _pooled(configs, groups, get, "train_cpu_s: RL-PID − RL-MPC", -1, n_boot, seed)
+    if _shared_per_set(configs, get):  # seed sets: one time per set, resample the pairs
+        name = "train_cpu_s per seed set: RL-PID − RL-MPC (n = algorithm-reward pairs)"
+        test = _per_pair(configs, groups, get, name, -1, n_boot, seed)
+    else:
+        test = _pooled(configs, groups, get, "train_cpu_s: RL-PID − RL-MPC", -1, n_boot, seed)
     return Claim(
         5,
         "RL-PID trains faster than RL-MPC",

@@ -232,3 +232,21 @@ def test_report_writes_paired_csv_and_claims_md(tmp_path):
         5: "does not hold",
         6: "holds",
     }
+
+
+def test_claim_5_on_seed_sets_resamples_the_pairs_not_the_seeds():
+    """A seed set's seeds share one training time: the CI is over (algorithm, reward) pairs."""
+    jobs = []
+    for c in ("pid", "mpc"):
+        for k, (a, r) in enumerate((a, r) for a in ("ppo", "ddpg") for r in ("exp", "lya")):
+            t = (10.0 if c == "pid" else 12.0) + (k % 2) * (1.0 if c == "pid" else 3.0)
+            for s in SEEDS:  # every seed of a set: the set's share of its time
+                row = {"mse": 0.1, "rei": 0.5, "train_cpu_s": t}
+                jobs.append(report.Job(Path(f"{c}_{a}_{r}_{s}"), c, a, r, s,
+                                       {"all": row, "all_heldout": row}))  # fmt: skip
+    claim = report_claims.claim_pid_faster(report.group_jobs(jobs), n_boot=500)
+    (test,) = claim.tests
+    assert test.n == 4 and "per seed set" in test.name  # 4 pairs, not 5 seeds
+    assert test.mean == pytest.approx(-3.0)  # differences -2, -4, -2, -4
+    assert test.lo < test.hi  # not the zero-width interval of identical seeds
+    assert claim.verdict == "holds"
