@@ -282,16 +282,21 @@ def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) ->
         return float("nan")
     except Exception as exc:
         # one crashed job must not stop the sweep: its MLflow run is already FAILED
-        (job_dir / "error.txt").write_text(traceback.format_exc())
-        jobs.write_state(job_dir, status="FAILED", ended=time.time(), error=repr(exc))
-        print(
-            f"error: job {job_num} ({job_dir.name}) failed: {exc!r}; "
-            f"traceback in {job_dir / 'error.txt'}",
-            file=sys.stderr,
-            flush=True,
-        )
-        return float("nan")
+        return crashed(job_dir, job_num, exc)
     return float(row["mse"])
+
+
+def crashed(job_dir: Path, job_num: int, exc: BaseException) -> float:
+    """A crashed job's traceback in ``error.txt``, its state FAILED, one line; ``nan``."""
+    (job_dir / "error.txt").write_text(traceback.format_exc())
+    jobs.write_state(job_dir, status="FAILED", ended=time.time(), error=repr(exc))
+    print(
+        f"error: job {job_num} ({job_dir.name}) failed: {exc!r}; "
+        f"traceback in {job_dir / 'error.txt'}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return float("nan")
 
 
 def set_job(dcfg: DictConfig, job_dir: Path, job_num: int, parent: str | None) -> float:
@@ -309,16 +314,8 @@ def set_job(dcfg: DictConfig, job_dir: Path, job_num: int, parent: str | None) -
         with sigterm_as_exit():
             rows = seedset.execute_set(dcfg, job_dir, parent=parent, only=todo)
     except Exception as exc:
-        (job_dir / "error.txt").write_text(traceback.format_exc())
         seedset.fail_members(dcfg, job_dir, todo, repr(exc))
-        jobs.write_state(job_dir, status="FAILED", ended=time.time(), error=repr(exc))
-        print(
-            f"error: job {job_num} ({job_dir.name}) failed: {exc!r}; "
-            f"traceback in {job_dir / 'error.txt'}",
-            file=sys.stderr,
-            flush=True,
-        )
-        return float("nan")
+        return crashed(job_dir, job_num, exc)
     return min(float(r["mse"]) for r in rows)
 
 

@@ -193,13 +193,15 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
 
     Returns the ``all`` KPI row of every member run.
     """
+    import torch
+
     from cps_bench.run import log_results, say
 
-    cfg = to_object(dcfg)
-    members = [m for m in members_of(dcfg, job_dir) if only is None or m.seed in only]
-    torch_threads(cfg.threads)
+    torch.set_num_threads(to_object(dcfg).threads)
+    every = members_of(dcfg, job_dir)
+    members = [m for m in every if only is None or m.seed in only]
     t_job = time.perf_counter()
-    names = [m.job_dir.name for m in members_of(dcfg, job_dir)]
+    names = [m.job_dir.name for m in every]
     jobs.write_state(job_dir, status="RUNNING", name=set_name(members), members=names,
                      running=[m.seed for m in members], started=time.time(),
                      **jobs.process_identity())  # fmt: skip
@@ -252,12 +254,6 @@ def set_name(members: list[Member]) -> str:
 
     head = members[0].name.rsplit("__s", 1)[0]
     return f"{head}__{seed_label(members[0].seed, [m.seed for m in members])}"
-
-
-def torch_threads(n: int) -> None:
-    import torch
-
-    torch.set_num_threads(n)
 
 
 # --------------------------------------------------------------------------- sweeps

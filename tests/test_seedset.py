@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
@@ -16,6 +15,7 @@ from cps_bench.config import ConfigError, compose, to_object
 from cps_bench.registry import seed_label
 from cps_bench.report import find_job_dirs, load_job
 from cps_bench.sweep import job_dirs
+from tests.test_reevaluate import _differing, _kpis
 
 SMALL = ["eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]", "eval.timing_steps=10"]
 MEASURED = {"step_time_max_ms", "step_time_mean_ms", "step_time_p99_ms", "cpu_pct"}
@@ -33,16 +33,6 @@ def _job(root: Path, name: str, overrides: list[str]) -> Path:
     else:
         run.execute(dcfg, job)
     return job
-
-
-def _kpis(job: Path) -> dict[str, dict[str, str]]:
-    with (job / "eval" / "kpis.csv").open() as f:
-        return {r["scenario"]: r for r in csv.DictReader(f)}
-
-
-def _differing(a: dict, b: dict) -> set[str]:
-    assert a.keys() == b.keys()
-    return {k for sc in a for k in a[sc] if a[sc][k] != b[sc][k]}
 
 
 @pytest.fixture(scope="module")
