@@ -145,3 +145,26 @@ def sorted_controllers() -> list[str]:
     from cps_bench.registry import CONTROLLERS
 
     return sorted(CONTROLLERS.names())
+
+
+def test_paper_launches_its_longest_sets_first():
+    """The grid is listed cheapest first and launched reversed: RL-MPC with DDPG starts the
+    sweep, the fixed controllers end it (a two-worker pool ends on short jobs)."""
+    jobs = _jobs()
+    assert [(j["controller"], j["algo"]) for j in jobs[:4]] == [("mpc", "ddpg")] * 4
+    assert [(j["controller"], j["algo"]) for j in jobs[4:8]] == [("mpc", "ppo")] * 4
+    assert all(j["algo"] == "none" for j in jobs[16:])
+    grids = compose(["experiment=paper"], return_hydra=True).hydra.sweeper.grids
+    listed = [
+        dict(o.split("=", 1) for o in job) for job in expand_grids(["experiment=paper"], grids)
+    ]
+    assert jobs == listed[::-1]
+
+
+def test_reverse_without_grids_reverses_the_basic_sweep():
+    hydra = compose(["hydra/sweeper=grids", "hydra.sweeper.reverse=true"], return_hydra=True)
+    sweeper = instantiate(hydra.hydra.sweeper)
+    (batch,) = sweeper.split_arguments(
+        OverridesParser.create().parse_overrides(["seed=0,1,2"]), None
+    )
+    assert batch == [["seed=2"], ["seed=1"], ["seed=0"]]

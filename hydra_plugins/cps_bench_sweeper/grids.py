@@ -15,6 +15,11 @@ parameters, ``algo: ${cps_bench.choices:algo,trains}`` every training algorithm
 Hydra resolves the values when it instantiates the sweeper whatever the task function;
 :func:`expand_grids` resolves what is still unresolved (plain dicts, nodes composed
 elsewhere) before it expands a grid, so a component registered at run time joins the sweep.
+
+``hydra.sweeper.reverse: true`` launches the jobs in the reverse of the listed order. A
+pool of workers that takes jobs in order ends on the last-listed ones; listing the cheap
+jobs first and reversing starts the longest ones first, so the pool does not finish on one
+long job running alone.
 """
 
 from collections.abc import Mapping
@@ -39,6 +44,7 @@ class GridsSweeperConf:
     max_batch_size: int | None = None
     params: dict[str, str] | None = None
     grids: list[Any] = field(default_factory=list)
+    reverse: bool = False  # launch the jobs last-listed first
 
 
 ConfigStore.instance().store(
@@ -113,15 +119,19 @@ class GridsSweeper(BasicSweeper):
         max_batch_size: int | None = None,
         params: dict | None = None,
         grids: list | None = None,
+        reverse: bool = False,
     ):
         super().__init__(max_batch_size=max_batch_size, params=params)
         self.grids = list(grids or [])  # resolved when expanded (a registry may have grown)
+        self.reverse = reverse
 
     def split_arguments(self, overrides, max_batch_size):  # type: ignore[override]
-        if not self.grids:
+        if not self.grids and not self.reverse:
             return BasicSweeper.split_arguments(overrides, max_batch_size)
         lines = [o.input_line for o in overrides]
         jobs = expand_grids(lines, self.grids)
+        if self.reverse:
+            jobs.reverse()
         if max_batch_size is None:
             return [jobs]
         return [jobs[i : i + max_batch_size] for i in range(0, len(jobs), max_batch_size)]
