@@ -6,10 +6,10 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-slow test-all lint format bench bench-rl smoke sweep ui clean mutate mutate-sample
+.PHONY: help venv system-deps test test-ci test-slow test-all lint format bench bench-rl smoke sweep ui clean mutate mutate-sample
 
 help: ## list the targets
-	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-10s\033[0m %s\n", $$1, $$2}'
+	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-12s\033[0m %s\n", $$1, $$2}'
 
 venv: $(VENV) ## create .venv: CPU torch first, then the project (editable) with dev extras
 
@@ -20,14 +20,22 @@ $(VENV): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev,bench]'
 	@touch $(VENV)
 
-test: $(VENV) ## run the fast test suite (no sweeps, no servers; < 5 min)
-	$(BIN)/pytest -q -m "not slow"
+system-deps: ## apt-get the Debian packages of the SLURM and browser tests (root; else those tests skip)
+	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge chromium
+
+TEST_JOBS ?= auto
+
+test: $(VENV) ## run the fast test suite (no sweeps, no servers), one worker per core (TEST_JOBS=1: serial)
+	$(BIN)/pytest -q -m "not slow" -n $(TEST_JOBS) --dist loadfile
+
+test-ci: $(VENV) ## the slow tests CI runs beside make test: a smoke sweep of seed sets, a crashed job and its resume
+	$(BIN)/pytest -q -m "slow and ci"
 
 test-slow: $(VENV) ## run the slow tests only (sweeps, MLflow server, SLURM cluster, browser)
 	$(BIN)/pytest -q -m slow
 
 test-all: $(VENV) ## run every test
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n $(TEST_JOBS) --dist loadfile
 
 lint: $(VENV) ## ruff check and format check
 	$(BIN)/ruff check cps_bench tests experiments hydra_plugins

@@ -79,7 +79,8 @@ def test_evaluation_draws_are_disjoint_from_training_draws(monkeypatch, tmp_path
     """The per-call draw vectors (same batch size in both phases) never coincide."""
     torch.set_num_threads(1)
     log = _Log(monkeypatch)
-    cfg = smoke("train.total_frames=2400", "train.num_envs=4", "eval.episodes=4")
+    cfg = smoke("train.total_frames=2400", "train.num_envs=4", "eval.episodes=4",
+                "eval.scenarios=[none,fdi]", "eval.heldout=[drift_act]")  # fmt: skip
     res = train(cfg, job_dir=tmp_path)
     train_draws = log.take()
     evaluate(cfg, policy=res.policy, norm_state=res.norm_state)
@@ -117,10 +118,12 @@ def test_evaluation_draws_are_the_same_for_every_controller(monkeypatch):
 
 def test_evaluation_depends_on_the_seed_not_on_the_training_run(trained):
     """Evaluation draws follow the run's seed: another seed gives other KPIs."""
-    cfg, res = trained
-    a = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).all_row
-    c = evaluate(smoke("seed=1"), policy=res.policy, norm_state=res.norm_state).all_row
-    assert a["mse"] != c["mse"]
+    _, res = trained
+    two = ("eval.scenarios=[none,fdi]", "eval.heldout=[]")  # any scenario draws; two suffice
+    a = evaluate(smoke(*two), policy=res.policy, norm_state=res.norm_state).all_row
+    b = evaluate(smoke(*two), policy=res.policy, norm_state=res.norm_state).all_row
+    c = evaluate(smoke(*two, "seed=1"), policy=res.policy, norm_state=res.norm_state).all_row
+    assert a["mse"] == b["mse"] and a["mse"] != c["mse"]
 
 
 def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
@@ -138,9 +141,11 @@ def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
         return res.policy(td)
 
     before = {k: v.clone() for k, v in res.norm_state.items()}
-    evaluate(cfg, policy=policy, norm_state=res.norm_state)
-    n_scenarios = len(cfg.eval.scenarios) + len(cfg.eval.heldout)
-    assert len(seen) == n_scenarios * cfg.episode.steps + cfg.eval.timing_steps + 5
+    ev_cfg = smoke("eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]")  # any three show it
+    evaluate(ev_cfg, policy=policy, norm_state=res.norm_state)
+    n_scenarios = len(ev_cfg.eval.scenarios) + len(ev_cfg.eval.heldout)
+    assert n_scenarios == 3
+    assert len(seen) == n_scenarios * ev_cfg.episode.steps + ev_cfg.eval.timing_steps + 5
     for td in seen:
         y, r, u = td["y_meas"], td["ref", "r"], td["controller", "u"]
         z = torch.stack((y, r, r - y, u), -1)
@@ -163,6 +168,7 @@ print(json.dumps(rows))
 """
 
 
+@pytest.mark.slow  # in one process: tests/test_seedset.py, tests/test_reevaluate.py (fast)
 def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
     cfg, res = trained
     here = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows

@@ -89,6 +89,7 @@ def test_guide_plant_dynamics_match_the_equation(guide):
     assert zeta == pytest.approx(0.8 / (2 * math.sqrt(1.0)), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_guide_plant_baselines_evaluate_end_to_end(guide):
     _, path = guide
     over = ["plant=msd", path, "eval.episodes=2", "eval.heldout=[fdi_strong]"]

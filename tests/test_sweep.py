@@ -48,6 +48,7 @@ def runs_by_status(uri: str, experiment: str = "cps_bench"):
 
 
 @pytest.mark.slow
+@pytest.mark.ci
 def test_crashed_job_fails_alone_then_resume_reruns_only_it(tmp_path):
     """A crashed job fails alone; ``sweep.resume=true`` reruns it alone, under the same parent."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
@@ -248,6 +249,7 @@ def test_smoke_card_sweep(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.ci
 def test_seed_set_sweep(tmp_path):
     """Two seed-set jobs (``seeds=[0,1]``): four runs under one parent, the report per seed."""
     import csv

@@ -89,6 +89,9 @@ def test_load_policy_rejects_other_algo(smoke_runs):
         load_policy(smoke_runs["pid", "ppo"].policy_path, smoke_cfg("pid", "ddpg"))
 
 
+# slow: a resumed run bit-identical to the uninterrupted one (test_resume.py, fast) already
+# needs a training run to repeat itself exactly
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "ddpg"])
 def test_determinism(smoke_runs, tmp_path, algo):
     again = train(smoke_cfg("pid", algo), job_dir=tmp_path / "a")

@@ -35,7 +35,7 @@ def _actor(policy) -> dict:
     return {k: v.detach().clone() for k, v in policy.module.state_dict().items()}
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
     torch.set_num_threads(1)
     cfg = _cfg(algo, "seed=3")
