@@ -147,18 +147,16 @@ def sorted_controllers() -> list[str]:
     return sorted(CONTROLLERS.names())
 
 
-def test_paper_launches_its_longest_sets_first():
-    """The grid is listed cheapest first and launched reversed: RL-MPC with DDPG starts the
-    sweep, the fixed controllers end it (a two-worker pool ends on short jobs)."""
-    jobs = _jobs()
-    assert [(j["controller"], j["algo"]) for j in jobs[:4]] == [("mpc", "ddpg")] * 4
-    assert [(j["controller"], j["algo"]) for j in jobs[4:8]] == [("mpc", "ppo")] * 4
-    assert all(j["algo"] == "none" for j in jobs[16:])
-    grids = compose(["experiment=paper"], return_hydra=True).hydra.sweeper.grids
-    listed = [
-        dict(o.split("=", 1) for o in job) for job in expand_grids(["experiment=paper"], grids)
-    ]
+def test_paper_runs_its_baselines_first_or_reversed_its_longest_sets_first():
+    """The grid is listed cheapest first (the fixed controllers, ..., RL-MPC with DDPG);
+    ``hydra.sweeper.reverse=true`` launches it the other way round."""
+    listed = _jobs()
+    assert all(j["algo"] == "none" for j in listed[:6])
+    assert [(j["controller"], j["algo"]) for j in listed[-4:]] == [("mpc", "ddpg")] * 4
+    jobs = sweeper_jobs(["experiment=paper", "hydra.sweeper.reverse=true"])
+    jobs = [{k: v for k, v in j.items() if k != "hydra.sweeper.reverse"} for j in jobs]
     assert jobs == listed[::-1]
+    assert [(j["controller"], j["algo"]) for j in jobs[:4]] == [("mpc", "ddpg")] * 4
 
 
 def test_reverse_without_grids_reverses_the_basic_sweep():

@@ -18,10 +18,8 @@ eval:
 
 hydra:
   sweeper:
-    # Listed cheapest first (the baselines, then RL-PID/PPO ... RL-MPC/DDPG) and launched in
-    # the reverse order: the longest sets start first, so the two workers do not end on one
-    # long set running alone.
-    reverse: true
+    # baselines first: a sweep cut short still has the references of its pairs;
+    # hydra.sweeper.reverse=true launches the longest sets (RL-MPC/DDPG) first instead
     grids:
       - {controller: "${cps_bench.choices:controller}", algo: none, seeds: "[0,1,2,3,4]"}
       - {controller: pid, controller.tuning: simc, algo: none, seeds: "[0,1,2,3,4]"}
