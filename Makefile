@@ -34,8 +34,7 @@ test-ci: $(VENV) ## the slow tests CI runs beside make test: a smoke sweep of se
 test-slow: $(VENV) ## run the slow tests only (sweeps, MLflow server, SLURM cluster, browser)
 	$(BIN)/pytest -q -m slow
 
-test-all: $(VENV) ## run every test
-	$(BIN)/pytest -q -n $(TEST_JOBS) --dist loadfile
+test-all: test test-slow ## run every test: the fast suite on one worker per core, then the slow one in one process
 
 lint: $(VENV) ## ruff check and format check
 	$(BIN)/ruff check cps_bench tests experiments hydra_plugins
