@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -311,6 +312,9 @@ class GroupedPolicy(nn.Module):
         modules = [p for p in self.policies if isinstance(p, nn.Module)]
         self.modules_ = nn.ModuleList(modules)  # so .eval() / .to() reach them
         self.per = int(per)
+        # a TensorDictModule "observation" -> "action" is applied as its module on the
+        # tensor: what it computes, without a TensorDict per group and step
+        self._tensor_fns = [_observation_to_action(p) for p in self.policies]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         obs = td.get("observation")
@@ -321,12 +325,26 @@ class GroupedPolicy(nn.Module):
                 f"({len(self.policies)} groups x {self.per})"
             )
         actions = []
-        for k, policy in enumerate(self.policies):
+        for k, (policy, fn) in enumerate(zip(self.policies, self._tensor_fns, strict=True)):
             rows = slice(k * self.per, (k + 1) * self.per)
+            if fn is not None:
+                actions.append(fn(obs[rows]))
+                continue
             sub = TensorDict({"observation": obs[rows]}, batch_size=[self.per])
             actions.append(policy(sub).get("action"))
         td.set("action", torch.cat(actions))
         return td
+
+
+def _observation_to_action(policy) -> Callable | None:
+    """The module of a plain ``TensorDictModule`` reading ``"observation"`` and writing
+    ``"action"`` (no hooks); ``None`` for any other policy (it is called on a TensorDict)."""
+    if type(policy) is not TensorDictModule:
+        return None
+    if list(policy.in_keys) != ["observation"] or list(policy.out_keys) != ["action"]:
+        return None
+    hooks = (policy._forward_hooks, policy._forward_pre_hooks, policy._backward_hooks)
+    return None if any(hooks) else policy.module
 
 
 def _per_seed(value, n: int, name: str) -> list:

@@ -157,6 +157,24 @@ def test_grouped_policy_splits_by_group_and_checks_the_batch():
         gp(TensorDict({"observation": obs[:4]}, batch_size=[4]))
 
 
+def test_grouped_policy_applies_plain_modules_on_tensors_as_their_tensordict_call():
+    nets = [random_actor(3, 1, torch.tensor([0.5]), 20 + k) for k in range(2)]
+    hooked = random_actor(3, 1, torch.tensor([0.5]), 22)
+    seen = []
+    hooked.register_forward_hook(lambda mod, args, out: seen.append(1))
+    gp = GroupedPolicy([*nets, hooked], 4)
+    assert [fn is not None for fn in gp._tensor_fns] == [True, True, False]
+    obs = torch.randn(12, 3)
+    with torch.no_grad():
+        got = gp(TensorDict({"observation": obs}, batch_size=[12]))["action"]
+        want = torch.cat(
+            [p(TensorDict({"observation": obs[4 * k : 4 * k + 4]}, [4]))["action"]
+             for k, p in enumerate([*nets, hooked])]
+        )  # fmt: skip
+    assert torch.equal(got, want)
+    assert len(seen) == 2  # the hooked policy went through its TensorDict call both times
+
+
 def test_progress_per_seed_and_refusals():
     cfg = cheap("controller=pid", "algo=none", "eval.heldout=[]", "eval.scenarios=[fdi]")
     logs = {0: [], 1: []}
