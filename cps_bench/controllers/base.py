@@ -128,9 +128,10 @@ class RunningNorm(_PlainState, nn.Module):
         if n == 0:
             return
         x = x.detach()
-        self.sum += x.sum(-1, dtype=torch.float64)
-        self.sum_sq += (x * x).sum(-1, dtype=torch.float64)
-        self.count += n
+        # in place: ``self.sum += ...`` would also run nn.Module.__setattr__ on the buffer
+        self.sum.add_(x.sum(-1, dtype=torch.float64))
+        self.sum_sq.add_((x * x).sum(-1, dtype=torch.float64))
+        self.count.add_(n)
         self._n += n
         self._loc = None
 
@@ -217,9 +218,9 @@ class GroupedRunningNorm(RunningNorm):
         if x.shape[-1] != self.groups * self.per:
             raise ValueError(f"grouped normaliser: update needs {self.groups * self.per} columns")
         x = x.detach().reshape(x.shape[0], self.groups, self.per)
-        self.sum += x.sum(-1, dtype=torch.float64).T
-        self.sum_sq += (x * x).sum(-1, dtype=torch.float64).T
-        self.count += self.per
+        self.sum.add_(x.sum(-1, dtype=torch.float64).T)  # in place (see RunningNorm.update)
+        self.sum_sq.add_((x * x).sum(-1, dtype=torch.float64).T)
+        self.count.add_(self.per)
         self._ns = [n + self.per for n in self._ns]
         self._n = min(self._ns)
         self._loc = None
@@ -283,7 +284,7 @@ class GroupedRunningNorm(RunningNorm):
     def _fill_cache(self, dtype: torch.dtype) -> None:
         """loc/scale ``[dim, groups, 1]`` in ``dtype``, as :class:`RunningNorm` computes them."""
         if self._loc is None or self._loc.dtype != dtype:
-            n = torch.tensor(self._ns, dtype=torch.float64).clamp(min=1.0).unsqueeze(-1)
+            n = self.count.clamp(min=1.0).unsqueeze(-1)  # the counts _ns as float64
             mean = self.sum / n
             var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
             self._loc = mean.to(dtype).T.unsqueeze(-1)
