@@ -52,6 +52,7 @@ def make_env(
     detector: dict | None = None,
     seeds: Sequence[int] | None = None,
     run_seeds: Sequence[int] | None = None,
+    attack_groups: Sequence | None = None,
 ) -> CPSEnv:
     """Build plant (``cfg.plant``, a registered one) → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
 
@@ -76,6 +77,10 @@ def make_env(
         seeds: a seed set instead of ``seed``: ``num_envs`` episodes per seed, the batch
             is ``len(seeds) * num_envs`` (the group layout is in the module docstring).
         run_seeds: with ``seeds``, each group's run seed (its ``cfg.seed``); default ``seeds``.
+        attack_groups: with ``seeds``, each group's attack config (several scenarios in one
+            env, :class:`~cps_bench.envs.attacks.Attack` ``groups``): group ``k`` is then
+            ``make_env(cfg with attack=attack_groups[k], ...)``'s episodes; ``attacks`` is
+            ignored.
 
     Example:
         >>> from cps_bench.config import load
@@ -106,6 +111,7 @@ def make_env(
             noise_std=cfg.channel.noise_std,
             num_envs=num_envs,
             draws=draws,
+            groups=_attack_groups(attack_groups, seeds),
         ),
     ]
     # the oracle (controller.oracle=true) commands the plant input without an attack on it
@@ -119,6 +125,17 @@ def make_env(
     env = CPSEnv(plant, Compose(*transforms))
     env.draws = draws
     return env
+
+
+def _attack_groups(attack_groups, seeds) -> list | None:
+    if attack_groups is None:
+        return None
+    if seeds is None or len(attack_groups) != len(seeds):
+        raise ValueError(
+            f"make_env: attack_groups needs seeds, one attack config per seed group "
+            f"(got {len(attack_groups)} for seeds={seeds})"
+        )
+    return list(attack_groups)
 
 
 def open_loop_env(cfg: Config) -> Callable[..., CPSEnv]:

@@ -356,43 +356,101 @@ def _per_seed(value, n: int, name: str) -> list:
     return [value] * n
 
 
+def scenario_batches(cfg: Config, names: Sequence[str]) -> list[list[str]]:
+    """The scenarios ``names`` in groups that one environment can run side by side.
+
+    Scenarios share an env when their attacks have the same target, timing mode and
+    magnitude mode and none of them is of a type that draws every step
+    (:attr:`~cps_bench.envs.attacks.AttackEffect.draws_per_step`, the noise attack) unless
+    they are all of that type: then every group of the env draws what the scenario's own env
+    draws. Groups keep the order of first appearance.
+    """
+    from cps_bench.registry import ATTACKS
+
+    batches: dict[tuple, list[str]] = {}
+    for name in names:
+        a = scenario_config(cfg, name).attack
+        stepwise = ATTACKS[a.name].impl.draws_per_step
+        key = (a.target, a.timing, a.magnitudes, a.name if stepwise else None)
+        batches.setdefault(key, []).append(name)
+    return list(batches.values())
+
+
+class _Chunked:
+    """``policy`` applied to each of ``n`` equal consecutive chunks of the batch: each chunk
+    gets what the policy gives the batch of one scenario's env."""
+
+    def __init__(self, policy: Policy, n: int):
+        self.policy, self.n = policy, int(n)
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        if self.n == 1:
+            return self.policy(td)
+        obs = td.get("observation")
+        per = obs.shape[0] // self.n
+        actions = [
+            self.policy(TensorDict({"observation": obs[j * per : (j + 1) * per]}, [per])).get(
+                "action"
+            )
+            for j in range(self.n)
+        ]
+        td.set("action", torch.cat(actions))
+        return td
+
+
 @torch.no_grad()
 def run_scenario_seeds(
     cfg: Config,
-    scenario: str,
+    scenario: str | Sequence[str],
     seeds: Sequence[int],
     *,
     policy: Policy | None,
     norm_states: Sequence[dict | None],
-) -> list[ScenarioResult]:
+) -> list[ScenarioResult] | list[list[ScenarioResult]]:
     """:func:`run_scenario` of every seed in one env of ``len(seeds) * eval.episodes`` episodes.
 
     Group ``k`` is seed ``seeds[k]``'s evaluation: run seed ``seeds[k]``, generator seeded
     ``seeds[k] + eval.seed_offset``, normaliser ``norm_states[k]`` (frozen); ``policy``
     acts on the whole batch (a :class:`GroupedPolicy` or a stacked one; ``None``: the zero
     action). Returns one :class:`ScenarioResult` per seed.
+
+    ``scenario`` a list (one of :func:`scenario_batches`): the scenarios side by side in one
+    env, ``len(scenario) * len(seeds)`` groups (scenario-major), each exactly the group of
+    its scenario's own env; ``policy`` is applied to each scenario's part of the batch.
+    Returns, per scenario, the list per seed.
     """
-    E, S = cfg.eval.episodes, len(seeds)
-    cfg_sc = scenario_config(cfg, scenario)
+    names = [scenario] if isinstance(scenario, str) else list(scenario)
+    E, S, J = cfg.eval.episodes, len(seeds), len(names)
     off = cfg.eval.seed_offset
-    env = make_env(
-        cfg_sc, E, attacks=[cfg_sc.attack.name], seeds=[s + off for s in seeds], run_seeds=seeds
-    )
+    cfgs = [scenario_config(cfg, n) for n in names]
+    group_seeds = [s + off for _ in names for s in seeds]
+    run_seeds = [s for _ in names for s in seeds]
+    if J == 1:
+        env = make_env(cfgs[0], E, attacks=[cfgs[0].attack.name], seeds=group_seeds,
+                       run_seeds=run_seeds)  # fmt: skip
+    else:
+        groups = [c.attack for c in cfgs for _ in seeds]
+        env = make_env(cfgs[0], E, seeds=group_seeds, run_seeds=run_seeds, attack_groups=groups)
     ctrl = controller_of(env)
-    for k, state in enumerate(norm_states):
-        if state is not None:
-            ctrl.norm.load_group_state(k, state)
+    for j in range(J):
+        for k, state in enumerate(norm_states):
+            if state is not None:
+                ctrl.norm.load_group_state(j * S + k, state)
     ctrl.freeze_norm(True)
-    act = policy if policy is not None else zero_policy(env)
+    act = _Chunked(policy, J) if policy is not None else zero_policy(env)
     fallbacks0 = list(ctrl.group_fallbacks)
     arrays = rollout_arrays(cfg, env, act)
-    out = []
-    for k in range(S):
-        rows = slice(k * E, (k + 1) * E)
-        mine = {name: np.ascontiguousarray(a[rows]) for name, a in arrays.items()}
-        fallbacks = int(ctrl.group_fallbacks[k] - fallbacks0[k])
-        out.append(scenario_result(cfg, scenario, mine, ctrl.param_names, fallbacks))
-    return out
+    out: list[list[ScenarioResult]] = []
+    for j, name in enumerate(names):
+        per_seed = []
+        for k in range(S):
+            g = j * S + k
+            rows = slice(g * E, (g + 1) * E)
+            mine = {key: np.ascontiguousarray(a[rows]) for key, a in arrays.items()}
+            fallbacks = int(ctrl.group_fallbacks[g] - fallbacks0[g])
+            per_seed.append(scenario_result(cfg, name, mine, ctrl.param_names, fallbacks))
+        out.append(per_seed)
+    return out[0] if isinstance(scenario, str) else out
 
 
 def evaluate_seeds(
@@ -407,7 +465,8 @@ def evaluate_seeds(
     train_cpu_s: float | Sequence[float] = 0.0,
     progress: Callable[[str], None] | Sequence[Callable[[str], None] | None] | None = None,
 ) -> list[EvalResult]:
-    """:func:`evaluate` of every seed of ``seeds`` at once: one env per scenario for all seeds.
+    """:func:`evaluate` of every seed of ``seeds`` at once: one env for all seeds and for each
+    group of scenarios that can run side by side (:func:`scenario_batches`).
 
     Result ``k`` is ``evaluate(cfg with seed=seeds[k], policy=policies[k],
     norm_state=norm_states[k])``: bit for bit for a baseline (no policy) in every KPI and
@@ -453,14 +512,21 @@ def evaluate_seeds(
     act = batched_policy
     if act is None and policies is not None:
         act = GroupedPolicy(pols, cfg.eval.episodes)
-    results: list[list[ScenarioResult]] = [[] for _ in seeds]
-    for sc in (*cfg.eval.scenarios, *cfg.eval.heldout):
+    names = [*cfg.eval.scenarios, *cfg.eval.heldout]
+    done: dict[str, tuple[list[ScenarioResult], float]] = {}
+    told = 0  # progress lines go out in the suite's order, as each is complete
+    for batch in scenario_batches(cfg, names):
         t0 = time.perf_counter()
-        per_seed = run_scenario_seeds(cfg, sc, seeds, policy=act, norm_states=norms)
-        seconds = time.perf_counter() - t0
-        for k, res in enumerate(per_seed):
-            results[k].append(res)
-            say(k, _progress_line(res, seconds))
+        per_sc = run_scenario_seeds(cfg, batch, seeds, policy=act, norm_states=norms)
+        seconds = (time.perf_counter() - t0) / len(batch)  # a scenario's share of its env
+        for name, per_seed in zip(batch, per_sc, strict=True):
+            done[name] = (per_seed, seconds)
+        while told < len(names) and names[told] in done:
+            per_seed, sec = done[names[told]]
+            for k, res in enumerate(per_seed):
+                say(k, _progress_line(res, sec))
+            told += 1
+    results = [[done[name][0][k] for name in names] for k in range(S)]
     out = []
     for k, s in enumerate(seeds):
         cfg_k = replace(cfg, seed=s)

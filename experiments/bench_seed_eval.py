@@ -5,8 +5,12 @@ same process and interleaved (the order alternates per repeat):
 
 * ``sequential``: ``evaluate(cfg with seed=s, policy=policies[s], norm_state=...)`` for
   every seed, what a sweep's jobs do today (one per process);
-* ``batched``: :func:`cps_bench.evaluate.evaluate_seeds`, every scenario one env of
-  ``seeds x eval.episodes`` episodes (each seed's own policy through ``GroupedPolicy``).
+* ``per_scenario``: :func:`cps_bench.evaluate.evaluate_seeds` with one env of ``seeds x
+  eval.episodes`` episodes per scenario (each seed's own policy through ``GroupedPolicy``),
+  what it did before the scenarios were grouped;
+* ``batched``: :func:`cps_bench.evaluate.evaluate_seeds` as it is: one env for all seeds and
+  for each group of scenarios that can run side by side
+  (:func:`cps_bench.evaluate.scenario_batches`; 4 envs for the paper's 13 scenarios).
 
 Cases: the fixed PID and the fixed MPC (baselines, zero action) and ``pid_policy``, RL-PID
 with a trained-like policy per seed (a random 2x64 tanh actor, the size of PPO's, and the
@@ -14,7 +18,8 @@ normaliser statistics of a few hundred training steps of that seed). Both sides 
 building the environments, the KPIs and the per-seed step-time episode at batch size 1;
 ``identical`` says whether every non-timing KPI of every row is the same for every seed.
 Medians over ``--repeats`` of the CPU time (``time.process_time``, one torch thread) and
-the wall time; ``speedup`` is sequential / batched.
+the wall time; ``speedup`` is sequential / batched, ``speedup_vs_per_scenario`` per_scenario /
+batched.
 
     python experiments/bench_seed_eval.py --out experiments/results/bench_seed_eval.json
 """
@@ -29,11 +34,13 @@ import statistics
 import time
 from dataclasses import replace
 from pathlib import Path
+from unittest import mock
 
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from cps_bench import evaluate as evaluate_module
 from cps_bench.config import load
 from cps_bench.controllers.base import controller_of
 from cps_bench.evaluate import evaluate, evaluate_seeds
@@ -110,14 +117,22 @@ def run_case(name: str, args, seeds: list[int]) -> dict:
         pol = policies if trained else None
         return evaluate_seeds(cfg, seeds, policies=pol, norm_states=norms)
 
-    runs = {"sequential": sequential, "batched": batched}
+    def per_scenario():
+        one_each = lambda cfg_, names: [[n] for n in names]  # noqa: E731
+        with mock.patch.object(evaluate_module, "scenario_batches", one_each):
+            return batched()
+
+    runs = {"sequential": sequential, "per_scenario": per_scenario, "batched": batched}
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in runs}
     outs = {}
     for rep in range(args.repeats):
         for k in runs if rep % 2 == 0 else reversed(list(runs)):
             wall, cpu, outs[k] = timed(runs[k])
             times[k].append((wall, cpu))
-    identical = all(same_rows(a, b) for a, b in zip(outs["batched"], outs["sequential"]))
+    identical = all(
+        same_rows(a, b) and same_rows(c, b)
+        for a, b, c in zip(outs["batched"], outs["sequential"], outs["per_scenario"])
+    )
     med = {k: [statistics.median(t[i] for t in v) for i in (0, 1)] for k, v in times.items()}
     return {
         "sequential_wall_s": med["sequential"][0],
@@ -126,6 +141,10 @@ def run_case(name: str, args, seeds: list[int]) -> dict:
         "batched_cpu_s": med["batched"][1],
         "speedup_cpu": med["sequential"][1] / med["batched"][1],
         "speedup_wall": med["sequential"][0] / med["batched"][0],
+        "per_scenario_wall_s": med["per_scenario"][0],
+        "per_scenario_cpu_s": med["per_scenario"][1],
+        "speedup_vs_per_scenario_cpu": med["per_scenario"][1] / med["batched"][1],
+        "speedup_vs_per_scenario_wall": med["per_scenario"][0] / med["batched"][0],
         "identical": identical,
         "cpu_s": {k: [t[1] for t in v] for k, v in times.items()},
         "wall_s": {k: [t[0] for t in v] for k, v in times.items()},
@@ -146,12 +165,16 @@ def main() -> None:
     torch.set_num_threads(1)
     seeds = list(range(args.seeds))
     results = {}
-    print(f"{'case':<11} {'seq CPU s':>10} {'batch CPU s':>12} {'speedup':>8} {'wall x':>7}")
+    print(
+        f"{'case':<11} {'seq CPU s':>10} {'per-sc CPU s':>13} {'batch CPU s':>12} "
+        f"{'seq/batch':>10} {'per-sc/batch':>13}"
+    )
     for name in args.cases.split(","):
         r = results[name] = run_case(name, args, seeds)
         print(
-            f"{name:<11} {r['sequential_cpu_s']:>10.2f} {r['batched_cpu_s']:>12.2f} "
-            f"{r['speedup_cpu']:>8.2f} {r['speedup_wall']:>7.2f}"
+            f"{name:<11} {r['sequential_cpu_s']:>10.2f} {r['per_scenario_cpu_s']:>13.2f} "
+            f"{r['batched_cpu_s']:>12.2f} {r['speedup_cpu']:>10.2f} "
+            f"{r['speedup_vs_per_scenario_cpu']:>13.2f}"
             + ("" if r["identical"] else "  KPIs DIFFER"),
             flush=True,
         )

@@ -28,8 +28,10 @@ CHEAP = [
     "episode.steps=100",
     "kpi.post_delay=0.5",
     "eval.episodes=3",
-    "eval.scenarios=[noise,fdi]",
-    "eval.heldout=[replay]",
+    "eval.scenarios=[noise,fdi,drift]",
+    # side by side in one env: fdi, drift, replay, fdi_long, drift_fast (sensor); dos_act,
+    # fdi_act (actuator); noise alone (it draws every step)
+    "eval.heldout=[replay,fdi_long,dos_act,drift_fast,fdi_act]",
     "eval.timing_steps=5",
 ]
 
@@ -188,6 +190,13 @@ def test_progress_per_seed_and_refusals():
     assert (
         len(logs[1]) == 1 and shared[0].startswith("[seed 0]") and shared[1].startswith("[seed 1]")
     )
+    # the scenarios run grouped in 3 envs, the lines still come in the suite's order
+    suite = cheap("controller=pid", "algo=none")
+    lines, single = [], []
+    evaluate_seeds(suite, [0], progress=lines.append)
+    evaluate(suite, progress=single.append)
+    assert [m.split()[2] for m in lines] == [m.split()[0] for m in single]  # "[seed 0] <name>"
+    assert [m.split()[0] for m in single] == [*suite.eval.scenarios, *suite.eval.heldout]
     with pytest.raises(ValueError, match="detector=cusum is not allowed in evaluate_seeds"):
         evaluate_seeds(
             cheap("detector=cusum", "detector.threshold=6", "detector.sigma=0.05"), [0, 1]

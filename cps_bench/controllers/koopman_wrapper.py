@@ -244,11 +244,26 @@ class KoopmanWrapper(ControllerWrapper):
                 qp = MPCQP(m.A, m.B, m.C, ny=c.ny, nu=c.nu, u_min=self.u_min, u_max=self.u_max)
                 built[int(s)] = (m, qp)
         self.group_models = [built[int(s)] for s in seeds]
+        # groups of the same run seed (several scenarios in one env) solve as one batch: the
+        # batched solver is per instance; groups of one episode keep the per-group solve
+        # (at batch size 1 the solver takes its single-instance path)
+        rows: dict[int, list[int]] = {}
+        for k, s in enumerate(seeds):
+            rows.setdefault(int(s), []).extend(range(k * int(per), (k + 1) * int(per)))
+        self._seed_rows = None
+        if len(rows) < len(seeds) and int(per) > 1:
+            self._seed_rows = [(built[s], torch.tensor(r)) for s, r in rows.items()]
 
     def control(self, e, y_meas, r, action):
         if self.groups is None:
             args = (y_meas, r, self.st.u, self._w_y, self._w_du)
             u, ok = self._control(self.model, self.qp, *args)
+        elif self._seed_rows is not None:
+            u = torch.empty(y_meas.shape[0], dtype=torch.float64)
+            ok = torch.empty(y_meas.shape[0], dtype=torch.bool)
+            for (model, qp), idx in self._seed_rows:
+                args = (y_meas[idx], r[idx], self.st.u[idx], self._w_y[idx], self._w_du[idx])
+                u[idx], ok[idx] = self._control(model, qp, *args)
         else:
             per, us, oks = self.groups[1], [], []
             for k, (model, qp) in enumerate(self.group_models):

@@ -45,6 +45,23 @@ class AttackTiming(FreshOnLoad, nn.Module):
         self.register_buffer("k_a", torch.full((self.num_envs,), k_a, dtype=torch.int64))
         self.register_buffer("k_b", torch.full((self.num_envs,), k_b, dtype=torch.int64))
 
+    def set_rows(self, rows: slice, cfg) -> None:
+        """Episodes ``rows`` take ``cfg``'s window parameters (several scenarios in one env).
+
+        The onset and duration ranges become per-episode float64 tensors; the arithmetic of
+        :meth:`draw` on them is the same float64 arithmetic as on the scalars.
+        """
+        B = self.num_envs
+        for attr, lo, hi in (("onset", cfg.onset_min, cfg.onset_max),
+                             ("duration", cfg.duration_min, cfg.duration_max)):  # fmt: skip
+            cur = getattr(self, attr)
+            if not isinstance(cur[0], torch.Tensor):
+                cur = tuple(torch.full((B,), v, dtype=torch.float64) for v in cur)
+            cur[0][rows], cur[1][rows] = float(lo), float(hi)
+            setattr(self, attr, cur)
+        k_a, k_b = attack_window(cfg.start, cfg.end, self.n_steps)
+        self.k_a[rows], self.k_b[rows] = k_a, k_b
+
     def draw(self) -> tuple[torch.Tensor, torch.Tensor]:
         """New windows for the whole batch: onset draws first, then duration draws."""
         B, N = self.num_envs, self.n_steps

@@ -8,7 +8,7 @@ each episode's type inside the window. The model is in docs/model.md (Attacks).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 import torch
@@ -60,6 +60,9 @@ class AttackEffect(FreshOnLoad, nn.Module):
     """
 
     corrupts: ClassVar[bool] = True  # False: the type never marks the window active
+    # True: apply() draws random numbers every step (for the whole batch, when in the mix);
+    # episodes of such a type and of another cannot share an env draw for draw
+    draws_per_step: ClassVar[bool] = False
 
     def __init__(self, params: AttackParams, ctx: AttackContext):
         super().__init__()
@@ -123,6 +126,13 @@ class Attack(FreshOnLoad, Transform):
         noise_std: σ_n of the channel (the noise attack scales it by ``cfg.gain``).
         num_envs: batch size.
         draws: source of randomness.
+        groups: one attack config per group of ``num_envs / len(groups)`` consecutive
+            episodes (several scenarios in one env): group ``j`` carries type
+            ``groups[j].name`` with ``groups[j]``'s magnitudes and window parameters, as
+            ``Attack(groups[j], types=[groups[j].name], ...)`` gives its episodes; ``cfg``
+            and ``types`` are then ignored. The groups share the target and the timing mode,
+            and a type that draws every step (:attr:`AttackEffect.draws_per_step`) cannot
+            share the env with another type (its draws would be taken for every group).
     """
 
     def __init__(
@@ -135,7 +145,10 @@ class Attack(FreshOnLoad, Transform):
         noise_std: float,
         num_envs: int,
         draws: Draws,
+        groups: list | tuple | None = None,
     ):
+        if groups:
+            cfg, types = groups[0], list(dict.fromkeys(g.name for g in groups))
         actuator = cfg.target == "actuator"
         super().__init__(
             in_keys=["y_meas"],
@@ -173,7 +186,40 @@ class Attack(FreshOnLoad, Transform):
         self.register_buffer("_type_ids", torch.tensor([ATTACKS.index(t) for t in self.types]))
         self.register_buffer("ids", torch.zeros(B, dtype=torch.int64))
         self.register_buffer("attacked", torch.zeros(B, dtype=torch.bool))
-        self._set_ids(torch.full((B,), int(self._type_ids[0]), dtype=torch.int64), None)
+        self._episode_ids: torch.Tensor | None = None  # fixed per-episode types (groups)
+        if groups:
+            self._set_groups(list(groups), n_steps=int(n_steps), Ts=float(Ts),
+                             noise_std=float(noise_std))  # fmt: skip
+        first = self._episode_ids if groups else torch.full((B,), int(self._type_ids[0]))
+        self._set_ids(first.to(torch.int64), None)
+
+    def _set_groups(self, groups: list, *, n_steps: int, Ts: float, noise_std: float) -> None:
+        """Each group's type, magnitudes and window parameters on its episodes."""
+        B, G = self.num_envs, len(groups)
+        if B % G:
+            raise ValueError(f"Attack: {B} episodes do not split into {G} groups")
+        per = B // G
+        for key in ("target", "timing", "magnitudes"):
+            values = {getattr(g, key) for g in groups}
+            if len(values) > 1:
+                raise ValueError(f"Attack groups: attack.{key} must be the same, got {values}")
+        stepwise = {g.name for g in groups if ATTACKS[g.name].impl.draws_per_step}
+        if stepwise and len(self.types) > 1:
+            raise ValueError(
+                f"Attack groups: {sorted(stepwise)} draw every step and cannot share an env "
+                f"with other types ({list(self.types)})"
+            )
+        ids = torch.empty(B, dtype=torch.int64)
+        for j, g in enumerate(groups):
+            rows = slice(j * per, (j + 1) * per)
+            ids[rows] = ATTACKS.index(g.name)
+            self.timing.set_rows(rows, g)
+            for n, eff in zip(ATTACKS.names(), self.effects):
+                ctx = replace(eff.ctx, in_mix=n in self.types)
+                own = ATTACKS[n].impl(g.params(n), ctx)  # this group's magnitudes
+                for name, buf in own.named_buffers():
+                    eff.get_buffer(name)[rows] = buf[rows]
+        self._episode_ids = ids
 
     def _set_ids(self, ids: torch.Tensor, reset: torch.Tensor | None) -> None:
         """Per-episode attack ids; each effect sets up its own episodes."""
@@ -253,7 +299,9 @@ class Attack(FreshOnLoad, Transform):
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         mask = partial_reset(tensordict, self.num_envs)
-        if len(self.types) > 1:
+        if self._episode_ids is not None:  # groups: each episode's type is fixed
+            new_ids = self._episode_ids
+        elif len(self.types) > 1:
             pick = self.draws.integers("attack.type", len(self.types), (self.num_envs,))
             new_ids = self._type_ids[pick]
         else:

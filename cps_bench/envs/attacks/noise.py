@@ -30,6 +30,8 @@ class Noise(AttackEffect):
     ``attack.magnitudes=random`` each episode draws ``m ~ U(gain_range)``.
     """
 
+    draws_per_step = True
+
     def __init__(self, params: NoiseParams, ctx):
         super().__init__(params, ctx)
         self.draws, self.num_envs = ctx.draws, ctx.num_envs
