@@ -1,9 +1,9 @@
 """Seed sets: the seeds of one configuration in one job (``seeds=[0,1,2,3,4]``).
 
 A seed set trains and evaluates its seeds in one process: one training env of
-``len(seeds) × train.num_envs`` episodes and one evaluation env per scenario, each seed a
-group of episodes that draws exactly what the single-seed run of that seed draws (docs/model.md,
-Seed sets). What a set writes is what the single-seed jobs of its seeds write, one per seed:
+``len(seeds) × train.num_envs`` episodes and one evaluation env per group of scenarios
+(:func:`cps_bench.evaluate.scenario_batches`), each seed a group of episodes that draws
+exactly what the single-seed run of that seed draws (docs/model.md, Seed sets). What a set writes is what the single-seed jobs of its seeds write, one per seed:
 
 * ``<job dir>/seed_<k>/`` is the job directory of seed ``k``: ``.hydra/config.yaml`` and
   ``overrides.yaml`` (``seed=<k>``, no ``seeds``), ``job.json``, ``eval/``, ``plots/``,
@@ -129,7 +129,7 @@ def train_members(members: list[Member], trackers: list, set_dir: Path) -> list:
 
 def evaluate_members(members: list[Member], trained: list) -> list:
     """The evaluation suite of every member at once (:func:`cps_bench.evaluate.evaluate_seeds`):
-    one env per scenario, each seed's group with its seed's draws and its own policy (each
+    one env per group of scenarios, each seed's groups with its seed's draws and its own policy (each
     applied to its group: the exact single-seed evaluation, which ``policy.pt`` reproduces).
     """
     from cps_bench.evaluate import evaluate_seeds

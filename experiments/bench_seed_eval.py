@@ -12,7 +12,7 @@ same process and interleaved (the order alternates per repeat):
   for each group of scenarios that can run side by side
   (:func:`cps_bench.evaluate.scenario_batches`; 4 envs for the paper's 13 scenarios).
 
-Cases: the fixed PID and the fixed MPC (baselines, zero action) and ``pid_policy``, RL-PID
+Cases: the fixed PID, the fixed MPC and Koopman (baselines, zero action) and ``pid_policy``, RL-PID
 with a trained-like policy per seed (a random 2x64 tanh actor, the size of PPO's, and the
 normaliser statistics of a few hundred training steps of that seed). Both sides include
 building the environments, the KPIs and the per-seed step-time episode at batch size 1;
@@ -51,6 +51,7 @@ CASES = {
     "pid": (["controller=pid", "algo=none"], False),
     "mpc": (["controller=mpc", "algo=none"], False),
     "pid_policy": (["controller=pid", "algo=ppo"], True),
+    "koopman": (["controller=koopman", "algo=none"], False),
 }
 
 
