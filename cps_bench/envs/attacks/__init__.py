@@ -188,12 +188,11 @@ class Attack(FreshOnLoad, Transform):
         self.register_buffer("attacked", torch.zeros(B, dtype=torch.bool))
         self._episode_ids: torch.Tensor | None = None  # fixed per-episode types (groups)
         if groups:
-            self._set_groups(list(groups), n_steps=int(n_steps), Ts=float(Ts),
-                             noise_std=float(noise_std))  # fmt: skip
+            self._set_groups(list(groups))
         first = self._episode_ids if groups else torch.full((B,), int(self._type_ids[0]))
         self._set_ids(first.to(torch.int64), None)
 
-    def _set_groups(self, groups: list, *, n_steps: int, Ts: float, noise_std: float) -> None:
+    def _set_groups(self, groups: list) -> None:
         """Each group's type, magnitudes and window parameters on its episodes."""
         B, G = self.num_envs, len(groups)
         if B % G:
