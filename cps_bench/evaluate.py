@@ -360,19 +360,14 @@ def scenario_batches(cfg: Config, names: Sequence[str]) -> list[list[str]]:
     """The scenarios ``names`` in groups that one environment can run side by side.
 
     Scenarios share an env when their attacks have the same target, timing mode and
-    magnitude mode and none of them is of a type that draws every step
-    (:attr:`~cps_bench.envs.attacks.AttackEffect.draws_per_step`, the noise attack) unless
-    they are all of that type: then every group of the env draws what the scenario's own env
-    draws. Groups keep the order of first appearance.
+    magnitude mode (the sensor and the actuator path are different transforms); every group
+    of the env draws what the scenario's own env draws (a type that draws every step, the
+    noise attack, draws for its own groups only). Groups keep the order of first appearance.
     """
-    from cps_bench.registry import ATTACKS
-
     batches: dict[tuple, list[str]] = {}
     for name in names:
         a = scenario_config(cfg, name).attack
-        stepwise = ATTACKS[a.name].impl.draws_per_step
-        key = (a.target, a.timing, a.magnitudes, a.name if stepwise else None)
-        batches.setdefault(key, []).append(name)
+        batches.setdefault((a.target, a.timing, a.magnitudes), []).append(name)
     return list(batches.values())
 
 

@@ -29,9 +29,9 @@ CHEAP = [
     "kpi.post_delay=0.5",
     "eval.episodes=3",
     "eval.scenarios=[noise,fdi,drift]",
-    # side by side in one env: fdi, drift, replay, fdi_long, drift_fast (sensor); dos_act,
-    # fdi_act (actuator); noise alone (it draws every step)
-    "eval.heldout=[replay,fdi_long,dos_act,drift_fast,fdi_act]",
+    # side by side in one env: noise, fdi, drift, replay, fdi_long, drift_fast (sensor); in
+    # another dos_act, noise_act, fdi_act (actuator); noise draws for its own groups only
+    "eval.heldout=[replay,fdi_long,dos_act,noise_act,drift_fast,fdi_act]",
     "eval.timing_steps=5",
 ]
 
@@ -190,7 +190,7 @@ def test_progress_per_seed_and_refusals():
     assert (
         len(logs[1]) == 1 and shared[0].startswith("[seed 0]") and shared[1].startswith("[seed 1]")
     )
-    # the scenarios run grouped in 3 envs, the lines still come in the suite's order
+    # the scenarios run grouped in 2 envs, the lines still come in the suite's order
     suite = cheap("controller=pid", "algo=none")
     lines, single = [], []
     evaluate_seeds(suite, [0], progress=lines.append)

@@ -159,3 +159,38 @@ class GroupedDraws:
         """Integers uniform in ``0 .. high - 1`` (int64), each group's rows from its own generator."""
         sub = self._per_group(name, shape)
         return torch.cat([g.integers(name, high, sub) for g in self.groups])
+
+    def subset(self, groups) -> GroupSubsetDraws:
+        """Draws of the groups ``groups`` only (each from its own generator, as here); the
+        rows of the other groups are zeros and their generators do not move."""
+        return GroupSubsetDraws(self, groups)
+
+
+class GroupSubsetDraws:
+    """What :meth:`GroupedDraws.subset` returns: a draw for the whole batch in which only the
+    chosen groups draw (an attack type that draws every step, for the groups that carry it)."""
+
+    def __init__(self, parent: GroupedDraws, groups):
+        self.parent = parent
+        self.chosen = sorted({int(g) for g in groups})
+        bad = [g for g in self.chosen if not 0 <= g < parent.num_groups]
+        if bad:
+            raise ValueError(f"subset: groups {bad} outside 0..{parent.num_groups - 1}")
+        self.dtype, self.device = parent.dtype, parent.device
+
+    def _draw(self, name: str, shape, dtype, one) -> torch.Tensor:
+        p = self.parent
+        sub = p._per_group(name, shape)
+        out = torch.zeros(tuple(int(n) for n in shape), dtype=dtype, device=self.device)
+        for g in self.chosen:
+            out[g * p.per : (g + 1) * p.per] = one(p.groups[g], sub)
+        return out
+
+    def uniform(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        return self._draw(name, shape, self.dtype, lambda d, sub: d.uniform(name, sub))
+
+    def normal(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        return self._draw(name, shape, self.dtype, lambda d, sub: d.normal(name, sub))
+
+    def integers(self, name: str, high: int, shape: tuple[int, ...]) -> torch.Tensor:
+        return self._draw(name, shape, torch.int64, lambda d, sub: d.integers(name, high, sub))

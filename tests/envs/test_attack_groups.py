@@ -13,30 +13,27 @@ import torch
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs.draws import Draws
+from cps_bench.envs.attacks import Attack
+from cps_bench.envs.draws import Draws, GroupedDraws
 from cps_bench.evaluate import scenario_batches
 from cps_bench.registry import ATTACKS
 from cps_bench.scenarios import scenario_config
 
 
-def test_the_paper_suite_runs_in_four_envs():
+def test_the_paper_suite_runs_in_two_envs():
     cfg = load([])
     names = [*cfg.eval.scenarios, *cfg.eval.heldout]
     batches = scenario_batches(cfg, names)
     assert sorted(n for b in batches for n in b) == sorted(names)
     assert batches == [
-        ["none", "drift", "dos", "fdi", "fdi_strong", "drift_fast", "fdi_long", "replay"],
-        ["noise"],
-        ["drift_act", "dos_act", "fdi_act"],
-        ["noise_act"],
+        ["none", "drift", "noise", "dos", "fdi", "fdi_strong", "drift_fast", "fdi_long", "replay"],
+        ["drift_act", "noise_act", "dos_act", "fdi_act"],
     ]
 
 
 def test_attack_groups_refuse_what_would_change_the_draws():
     cfg = load(["episode.steps=50"])
     attack = {n: scenario_config(cfg, n).attack for n in ("fdi", "noise", "dos_act", "drift")}
-    with pytest.raises(ValueError, match=r"\['noise'\] draw every step"):
-        make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["fdi"], attack["noise"]])
     with pytest.raises(ValueError, match="attack.target must be the same"):
         make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["fdi"], attack["dos_act"]])
     fixed = replace(attack["drift"], timing="fixed")
@@ -44,9 +41,28 @@ def test_attack_groups_refuse_what_would_change_the_draws():
         make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["fdi"], fixed])
     with pytest.raises(ValueError, match="attack_groups needs seeds"):
         make_env(cfg, 2, attack_groups=[attack["fdi"]])
-    # two noise groups may share an env: both draw every step
-    env = make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["noise"], attack["noise"]])
+    # noise beside another type draws for its own groups: it needs one generator per group
+    kw = dict(n_steps=50, Ts=cfg.plant.Ts, noise_std=0.01, num_envs=4, draws=Draws(0))
+    with pytest.raises(ValueError, match=r"\['noise'\] draw every step .* grouped draws"):
+        Attack(cfg.attack, types=["fdi"], groups=[attack["fdi"], attack["noise"]], **kw)
+    env = make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["fdi"], attack["noise"]])
     assert env.batch_size[0] == 4
+
+
+def test_a_subset_of_grouped_draws_draws_for_its_groups_only():
+    seeds, per = [3, 4, 5], 2
+    full, sub_parent = GroupedDraws(seeds, per), GroupedDraws(seeds, per)
+    sub = sub_parent.subset([2, 0])
+    for _ in range(2):
+        want = full.normal("x", (6, 3))
+        got = sub.normal("x", (6, 3))
+        assert torch.equal(got[0:2], want[0:2]) and torch.equal(got[4:6], want[4:6])
+        assert not got[2:4].any()
+    # the group left out did not draw: its next numbers are its first ones
+    assert torch.equal(sub_parent.groups[1].normal("x", (2,)), Draws(4).normal("x", (2,)))
+    assert sub.integers("k", 5, (6,)).dtype == torch.int64 and not sub.uniform("u", (6,))[2:4].any()
+    with pytest.raises(ValueError, match="outside 0..2"):
+        full.subset([3])
 
 
 class CountingDraws(Draws):
@@ -84,3 +100,29 @@ def test_draws_per_step_says_which_types_draw_on_a_step(name, target):
         _, td = env.step_and_maybe_reset(td)
     on_step = {n for n in draws.names if n.startswith("attack.")}
     assert bool(on_step) == ATTACKS[name].impl.draws_per_step, (name, on_step)
+
+
+STEPWISE = [n for n in ATTACKS.names() if ATTACKS[n].impl.draws_per_step]
+
+
+@pytest.mark.parametrize("target", ["sensor", "actuator"])
+@pytest.mark.parametrize("name", STEPWISE)
+def test_a_type_that_draws_every_step_shares_an_env_draw_for_draw(name, target):
+    """Every group of a shared env (that type between two others) is its own env, bit for bit."""
+    cfg = load(["episode.steps=60", f"attack.target={target}"])
+    names, seeds, per = ["fdi", name, "drift"], [5, 6, 7], 3
+    groups = [replace(cfg.attack, name=n) for n in names]
+    shared = make_env(cfg, per, seeds=seeds, attack_groups=groups, controller=False, reward=False)
+    own = [make_env(replace(cfg, attack=g), per, attacks=[g.name], seed=s, controller=False,
+                    reward=False) for g, s in zip(groups, seeds)]  # fmt: skip
+    td, tds = shared.reset(), [e.reset() for e in own]
+    u = torch.linspace(-1.0, 1.0, per * len(seeds)).reshape(-1, 1)
+    for _ in range(45):  # into and through the windows (random onsets in [0.3, 0.6])
+        td.set("action", u)
+        out, td = shared.step_and_maybe_reset(td)
+        for j, e in enumerate(own):
+            tds[j].set("action", u[j * per : (j + 1) * per])
+            o, tds[j] = e.step_and_maybe_reset(tds[j])
+            rows = slice(j * per, (j + 1) * per)
+            for key in (("next", "y_meas"), ("next", "plant", "y"), ("next", "attack", "active")):
+                assert torch.equal(out.get(key)[rows], o.get(key)), (names[j], key)

@@ -60,8 +60,9 @@ class AttackEffect(FreshOnLoad, nn.Module):
     """
 
     corrupts: ClassVar[bool] = True  # False: the type never marks the window active
-    # True: apply() draws random numbers every step (for the whole batch, when in the mix);
-    # episodes of such a type and of another cannot share an env draw for draw
+    # True: apply() draws random numbers every step (for the whole batch, when in the mix)
+    # through ``self.draws``; in an env of several scenarios (Attack groups) that becomes a
+    # draw of the groups carrying the type only
     draws_per_step: ClassVar[bool] = False
 
     def __init__(self, params: AttackParams, ctx: AttackContext):
@@ -131,8 +132,10 @@ class Attack(FreshOnLoad, Transform):
             ``groups[j].name`` with ``groups[j]``'s magnitudes and window parameters, as
             ``Attack(groups[j], types=[groups[j].name], ...)`` gives its episodes; ``cfg``
             and ``types`` are then ignored. The groups share the target and the timing mode,
-            and a type that draws every step (:attr:`AttackEffect.draws_per_step`) cannot
-            share the env with another type (its draws would be taken for every group).
+            and a type that draws every step (:attr:`AttackEffect.draws_per_step`) draws
+            for the groups that carry it only (its effect's ``draws`` becomes
+            :meth:`~cps_bench.envs.draws.GroupedDraws.subset` of them), so the other groups'
+            generators see the calls of their own envs.
     """
 
     def __init__(
@@ -202,11 +205,11 @@ class Attack(FreshOnLoad, Transform):
             values = {getattr(g, key) for g in groups}
             if len(values) > 1:
                 raise ValueError(f"Attack groups: attack.{key} must be the same, got {values}")
-        stepwise = {g.name for g in groups if ATTACKS[g.name].impl.draws_per_step}
-        if stepwise and len(self.types) > 1:
+        stepwise = sorted({g.name for g in groups if ATTACKS[g.name].impl.draws_per_step})
+        if stepwise and len(self.types) > 1 and not hasattr(self.draws, "subset"):
             raise ValueError(
-                f"Attack groups: {sorted(stepwise)} draw every step and cannot share an env "
-                f"with other types ({list(self.types)})"
+                f"Attack groups: {stepwise} draw every step and can share an env with other "
+                f"types ({list(self.types)}) only on grouped draws (one generator per group)"
             )
         ids = torch.empty(B, dtype=torch.int64)
         for j, g in enumerate(groups):
@@ -219,6 +222,11 @@ class Attack(FreshOnLoad, Transform):
                 for name, buf in own.named_buffers():
                     eff.get_buffer(name)[rows] = buf[rows]
         self._episode_ids = ids
+        if len(self.types) > 1:  # a type that draws every step draws for its own groups only
+            for n, eff in zip(ATTACKS.names(), self.effects):
+                if n in stepwise:
+                    mine = [j for j, g in enumerate(groups) if g.name == n]
+                    eff.draws = self.draws.subset(mine)
 
     def _set_ids(self, ids: torch.Tensor, reset: torch.Tensor | None) -> None:
         """Per-episode attack ids; each effect sets up its own episodes."""
