@@ -128,7 +128,68 @@ def read_kpis(path: Path) -> dict[str, dict[str, float]]:
 
 
 def read_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tuple | None]:
-    """First episode per scenario (``t, r, y, attack``) and ``(n, Σ|e|, Σe²)`` over all rows."""
+    """First episode per scenario (``t, r, y, attack``) and ``(n, Σ|e|, Σe²)`` over all rows.
+
+    A sweep's report reads every job's file (the paper study: 110 files of 62,400 rows), so
+    the numeric columns are parsed by numpy (:func:`_trajectory_columns`, 2-3x faster); a
+    file it does not take (a missing or non-numeric cell, quotes, a row of another length)
+    is read row by row (:func:`_trajectory_rows`). Both give the same result: the same
+    floats, the sums accumulated in the same order.
+    """
+    text = path.read_text()
+    try:
+        return _trajectory_columns(text)
+    except ValueError:
+        return _trajectory_rows(path)
+
+
+_TRAJ_COLUMNS = ("episode", "k", "t", "r", "y", "attack")
+
+
+def _trajectory_columns(text: str) -> tuple[dict[str, dict[str, np.ndarray]], tuple | None]:
+    """:func:`read_trajectories` of a file's text, the numeric columns parsed by
+    ``np.loadtxt``; ``ValueError`` where the row-by-row reader is needed: quotes, a row of
+    another length than the header, ``scenario`` not the first column, ``episode``, ``t``,
+    ``r`` or ``y`` missing, a cell of those columns (or ``k``, ``attack``) not a number."""
+    if '"' in text:
+        raise ValueError("quoted cells")
+    lines = text.splitlines()
+    if not lines:
+        return {}, None
+    header, body = lines[0].split(","), lines[1:]
+    if header[0] != "scenario" or any(c not in header for c in ("episode", "t", "r", "y")):
+        raise ValueError("not the columns of an eval/trajectories.csv")
+    if not body:
+        return {}, None
+    commas = len(header) - 1
+    if any(line.count(",") != commas for line in body):
+        raise ValueError("a row of another length than the header")
+    used = [c for c in _TRAJ_COLUMNS if c in header]
+    data = np.loadtxt(body, delimiter=",", usecols=[header.index(c) for c in used], ndmin=2)
+    nan = np.full(len(body), math.nan)
+    col = {c: data[:, i] for i, c in enumerate(used)}
+    r, y, ep = col["r"], col["y"], col["episode"]
+    t = np.where(np.isfinite(col["t"]), col["t"], col.get("k", nan))
+    attack = col.get("attack", nan)
+    ep = np.trunc(np.where(np.isfinite(ep), ep, 0.0))
+    names = [line[: line.index(",")] for line in body]
+    order = {sc: i for i, sc in enumerate(dict.fromkeys(names))}  # first appearance, as
+    code = np.array([order[sc] for sc in names])  # the row reader's dict
+    traj = {}
+    for sc, i in order.items():
+        mask = code == i
+        sel = mask & (ep == ep[mask].min())
+        traj[sc] = {"t": t[sel], "r": r[sel], "y": y[sel], "attack": attack[sel]}
+    ok = np.isfinite(r) & np.isfinite(y)
+    e = np.abs(r[ok] - y[ok])
+    if not e.size:
+        return traj, None
+    # np.cumsum adds one element after the other, as the row reader does (np.sum: pairwise)
+    return traj, (int(e.size), float(np.cumsum(e)[-1]), float(np.cumsum(e * e)[-1]))
+
+
+def _trajectory_rows(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tuple | None]:
+    """:func:`read_trajectories` row by row: any cell that is not a number reads as NaN."""
     first: dict[str, tuple[int, dict[str, list[float]]]] = {}
     n, s1, s2 = 0, 0.0, 0.0
     with path.open(newline="") as f:
