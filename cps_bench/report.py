@@ -165,7 +165,8 @@ def _trajectory_columns(text: str) -> tuple[dict[str, dict[str, np.ndarray]], tu
     if any(line.count(",") != commas for line in body):
         raise ValueError("a row of another length than the header")
     used = [c for c in _TRAJ_COLUMNS if c in header]
-    data = np.loadtxt(body, delimiter=",", usecols=[header.index(c) for c in used], ndmin=2)
+    idx = [header.index(c) for c in used]
+    data = np.loadtxt(body, delimiter=",", usecols=idx, ndmin=2, comments=None)  # "#" is text
     nan = np.full(len(body), math.nan)
     col = {c: data[:, i] for i, c in enumerate(used)}
     r, y, ep = col["r"], col["y"], col["episode"]

@@ -120,3 +120,13 @@ def test_optional_columns_and_empty_files(tmp_path: Path, no_row_reader):
     for text in ("", HEADER + "\n"):
         path.write_text(text)
         assert report.read_trajectories(path) == ({}, None) == no_row_reader(path)
+
+
+def test_a_hash_is_text_not_a_comment(tmp_path: Path, no_row_reader):
+    lines = [line.replace("fdi,", "fdi#2,", 1) for line in _rows(np.random.default_rng(3))]
+    lines = [_set(line, 18, "# note") for line in lines]  # the last column, after every used one
+    path = tmp_path / "trajectories.csv"
+    path.write_text("\n".join([HEADER, *lines]) + "\n")
+    got = report.read_trajectories(path)
+    _same(got, no_row_reader(path))
+    assert list(got[0]) == ["none", "fdi#2", "dos"]
