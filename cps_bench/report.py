@@ -131,7 +131,7 @@ def read_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tup
     """First episode per scenario (``t, r, y, attack``) and ``(n, Σ|e|, Σe²)`` over all rows.
 
     A sweep's report reads every job's file (the paper study: 110 files of 62,400 rows), so
-    the numeric columns are parsed by numpy (:func:`_trajectory_columns`, 2-3x faster); a
+    the numeric columns are parsed by numpy (:func:`_trajectory_columns`, ~1.8x faster); a
     file it does not take (a missing or non-numeric cell, quotes, a row of another length)
     is read row by row (:func:`_trajectory_rows`). Both give the same result: the same
     floats, the sums accumulated in the same order.
