@@ -10,7 +10,8 @@ same process and interleaved (the order alternates per repeat):
   what it did before the scenarios were grouped;
 * ``batched``: :func:`cps_bench.evaluate.evaluate_seeds` as it is: one env for all seeds and
   for each group of scenarios that can run side by side
-  (:func:`cps_bench.evaluate.scenario_batches`; 4 envs for the paper's 13 scenarios).
+  (:func:`cps_bench.evaluate.scenario_batches`; 2 envs for the paper's 13 scenarios: sensor,
+  actuator).
 
 Cases: the fixed PID, the fixed MPC and Koopman (baselines, zero action) and ``pid_policy``, RL-PID
 with a trained-like policy per seed (a random 2x64 tanh actor, the size of PPO's, and the
