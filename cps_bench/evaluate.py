@@ -29,7 +29,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from cps_bench import kpi, kpi_detection
+from cps_bench import kpi, kpi_detection, traj_summary
 from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
@@ -592,7 +592,8 @@ def _scenario_rows(res: ScenarioResult, Ts: float) -> list[tuple]:
 
 
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
-    """``trajectories.csv`` and ``kpis.csv`` (docs/model.md, Outputs; and ``roc.csv``) into ``out_dir``."""
+    """``trajectories.csv`` and ``kpis.csv`` (docs/model.md, Outputs; and ``roc.csv``) into
+    ``out_dir``, and the report's summary of the trajectories (:mod:`cps_bench.traj_summary`)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_roc(result, out_dir)
     traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
@@ -606,6 +607,7 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
                 w.writerows(rows)
             else:  # numbers and plain names: csv's own text, joined directly
                 f.write("".join(",".join(row) + "\r\n" for row in rows))
+    traj_summary.write(traj_path, result.scenarios, result.Ts)
     write_rows(kpi_path, CSV_COLUMNS, result.rows)
     return traj_path, kpi_path
 

@@ -47,7 +47,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from cps_bench import jobs, report_claims, report_detection, report_oracle, report_paired
+from cps_bench import (
+    jobs,
+    report_claims,
+    report_detection,
+    report_oracle,
+    report_paired,
+    traj_summary,
+)
 from cps_bench import report_plots as rp
 from cps_bench.kpi import KPI_DIRECTION, RADAR_KPIS  # noqa: F401  (re-exported)
 from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's public API)
@@ -134,8 +141,13 @@ def read_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tup
     the numeric columns are parsed by numpy (:func:`_trajectory_columns`, ~1.8x faster); a
     file it does not take (a missing or non-numeric cell, quotes, a row of another length)
     is read row by row (:func:`_trajectory_rows`). Both give the same result: the same
-    floats, the sums accumulated in the same order.
+    floats, the sums accumulated in the same order. A job writes these numbers beside the
+    file (:mod:`cps_bench.traj_summary`); they are taken from there while the file has the
+    bytes they were written for.
     """
+    cached = traj_summary.read(path, path.read_bytes())
+    if cached is not None:
+        return cached
     text = path.read_text()
     try:
         return _trajectory_columns(text)

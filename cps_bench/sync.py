@@ -20,7 +20,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from cps_bench import jobs, tracking
+from cps_bench import jobs, traj_summary, tracking
 
 
 def _kpi_metrics(job_dir: Path) -> tuple[dict[str, float], dict]:
@@ -56,7 +56,8 @@ def _artifacts(job_dir: Path) -> list[tuple[Path, str | None, str]]:
     items = []
     for sub, folder in (("eval", "eval"), ("plots", "plots"), (".hydra", "config")):
         for f in sorted((job_dir / sub).glob("*")) if (job_dir / sub).is_dir() else []:
-            items.append((f, folder, f"{folder}/{f.name}"))
+            if not f.name.endswith(traj_summary.SUFFIX):  # the report's cache: not logged
+                items.append((f, folder, f"{folder}/{f.name}"))
     if (job_dir / "train" / "curves.csv").is_file():
         items.append((job_dir / "train" / "curves.csv", "train", "train/curves.csv"))
     if (job_dir / "policy.pt").is_file():
