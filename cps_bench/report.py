@@ -146,8 +146,11 @@ def read_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tup
     bytes they were written for.
     """
     cached = traj_summary.read(path, path.read_bytes())
-    if cached is not None:
-        return cached
+    return cached if cached is not None else parse_trajectories(path)
+
+
+def parse_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tuple | None]:
+    """:func:`read_trajectories` from the file itself, without its summary."""
     text = path.read_text()
     try:
         return _trajectory_columns(text)
