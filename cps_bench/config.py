@@ -291,6 +291,9 @@ class TrainConfig:
     magnitudes: str = "random"  # random: drawn per episode from attack.*_range | nominal
     resume: bool = False
     checkpoint_every: int = 10  # iterations
+    # ... and at least this many seconds of training after the last checkpoint (0: at every
+    # checkpoint_every-th iteration); the last iteration always writes one
+    checkpoint_interval_s: float = 60.0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -309,6 +312,12 @@ class TrainConfig:
             "train.checkpoint_every",
             self.checkpoint_every,
             "must be >= 1",
+        )
+        check(
+            self.checkpoint_interval_s >= 0,
+            "train.checkpoint_interval_s",
+            self.checkpoint_interval_s,
+            "must be >= 0 (0: a checkpoint every train.checkpoint_every iterations)",
         )
 
 

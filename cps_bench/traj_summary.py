@@ -68,9 +68,7 @@ def write(csv_path: Path, scenarios: Sequence, Ts: float) -> Path | None:
         ok = np.isfinite(rr) & np.isfinite(yy)
         e_parts.append(np.abs(rr[ok] - yy[ok]))
     e = np.concatenate(e_parts) if e_parts else np.zeros(0)
-    sums = (
-        np.array([np.cumsum(e)[-1], np.cumsum(e * e)[-1]]) if e.size else np.full(2, math.nan)
-    )
+    sums = np.array([np.cumsum(e)[-1], np.cumsum(e * e)[-1]]) if e.size else np.full(2, math.nan)
     out = path_of(csv_path)
     with out.open("wb") as f:
         np.savez(

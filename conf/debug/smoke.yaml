@@ -6,6 +6,7 @@ train:
   total_frames: 4800
   num_envs: 4
   checkpoint_every: 2
+  checkpoint_interval_s: 0  # every 2nd iteration: the tests kill and resume runs there
   progress: false
 
 eval:

@@ -6,8 +6,10 @@ owns its models, loss modules, optimisers and whatever else it must carry betwee
 (DDPG: replay buffer, target networks, exploration noise), and says how one collected
 batch updates them.
 
-Checkpoints (``job_dir/checkpoint.pt``, every ``train.checkpoint_every`` iterations and at
-the end; the one before is kept as ``checkpoint.prev.pt``) hold everything the next
+Checkpoints (``job_dir/checkpoint.pt``, at the end and at the iterations that are multiples
+of ``train.checkpoint_every`` once ``train.checkpoint_interval_s`` seconds have passed since
+the last one or the start: :class:`CheckpointClock`; the one before is kept as
+``checkpoint.prev.pt``) hold everything the next
 iteration depends on, so a run resumed with ``train.resume=true`` continues the very same
 stream and ends bit-identical to the uninterrupted run:
 
@@ -197,6 +199,32 @@ def check_format(ckpt: dict, path: Path) -> None:
         )
 
 
+class CheckpointClock:
+    """When the loop writes a checkpoint: at an iteration that is a multiple of ``every``,
+    once ``interval_s`` seconds (wall clock) have passed since the last one (or since the
+    loop started); ``interval_s <= 0``: at every such iteration.
+
+    A checkpoint costs the same whatever the iteration does: DDPG's holds the replay buffer
+    (123 MB for a seed set of the paper study) and its iterations are short (320 frames a
+    seed), so ``every`` alone would write it every few seconds. The interval bounds that
+    cost; a crash loses at most about ``interval_s`` seconds of training. Where checkpoints
+    fall does not change the run: a resumed run continues the same stream from any of them.
+    """
+
+    def __init__(self, every: int, interval_s: float):
+        self.every, self.interval_s = every, interval_s
+        self.last = time.perf_counter()
+
+    def due(self, iteration: int) -> bool:
+        if iteration % self.every:
+            return False
+        now = time.perf_counter()
+        if self.interval_s > 0 and now - self.last < self.interval_s:
+            return False
+        self.last = now
+        return True
+
+
 def save_checkpoint(path: Path, algo: Algorithm, state: LoopState, env, collector) -> None:
     """Write the checkpoint of the run as it is now (see the module docstring)."""
     ckpt = {
@@ -261,11 +289,12 @@ def train_loop(
     bar = Progress(cfg, initial=state.frames, desc=f"{algo.name}/{cfg.controller.name}")
     state.rate = Rate()
     t0 = time.perf_counter()
+    clock = CheckpointClock(cfg.train.checkpoint_every, cfg.train.checkpoint_interval_s)
     try:
         with CPUMonitor() as mon:
             for data in collector if collector is not None else ():
                 iterate(algo, state, data, bar)
-                if state.iteration % cfg.train.checkpoint_every == 0:
+                if clock.due(state.iteration):
                     save_checkpoint(path, algo, state, env, collector)
                     state.curves.flush()
         train_time = time.perf_counter() - t0
@@ -357,8 +386,8 @@ def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> lis
     The loop of :func:`train_loop` for a set: one collector over the grouped env with the
     stacked collection policy, one update of every seed per batch, per-seed statistics and
     curves (the batch split by group), one checkpoint of the whole set
-    (``run.set_dir / "checkpoint.pt"``, every ``train.checkpoint_every`` iterations and at
-    the end; ``train.resume=true`` continues from it), and per seed a ``policy.pt`` in the
+    (``run.set_dir / "checkpoint.pt"``, when :class:`CheckpointClock` says and at the end;
+    ``train.resume=true`` continues from it), and per seed a ``policy.pt`` in the
     single-seed format with its group's norm state.
 
     Returns:
@@ -387,11 +416,12 @@ def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> lis
     for st in loops:
         st.rate = Rate()
     t0 = time.perf_counter()
+    clock = CheckpointClock(cfg.train.checkpoint_every, cfg.train.checkpoint_interval_s)
     try:
         with CPUMonitor() as mon:
             for data in collector if collector is not None else ():
                 iterate_set(algo, loops, data, bar)
-                if loops[0].iteration % cfg.train.checkpoint_every == 0:
+                if clock.due(loops[0].iteration):
                     save_set_checkpoint(path, run.seeds, algo, loops, env, collector)
                     for st in loops:
                         st.curves.flush()

@@ -6,7 +6,9 @@ import pytest
 import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from cps_bench.agents import loop
 from cps_bench.agents.common import Curves, progress_enabled
+from cps_bench.agents.loop import CheckpointClock
 from cps_bench.agents.ppo import make_policy, make_ppo_models
 from cps_bench.assembly import make_env
 from cps_bench.config import ConfigError, load
@@ -200,6 +202,7 @@ def test_progress_quiet(monkeypatch):
         (["algo=ppo", "algo.gamma=1.5"], "algo.gamma"),
         (["algo=ddpg", "algo.noise=pink"], "algo.noise"),
         (["algo=ddpg", "algo.batch_size=0"], "algo.batch_size"),
+        (["train.checkpoint_interval_s=-1"], "train.checkpoint_interval_s"),
     ],
 )
 def test_config_errors_name_the_key(overrides, key):
@@ -211,3 +214,37 @@ def test_config_errors_name_the_key(overrides, key):
 
 def test_algo_none_ignores_the_budget():
     assert load(["train.total_frames=0"]).algo.name == "none"
+
+
+def test_checkpoint_clock(monkeypatch):
+    now = [100.0]
+    monkeypatch.setattr(loop.time, "perf_counter", lambda: now[0])
+    every = CheckpointClock(every=2, interval_s=0)
+    assert [i for i in range(1, 9) if every.due(i)] == [2, 4, 6, 8]
+    clock = CheckpointClock(every=2, interval_s=60)
+    got = []
+    for i in range(1, 13):  # 25 s an iteration
+        now[0] += 25.0
+        if clock.due(i):
+            got.append(i)
+    # 50 s after the start: too early; 100 s: due (a multiple of 2); then 60 s after 100 s
+    assert got == [4, 8, 12]
+
+
+@pytest.mark.parametrize(("interval", "saves"), [(0, 5), (3600, 1)])
+def test_checkpoints_written_by_the_clock(tmp_path, monkeypatch, interval, saves):
+    """Smoke budget: 24 iterations of 200 frames, a checkpoint every 6th (interval 0) and at
+    the end, or only at the end (an interval longer than the run)."""
+    paths = []
+    real = loop.atomic_save
+    monkeypatch.setattr(
+        loop,
+        "atomic_save",
+        lambda obj, path, **kw: (paths.append(obj["iteration"]), real(obj, path, **kw)),
+    )
+    cfg = smoke_cfg(
+        "pid", "ddpg", "train.checkpoint_every=6", f"train.checkpoint_interval_s={interval}"
+    )
+    res = train(cfg, job_dir=tmp_path)
+    assert len(paths) == saves and paths[-1] == 24
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["frames"] == res.frames == 4800
