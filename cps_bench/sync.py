@@ -20,7 +20,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from cps_bench import jobs, traj_summary, tracking
+from cps_bench import jobs, tracking, traj_summary
 
 
 def _kpi_metrics(job_dir: Path) -> tuple[dict[str, float], dict]:

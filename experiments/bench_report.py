@@ -30,7 +30,6 @@ from pathlib import Path
 
 from cps_bench import report
 
-
 READERS = {
     "summary": report.read_trajectories,
     "columns": report.parse_trajectories,

@@ -231,20 +231,28 @@ def test_checkpoint_clock(monkeypatch):
     assert got == [4, 8, 12]
 
 
-@pytest.mark.parametrize(("interval", "saves"), [(0, 5), (3600, 1)])
-def test_checkpoints_written_by_the_clock(tmp_path, monkeypatch, interval, saves):
+def test_checkpoints_written_by_the_clock(tmp_path, monkeypatch):
     """Smoke budget: 24 iterations of 200 frames, a checkpoint every 6th (interval 0) and at
-    the end, or only at the end (an interval longer than the run)."""
-    paths = []
+    the end, or only at the end (an interval longer than the run); the two runs end the
+    same: policy, curves (timing curves aside) and final checkpoint."""
+    saved = []
     real = loop.atomic_save
-    monkeypatch.setattr(
-        loop,
-        "atomic_save",
-        lambda obj, path, **kw: (paths.append(obj["iteration"]), real(obj, path, **kw)),
-    )
-    cfg = smoke_cfg(
-        "pid", "ddpg", "train.checkpoint_every=6", f"train.checkpoint_interval_s={interval}"
-    )
-    res = train(cfg, job_dir=tmp_path)
-    assert len(paths) == saves and paths[-1] == 24
-    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["frames"] == res.frames == 4800
+
+    def save(obj, path, **kw):
+        saved.append(obj["iteration"])
+        real(obj, path, **kw)
+
+    monkeypatch.setattr(loop, "atomic_save", save)
+    runs = {}
+    for interval in (0, 3600):
+        saved.clear()
+        cfg = smoke_cfg(
+            "pid", "ddpg", "train.checkpoint_every=6", f"train.checkpoint_interval_s={interval}"
+        )
+        runs[interval] = train(cfg, job_dir=tmp_path / str(interval))
+        assert saved == ([6, 12, 18, 24, 24] if interval == 0 else [24])
+    a, b = runs[0], runs[3600]
+    assert a.frames == b.frames == 4800
+    pa, pb = _params(a.policy), _params(b.policy)
+    assert pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa)
+    assert _curves(a) == _curves(b)
