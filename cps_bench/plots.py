@@ -6,7 +6,10 @@ figure once more to measure its text: a third of the drawing time of a figure
 (``experiments/job_overhead.py`` times a job's phases); and a process draws every response
 figure of a layout on one reused :class:`ResponseFigure` (its axes and tick objects made
 once): 0.31 → 0.24 s of CPU a figure, the same pixels; PNG compression level 1 instead of
-6: 0.24 → 0.20 s, the files 14 % larger.
+6: 0.24 → 0.20 s, the files 14 % larger. The axis labels sit at fixed places (matplotlib
+otherwise measures every tick label to place them) and the PNG is written as RGB from the
+canvas (the figure is opaque: the alpha channel savefig writes is 255 everywhere; PNG
+filtering and compression are a sixth of a figure's time, a quarter less on three channels).
 """
 
 from __future__ import annotations
@@ -18,12 +21,17 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from cps_bench.evaluate import EvalResult, ScenarioResult  # noqa: E402
 
 
 def _shade(ax, window: tuple[int, int], Ts: float, label: str | None = None) -> None:
     ax.axvspan(window[0] * Ts, window[1] * Ts, color="tab:red", alpha=0.12, lw=0, label=label)
+
+
+DPI = 110
+_AXES_WIDTH_IN = 8 * (0.985 - 0.085)  # the axes' width: figure width x (right - left)
 
 
 def _fixed_layout(fig, height_in: float) -> None:
@@ -44,12 +52,26 @@ class ResponseFigure:
 
     def __init__(self, n_rows: int):
         self.height = 2.2 * n_rows + 0.6
-        self.fig, axes = plt.subplots(n_rows, 1, figsize=(8, self.height), sharex=True)
+        self.fig, axes = plt.subplots(n_rows, 1, figsize=(8, self.height), sharex=True, dpi=DPI)
         self.axes = list(axes)
+        _fixed_layout(self.fig, self.height)
         for ax, label in zip(self.axes, ("output", "u", "parameters"), strict=False):
             ax.set_ylabel(label)
-        self.axes[-1].set_xlabel("t [s]")
-        _fixed_layout(self.fig, self.height)
+            # 0.16 in from the figure's left edge, left of tick labels up to ~0.45 in wide
+            ax.yaxis.set_label_coords(-0.52 / _AXES_WIDTH_IN, 0.5)
+        ax = self.axes[-1]
+        ax.set_xlabel("t [s]")
+        ax_height = ax.get_position().height * self.height
+        ax.xaxis.set_label_coords(0.5, -0.34 / ax_height)  # below the tick labels
+
+    def save(self, path: Path) -> None:
+        """The figure as an RGB PNG (zlib level 1: encoding is a sixth of a figure's time at
+        the default level 6, the file 14 % larger)."""
+        self.fig.canvas.draw()
+        rgba = np.asarray(self.fig.canvas.buffer_rgba())
+        Image.fromarray(np.ascontiguousarray(rgba[..., :3])).save(
+            path, format="png", compress_level=1
+        )
 
     def clear(self) -> None:
         for ax in self.axes:
@@ -119,8 +141,7 @@ def dynamic_response(res: ScenarioResult, result: EvalResult, title: str, path: 
         ax.legend(loc="upper right", fontsize=7, ncol=len(res.param_names))
     rf.autoscale(bands)
     rf.fig.suptitle(f"{title} — scenario {res.scenario}", fontsize=10)
-    rf.fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})  # zlib level 1: encoding
-    # is a sixth of a figure's time at the default level 6, the file 14 % larger
+    rf.save(path)
     return path
 
 
