@@ -204,11 +204,17 @@ def expand(
     return expand_grids(overrides, grids or None, params)
 
 
+PRECHECKED: set[tuple[str, ...]] = set()
+"""The jobs (override lists) :func:`precheck` composed and found good in this process: the
+grids sweeper does not compose them once more before launching them."""
+
+
 def precheck(argv: list[str], *, store: bool = True) -> str | None:
     """The one-line error for the first bad job of the command line, or None.
 
     Checks every job's values and keys, the ``hydra/<group>`` choices and, with
     ``store``, that the tracking store can be used (scheme, writable path, server up).
+    The jobs of a command line found good are noted in :data:`PRECHECKED`.
     """
     overrides, multirun, info = split_args(argv)
     if info:
@@ -233,7 +239,15 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
             err = check_tracking(cfg)
             if err is not None:
                 return err
+    if multirun and not _hydra_keys(jobs):
+        PRECHECKED.update(tuple(job) for job in jobs)
     return None
+
+
+def _hydra_keys(jobs: list[list[str]]) -> bool:
+    """Whether a job sets ``hydra.*`` or a ``hydra/`` group (composed with Hydra's own
+    config, which :func:`compose` leaves out)."""
+    return any(o.lstrip("+~").startswith("hydra") for job in jobs for o in job)
 
 
 def _sweep_key(overrides: list[str]) -> list[str]:

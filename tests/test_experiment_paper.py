@@ -166,3 +166,33 @@ def test_reverse_without_grids_reverses_the_basic_sweep():
         OverridesParser.create().parse_overrides(["seed=0,1,2"]), None
     )
     assert batch == [["seed=2"], ["seed=1"], ["seed=0"]]
+
+
+def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
+    """``python -m cps_bench.run -m ...`` composes every job before Hydra starts; the grids
+    sweeper hands Hydra's own pre-launch composition only the jobs it has not seen."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    from cps_bench import cli
+
+    monkeypatch.setattr(cli, "PRECHECKED", set())
+    composed = []
+    monkeypatch.setattr(BasicSweeper, "validate_batch_is_legal", lambda s, b: composed.extend(b))
+    sweeper = instantiate(compose(["experiment=paper"], return_hydra=True).hydra.sweeper)
+    (batch,) = sweeper.split_arguments(
+        OverridesParser.create().parse_overrides(["experiment=paper"]), None
+    )
+    sweeper.validate_batch_is_legal(batch)  # nothing prechecked: Hydra composes all 22
+    assert composed == batch and len(batch) == 22
+    assert cli.precheck(["-m", "experiment=paper"], store=False) is None
+    assert cli.PRECHECKED == {tuple(job) for job in batch}
+    composed.clear()
+    sweeper.validate_batch_is_legal(batch)
+    assert composed == [] and sweeper.validated == 0
+    other = [*batch[0][:-1], "seed=7"]
+    sweeper.validate_batch_is_legal([*batch, other])
+    assert composed == [other]
+    # a job that sets a hydra key itself (a grid could) is left to Hydra's composition
+    assert cli._hydra_keys([["seed=0", "hydra.job.chdir=false"]])
+    assert cli._hydra_keys([["seed=0"], ["hydra/launcher=joblib"]])
+    assert not cli._hydra_keys([["seed=0", "controller=pid"]])

@@ -125,6 +125,18 @@ class GridsSweeper(BasicSweeper):
         self.grids = list(grids or [])  # resolved when expanded (a registry may have grown)
         self.reverse = reverse
 
+    def validate_batch_is_legal(self, batch) -> None:
+        """Hydra composes every job of a batch before launching it; the jobs that
+        ``python -m cps_bench.run`` composed and checked already in this process
+        (:data:`cps_bench.cli.PRECHECKED`) are not composed again (0.23 s a job: 5 s of
+        the paper study's start-up)."""
+        from cps_bench.cli import PRECHECKED
+
+        rest = [job for job in batch if tuple(job) not in PRECHECKED]
+        self.validated = len(rest)  # what this batch composed (tests)
+        if rest:
+            super().validate_batch_is_legal(rest)
+
     def split_arguments(self, overrides, max_batch_size):  # type: ignore[override]
         if not self.grids and not self.reverse:
             return BasicSweeper.split_arguments(overrides, max_batch_size)
