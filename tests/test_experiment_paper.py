@@ -185,7 +185,7 @@ def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
     sweeper.validate_batch_is_legal(batch)  # nothing prechecked: Hydra composes all 22
     assert composed == batch and len(batch) == 22
     assert cli.precheck(["-m", "experiment=paper"], store=False) is None
-    assert cli.PRECHECKED == {tuple(job) for job in batch}
+    assert {tuple(job) for job in batch} == cli.PRECHECKED
     composed.clear()
     sweeper.validate_batch_is_legal(batch)
     assert composed == [] and sweeper.validated == 0
