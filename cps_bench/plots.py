@@ -10,6 +10,9 @@ once): 0.31 → 0.24 s of CPU a figure, the same pixels; PNG compression level 1
 otherwise measures every tick label to place them) and the PNG is written as RGB from the
 canvas (the figure is opaque: the alpha channel savefig writes is 255 everywhere; PNG
 filtering and compression are a sixth of a figure's time, a quarter less on three channels).
+What every scenario of an episode length shares (the backgrounds and the x axes) is drawn
+once and copied; the rest is drawn on it artist by artist in a full draw's order
+(:meth:`ResponseFigure._draw`), the pixels of a full draw.
 """
 
 from __future__ import annotations
@@ -63,11 +66,45 @@ class ResponseFigure:
         ax.set_xlabel("t [s]")
         ax_height = ax.get_position().height * self.height
         ax.xaxis.set_label_coords(0.5, -0.34 / ax_height)  # below the tick labels
+        self._backgrounds: dict[tuple, object] = {}  # x limits -> the static pixels
+
+    def _dynamic(self, ax) -> list:
+        """What changes between scenarios in ``ax``, in the order ``Axes.draw`` draws it
+        (by zorder, ties in child order): the data, the y axis, the spines, the legend.
+        Not: the background patch, the x axis (its limits are the episode's), the titles."""
+        static = {ax.patch, ax.xaxis, ax.title, ax._left_title, ax._right_title}
+        return sorted((a for a in ax.get_children() if a not in static), key=lambda a: a.zorder)
+
+    def _draw(self) -> None:
+        """Draw the figure: the static part (figure and axes backgrounds, x axes, the same
+        for every scenario of an episode length) from a copy made once per x limits, then
+        the rest, artist by artist, in the order a full draw takes; the pixels of a full
+        draw (``tests/test_plots.py``), in three quarters of its time."""
+        canvas = self.fig.canvas
+        key = tuple(ax.get_xlim() for ax in self.axes)
+        for ax in self.axes:
+            ax.get_ylim()  # autoscaled limits in force before drawing artist by artist
+        dynamic = [a for ax in self.axes for a in self._dynamic(ax)]
+        title = self.fig._suptitle
+        if key not in self._backgrounds:
+            hidden = [a for a in [*dynamic, title] if a is not None and a.get_visible()]
+            for a in hidden:
+                a.set_visible(False)
+            canvas.draw()
+            self._backgrounds[key] = canvas.copy_from_bbox(self.fig.bbox)
+            for a in hidden:
+                a.set_visible(True)
+        canvas.restore_region(self._backgrounds[key])
+        renderer = canvas.get_renderer()
+        for a in dynamic:
+            a.draw(renderer)
+        if title is not None:
+            title.draw(renderer)
 
     def save(self, path: Path) -> None:
         """The figure as an RGB PNG (zlib level 1: encoding is a sixth of a figure's time at
         the default level 6, the file 14 % larger)."""
-        self.fig.canvas.draw()
+        self._draw()
         rgba = np.asarray(self.fig.canvas.buffer_rgba())
         Image.fromarray(np.ascontiguousarray(rgba[..., :3])).save(
             path, format="png", compress_level=1

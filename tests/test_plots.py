@@ -42,19 +42,21 @@ def test_a_reused_figure_draws_what_a_new_one_draws(result, tmp_path):
 
 
 def test_the_rgb_png_is_the_picture_savefig_writes(result, tmp_path):
-    """The figure is opaque: savefig's RGBA has alpha 255 everywhere and the same RGB."""
+    """The static part copied and the rest drawn on it give the pixels of savefig's full
+    draw; the figure is opaque: savefig's RGBA has alpha 255 everywhere."""
     import io
 
     import numpy as np
     from PIL import Image
 
     plots._FIGURES.clear()
-    sc = result.scenarios[1]
-    path = plots.dynamic_response(sc, result, "pid", tmp_path / "fdi.png")
-    ours = np.asarray(Image.open(path))
-    buf = io.BytesIO()
-    plots._FIGURES[3].fig.savefig(buf, format="png", dpi=plots.DPI)
-    theirs = np.asarray(Image.open(buf))
-    assert ours.shape[-1] == 3 and theirs.shape[-1] == 4
-    assert (theirs[..., 3] == 255).all()
-    np.testing.assert_array_equal(ours, theirs[..., :3])
+    for sc in result.scenarios:  # the first draws the static part, the others reuse it
+        path = plots.dynamic_response(sc, result, "pid", tmp_path / f"{sc.scenario}.png")
+        ours = np.asarray(Image.open(path))
+        buf = io.BytesIO()
+        plots._FIGURES[3].fig.savefig(buf, format="png", dpi=plots.DPI)  # a full draw
+        theirs = np.asarray(Image.open(buf))
+        assert ours.shape[-1] == 3 and theirs.shape[-1] == 4
+        assert (theirs[..., 3] == 255).all()
+        np.testing.assert_array_equal(ours, theirs[..., :3])
+    assert len(plots._FIGURES[3]._backgrounds) == 1  # one episode length: one static part
