@@ -578,7 +578,7 @@ def _scenario_rows(res: ScenarioResult, Ts: float) -> list[tuple]:
     E, N = a["y"].shape
     cols = [[res.scenario] * (E * N), _ints(np.repeat(np.arange(E), N))]
     cols.append(_ints(np.tile(np.arange(N), E)))
-    cols.append([repr(round(k * Ts, 10)) for k in range(N)] * E)
+    cols.append(list(map(repr, traj_summary.step_times(N, Ts))) * E)
     cols += [_text(a[k]) for k in ("r", "y", "y_meas", "u", "tau")]
     cols += [_ints(a["attack"]), _ints(np.repeat(a["k_a"], N)), _ints(np.repeat(a["k_b"], N))]
     idx = {name: i for i, name in enumerate(res.param_names)}

@@ -145,7 +145,7 @@ def read_trajectories(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], tup
     file (:mod:`cps_bench.traj_summary`); they are taken from there while the file has the
     bytes they were written for.
     """
-    cached = traj_summary.read(path, path.read_bytes())
+    cached = traj_summary.read(path)
     return cached if cached is not None else parse_trajectories(path)
 
 

@@ -37,9 +37,9 @@ def digest(data: bytes) -> str:
     return hashlib.blake2b(data, digest_size=16).hexdigest()
 
 
-def first_episode_times(N: int, Ts: float) -> np.ndarray:
-    """The ``t`` column of one episode as the CSV holds it (``repr(round(k Ts, 10))``)."""
-    return np.array([round(k * Ts, 10) for k in range(N)], dtype=float)
+def step_times(N: int, Ts: float) -> list[float]:
+    """The ``t`` column of one episode: ``round(k Ts, 10)`` (the CSV holds their ``repr``)."""
+    return [round(k * Ts, 10) for k in range(N)]
 
 
 def write(csv_path: Path, scenarios: Sequence, Ts: float) -> Path | None:
@@ -59,7 +59,7 @@ def write(csv_path: Path, scenarios: Sequence, Ts: float) -> Path | None:
         a = res.arrays
         r_all, y_all = a["r"].astype(float), a["y"].astype(float)
         N = r_all.shape[1]
-        t.append(first_episode_times(N, Ts))
+        t.append(np.array(step_times(N, Ts)))
         r.append(r_all[0])
         y.append(y_all[0])
         attack.append(a["attack"][0].astype(np.int64).astype(float))
@@ -91,16 +91,16 @@ def _cat(parts: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def read(csv_path: Path, data: bytes) -> tuple[Trajectories, tuple | None] | None:
-    """The report's ``(trajectories, (n, Σ|e|, Σe²))`` of the CSV whose bytes are ``data``,
-    from its summary; ``None`` when there is none, it is unreadable, of another version, or
-    written for other bytes."""
+def read(csv_path: Path) -> tuple[Trajectories, tuple | None] | None:
+    """The report's ``(trajectories, (n, Σ|e|, Σe²))`` of ``csv_path`` from its summary;
+    ``None`` when there is none, it is unreadable, of another version, or written for other
+    bytes than the CSV's."""
     path = path_of(csv_path)
     if not path.is_file():
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            if int(z["version"]) != VERSION or str(z["digest"]) != digest(data):
+            if int(z["version"]) != VERSION or str(z["digest"]) != digest(csv_path.read_bytes()):
                 return None
             names, lengths = [str(s) for s in z["scenarios"]], z["lengths"]
             cols = {k: z[k] for k in ("t", "r", "y", "attack")}

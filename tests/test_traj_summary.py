@@ -58,7 +58,7 @@ def test_summary_gives_what_parsing_the_file_gives(tmp_path):
     traj, _ = write_csvs(_result(), tmp_path)
     summary = traj_summary.path_of(traj)
     assert summary.name == "trajectories.summary.npz" and summary.is_file()
-    from_summary = traj_summary.read(traj, traj.read_bytes())
+    from_summary = traj_summary.read(traj)
     assert from_summary is not None
     parsed = report._trajectory_columns(traj.read_text())
     _same(from_summary, parsed)
@@ -77,7 +77,7 @@ def test_summary_is_not_taken_for_other_bytes(tmp_path):
     cells[5] = "123.5"  # y of the first row: the first episode of "none"
     lines[1] = ",".join(cells)
     traj.write_text("\n".join(lines) + "\n")
-    assert traj_summary.read(traj, traj.read_bytes()) is None
+    assert traj_summary.read(traj) is None
     got = report.read_trajectories(traj)
     assert got[0]["none"]["y"][0] == 123.5
     _same(got, report._trajectory_columns(traj.read_text()))
@@ -97,7 +97,7 @@ def test_damaged_summary_falls_back_to_the_file(tmp_path, damage):
         fields["version"] = np.int64(traj_summary.VERSION + 1)
         with summary.open("wb") as f:
             np.savez(f, **fields)
-    assert traj_summary.read(traj, traj.read_bytes()) is None
+    assert traj_summary.read(traj) is None
     _same(report.read_trajectories(traj), report._trajectory_columns(traj.read_text()))
 
 
@@ -114,7 +114,7 @@ def test_no_summary_where_the_reader_would_not_take_the_file(tmp_path):
 def test_summary_of_a_result_without_scenarios(tmp_path):
     traj, _ = write_csvs(_result(names=()), tmp_path)
     assert report.read_trajectories(traj) == ({}, None)
-    assert traj_summary.read(traj, traj.read_bytes()) == ({}, None)
+    assert traj_summary.read(traj) == ({}, None)
 
 
 def test_sync_does_not_log_the_summary(tmp_path):
