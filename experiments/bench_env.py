@@ -129,6 +129,9 @@ def variants(num_envs: int, cfg) -> dict:
     env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     actions = [env.action_spec.rand() for _ in range(8)]
     out = {"full": stepper(env, actions)}
+    generic = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    generic.fast_chain = None  # TorchRL's transform step instead of CPSEnv's fast step
+    out["transforms"] = stepper(generic, actions)
 
     raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     raw_env.reset()
@@ -213,7 +216,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = load(["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK])
     rows = []
-    names = ("full", "raw", "floor", "floor_base", "numpy_float64", "numpy_float32")
+    names = ("full", "transforms", "raw", "floor", "floor_base", "numpy_float64", "numpy_float32")
     print(
         f"{'num_envs':>9} "
         + " ".join(f"{n + ' ms':>18}" for n in names)

@@ -539,17 +539,22 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         return observation_spec
 
     # -- the two paths -----------------------------------------------------------------------
-    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def command(self, y: torch.Tensor, r: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
+        """``u_k`` ([B]) from the measurement ``y`` and reference ``r`` of step ``k`` and the
+        agent's ``action`` (``None`` for a wrapper that is not tuned); times the control
+        computation and moves ``u`` to ``u_prev``."""
         t0 = time.perf_counter_ns()
-        y = self.measurement(tensordict)
-        r = tensordict.get(("ref", "r"))
-        action = tensordict.get("action") if self.tunable else None
         u = self.control(r - y, y, r, action)
         self.last_compute_ns = dt = time.perf_counter_ns() - t0
         if dt > self.compute_ns_max:
             self.compute_ns_max = dt
         st = self.st
         st.u_prev, st.u = st.u, u
+        return u
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action") if self.tunable else None
+        u = self.command(self.measurement(tensordict), tensordict.get(("ref", "r")), action)
         tensordict.set("action", u.unsqueeze(-1))
         return tensordict
 
@@ -598,18 +603,27 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
             z = self.norm.normalise(flat[:, :n].T).T
         return torch.cat((z, flat[:, n:]), -1).reshape(raw.shape)
 
+    def observed(self, y, r, s, mask: torch.Tensor | None = None) -> dict:
+        """The wrapper's output entries for measurement ``y``, reference ``r`` and ``s_k``:
+        ``{"observation", ("observation_raw"), "controller": {"u", "params"}}``."""
+        st = self.st
+        out = {"observation": self.observation(y, r, s, mask)}
+        if self.emit_raw:
+            out["observation_raw"] = self._raw
+        out["controller"] = {"u": st.u, "params": st.params if self.n_params else self._no_params}
+        return out
+
     def _observe(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> TensorDictBase:
         y = td.get("y_meas")
         if self.detector_features:
             alarm = td.get(("detector", "alarm"))
             self._det_rows = [td.get(("detector", "stat")), alarm.to(y.dtype)]
-        obs = self.observation(y, td.get(("ref", "r")), td.get(("ref", "s")), mask)
-        td.set("observation", obs)
-        if self.emit_raw:
-            td.set("observation_raw", self._raw)
-        st = self.st
-        td.set(("controller", "u"), st.u)
-        td.set(("controller", "params"), st.params if self.n_params else self._no_params)
+        out = self.observed(y, td.get(("ref", "r")), td.get(("ref", "s")), mask)
+        controller = out.pop("controller")
+        for key, value in out.items():
+            td.set(key, value)
+        for key, value in controller.items():
+            td.set(("controller", key), value)
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -19,9 +19,9 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Transform, TransformedEnv
 
 
 class BufferState:
@@ -103,6 +103,94 @@ class CPSEnv(TransformedEnv):
     so its state dict is added under ``base_env.``.
     """
 
+    # (channel, attack, controller wrapper, reward) when the chain is the standard one and
+    # the step may skip TorchRL's transform machinery (set by ``cps_bench.assembly``)
+    fast_chain: tuple | None = None
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The step of :attr:`fast_chain` on tensors, or ``TransformedEnv``'s.
+
+        Both give the same tensordict, bit for bit (the fast one computes the same values in
+        the same order, without the transforms' tensordict traffic); an input that carries
+        a ``"next"`` or ``"_step"`` entry always takes ``TransformedEnv``'s step.
+        """
+        plan = self._fast_plan()
+        if (
+            plan is None
+            or type(tensordict) is not TensorDict
+            or "next" in tensordict._tensordict
+            or "_step" in tensordict._tensordict
+        ):
+            return super()._step(tensordict)
+        (channel, attack, ctrl, reward), extras = plan
+        plant = self.base_env
+        y0 = tensordict.get("y_meas")
+        r0 = tensordict.get(("ref", "r"))
+        action = tensordict.get("action") if ctrl.tunable else None
+        # the inverse path: the wrapper's command, then an actuator attack on it
+        u = ctrl.command(y0, r0, action).unsqueeze(-1)
+        u = attack.commanded(tensordict.get(("plant", "k")), u)
+        if extras:  # what their _step sees as the input: the root with the plant's command
+            tensordict = tensordict.clone(False).set("action", u)
+        u, truncated = plant.advance_step(u)
+        values, ref = plant.output_values(u, plant.time_constant())
+        k = values["k"]
+        # the measurement path: channel, sensor attack, observation, reward
+        y, active = attack.observed(k, channel.measure(k, values["y"]))
+        obs = ctrl.observed(y, ref["r"], ref["s"])
+        r = reward.reward(r0 - y0, ref["r"] - y, ctrl.st.u, truncated.reshape(plant.num_envs))
+        bs, dev, new = self.batch_size, self.device, TensorDict._new_unsafe
+        out = {
+            "plant": new(values, batch_size=bs, device=dev),
+            "ref": new(ref, batch_size=bs, device=dev),
+            "reward": r.unsqueeze(-1),
+            "done": truncated,
+            "terminated": torch.zeros_like(truncated),
+            "truncated": truncated.clone(),
+            "y_meas": y,
+            "attack": new({"active": active, "id": attack.ids}, batch_size=bs, device=dev),
+        }
+        entries = obs.pop("controller")
+        out.update(obs)
+        out["controller"] = new(entries, batch_size=bs, device=dev)
+        out = new(out, batch_size=bs, device=dev)
+        for t in extras:  # transforms appended after the reward (e.g. RewardSum)
+            out = t._step(tensordict, out)
+        return out
+
+    def _fast_plan(self) -> tuple | None:
+        """``(fast_chain, extras)`` while the transforms are :attr:`fast_chain` followed by
+        transforms without an inverse path (``extras``, run as ``TransformedEnv`` runs them),
+        else ``None``; recomputed when a transform is appended."""
+        chain = self.fast_chain
+        if chain is None:
+            return None
+        ts = self.transform.transforms
+        key = (len(ts), id(ts[-1]))
+        cached = self.__dict__.get("_plan")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        plan = None
+        if len(ts) >= len(chain) and all(a is b for a, b in zip(ts, chain)):
+            extras = list(ts[len(chain) :])
+            if all(not t.in_keys_inv and type(t)._inv_call is Transform._inv_call for t in extras):
+                plan = (chain, extras)
+        self.__dict__["_plan"] = (key, plan)
+        return plan
+
+    # step_and_maybe_reset's move to the next root through FastStepMDP (False: TorchRL's)
+    fast_step_mdp: bool = True
+
+    @property
+    def _step_mdp(self):
+        generic = TransformedEnv._step_mdp.fget(self)
+        if not self.fast_step_mdp:
+            return generic
+        fast = self.__dict__.get("_fast_mdp")
+        if fast is None or fast.generic is not generic:  # specs changed: a new generic one
+            fast = self.__dict__["_fast_mdp"] = FastStepMDP(generic)
+        return fast
+
     def state_dict(self, *args, **kwargs) -> OrderedDict:
         out = OrderedDict(
             (BASE_PREFIX + k, v) for k, v in self.base_env.state_dict(*args, **kwargs).items()
@@ -117,3 +205,64 @@ class CPSEnv(TransformedEnv):
         rest = OrderedDict((k, v) for k, v in state_dict.items() if not k.startswith(BASE_PREFIX))
         self.base_env.load_state_dict(base, **kwargs)
         self.transform.load_state_dict(rest, **kwargs)
+
+
+class FastStepMDP:
+    """TorchRL's ``_StepMDP`` (the root of step ``t+1`` from the output of step ``t``) on
+    the entries' dicts directly, for plain ``TensorDict`` inputs; anything else goes to it.
+
+    The root keeps every entry of step ``t``'s root but ``"next"``, the done, reset and
+    reward keys (nested entries shallow-copied), then takes the observation and done
+    entries of ``"next"``: a nested entry is the root's one updated with them. Key order,
+    values and batch sizes are those ``_StepMDP`` gives (tests/envs/test_fast_step.py).
+
+    Args:
+        generic: the environment's ``_StepMDP`` (keep other entries, drop the reward, keep
+            the action): what is replicated and what takes the inputs not covered.
+    """
+
+    def __init__(self, generic):
+        self.generic = generic
+        excl, take = generic.exclude_from_root, generic.keys_from_next
+        flat = all(v is None for v in excl.values()) and all(
+            v is None or all(w is None for w in v.values()) for v in take.values()
+        )
+        ok = generic.keep_other and not generic.exclude_action and flat
+        self.exclude = frozenset(excl) if ok else None
+        self.take = [(k, None if v is None else list(v)) for k, v in take.items()]
+
+    def __call__(self, tensordict):
+        if self.exclude is None or type(tensordict) is not TensorDict:
+            return self.generic(tensordict)
+        src = tensordict._tensordict
+        nxt = src.get("next")
+        if type(nxt) is not TensorDict:
+            return self.generic(tensordict)
+        new = TensorDict._new_unsafe
+        out = {}
+        for key, value in src.items():
+            if key not in self.exclude:
+                out[key] = value if type(value) is torch.Tensor else value.copy()
+        nsrc = nxt._tensordict
+        for key, leaves in self.take:
+            value = nsrc.get(key)
+            if value is None:
+                continue
+            if leaves is None:
+                out[key] = value if type(value) is torch.Tensor else value.copy()
+                continue
+            base = out.get(key)
+            if type(value) is not TensorDict or (base is not None and type(base) is not TensorDict):
+                return self.generic(tensordict)
+            same = base is not None and base.batch_size == value.batch_size
+            entries = dict(base._tensordict) if same else {}
+            vsrc = value._tensordict
+            for leaf in leaves:
+                v = vsrc.get(leaf)
+                if v is not None:
+                    if type(v) is not torch.Tensor:
+                        return self.generic(tensordict)
+                    entries[leaf] = v
+            dev = base.device if same else value.device
+            out[key] = new(entries, batch_size=value.batch_size, device=dev)
+        return new(out, batch_size=tensordict.batch_size, device=tensordict.device)

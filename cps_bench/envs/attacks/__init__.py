@@ -276,6 +276,24 @@ class Attack(FreshOnLoad, Transform):
             )
         return out, window & self.attacked
 
+    def observed(self, k: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The measurement path at step ``k``: ``(y_meas, active)``.
+
+        A sensor attack corrupts ``y`` (``"y_meas"`` after the channel); an actuator attack
+        leaves it and only flags its window.
+        """
+        if self.actuator:
+            return y, self.timing.window(k) & self.attacked
+        return self.corrupt(k, y)
+
+    def commanded(self, k: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The plant input path at step ``k``: ``u`` (any shape of ``[B]`` elements) as the
+        plant receives it (an actuator attack corrupts it unless ``protect_actuator``)."""
+        if not self.actuator:
+            return u
+        u_att, _ = self.corrupt(k, u.reshape(self.num_envs))
+        return u if self.protect_actuator else u_att.reshape(u.shape)
+
     def _flags(self, td: TensorDictBase, k: torch.Tensor, active: torch.Tensor | None = None):
         if active is None:
             active = self.timing.window(k) & self.attacked
@@ -284,22 +302,17 @@ class Attack(FreshOnLoad, Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         k = next_tensordict.get(("plant", "k"))
-        if self.actuator:
-            self._flags(next_tensordict, k)
-            return next_tensordict
-        y, active = self.corrupt(k, next_tensordict.get("y_meas"))
-        next_tensordict.set("y_meas", y)
+        y, active = self.observed(k, next_tensordict.get("y_meas"))
+        if not self.actuator:
+            next_tensordict.set("y_meas", y)
         self._flags(next_tensordict, k, active)
         return next_tensordict
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.actuator:
             return tensordict
-        k = tensordict.get(("plant", "k"))
-        u = tensordict.get("action")
-        u_att, _ = self.corrupt(k, u.reshape(self.num_envs))
-        if not self.protect_actuator:
-            tensordict.set("action", u_att.reshape(u.shape))
+        u = self.commanded(tensordict.get(("plant", "k")), tensordict.get("action"))
+        tensordict.set("action", u)
         return tensordict
 
     def _reset(

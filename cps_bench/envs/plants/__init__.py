@@ -213,14 +213,16 @@ class Plant(FreshOnLoad, EnvBase):
         )
 
     # -- the env -----------------------------------------------------------------------------
-    def _output(self, u: torch.Tensor, tau: torch.Tensor) -> dict:
+    def output_values(self, u: torch.Tensor, tau: torch.Tensor) -> tuple[dict, dict]:
+        """The ``"plant"`` and ``"ref"`` entries of the output now, as two plain dicts."""
         k = self.st.k
         kk = k.clamp(max=self.n_steps)
         r, s = self.r_table.index_select(0, kk), self.s_table.index_select(0, kk)
-        return {
-            "plant": self._td({"y": self.output(), "tau": tau, "u": u, "k": k}),
-            "ref": self._td({"r": r, "s": s}),
-        }
+        return {"y": self.output(), "tau": tau, "u": u, "k": k}, {"r": r, "s": s}
+
+    def _output(self, u: torch.Tensor, tau: torch.Tensor) -> dict:
+        plant, ref = self.output_values(u, tau)
+        return {"plant": self._td(plant), "ref": self._td(ref)}
 
     def _td(self, source: dict) -> TensorDict:
         """A TensorDict of the batch shape without re-validating tensors built here.
@@ -240,12 +242,20 @@ class Plant(FreshOnLoad, EnvBase):
         out.update(done=zeros, terminated=zeros, truncated=zeros.clone())
         return self._td(out)
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def advance_step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step with the commanded input ``action`` (``[B, 1]``): ``(u, truncated)``.
+
+        ``u`` ([B]) is the saturated input that acted, ``truncated`` ([B, 1] bool) marks the
+        episodes that reached their last step.
+        """
         cfg, st = self.cfg, self.st
-        u = tensordict.get("action").reshape(self.num_envs).clamp(cfg.u_min, cfg.u_max)
+        u = action.reshape(self.num_envs).clamp(cfg.u_min, cfg.u_max)
         self.advance(u)
         st.k = st.k + 1
-        truncated = (st.k >= self.n_steps).unsqueeze(-1)
+        return u, (st.k >= self.n_steps).unsqueeze(-1)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        u, truncated = self.advance_step(tensordict.get("action"))
         out = self._output(u, self.time_constant())
         out.update(
             reward=torch.zeros((self.num_envs, 1), dtype=self.dtype),

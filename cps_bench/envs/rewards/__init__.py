@@ -88,22 +88,30 @@ class Reward(FreshOnLoad, Transform):
             u = tensordict.get("action").reshape(self.num_envs)
         return u
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+    def reward(
+        self, e_prev: torch.Tensor, e: torch.Tensor, u: torch.Tensor, last: torch.Tensor
+    ) -> torch.Tensor:
+        """``r_k`` ([B]) of the move from error ``e_prev`` to ``e`` under the command ``u``;
+        ``last`` ([B] bool) marks the episodes at their last step. Updates the integral
+        and ``u_prev``."""
         cfg, st = self.cfg, self.st
-        e_prev = self._error(tensordict)
-        e = self._error(next_tensordict)
         integ = (st.integ + e * self.Ts).clamp(-cfg.i_max, cfg.i_max)
-        u = self._command(tensordict, next_tensordict)
         r = self.perf(e, e_prev, integ, st.integ, cfg)
         r = r - effort_cost(u - st.u_prev, u, cfg)
         if cfg.cost:
             r = r - cfg.cost * e * e
-        last = next_tensordict.get("truncated").reshape(self.num_envs)
         if bool(last.any()):
             r = torch.where(last, r + terminal_reward(e, cfg), r)
         st.integ = integ
         st.u_prev = u
-        next_tensordict.set("reward", r.unsqueeze(-1))
+        return r
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        e_prev = self._error(tensordict)
+        e = self._error(next_tensordict)
+        u = self._command(tensordict, next_tensordict)
+        last = next_tensordict.get("truncated").reshape(self.num_envs)
+        next_tensordict.set("reward", self.reward(e_prev, e, u, last).unsqueeze(-1))
         return next_tensordict
 
     def _reset(
