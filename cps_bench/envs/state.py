@@ -106,6 +106,9 @@ class CPSEnv(TransformedEnv):
     # (channel, attack, controller wrapper, reward) when the chain is the standard one and
     # the step may skip TorchRL's transform machinery (set by ``cps_bench.assembly``)
     fast_chain: tuple | None = None
+    # False (on the class: every env) turns both shortcuts off, the fast step and
+    # FastStepMDP: TorchRL's own step, e.g. to compare (experiments/bench_env_train.py)
+    shortcuts: bool = True
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The step of :attr:`fast_chain` on tensors, or ``TransformedEnv``'s.
@@ -163,7 +166,7 @@ class CPSEnv(TransformedEnv):
         transforms without an inverse path (``extras``, run as ``TransformedEnv`` runs them),
         else ``None``; recomputed when a transform is appended."""
         chain = self.fast_chain
-        if chain is None:
+        if chain is None or not self.shortcuts:
             return None
         ts = self.transform.transforms
         key = (len(ts), id(ts[-1]))
@@ -184,7 +187,7 @@ class CPSEnv(TransformedEnv):
     @property
     def _step_mdp(self):
         generic = TransformedEnv._step_mdp.fget(self)
-        if not self.fast_step_mdp:
+        if not (self.fast_step_mdp and self.shortcuts):
             return generic
         fast = self.__dict__.get("_fast_mdp")
         if fast is None or fast.generic is not generic:  # specs changed: a new generic one

@@ -1,0 +1,117 @@
+"""Training CPU time of a seed set with the environment's shortcuts on (``fast``) and off.
+
+``CPSEnv.shortcuts`` switches both of the environment's shortcuts, the fast step over the
+standard chain and ``FastStepMDP`` (docs/model.md); off, every step goes through TorchRL's
+transform step and ``_StepMDP``. Both sides train the same seed set (``train_seeds``, the
+way the sweep trains a configuration: RL-PID, the default hyper-parameters, ``--frames`` per
+seed) in this process, alternating which goes first, one torch thread. Each side is timed
+around the whole call (CPU seconds of this process and wall seconds; medians over
+``--repeats``), and the two sides' ``policy.pt`` files must hold the same tensors (the
+shortcuts change no result): ``identical`` in the JSON, and the script exits non-zero if not.
+
+    python experiments/bench_env_train.py --out experiments/results/bench_env_train.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from cps_bench.config import load
+from cps_bench.envs.state import CPSEnv
+from cps_bench.training import train_seeds
+
+
+def run(cfg, seeds: list[int], root: Path, shortcuts: bool) -> tuple[float, float]:
+    CPSEnv.shortcuts = shortcuts
+    try:
+        c0, w0 = time.process_time(), time.perf_counter()
+        train_seeds(cfg, seeds, [root / f"seed_{s}" for s in seeds])
+        return time.process_time() - c0, time.perf_counter() - w0
+    finally:
+        CPSEnv.shortcuts = True
+
+
+def same_policies(a: Path, b: Path, seeds: list[int]) -> bool:
+    for s in seeds:
+        pa = torch.load(a / f"seed_{s}" / "policy.pt", weights_only=False)
+        pb = torch.load(b / f"seed_{s}" / "policy.pt", weights_only=False)
+        if not _equal(pa, pb):
+            return False
+    return True
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict):
+        return set(a) == set(b) and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
+    cfg = load(["controller=pid", f"algo={algo}", f"train.total_frames={frames}"])
+    cfg.train.progress = False
+    times: dict[str, list[tuple[float, float]]] = {"fast": [], "transforms": []}
+    identical = True
+    with tempfile.TemporaryDirectory() as tmp:
+        for rep in range(repeats):
+            sides = [("fast", True), ("transforms", False)]
+            for name, on in sides if rep % 2 == 0 else sides[::-1]:
+                times[name].append(run(cfg, seeds, Path(tmp) / f"r{rep}_{name}", on))
+                print(f"  {algo} rep {rep} {name}: cpu {times[name][-1][0]:.1f} s", flush=True)
+            identical &= same_policies(Path(tmp) / f"r{rep}_fast", Path(tmp) / f"r{rep}_transforms", seeds)
+    med = {
+        name: {
+            "cpu_s": statistics.median(c for c, _ in v),
+            "wall_s": statistics.median(w for _, w in v),
+            "runs": [{"cpu_s": c, "wall_s": w} for c, w in v],
+        }
+        for name, v in times.items()
+    }
+    return {
+        "algo": algo,
+        "controller": "pid",
+        "frames_per_seed": frames,
+        **med,
+        "fast_over_transforms_cpu": med["fast"]["cpu_s"] / med["transforms"]["cpu_s"],
+        "identical": identical,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--frames", type=int, default=24_000)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--algos", nargs="+", default=["ppo", "ddpg"])
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    seeds = list(range(args.seeds))
+    out = {
+        "seeds": seeds,
+        "repeats": args.repeats,
+        "threads": 1,
+        "results": [bench(a, args.frames, seeds, args.repeats) for a in args.algos],
+    }
+    print(json.dumps(out, indent=2))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(out, indent=2) + "\n")
+    if not all(r["identical"] for r in out["results"]):
+        print("the two sides trained different policies", file=sys.stderr)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
