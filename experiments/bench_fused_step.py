@@ -1,0 +1,331 @@
+"""What one fused step would give: the RL-PID step's arithmetic as one pure torch function.
+
+``make_fused_step(env)`` writes the step of ``bench_env.py``'s environment (LPV plant, lossy
+channel, the training attack mix on the sensor, RL-PID with incremented gains, the paper's
+observation, ``lya`` reward) as one function of tensors. The state goes in and comes out;
+the four draws of a step (channel noise, drop, delay, attack noise) are taken outside it,
+from the environment's own generator and in the environment's order. That makes the function
+a candidate for ``torch.compile`` as one graph (the generator calls cannot be traced). A
+reset is the environment's own (``env.reset()``, the state read back). The script checks the
+function, eager and compiled, against ``make_env``'s env over two episodes and a reset, with
+the same actions; every observation and reward must be equal bit for bit (exit 1 if not).
+It then times, interleaved in one process (one torch thread, CPU ms per step, medians):
+
+* ``env``: ``make_env``'s environment through ``step_and_maybe_reset`` (what ``bench_env.py``
+  calls ``full``);
+* ``fused_eager`` and ``fused_compiled``: the function with its draws, eager and compiled
+  (the compile time of the first call is reported apart);
+* ``numpy``: ``experiments/numpy_env.py``'s float64 kernel.
+
+The fused function has no TensorDicts and no TorchRL step: it measures what the arithmetic of
+one step can cost, not a drop-in environment.
+
+    python experiments/bench_fused_step.py --out experiments/results/bench_fused_step.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from cps_bench.assembly import make_env
+from cps_bench.config import load
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
+
+OVERRIDES = ["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK]
+STATE = (
+    "x", "k", "params", "integ", "deriv", "e_prev", "u", "pend_val", "pend_idx", "last_val",
+    "last_idx", "now", "hold", "n_sum", "n_sq", "n_count", "r_integ", "r_uprev", "y0",
+)  # fmt: skip
+FIXED = ("a", "b", "k_a", "k_b", "c_drift", "c_noise", "c_fdi", "dos_mine")
+
+
+def check_task(env) -> None:
+    """The function covers this task only: refuse anything else with the reason."""
+    plant = env.base_env
+    channel, attack, ctrl, reward = list(env.transform)
+    pc, rc = plant.cfg, reward.cfg
+    ok = (
+        type(plant).__name__ == "LPVPlant"
+        and pc.tau_schedule == "episode"
+        and channel.cfg.enabled
+        and not attack.actuator
+        and type(ctrl).__name__ == "PIDWrapper"
+        and ctrl.action_map.mode == "increment"
+        and ctrl.features is None
+        and not ctrl.emit_raw
+        and rc.name == "lya"
+        and rc.shaping_gamma == 1.0
+        and rc.du_penalty == "abs"
+        and not rc.cost
+        and "replay" not in attack.types
+    )
+    if not ok:
+        raise ValueError(f"the fused step covers {OVERRIDES} only")
+
+
+def make_fused_step(env):
+    """``step(fixed, state, noise, drop, delay, attack_noise, action) -> (state, obs, reward)``."""
+    plant = env.base_env
+    channel, attack, ctrl, reward = list(env.transform)
+    pc, ch, cc, rc = plant.cfg, channel.cfg, ctrl.cfg, reward.cfg
+    Ts, N, S = pc.Ts, plant.n_steps, channel.slots
+    low, high = ctrl.param_low, ctrl.param_high
+    r_table, s_table, bias = plant.r_table, plant.s_table, channel.bias_table
+    wrap, succ = channel.wrap, channel.succ
+    eps, clip, ad = ctrl.norm.eps, ctrl.norm.clip, cc.alpha_d
+
+    def step(f: dict, s: dict, noise, drop, delay, att_noise, action):
+        # the PID wrapper (inverse path): gains, then the law on the measurement
+        y0, k = s["y0"], s["k"]
+        r0 = r_table.index_select(0, k)
+        e = r0 - y0
+        params = torch.clamp(s["params"] + action, low, high)
+        integ = (s["integ"] + e * Ts).clamp(-cc.i_max, cc.i_max)
+        deriv = (1.0 - ad) * s["deriv"] + (ad / Ts) * (e - s["e_prev"])
+        kp, ki, kd = params.unbind(-1)
+        u = (kp * e + ki * integ + kd * deriv).clamp(pc.u_min, pc.u_max)
+        # the plant
+        x = f["a"] * s["x"] + f["b"] * u.clamp(pc.u_min, pc.u_max)
+        k = k + 1
+        last = k >= N
+        # the channel: the packet's arrival row, the newest arrival, the drift
+        row = wrap.index_select(0, s["now"] + delay).masked_fill(drop < ch.p_drop, S).unsqueeze(0)
+        pend_val = s["pend_val"].scatter(0, row, (x + ch.noise_std * noise).unsqueeze(0))
+        pend_idx = s["pend_idx"].scatter(0, row, k.unsqueeze(0))
+        now = s["now"].unsqueeze(0)
+        cand_idx, cand_val = pend_idx.gather(0, now)[0], pend_val.gather(0, now)[0]
+        pend_idx = pend_idx.scatter(0, now, -1)
+        fresh = cand_idx > s["last_idx"]
+        last_val = torch.where(fresh, cand_val, s["last_val"])
+        last_idx = torch.where(fresh, cand_idx, s["last_idx"])
+        y = last_val + bias.index_select(0, k.clamp(max=N))
+        # the attack effects in the registry's order: drift, noise, DoS, FDI
+        window = (k >= f["k_a"]) & (k < f["k_b"])
+        ym = torch.where(window, y + f["c_drift"] * (k - f["k_a"]).to(y.dtype), y)
+        ym = torch.where(window, ym + f["c_noise"] * att_noise, ym)
+        hold = torch.where(k == f["k_a"], y, s["hold"])
+        ym = torch.where(window & f["dos_mine"], hold, ym)
+        ym = torch.where(window, ym + f["c_fdi"], ym)
+        # the observation: running normaliser (float64 sums), scaled gains, s_k
+        kk = k.clamp(max=N)
+        r, sk = r_table.index_select(0, kk), s_table.index_select(0, kk)
+        z = torch.stack([ym, r, r - ym, u])
+        n_sum = s["n_sum"] + z.sum(-1, dtype=torch.float64)
+        n_sq = s["n_sq"] + (z * z).sum(-1, dtype=torch.float64)
+        n_count = s["n_count"] + z.shape[-1]
+        mean = n_sum / n_count
+        var = (n_sq / n_count - mean.square()).clamp(min=0.0)
+        loc = mean.to(z.dtype).unsqueeze(-1)
+        scale = (var + eps).sqrt().reciprocal().to(z.dtype).unsqueeze(-1)
+        zn = ((z - loc) * scale).clamp(-clip, clip)
+        pf = (params - low) / (high - low)
+        obs = torch.cat([zn, pf.T, sk.unsqueeze(0)]).T
+        # the reward: lya, effort, the terminal reward at the last step
+        en = r - ym
+        ri = (s["r_integ"] + en * Ts).clamp(-rc.i_max, rc.i_max)
+        v_prev = e * e + rc.lambda_i * s["r_integ"] * s["r_integ"]
+        rew = rc.kappa * (v_prev - (en * en + rc.lambda_i * ri * ri))
+        rew = rew - (rc.beta_du * (u - s["r_uprev"]).abs() + rc.gamma_u * u * u)
+        p_obs = (1.0 - (en.abs() / rc.e_max).clamp(max=1.0)).clamp(min=0.0)
+        rew = torch.where(last, rew + (rc.r_fail + (rc.r_win - rc.r_fail) * p_obs), rew)
+        new = dict(
+            x=x, k=k, params=params, integ=integ, deriv=deriv, e_prev=e, u=u,
+            pend_val=pend_val, pend_idx=pend_idx, last_val=last_val, last_idx=last_idx,
+            now=succ.index_select(0, s["now"]), hold=hold, n_sum=n_sum, n_sq=n_sq,
+            n_count=n_count, r_integ=ri, r_uprev=u, y0=ym,
+        )  # fmt: skip
+        return new, obs, rew
+
+    return step
+
+
+def read_state(env, td) -> tuple[dict, dict]:
+    """``(fixed, state)`` of ``env`` after its reset ``td`` (copies: the env is not touched)."""
+    plant = env.base_env
+    channel, attack, ctrl, reward = list(env.transform)
+    eff = {type(e).__name__: e for e in attack.effects}
+    a, b = plant._coefficients(plant.tau_at(plant.st.k))
+    fixed = dict(
+        a=a, b=b, k_a=attack.timing.k_a, k_b=attack.timing.k_b, c_drift=eff["Drift"].coef,
+        c_noise=eff["Noise"].coef, c_fdi=eff["FDI"].coef, dos_mine=eff["DoS"].mine,
+    )  # fmt: skip
+    cs, ks = ctrl.st, channel.st
+    state = dict(
+        x=plant.st.x, k=plant.st.k, params=cs.params, integ=cs.integ, deriv=cs.deriv,
+        e_prev=cs.e_prev, u=cs.u, pend_val=ks.pend_val, pend_idx=ks.pend_idx,
+        last_val=ks.last_val, last_idx=ks.last_idx, now=ks.now, hold=eff["DoS"]._buffers["hold"],
+        n_sum=ctrl.norm.sum, n_sq=ctrl.norm.sum_sq, n_count=ctrl.norm.count,
+        r_integ=reward.st.integ, r_uprev=reward.st.u_prev, y0=td.get("y_meas"),
+    )  # fmt: skip
+    return {k: v.clone() for k, v in fixed.items()}, {k: v.clone() for k, v in state.items()}
+
+
+class FusedRunner:
+    """Steps ``fn`` (the fused step, eager or compiled) on the state read from ``env``; at
+    the end of an episode the environment resets itself (its normaliser given the state)."""
+
+    def __init__(self, env, fn, actions):
+        check_task(env)
+        self.env, self.fn, self.actions = env, fn, actions
+        self.gen, self.B, self.N = env.draws.generator, env.batch_size[0], env.base_env.n_steps
+        self.S = env.transform[0].slots
+        self.fixed, self.state = read_state(env, env.reset())
+        self.i = 0
+
+    def __call__(self):
+        g, B = self.gen, self.B
+        noise, drop = torch.randn(B, generator=g), torch.rand(B, generator=g)
+        delay = torch.randint(0, self.S, (B,), generator=g)
+        att = torch.randn(B, generator=g)
+        self.state, obs, rew = self.fn(
+            self.fixed, self.state, noise, drop, delay, att, self.actions[self.i & 7]
+        )
+        self.i += 1
+        if self.i % self.N == 0:  # all episodes end together: the env's own reset
+            norm = self.env.transform[2].norm
+            st = self.state
+            norm.sum.copy_(st["n_sum"]), norm.sum_sq.copy_(st["n_sq"])
+            norm.count.copy_(st["n_count"])
+            norm._n, norm._loc = float(st["n_count"]), None
+            self.fixed, self.state = read_state(self.env, self.env.reset())
+        return obs, rew
+
+
+def check_equal(cfg, num_envs: int, fn, actions, steps: int) -> bool:
+    """``fn`` against ``make_env``'s env, same seed and actions: observations, rewards."""
+    torch.manual_seed(0)
+    env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    ref = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    run = FusedRunner(env, fn, actions)
+    td = ref.reset()
+    for i in range(steps):
+        obs, rew = run()
+        td.set("action", actions[i & 7])
+        out, td = ref.step_and_maybe_reset(td)
+        if not (
+            torch.equal(out["next", "observation"], obs)
+            and torch.equal(out["next", "reward"].squeeze(-1), rew)
+        ):
+            print(f"  step {i}: the fused step differs from the env", flush=True)
+            return False
+    return True
+
+
+def env_stepper(env, actions):
+    state = {"td": env.reset(), "i": 0}
+
+    def fn():
+        td = state["td"]
+        td.set("action", actions[state["i"] & 7])
+        state["i"] += 1
+        _, state["td"] = env.step_and_maybe_reset(td)
+
+    return fn
+
+
+def numpy_stepper(cfg, num_envs, actions):
+    kern = CPSKernel(cfg, num_envs, list(cfg.train.attacks))
+    kern.reset()
+    acts = [a.numpy().astype("float64") for a in actions]
+    state = {"m": 0}
+
+    def fn():
+        _, _, last = kern.step(acts[state["m"] & 7])
+        state["m"] += 1
+        if last:
+            kern.reset()
+
+    return fn
+
+
+def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
+    torch.manual_seed(0)
+    probe = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    actions = [probe.action_spec.rand() for _ in range(8)]
+    eager = make_fused_step(probe)
+    steps = 2 * cfg.episode.steps + 7  # two episodes, the reset between them, a few more
+    row: dict = {"num_envs": num_envs}
+    row["bitwise_equal_eager"] = check_equal(cfg, num_envs, eager, actions, steps)
+    t0 = time.perf_counter()
+    row["bitwise_equal_compiled"] = check_equal(cfg, num_envs, compiled, actions, steps)
+    row["check_compiled_s"] = time.perf_counter() - t0  # includes compiling for this size
+    fns = {
+        "env": env_stepper(make_env(cfg, num_envs, attacks=cfg.train.attacks), actions),
+        "fused_eager": FusedRunner(make_env(cfg, num_envs, attacks=cfg.train.attacks), eager, actions),
+        "fused_compiled": FusedRunner(
+            make_env(cfg, num_envs, attacks=cfg.train.attacks), compiled, actions
+        ),
+        "numpy": numpy_stepper(cfg, num_envs, actions),
+    }
+    for f in fns.values():
+        for _ in range(20):
+            f()
+    c0 = time.process_time()
+    for _ in range(20):
+        fns["env"]()
+    n = max(20, int(min_time / rounds / max((time.process_time() - c0) / 20, 1e-6)))
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(rounds):
+        for name, f in fns.items():
+            c0 = time.process_time()
+            for _ in range(n):
+                f()
+            times[name].append((time.process_time() - c0) / n * 1e3)
+    for name, t in times.items():
+        row[f"{name}_cpu_ms_per_step"] = statistics.median(t)
+    for name in fns:
+        row[f"{name}_over_numpy_speed"] = row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
+    row["steps_per_block"], row["rounds"] = n, rounds
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="16,4096")
+    ap.add_argument("--min-time", type=float, default=3.0, help="CPU seconds per variant and size")
+    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    cfg = load(OVERRIDES)
+    probe = make_env(cfg, 2, attacks=cfg.train.attacks)
+    t0 = time.perf_counter()
+    compiled = torch.compile(make_fused_step(probe), fullgraph=True, dynamic=False)
+    rows = []
+    for size in (int(s) for s in args.sizes.split(",")):
+        rows.append(bench(cfg, size, compiled, args.min_time, args.rounds))
+        r = rows[-1]
+        print(
+            f"{size:>6} envs: env {r['env_cpu_ms_per_step']:.3f}  fused eager "
+            f"{r['fused_eager_cpu_ms_per_step']:.3f}  fused compiled "
+            f"{r['fused_compiled_cpu_ms_per_step']:.3f}  numpy {r['numpy_cpu_ms_per_step']:.3f} "
+            f"ms (CPU); bitwise equal: eager {r['bitwise_equal_eager']}, compiled "
+            f"{r['bitwise_equal_compiled']} (check incl. compile {r['check_compiled_s']:.1f} s)",
+            flush=True,
+        )
+    out = {
+        "task": OVERRIDES,
+        "torch": torch.__version__,
+        "threads": 1,
+        "total_s": time.perf_counter() - t0,
+        "rows": rows,
+    }
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    if not all(r["bitwise_equal_eager"] and r["bitwise_equal_compiled"] for r in rows):
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
