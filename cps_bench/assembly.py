@@ -133,8 +133,15 @@ _FAST_METHODS = {
     Plant: ("_step", "advance_step", "output_values"),
     CPSChannel: ("_call", "_step", "_inv_call", "measure"),
     Attack: ("_call", "_step", "_inv_call", "observed", "commanded"),
-    ControllerWrapper: ("_call", "_step", "_inv_call", "_observe", "measurement", "command",
-                        "observed"),
+    ControllerWrapper: (
+        "_call",
+        "_step",
+        "_inv_call",
+        "_observe",
+        "measurement",
+        "command",
+        "observed",
+    ),
     Reward: ("_call", "_step", "_inv_call", "reward"),
 }
 

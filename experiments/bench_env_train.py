@@ -69,7 +69,9 @@ def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
             for name, on in sides if rep % 2 == 0 else sides[::-1]:
                 times[name].append(run(cfg, seeds, Path(tmp) / f"r{rep}_{name}", on))
                 print(f"  {algo} rep {rep} {name}: cpu {times[name][-1][0]:.1f} s", flush=True)
-            identical &= same_policies(Path(tmp) / f"r{rep}_fast", Path(tmp) / f"r{rep}_transforms", seeds)
+            identical &= same_policies(
+                Path(tmp) / f"r{rep}_fast", Path(tmp) / f"r{rep}_transforms", seeds
+            )
     med = {
         name: {
             "cpu_s": statistics.median(c for c, _ in v),

@@ -260,7 +260,9 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
     row["check_compiled_s"] = time.perf_counter() - t0  # includes compiling for this size
     fns = {
         "env": env_stepper(make_env(cfg, num_envs, attacks=cfg.train.attacks), actions),
-        "fused_eager": FusedRunner(make_env(cfg, num_envs, attacks=cfg.train.attacks), eager, actions),
+        "fused_eager": FusedRunner(
+            make_env(cfg, num_envs, attacks=cfg.train.attacks), eager, actions
+        ),
         "fused_compiled": FusedRunner(
             make_env(cfg, num_envs, attacks=cfg.train.attacks), compiled, actions
         ),
@@ -283,7 +285,9 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
     for name, t in times.items():
         row[f"{name}_cpu_ms_per_step"] = statistics.median(t)
     for name in fns:
-        row[f"{name}_over_numpy_speed"] = row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
+        row[f"{name}_over_numpy_speed"] = (
+            row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
+        )
     row["steps_per_block"], row["rounds"] = n, rounds
     return row
 

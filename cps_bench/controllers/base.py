@@ -539,7 +539,9 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         return observation_spec
 
     # -- the two paths -----------------------------------------------------------------------
-    def command(self, y: torch.Tensor, r: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
+    def command(
+        self, y: torch.Tensor, r: torch.Tensor, action: torch.Tensor | None
+    ) -> torch.Tensor:
         """``u_k`` ([B]) from the measurement ``y`` and reference ``r`` of step ``k`` and the
         agent's ``action`` (``None`` for a wrapper that is not tuned); times the control
         computation and moves ``u`` to ``u_prev``."""

@@ -164,12 +164,12 @@ class CPSEnv(TransformedEnv):
     def _fast_plan(self) -> tuple | None:
         """``(fast_chain, extras)`` while the transforms are :attr:`fast_chain` followed by
         transforms without an inverse path (``extras``, run as ``TransformedEnv`` runs them),
-        else ``None``; recomputed when a transform is appended."""
+        else ``None``; recomputed when the transforms change."""
         chain = self.fast_chain
         if chain is None or not self.shortcuts:
             return None
         ts = self.transform.transforms
-        key = (len(ts), id(ts[-1]))
+        key = tuple(map(id, ts))
         cached = self.__dict__.get("_plan")
         if cached is not None and cached[0] == key:
             return cached[1]

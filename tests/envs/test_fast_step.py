@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from torchrl.envs import Transform
 
 from cps_bench.assembly import fast_chain, make_env
 from cps_bench.config import load
+from cps_bench.controllers.base import ControllerWrapper, controller_of
 
 B = 6
 
@@ -68,7 +68,8 @@ def _same(a, b, what: str) -> None:
         x, y = a.get(key), b.get(key)
         assert x.dtype == y.dtype and x.shape == y.shape, f"{what}: {key}"
         assert torch.equal(x, y) or (
-            x.is_floating_point() and torch.equal(x.isnan(), y.isnan())
+            x.is_floating_point()
+            and torch.equal(x.isnan(), y.isnan())
             and torch.equal(x.nan_to_num(), y.nan_to_num())
         ), f"{what}: {key} differs"
 
@@ -81,7 +82,7 @@ def _run(cfg, fast, slow, steps: int) -> None:
         ta.set("action", a)
         tb.set("action", a.clone())
         if i % 11 == 5:  # a partial reset of some episodes
-            mask = (torch.rand(B, 1, generator=gen) < 0.5)
+            mask = torch.rand(B, 1, generator=gen) < 0.5
             oa, ta = fast.step(ta), None
             ob, tb = slow.step(tb), None
             _same(oa, ob, f"step {i}")
@@ -98,9 +99,11 @@ def _run(cfg, fast, slow, steps: int) -> None:
     assert list(sa) == list(sb)
     for key in sa:
         assert _equal(sa[key], sb[key]), key
-    ca, cb = fast.transform[2], slow.transform[2]
-    assert (ca.fallbacks, ca.group_fallbacks) == (cb.fallbacks, cb.group_fallbacks)
-    assert ca.last_compute_ns > 0 and cb.last_compute_ns > 0
+    wrappers = [t for t in fast.transform if isinstance(t, ControllerWrapper)]
+    if wrappers:
+        ca, cb = wrappers[0], controller_of(slow)
+        assert (ca.fallbacks, ca.group_fallbacks) == (cb.fallbacks, cb.group_fallbacks)
+        assert ca.last_compute_ns > 0 and cb.last_compute_ns > 0
 
 
 def _equal(a, b) -> bool:
@@ -138,11 +141,47 @@ def test_fast_step_of_the_training_env(critic):
     """``make_train_env`` appends ``RewardSum`` (and ``PrivilegedInfo``): run after the fast step."""
     from cps_bench.training import make_train_env
 
-    cfg = load(["algo=ppo", "episode.steps=30", "channel=lossy", "train.num_envs=6", f"algo.critic={critic}"])
+    cfg = load(
+        [
+            "algo=ppo",
+            "episode.steps=30",
+            "channel=lossy",
+            "train.num_envs=6",
+            f"algo.critic={critic}",
+        ]
+    )
     fast, slow = make_train_env(cfg), make_train_env(cfg)
     slow.fast_chain, slow.fast_step_mdp = None, False
-    assert fast._fast_plan() is not None and len(fast._fast_plan()[1]) == 1 + (critic != "actor_obs")
+    assert fast._fast_plan() is not None and len(fast._fast_plan()[1]) == 1 + (
+        critic != "actor_obs"
+    )
     _run(cfg, fast, slow, 70)
+
+
+def test_fast_step_with_scenario_groups():
+    cfg = load(["episode.steps=30", "channel=lossy"])
+    groups = [load([f"attack={a}"]).attack for a in ("noise", "dos")]
+    kw = dict(seeds=[3, 4], attacks=None, attack_groups=groups)
+    fast, slow = make_env(cfg, 3, **kw), make_env(cfg, 3, **kw)
+    slow.fast_chain, slow.fast_step_mdp = None, False
+    assert fast.fast_chain is not None
+    _run(cfg, fast, slow, 70)
+
+
+@pytest.mark.parametrize(
+    "overrides, kwargs",
+    [
+        (["detector=cusum"], {"detector": {"threshold": 1.0, "sigma": 1.0}}),
+        (["controller=mpc", "controller.oracle=true"], {}),
+        ([], {"controller": False}),
+    ],
+    ids=["detector", "oracle", "no controller"],
+)
+def test_fast_step_mdp_on_the_transform_step(overrides, kwargs):
+    """Chains without the fast step still move to the next root through FastStepMDP."""
+    cfg, fast, slow = _pair(overrides, **kwargs)
+    assert fast.fast_chain is None and fast.fast_step_mdp
+    _run(cfg, fast, slow, 40)
 
 
 def test_chains_the_fast_step_does_not_cover_keep_the_transform_step():
