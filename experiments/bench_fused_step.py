@@ -13,12 +13,15 @@ It then times, interleaved in one process (one torch thread, CPU ms per step, me
 
 * ``env``: ``make_env``'s environment through ``step_and_maybe_reset`` (what ``bench_env.py``
   calls ``full``);
-* ``fused_eager`` and ``fused_compiled``: the function with its draws, eager and compiled
-  (the compile time of the first call is reported apart);
+* ``env_fused_eager`` and ``env_fused_compiled``: that environment with its step replaced by
+  the function (:func:`install`: the state read from and written back to the components'
+  buffers, the step's tensordict built, resets and ``step_and_maybe_reset`` the env's own),
+  checked equal to ``env`` in every entry of every step and in the final state dict;
+* ``fused_eager`` and ``fused_compiled``: the function with its draws alone, no TensorDicts
+  and no TorchRL step (what the arithmetic of a step can cost);
 * ``numpy``: ``experiments/numpy_env.py``'s float64 kernel.
 
-The fused function has no TensorDicts and no TorchRL step: it measures what the arithmetic of
-one step can cost, not a drop-in environment.
+The compile time is in ``check_compiled_s`` (the first call at each size compiles).
 
     python experiments/bench_fused_step.py --out experiments/results/bench_fused_step.json
 """
@@ -33,6 +36,7 @@ import time
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
@@ -41,11 +45,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
 OVERRIDES = ["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK]
+SIDES = ("env", "env_fused_eager", "env_fused_compiled", "fused_eager", "fused_compiled", "numpy")
+CHECKS = ("eager", "compiled", "env_eager", "env_compiled")
 STATE = (
     "x", "k", "params", "integ", "deriv", "e_prev", "u", "pend_val", "pend_idx", "last_val",
     "last_idx", "now", "hold", "n_sum", "n_sq", "n_count", "r_integ", "r_uprev", "y0",
 )  # fmt: skip
-FIXED = ("a", "b", "k_a", "k_b", "c_drift", "c_noise", "c_fdi", "dos_mine")
 
 
 def check_task(env) -> None:
@@ -143,7 +148,8 @@ def make_fused_step(env):
             now=succ.index_select(0, s["now"]), hold=hold, n_sum=n_sum, n_sq=n_sq,
             n_count=n_count, r_integ=ri, r_uprev=u, y0=ym,
         )  # fmt: skip
-        return new, obs, rew
+        extra = dict(u_sat=u.clamp(pc.u_min, pc.u_max), r=r, s=sk, active=window & f["attacked"])
+        return new, obs, rew, extra | {"last": last}
 
     return step
 
@@ -157,6 +163,7 @@ def read_state(env, td) -> tuple[dict, dict]:
     fixed = dict(
         a=a, b=b, k_a=attack.timing.k_a, k_b=attack.timing.k_b, c_drift=eff["Drift"].coef,
         c_noise=eff["Noise"].coef, c_fdi=eff["FDI"].coef, dos_mine=eff["DoS"].mine,
+        attacked=attack.attacked,
     )  # fmt: skip
     cs, ks = ctrl.st, channel.st
     state = dict(
@@ -186,7 +193,7 @@ class FusedRunner:
         noise, drop = torch.randn(B, generator=g), torch.rand(B, generator=g)
         delay = torch.randint(0, self.S, (B,), generator=g)
         att = torch.randn(B, generator=g)
-        self.state, obs, rew = self.fn(
+        self.state, obs, rew, _ = self.fn(
             self.fixed, self.state, noise, drop, delay, att, self.actions[self.i & 7]
         )
         self.i += 1
@@ -198,6 +205,105 @@ class FusedRunner:
             norm._n, norm._loc = float(st["n_count"]), None
             self.fixed, self.state = read_state(self.env, self.env.reset())
         return obs, rew
+
+
+def install(env, fn):
+    """``env`` whose step is ``fn`` (the fused step) on the components' own buffers: it reads
+    the state from them, draws, calls ``fn``, writes the state back and builds the step's
+    tensordict; resets, ``step_and_maybe_reset`` (``FastStepMDP``) and the state dict stay
+    the env's. Bit for bit ``make_env``'s env (:func:`check_env_equal`)."""
+    check_task(env)
+    plant = env.base_env
+    channel, attack, ctrl, reward = list(env.transform)
+    eff = {type(e).__name__: e for e in attack.effects}
+    norm, dos = ctrl.norm, eff["DoS"]
+    g, B, S = env.draws.generator, plant.num_envs, channel.slots
+    bs, new = env.batch_size, TensorDict._new_unsafe
+    pst, cst, kst, rst = plant.st, ctrl.st, channel.st, reward.st
+
+    def _step(td):
+        a, b = plant._coefficients(plant.tau_at(pst.k))
+        fixed = dict(
+            a=a, b=b, k_a=attack.timing.k_a, k_b=attack.timing.k_b, c_drift=eff["Drift"].coef,
+            c_noise=eff["Noise"].coef, c_fdi=eff["FDI"].coef, dos_mine=dos.mine,
+            attacked=attack.attacked,
+        )  # fmt: skip
+        state = dict(
+            x=pst.x, k=pst.k, params=cst.params, integ=cst.integ, deriv=cst.deriv,
+            e_prev=cst.e_prev, u=cst.u, pend_val=kst.pend_val, pend_idx=kst.pend_idx,
+            last_val=kst.last_val, last_idx=kst.last_idx, now=kst.now,
+            hold=dos._buffers["hold"], n_sum=norm.sum, n_sq=norm.sum_sq, n_count=norm.count,
+            r_integ=rst.integ, r_uprev=rst.u_prev, y0=td.get("y_meas"),
+        )  # fmt: skip
+        noise, drop = torch.randn(B, generator=g), torch.rand(B, generator=g)
+        delay = torch.randint(0, S, (B,), generator=g)
+        att = torch.randn(B, generator=g)
+        st, obs, rew, ex = fn(fixed, state, noise, drop, delay, att, td.get("action"))
+        pst.x, pst.k = st["x"], st["k"]
+        cst.params, cst.integ, cst.deriv, cst.e_prev = (
+            st["params"],
+            st["integ"],
+            st["deriv"],
+            st["e_prev"],
+        )
+        cst.u_prev, cst.u = cst.u, st["u"]
+        kst.pend_val, kst.pend_idx, kst.now = st["pend_val"], st["pend_idx"], st["now"]
+        kst.last_val, kst.last_idx = st["last_val"], st["last_idx"]
+        dos._buffers["hold"] = st["hold"]
+        nb = norm._buffers
+        nb["sum"], nb["sum_sq"], nb["count"] = st["n_sum"], st["n_sq"], st["n_count"]
+        norm._n += B
+        norm._loc = None
+        rst.integ, rst.u_prev = st["r_integ"], st["r_uprev"]
+        last = ex["last"].unsqueeze(-1)
+        plant_td = {"y": st["x"], "tau": pst.tau_ep, "u": ex["u_sat"], "k": st["k"]}
+        out = {
+            "plant": new(plant_td, batch_size=bs),
+            "ref": new({"r": ex["r"], "s": ex["s"]}, batch_size=bs),
+            "reward": rew.unsqueeze(-1),
+            "done": last,
+            "terminated": torch.zeros_like(last),
+            "truncated": last.clone(),
+            "y_meas": st["y0"],
+            "attack": new({"active": ex["active"], "id": attack.ids}, batch_size=bs),
+            "observation": obs,
+            "controller": new({"u": cst.u, "params": cst.params}, batch_size=bs),
+        }
+        return new(out, batch_size=bs, device=env.device)
+
+    env._step = _step
+    return env
+
+
+def check_env_equal(cfg, num_envs: int, fn, actions, steps: int) -> bool:
+    """:func:`install`'s env against ``make_env``'s: every entry of every step, the next
+    roots and the state dict at the end."""
+    torch.manual_seed(0)
+    env = install(make_env(cfg, num_envs, attacks=cfg.train.attacks), fn)
+    ref = make_env(cfg, num_envs, attacks=cfg.train.attacks)
+    ta, tb = env.reset(), ref.reset()
+    for i in range(steps):
+        ta.set("action", actions[i & 7])
+        tb.set("action", actions[i & 7])
+        (oa, ta), (ob, tb) = env.step_and_maybe_reset(ta), ref.step_and_maybe_reset(tb)
+        for x, y in ((oa, ob), (ta, tb)):
+            keys = list(x.keys(True, True))
+            if keys != list(y.keys(True, True)) or not all(
+                torch.equal(x.get(k), y.get(k)) for k in keys
+            ):
+                print(f"  step {i}: the env with the fused step differs", flush=True)
+                return False
+    return _equal(env.state_dict(), ref.state_dict())
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    return a == b
 
 
 def check_equal(cfg, num_envs: int, fn, actions, steps: int) -> bool:
@@ -258,8 +364,16 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
     t0 = time.perf_counter()
     row["bitwise_equal_compiled"] = check_equal(cfg, num_envs, compiled, actions, steps)
     row["check_compiled_s"] = time.perf_counter() - t0  # includes compiling for this size
+    row["bitwise_equal_env_eager"] = check_env_equal(cfg, num_envs, eager, actions, steps)
+    row["bitwise_equal_env_compiled"] = check_env_equal(cfg, num_envs, compiled, actions, steps)
+
+    def fused_env(fn):
+        return env_stepper(install(make_env(cfg, num_envs, attacks=cfg.train.attacks), fn), actions)
+
     fns = {
         "env": env_stepper(make_env(cfg, num_envs, attacks=cfg.train.attacks), actions),
+        "env_fused_eager": fused_env(eager),
+        "env_fused_compiled": fused_env(compiled),
         "fused_eager": FusedRunner(
             make_env(cfg, num_envs, attacks=cfg.train.attacks), eager, actions
         ),
@@ -308,14 +422,9 @@ def main() -> None:
     for size in (int(s) for s in args.sizes.split(",")):
         rows.append(bench(cfg, size, compiled, args.min_time, args.rounds))
         r = rows[-1]
-        print(
-            f"{size:>6} envs: env {r['env_cpu_ms_per_step']:.3f}  fused eager "
-            f"{r['fused_eager_cpu_ms_per_step']:.3f}  fused compiled "
-            f"{r['fused_compiled_cpu_ms_per_step']:.3f}  numpy {r['numpy_cpu_ms_per_step']:.3f} "
-            f"ms (CPU); bitwise equal: eager {r['bitwise_equal_eager']}, compiled "
-            f"{r['bitwise_equal_compiled']} (check incl. compile {r['check_compiled_s']:.1f} s)",
-            flush=True,
-        )
+        cells = "  ".join(f"{k} {r[f'{k}_cpu_ms_per_step']:.3f}" for k in SIDES)
+        checks = " ".join(f"{k} {r[f'bitwise_equal_{k}']}" for k in CHECKS)
+        print(f"{size:>6} envs, CPU ms a step: {cells}; bitwise equal: {checks}", flush=True)
     out = {
         "task": OVERRIDES,
         "torch": torch.__version__,
@@ -327,7 +436,7 @@ def main() -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(out, indent=2) + "\n")
         print(f"wrote {args.out}")
-    if not all(r["bitwise_equal_eager"] and r["bitwise_equal_compiled"] for r in rows):
+    if not all(r[f"bitwise_equal_{k}"] for r in rows for k in CHECKS):
         sys.exit(1)
 
 

@@ -12,7 +12,13 @@ import torch
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
-from experiments.bench_fused_step import OVERRIDES, FusedRunner, check_equal, make_fused_step
+from experiments.bench_fused_step import (
+    OVERRIDES,
+    FusedRunner,
+    check_env_equal,
+    check_equal,
+    make_fused_step,
+)
 
 
 def _cfg(*extra):
@@ -32,6 +38,13 @@ def test_the_fused_step_equals_the_env(num_envs):
     assert check_equal(cfg, num_envs, make_fused_step(env), actions, 2 * 40 + 5)
 
 
+def test_the_env_with_the_fused_step_equals_the_env():
+    """install(): every entry of every step, the next roots, the final state dict."""
+    cfg = _cfg()
+    env, actions = _actions(cfg, 5)
+    assert check_env_equal(cfg, 5, make_fused_step(env), actions, 2 * 40 + 5)
+
+
 def test_a_changed_fused_step_is_caught():
     cfg = _cfg()
     env, actions = _actions(cfg, 8)
@@ -42,6 +55,7 @@ def test_a_changed_fused_step_is_caught():
         return step(fixed, state, *draws)
 
     assert not check_equal(cfg, 8, off_by_a_little, actions, 2 * 40 + 5)
+    assert not check_env_equal(cfg, 8, off_by_a_little, actions, 2 * 40 + 5)
 
 
 def test_tasks_it_does_not_cover_are_refused():
@@ -58,3 +72,4 @@ def test_the_compiled_fused_step_equals_the_env():
     env, actions = _actions(cfg, 16)
     compiled = torch.compile(make_fused_step(env), fullgraph=True, dynamic=False)
     assert check_equal(cfg, 16, compiled, actions, 2 * 40 + 5)
+    assert check_env_equal(cfg, 16, compiled, actions, 2 * 40 + 5)
