@@ -8,7 +8,8 @@ the same process and interleaved:
   plain numpy (float64, draws per step), what a user without TorchRL would write; the
   comparison the environment is measured against;
 * ``transforms``: the same environment with ``CPSEnv``'s shortcuts off (TorchRL's transform
-  step and ``_StepMDP``; ``full`` has both on), the step before them;
+  step, ``_StepMDP``, ``batch_size`` and ``device``; ``full`` has them on), the step before
+  them;
 * ``raw``: one torch function calling the very same component computations
   (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, ``perf_reward``, the running
   normaliser) on plain tensors, without TensorDicts or TorchRL's step machinery.
@@ -132,8 +133,7 @@ def variants(num_envs: int, cfg) -> dict:
     actions = [env.action_spec.rand() for _ in range(8)]
     out = {"full": stepper(env, actions)}
     generic = make_env(cfg, num_envs, attacks=cfg.train.attacks)
-    # TorchRL's transform step and _StepMDP instead of CPSEnv's fast step and FastStepMDP
-    generic.fast_chain, generic.fast_step_mdp = None, False
+    generic.shortcuts = False  # TorchRL's step, _StepMDP, batch_size and device: no shortcut
     out["transforms"] = stepper(generic, actions)
 
     raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)

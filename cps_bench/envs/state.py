@@ -106,8 +106,9 @@ class CPSEnv(TransformedEnv):
     # (channel, attack, controller wrapper, reward) when the chain is the standard one and
     # the step may skip TorchRL's transform machinery (set by ``cps_bench.assembly``)
     fast_chain: tuple | None = None
-    # False (on the class: every env) turns both shortcuts off, the fast step and
-    # FastStepMDP: TorchRL's own step, e.g. to compare (experiments/bench_env_train.py)
+    # False turns every shortcut off (on an env, or on the class for every env): the fast
+    # step, FastStepMDP and the kept batch_size and device; TorchRL's own step, e.g. to
+    # compare (experiments/bench_env_train.py)
     shortcuts: bool = True
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -125,7 +126,7 @@ class CPSEnv(TransformedEnv):
             or "_step" in tensordict._tensordict
         ):
             return super()._step(tensordict)
-        (channel, attack, ctrl, reward), extras = plan
+        (channel, attack, ctrl, reward), extras, bs, dev = plan
         plant = self.base_env
         y0 = tensordict.get("y_meas")
         r0 = tensordict.get(("ref", "r"))
@@ -142,7 +143,7 @@ class CPSEnv(TransformedEnv):
         y, active = attack.observed(k, channel.measure(k, values["y"]))
         obs = ctrl.observed(y, ref["r"], ref["s"])
         r = reward.reward(r0 - y0, ref["r"] - y, ctrl.st.u, truncated.reshape(plant.num_envs))
-        bs, dev, new = self.batch_size, self.device, TensorDict._new_unsafe
+        new = TensorDict._new_unsafe
         out = {
             "plant": new(values, batch_size=bs, device=dev),
             "ref": new(ref, batch_size=bs, device=dev),
@@ -162,27 +163,66 @@ class CPSEnv(TransformedEnv):
         return out
 
     def _fast_plan(self) -> tuple | None:
-        """``(fast_chain, extras)`` while the transforms are :attr:`fast_chain` followed by
-        transforms without an inverse path (``extras``, run as ``TransformedEnv`` runs them),
-        else ``None``; recomputed when the transforms change."""
+        """``(fast_chain, extras, batch_size, device)`` while the transforms are
+        :attr:`fast_chain` followed by transforms without an inverse path (``extras``, run as
+        ``TransformedEnv`` runs them), else ``None``; recomputed when the transforms change
+        (``TransformedEnv``'s ``batch_size`` and ``device`` cost about 9 µs a read)."""
         chain = self.fast_chain
         if chain is None or not self.shortcuts:
             return None
-        ts = self.transform.transforms
-        key = tuple(map(id, ts))
+        key = self._chain_key()
         cached = self.__dict__.get("_plan")
         if cached is not None and cached[0] == key:
             return cached[1]
-        plan = None
+        ts, plan = list(self.transform), None
         if len(ts) >= len(chain) and all(a is b for a, b in zip(ts, chain)):
             extras = list(ts[len(chain) :])
             if all(not t.in_keys_inv and type(t)._inv_call is Transform._inv_call for t in extras):
-                plan = (chain, extras)
+                plan = (chain, extras, self.batch_size, self.device)
         self.__dict__["_plan"] = (key, plan)
         return plan
 
     # step_and_maybe_reset's move to the next root through FastStepMDP (False: TorchRL's)
     fast_step_mdp: bool = True
+
+    # TransformedEnv's batch_size and device ask every transform, about 9 µs a read, and a
+    # step reads them five times: kept while the base env and the transforms stay the same
+    # (a plant's batch size and device are fixed when it is built)
+    @property
+    def batch_size(self) -> torch.Size:
+        return self._shape()[0]
+
+    @batch_size.setter
+    def batch_size(self, value) -> None:
+        TransformedEnv.batch_size.fset(self, value)
+
+    @property
+    def device(self):
+        return self._shape()[1]
+
+    @device.setter
+    def device(self, value) -> None:
+        TransformedEnv.device.fset(self, value)
+
+    def _chain_key(self) -> tuple | None:
+        """The identities of the base env, the Compose and each transform (``None`` while
+        the env is being built): what the cached plan, batch size and device depend on."""
+        mods = self.__dict__.get("_modules", {})
+        base, compose = mods.get("base_env"), mods.get("_transform")
+        if base is None or compose is None:
+            return None
+        ts = compose._modules.get("transforms")
+        return (id(base), id(compose), *map(id, ts._modules.values() if ts is not None else ()))
+
+    def _shape(self) -> tuple:
+        key = self._chain_key() if self.shortcuts else None
+        if key is None:  # building, or the shortcuts are off
+            return TransformedEnv.batch_size.fget(self), TransformedEnv.device.fget(self)
+        cached = self.__dict__.get("_shape_cache")
+        if cached is None or cached[0] != key:
+            shape = (TransformedEnv.batch_size.fget(self), TransformedEnv.device.fget(self))
+            cached = self.__dict__["_shape_cache"] = (key, shape)
+        return cached[1]
 
     @property
     def _step_mdp(self):
@@ -233,6 +273,7 @@ class FastStepMDP:
         ok = generic.keep_other and not generic.exclude_action and flat
         self.exclude = frozenset(excl) if ok else None
         self.take = [(k, None if v is None else list(v)) for k, v in take.items()]
+        self.nested = frozenset(k for k, v in self.take if v is not None)
 
     def __call__(self, tensordict):
         if self.exclude is None or type(tensordict) is not TensorDict:
@@ -245,11 +286,19 @@ class FastStepMDP:
         out = {}
         for key, value in src.items():
             if key not in self.exclude:
-                out[key] = value if type(value) is torch.Tensor else value.copy()
+                # a plain TensorDict that "next" updates is rebuilt below from its entries
+                if type(value) is torch.Tensor or (
+                    type(value) is TensorDict and key in self.nested
+                ):
+                    out[key] = value
+                else:
+                    out[key] = value.copy()
         nsrc = nxt._tensordict
         for key, leaves in self.take:
             value = nsrc.get(key)
             if value is None:
+                if leaves is not None and key in out and out[key] is src.get(key):
+                    out[key] = out[key].copy()  # kept from the root: a copy, as _StepMDP's
                 continue
             if leaves is None:
                 out[key] = value if type(value) is torch.Tensor else value.copy()
@@ -259,6 +308,8 @@ class FastStepMDP:
                 return self.generic(tensordict)
             same = base is not None and base.batch_size == value.batch_size
             entries = dict(base._tensordict) if same else {}
+            if any(type(v) is not torch.Tensor for v in entries.values()):
+                entries = dict(base.copy()._tensordict)  # nested below: _StepMDP's copy
             vsrc = value._tensordict
             for leaf in leaves:
                 v = vsrc.get(leaf)

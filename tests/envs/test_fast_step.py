@@ -3,7 +3,7 @@
 For a range of configurations, two environments of the same seed are stepped with the same
 actions over episodes with partial resets: one with the fast step (``CPSEnv.fast_chain``)
 and the fast move to the next root (``FastStepMDP``), one with ``TransformedEnv``'s step and
-TorchRL's ``_StepMDP`` (``fast_chain = None``, ``fast_step_mdp = False``). Every entry of every step's output, the
+TorchRL's ``_StepMDP`` (``shortcuts = False``). Every entry of every step's output, the
 keys and their order, the state dict after the run and the controller's compute counters
 must be the same; configurations the fast step does not cover must keep the generic step.
 """
@@ -57,7 +57,7 @@ def _pair(overrides, **kwargs):
     attacks = kwargs.pop("attacks", list(cfg.train.attacks))
     fast = make_env(cfg, B, attacks=attacks, **kwargs)
     slow = make_env(cfg, B, attacks=attacks, **kwargs)
-    slow.fast_chain, slow.fast_step_mdp = None, False
+    slow.shortcuts = False
     return cfg, fast, slow
 
 
@@ -127,7 +127,7 @@ def test_fast_step_with_a_seed_set_and_scenario_groups():
     cfg = load(["episode.steps=30", "channel=lossy"])
     fast = make_env(cfg, 3, seeds=[0, 1], attacks=list(cfg.train.attacks))
     slow = make_env(cfg, 3, seeds=[0, 1], attacks=list(cfg.train.attacks))
-    slow.fast_chain, slow.fast_step_mdp = None, False
+    slow.shortcuts = False
     global B
     B, old = 6, B
     try:
@@ -151,7 +151,7 @@ def test_fast_step_of_the_training_env(critic):
         ]
     )
     fast, slow = make_train_env(cfg), make_train_env(cfg)
-    slow.fast_chain, slow.fast_step_mdp = None, False
+    slow.shortcuts = False
     assert fast._fast_plan() is not None and len(fast._fast_plan()[1]) == 1 + (
         critic != "actor_obs"
     )
@@ -163,7 +163,7 @@ def test_fast_step_with_scenario_groups():
     groups = [load([f"attack={a}"]).attack for a in ("noise", "dos")]
     kw = dict(seeds=[3, 4], attacks=None, attack_groups=groups)
     fast, slow = make_env(cfg, 3, **kw), make_env(cfg, 3, **kw)
-    slow.fast_chain, slow.fast_step_mdp = None, False
+    slow.shortcuts = False
     assert fast.fast_chain is not None
     _run(cfg, fast, slow, 70)
 
@@ -221,3 +221,33 @@ def test_an_input_with_next_takes_the_transform_step():
     oa.set("action", a)  # the root now carries "next": the preset merge of TransformedEnv
     ob.set("action", a.clone())
     _same(fast.step(oa), slow.step(ob), "with next")
+
+
+def test_fast_step_mdp_on_crafted_roots():
+    """Extra entries at the root and inside nested ones, a foreign nested TensorDict:
+    FastStepMDP gives ``_StepMDP``'s root, and no nested TensorDict of the new root is one
+    of the old root's."""
+    from tensordict import TensorDict
+
+    from cps_bench.envs.state import FastStepMDP
+
+    env = make_env(load(["episode.steps=30"]), 3)
+    td = env.reset()
+    td.set("action", env.action_spec.rand())
+    out = env.step(td)
+    generic = _torchrl_step_mdp(env)
+    fast = FastStepMDP(generic)
+    out.set("loc", torch.ones(3, 1))
+    out.set(("plant", "extra"), torch.arange(3.0))
+    out.set("policy", TensorDict({"h": torch.zeros(3, 2)}, batch_size=[3]))
+    a, b = fast(out.clone(False)), generic(out.clone(False))
+    _same(a, b, "crafted")
+    for res in (a, b):
+        for key in ("plant", "ref", "attack", "policy", "controller"):
+            assert res.get(key) is not out.get(key), key
+
+
+def _torchrl_step_mdp(env):  # TorchRL's own _StepMDP of the env
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv._step_mdp.fget(env)
