@@ -11,7 +11,9 @@ with the state of the first continues with identical tensordicts.
   module's buffer dict, so both are plain attribute operations (``nn.Module.__setattr__``
   costs microseconds per call, which adds up over a step).
 * :func:`reset_mask` is the one reading of TorchRL's ``"_reset"`` entry.
-* :class:`CPSEnv` is the ``TransformedEnv`` whose state dict also holds the base env's.
+* :class:`CPSEnv` is the ``TransformedEnv`` whose state dict also holds the base env's, and
+  whose step takes shortcuts that give TorchRL's tensordicts bit for bit (the fast step over
+  the standard chain, :class:`FastStepMDP`, the kept batch size and device).
 """
 
 from __future__ import annotations
@@ -110,6 +112,8 @@ class CPSEnv(TransformedEnv):
     # step, FastStepMDP and the kept batch_size and device; TorchRL's own step, e.g. to
     # compare (experiments/bench_env_train.py)
     shortcuts: bool = True
+    # step_and_maybe_reset's move to the next root through FastStepMDP (False: TorchRL's)
+    fast_step_mdp: bool = True
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The step of :attr:`fast_chain` on tensors, or ``TransformedEnv``'s.
@@ -181,9 +185,6 @@ class CPSEnv(TransformedEnv):
                 plan = (chain, extras, self.batch_size, self.device)
         self.__dict__["_plan"] = (key, plan)
         return plan
-
-    # step_and_maybe_reset's move to the next root through FastStepMDP (False: TorchRL's)
-    fast_step_mdp: bool = True
 
     # TransformedEnv's batch_size and device ask every transform, about 9 µs a read, and a
     # step reads them five times: kept while the base env and the transforms stay the same
