@@ -21,7 +21,9 @@ It then times, interleaved in one process (one torch thread, CPU ms per step, me
   and no TorchRL step (what the arithmetic of a step can cost);
 * ``numpy``: ``experiments/numpy_env.py``'s float64 kernel.
 
-The compile time is in ``check_compiled_s`` (the first call at each size compiles).
+The compile time is in ``check_compiled_s`` (the first call at each size compiles); the
+compiled call alone on fixed inputs and the four draws alone are in ``compiled_call_us`` and
+``draws_us``.
 
     python experiments/bench_fused_step.py --out experiments/results/bench_fused_step.json
 """
@@ -403,7 +405,34 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
             row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
         )
     row["steps_per_block"], row["rounds"] = n, rounds
+    row.update(breakdown(fns["fused_compiled"], compiled, rounds))
     return row
+
+
+def breakdown(runner: FusedRunner, fn, rounds: int) -> dict:
+    """CPU µs of one compiled call on fixed inputs (guards, wrapper and kernel) and of the
+    four draws alone, medians over ``rounds`` blocks of 300."""
+    g, B, S = runner.gen, runner.B, runner.S
+
+    def draws():
+        return (
+            torch.randn(B, generator=g),
+            torch.rand(B, generator=g),
+            torch.randint(0, S, (B,), generator=g),
+            torch.randn(B, generator=g),
+        )
+
+    args = (runner.fixed, runner.state, *draws(), runner.actions[0])
+    out = {}
+    for name, call in (("compiled_call_us", lambda: fn(*args)), ("draws_us", draws)):
+        times = []
+        for _ in range(rounds):
+            c0 = time.process_time()
+            for _ in range(300):
+                call()
+            times.append((time.process_time() - c0) / 300 * 1e6)
+        out[name] = statistics.median(times)
+    return out
 
 
 def main() -> None:
@@ -425,6 +454,11 @@ def main() -> None:
         cells = "  ".join(f"{k} {r[f'{k}_cpu_ms_per_step']:.3f}" for k in SIDES)
         checks = " ".join(f"{k} {r[f'bitwise_equal_{k}']}" for k in CHECKS)
         print(f"{size:>6} envs, CPU ms a step: {cells}; bitwise equal: {checks}", flush=True)
+        print(
+            f"{'':>6} the compiled call alone {r['compiled_call_us']:.0f} µs, the draws "
+            f"{r['draws_us']:.0f} µs",
+            flush=True,
+        )
     out = {
         "task": OVERRIDES,
         "torch": torch.__version__,
