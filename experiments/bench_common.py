@@ -1,8 +1,13 @@
-"""Shared summary of the end-to-end training benchmarks (bench_ppo.py, bench_ddpg.py)."""
+"""What the benchmarks share: the training benchmarks' summary (bench_ppo.py,
+bench_ddpg.py), timing a call and the medians of its repeats (bench_seed_train.py,
+bench_env_train.py), and the comparison of nested results (state dicts, checkpoints)."""
 
 from __future__ import annotations
 
 import statistics
+import time
+
+import torch
 
 
 def summarise(times: dict[str, list[tuple[float, float]]], frames: int) -> dict:
@@ -27,3 +32,46 @@ def summarise(times: dict[str, list[tuple[float, float]]], frames: int) -> dict:
     out["times_s"] = {v: [t[0] for t in ts] for v, ts in times.items()}
     out["cpu_s"] = {v: [t[1] for t in ts] for v, ts in times.items()}
     return out
+
+
+def timed(fn) -> tuple[float, float]:
+    """``(CPU s, wall s)`` of one call of ``fn``: ``time.process_time`` and ``perf_counter``."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    fn()
+    return time.process_time() - c0, time.perf_counter() - w0
+
+
+def medians(times: dict[str, list[tuple[float, float]]]) -> dict:
+    """``{side: {cpu_s, wall_s (medians), runs}}`` of the :func:`timed` pairs of each side."""
+    return {
+        name: {
+            "cpu_s": statistics.median(c for c, _ in v),
+            "wall_s": statistics.median(w for _, w in v),
+            "runs": [{"cpu_s": c, "wall_s": w} for c, w in v],
+        }
+        for name, v in times.items()
+    }
+
+
+def tree_diff(a, b, path: str = "", *, ordered: bool = False) -> list[str]:
+    """The paths where two nested structures (dicts, lists, tuples, tensors, plain values)
+    differ; tensors are equal with the same dtype and ``torch.equal``. ``ordered``: a dict's
+    keys must also come in the same order."""
+    if isinstance(a, torch.Tensor):
+        same = isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+        return [] if same else [path]
+    if isinstance(a, dict):
+        if not isinstance(b, dict) or set(a) != set(b):
+            return [f"{path}: keys {sorted(map(str, set(a) ^ set(b or {})))}"]
+        if ordered and list(a) != list(b):
+            return [f"{path}: key order"]
+        return [d for k in a for d in tree_diff(a[k], b[k], f"{path}/{k}", ordered=ordered)]
+    if isinstance(a, (list, tuple)):
+        if not isinstance(b, (list, tuple)) or len(a) != len(b):
+            return [f"{path}: length"]
+        return [
+            d
+            for i, (x, y) in enumerate(zip(a, b))
+            for d in tree_diff(x, y, f"{path}[{i}]", ordered=ordered)
+        ]
+    return [] if a == b else [f"{path}: {a!r} != {b!r}"]

@@ -16,10 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -28,13 +26,14 @@ from cps_bench.config import load
 from cps_bench.envs.state import CPSEnv
 from cps_bench.training import train_seeds
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.bench_common import medians, timed, tree_diff  # noqa: E402
+
 
 def run(cfg, seeds: list[int], root: Path, shortcuts: bool) -> tuple[float, float]:
     CPSEnv.shortcuts = shortcuts
     try:
-        c0, w0 = time.process_time(), time.perf_counter()
-        train_seeds(cfg, seeds, [root / f"seed_{s}" for s in seeds])
-        return time.process_time() - c0, time.perf_counter() - w0
+        return timed(lambda: train_seeds(cfg, seeds, [root / f"seed_{s}" for s in seeds]))
     finally:
         CPSEnv.shortcuts = True
 
@@ -43,19 +42,9 @@ def same_policies(a: Path, b: Path, seeds: list[int]) -> bool:
     for s in seeds:
         pa = torch.load(a / f"seed_{s}" / "policy.pt", weights_only=False)
         pb = torch.load(b / f"seed_{s}" / "policy.pt", weights_only=False)
-        if not _equal(pa, pb):
+        if tree_diff(pa, pb):
             return False
     return True
-
-
-def _equal(a, b) -> bool:
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and torch.equal(a, b)
-    if isinstance(a, dict):
-        return set(a) == set(b) and all(_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
-    return a == b
 
 
 def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
@@ -72,14 +61,7 @@ def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
             identical &= same_policies(
                 Path(tmp) / f"r{rep}_fast", Path(tmp) / f"r{rep}_transforms", seeds
             )
-    med = {
-        name: {
-            "cpu_s": statistics.median(c for c, _ in v),
-            "wall_s": statistics.median(w for _, w in v),
-            "runs": [{"cpu_s": c, "wall_s": w} for c, w in v],
-        }
-        for name, v in times.items()
-    }
+    med = medians(times)
     return {
         "algo": algo,
         "controller": "pid",

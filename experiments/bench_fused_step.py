@@ -42,8 +42,13 @@ from tensordict import TensorDict
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
+from cps_bench.controllers.pid import PIDWrapper
+from cps_bench.envs.plants.lpv import LPVPlant
+from cps_bench.registry import ATTACKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.bench_common import tree_diff  # noqa: E402
+from experiments.bench_env import kernel_stepper, stepper  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
 OVERRIDES = ["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK]
@@ -61,11 +66,11 @@ def check_task(env) -> None:
     channel, attack, ctrl, reward = list(env.transform)
     pc, rc = plant.cfg, reward.cfg
     ok = (
-        type(plant).__name__ == "LPVPlant"
+        type(plant) is LPVPlant
         and pc.tau_schedule == "episode"
         and channel.cfg.enabled
         and not attack.actuator
-        and type(ctrl).__name__ == "PIDWrapper"
+        and type(ctrl) is PIDWrapper
         and ctrl.action_map.mode == "increment"
         and ctrl.features is None
         and not ctrl.emit_raw
@@ -156,26 +161,49 @@ def make_fused_step(env):
     return step
 
 
-def read_state(env, td) -> tuple[dict, dict]:
-    """``(fixed, state)`` of ``env`` after its reset ``td`` (copies: the env is not touched)."""
-    plant = env.base_env
+def parts(env) -> tuple:
+    """``(plant, channel, attack, wrapper, reward, {attack type: effect})`` of ``env``."""
     channel, attack, ctrl, reward = list(env.transform)
-    eff = {type(e).__name__: e for e in attack.effects}
+    return env.base_env, channel, attack, ctrl, reward, dict(zip(ATTACKS.names(), attack.effects))
+
+
+def read_state(env, y0, *, copy: bool = True, of: tuple | None = None) -> tuple[dict, dict]:
+    """``(fixed, state)`` of ``env`` now, ``y0`` its last measurement; copies unless ``copy``
+    is false (then the components' own tensors, which the fused step never changes). ``of``:
+    :func:`parts` of ``env``, looked up once by a caller that reads every step."""
+    plant, channel, attack, ctrl, reward, eff = of if of is not None else parts(env)
     a, b = plant._coefficients(plant.tau_at(plant.st.k))
     fixed = dict(
-        a=a, b=b, k_a=attack.timing.k_a, k_b=attack.timing.k_b, c_drift=eff["Drift"].coef,
-        c_noise=eff["Noise"].coef, c_fdi=eff["FDI"].coef, dos_mine=eff["DoS"].mine,
+        a=a, b=b, k_a=attack.timing.k_a, k_b=attack.timing.k_b, c_drift=eff["drift"].coef,
+        c_noise=eff["noise"].coef, c_fdi=eff["fdi"].coef, dos_mine=eff["dos"].mine,
         attacked=attack.attacked,
     )  # fmt: skip
     cs, ks = ctrl.st, channel.st
     state = dict(
         x=plant.st.x, k=plant.st.k, params=cs.params, integ=cs.integ, deriv=cs.deriv,
         e_prev=cs.e_prev, u=cs.u, pend_val=ks.pend_val, pend_idx=ks.pend_idx,
-        last_val=ks.last_val, last_idx=ks.last_idx, now=ks.now, hold=eff["DoS"]._buffers["hold"],
+        last_val=ks.last_val, last_idx=ks.last_idx, now=ks.now, hold=eff["dos"]._buffers["hold"],
         n_sum=ctrl.norm.sum, n_sq=ctrl.norm.sum_sq, n_count=ctrl.norm.count,
-        r_integ=reward.st.integ, r_uprev=reward.st.u_prev, y0=td.get("y_meas"),
+        r_integ=reward.st.integ, r_uprev=reward.st.u_prev, y0=y0,
     )  # fmt: skip
+    if not copy:
+        return fixed, state
     return {k: v.clone() for k, v in fixed.items()}, {k: v.clone() for k, v in state.items()}
+
+
+def draw(gen: torch.Generator, B: int, S: int) -> tuple:
+    """A step's draws in the env's order: channel noise, drop, delay, attack noise."""
+    noise, drop = torch.randn(B, generator=gen), torch.rand(B, generator=gen)
+    delay = torch.randint(0, S, (B,), generator=gen)
+    return noise, drop, delay, torch.randn(B, generator=gen)
+
+
+def put_norm(norm, state: dict, added: int) -> None:
+    """The normaliser's statistics from the fused step's ``state``, ``added`` samples on
+    from the ones it holds (its python count follows without reading the tensor)."""
+    nb = norm._buffers
+    nb["sum"], nb["sum_sq"], nb["count"] = state["n_sum"], state["n_sq"], state["n_count"]
+    norm._n, norm._loc = norm._n + added, None
 
 
 class FusedRunner:
@@ -187,25 +215,16 @@ class FusedRunner:
         self.env, self.fn, self.actions = env, fn, actions
         self.gen, self.B, self.N = env.draws.generator, env.batch_size[0], env.base_env.n_steps
         self.S = env.transform[0].slots
-        self.fixed, self.state = read_state(env, env.reset())
+        self.fixed, self.state = read_state(env, env.reset().get("y_meas"))
         self.i = 0
 
     def __call__(self):
-        g, B = self.gen, self.B
-        noise, drop = torch.randn(B, generator=g), torch.rand(B, generator=g)
-        delay = torch.randint(0, self.S, (B,), generator=g)
-        att = torch.randn(B, generator=g)
-        self.state, obs, rew, _ = self.fn(
-            self.fixed, self.state, noise, drop, delay, att, self.actions[self.i & 7]
-        )
+        draws = draw(self.gen, self.B, self.S)
+        self.state, obs, rew, _ = self.fn(self.fixed, self.state, *draws, self.actions[self.i & 7])
         self.i += 1
         if self.i % self.N == 0:  # all episodes end together: the env's own reset
-            norm = self.env.transform[2].norm
-            st = self.state
-            norm.sum.copy_(st["n_sum"]), norm.sum_sq.copy_(st["n_sq"])
-            norm.count.copy_(st["n_count"])
-            norm._n, norm._loc = float(st["n_count"]), None
-            self.fixed, self.state = read_state(self.env, self.env.reset())
+            put_norm(self.env.transform[2].norm, self.state, self.N * self.B)
+            self.fixed, self.state = read_state(self.env, self.env.reset().get("y_meas"))
         return obs, rew
 
 
@@ -215,47 +234,23 @@ def install(env, fn):
     tensordict; resets, ``step_and_maybe_reset`` (``FastStepMDP``) and the state dict stay
     the env's. Bit for bit ``make_env``'s env (:func:`check_env_equal`)."""
     check_task(env)
-    plant = env.base_env
-    channel, attack, ctrl, reward = list(env.transform)
-    eff = {type(e).__name__: e for e in attack.effects}
-    norm, dos = ctrl.norm, eff["DoS"]
+    of = parts(env)
+    plant, channel, attack, ctrl, reward, eff = of
+    dos = eff["dos"]
     g, B, S = env.draws.generator, plant.num_envs, channel.slots
     bs, new = env.batch_size, TensorDict._new_unsafe
     pst, cst, kst, rst = plant.st, ctrl.st, channel.st, reward.st
 
     def _step(td):
-        a, b = plant._coefficients(plant.tau_at(pst.k))
-        fixed = dict(
-            a=a, b=b, k_a=attack.timing.k_a, k_b=attack.timing.k_b, c_drift=eff["Drift"].coef,
-            c_noise=eff["Noise"].coef, c_fdi=eff["FDI"].coef, dos_mine=dos.mine,
-            attacked=attack.attacked,
-        )  # fmt: skip
-        state = dict(
-            x=pst.x, k=pst.k, params=cst.params, integ=cst.integ, deriv=cst.deriv,
-            e_prev=cst.e_prev, u=cst.u, pend_val=kst.pend_val, pend_idx=kst.pend_idx,
-            last_val=kst.last_val, last_idx=kst.last_idx, now=kst.now,
-            hold=dos._buffers["hold"], n_sum=norm.sum, n_sq=norm.sum_sq, n_count=norm.count,
-            r_integ=rst.integ, r_uprev=rst.u_prev, y0=td.get("y_meas"),
-        )  # fmt: skip
-        noise, drop = torch.randn(B, generator=g), torch.rand(B, generator=g)
-        delay = torch.randint(0, S, (B,), generator=g)
-        att = torch.randn(B, generator=g)
-        st, obs, rew, ex = fn(fixed, state, noise, drop, delay, att, td.get("action"))
+        fixed, state = read_state(env, td.get("y_meas"), copy=False, of=of)
+        st, obs, rew, ex = fn(fixed, state, *draw(g, B, S), td.get("action"))
         pst.x, pst.k = st["x"], st["k"]
-        cst.params, cst.integ, cst.deriv, cst.e_prev = (
-            st["params"],
-            st["integ"],
-            st["deriv"],
-            st["e_prev"],
-        )
-        cst.u_prev, cst.u = cst.u, st["u"]
+        cst.params, cst.integ, cst.deriv = st["params"], st["integ"], st["deriv"]
+        cst.e_prev, cst.u_prev, cst.u = st["e_prev"], cst.u, st["u"]
         kst.pend_val, kst.pend_idx, kst.now = st["pend_val"], st["pend_idx"], st["now"]
         kst.last_val, kst.last_idx = st["last_val"], st["last_idx"]
         dos._buffers["hold"] = st["hold"]
-        nb = norm._buffers
-        nb["sum"], nb["sum_sq"], nb["count"] = st["n_sum"], st["n_sq"], st["n_count"]
-        norm._n += B
-        norm._loc = None
+        put_norm(ctrl.norm, st, B)
         rst.integ, rst.u_prev = st["r_integ"], st["r_uprev"]
         last = ex["last"].unsqueeze(-1)
         plant_td = {"y": st["x"], "tau": pst.tau_ep, "u": ex["u_sat"], "k": st["k"]}
@@ -295,17 +290,7 @@ def check_env_equal(cfg, num_envs: int, fn, actions, steps: int) -> bool:
             ):
                 print(f"  step {i}: the env with the fused step differs", flush=True)
                 return False
-    return _equal(env.state_dict(), ref.state_dict())
-
-
-def _equal(a, b) -> bool:
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and torch.equal(a, b)
-    if isinstance(a, dict):
-        return list(a) == list(b) and all(_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
-    return a == b
+    return not tree_diff(env.state_dict(), ref.state_dict(), ordered=True)
 
 
 def check_equal(cfg, num_envs: int, fn, actions, steps: int) -> bool:
@@ -328,31 +313,11 @@ def check_equal(cfg, num_envs: int, fn, actions, steps: int) -> bool:
     return True
 
 
-def env_stepper(env, actions):
-    state = {"td": env.reset(), "i": 0}
-
-    def fn():
-        td = state["td"]
-        td.set("action", actions[state["i"] & 7])
-        state["i"] += 1
-        _, state["td"] = env.step_and_maybe_reset(td)
-
-    return fn
-
-
-def numpy_stepper(cfg, num_envs, actions):
+def numpy_side(cfg, num_envs: int, actions):
+    """The float64 numpy kernel with the same actions, as ``bench_env.py`` steps it."""
     kern = CPSKernel(cfg, num_envs, list(cfg.train.attacks))
     kern.reset()
-    acts = [a.numpy().astype("float64") for a in actions]
-    state = {"m": 0}
-
-    def fn():
-        _, _, last = kern.step(acts[state["m"] & 7])
-        state["m"] += 1
-        if last:
-            kern.reset()
-
-    return fn
+    return kernel_stepper(kern, [a.numpy().astype("float64") for a in actions])
 
 
 def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
@@ -370,10 +335,10 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
     row["bitwise_equal_env_compiled"] = check_env_equal(cfg, num_envs, compiled, actions, steps)
 
     def fused_env(fn):
-        return env_stepper(install(make_env(cfg, num_envs, attacks=cfg.train.attacks), fn), actions)
+        return stepper(install(make_env(cfg, num_envs, attacks=cfg.train.attacks), fn), actions)
 
     fns = {
-        "env": env_stepper(make_env(cfg, num_envs, attacks=cfg.train.attacks), actions),
+        "env": stepper(make_env(cfg, num_envs, attacks=cfg.train.attacks), actions),
         "env_fused_eager": fused_env(eager),
         "env_fused_compiled": fused_env(compiled),
         "fused_eager": FusedRunner(
@@ -382,7 +347,7 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
         "fused_compiled": FusedRunner(
             make_env(cfg, num_envs, attacks=cfg.train.attacks), compiled, actions
         ),
-        "numpy": numpy_stepper(cfg, num_envs, actions),
+        "numpy": numpy_side(cfg, num_envs, actions),
     }
     for f in fns.values():
         for _ in range(20):
@@ -412,15 +377,9 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
 def breakdown(runner: FusedRunner, fn, rounds: int) -> dict:
     """CPU µs of one compiled call on fixed inputs (guards, wrapper and kernel) and of the
     four draws alone, medians over ``rounds`` blocks of 300."""
-    g, B, S = runner.gen, runner.B, runner.S
 
     def draws():
-        return (
-            torch.randn(B, generator=g),
-            torch.rand(B, generator=g),
-            torch.randint(0, S, (B,), generator=g),
-            torch.randn(B, generator=g),
-        )
+        return draw(runner.gen, runner.B, runner.S)
 
     args = (runner.fixed, runner.state, *draws(), runner.actions[0])
     out = {}

@@ -23,9 +23,8 @@ import argparse
 import dataclasses
 import inspect
 import json
-import statistics
+import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -36,6 +35,9 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.scenarios import training_config
 from cps_bench.training import make_train_env, train, train_seeds
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.bench_common import medians, timed  # noqa: E402
 
 
 def grouped_env(cfg, seeds: list[int]):
@@ -52,12 +54,6 @@ def grouped_env(cfg, seeds: list[int]):
         return env
 
     return stand_in, "stand-in (make_env with S x num_envs episodes, one shared norm)"
-
-
-def timed(fn) -> tuple[float, float]:
-    c0, w0 = time.process_time(), time.perf_counter()
-    fn()
-    return time.process_time() - c0, time.perf_counter() - w0
 
 
 def sequential(cfg, seeds: list[int], root: Path) -> None:
@@ -84,14 +80,7 @@ def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
             for name, fn in sides if rep % 2 == 0 else sides[::-1]:
                 times[name].append(timed(fn))
                 print(f"  {algo} rep {rep} {name}: cpu {times[name][-1][0]:.1f} s", flush=True)
-    med = {
-        name: {
-            "cpu_s": statistics.median(c for c, _ in v),
-            "wall_s": statistics.median(w for _, w in v),
-            "runs": [{"cpu_s": c, "wall_s": w} for c, w in v],
-        }
-        for name, v in times.items()
-    }
+    med = medians(times)
     return {
         "algo": algo,
         "controller": "pid",

@@ -14,6 +14,7 @@ from cps_bench.agents.common import CheckpointError, atomic_save
 from cps_bench.config import load
 from cps_bench.evaluate import evaluate
 from cps_bench.training import load_policy, train
+from experiments.bench_common import tree_diff
 from tests.pins.make_pins import WALL_CLOCK
 
 TIMING = ("per_s", "time", "cpu")  # wall-clock curves
@@ -44,22 +45,6 @@ def kill_after(monkeypatch):
 
 def _cfg(algo: str, *extra: str):
     return load(["controller=pid", f"algo={algo}", "debug=smoke", *extra])
-
-
-def _equal(a, b, path: str = "") -> list[str]:
-    """Paths where two nested checkpoint structures differ (tensors with torch.equal)."""
-    if isinstance(a, torch.Tensor):
-        same = isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
-        return [] if same else [path]
-    if isinstance(a, dict):
-        if set(a) != set(b):
-            return [f"{path}: keys {sorted(map(str, set(a) ^ set(b)))}"]
-        return [d for k in a for d in _equal(a[k], b[k], f"{path}/{k}")]
-    if isinstance(a, (list, tuple)):
-        if len(a) != len(b):
-            return [f"{path}: length"]
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _equal(x, y, f"{path}[{i}]")]
-    return [] if a == b else [f"{path}: {a!r} != {b!r}"]
 
 
 EVAL = ("eval.scenarios=[none,dos]", "eval.heldout=[replay]")  # three scenarios suffice
@@ -110,7 +95,7 @@ def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kil
         assert torch.equal(full.norm_state[k], resumed.norm_state[k]), k
     blob_full = torch.load(full.policy_path, weights_only=True)
     blob_res = torch.load(resumed.policy_path, weights_only=True)
-    assert _equal(blob_full, blob_res) == []
+    assert tree_diff(blob_full, blob_res) == []
     curves = {k: v for k, v in full.curves.items() if not any(t in k for t in TIMING)}
     assert curves == {k: v for k, v in resumed.curves.items() if k in curves}
     assert len(curves["train/mse"]) >= 2
@@ -127,9 +112,9 @@ def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kil
         filled = [
             {k: v[:n] for k, v in b["_storage"]["_storage"].items()} for b in (buf_full, buf_res)
         ]
-        assert _equal(*filled) == [] and _equal(buf_full["_writer"], buf_res["_writer"]) == []
+        assert tree_diff(*filled) == [] and tree_diff(buf_full["_writer"], buf_res["_writer"]) == []
     for part in ("algo_state", "env", "collector", "rng", "stats"):
-        assert _equal(end_full[part], end_res[part], part) == [], part
+        assert tree_diff(end_full[part], end_res[part], part) == [], part
     # and so do the evaluation KPIs of policy.pt
     assert _kpis(algo, full.policy_path) == _kpis(algo, resumed.policy_path)
 

@@ -17,6 +17,7 @@ from torchrl.envs import Transform
 from cps_bench.assembly import fast_chain, make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import ControllerWrapper, controller_of
+from experiments.bench_common import tree_diff
 
 B = 6
 
@@ -97,23 +98,13 @@ def _run(cfg, fast, slow, steps: int) -> None:
         _same(ta, tb, f"step_mdp {i}")
     sa, sb = fast.state_dict(), slow.state_dict()
     assert list(sa) == list(sb)
-    for key in sa:
-        assert _equal(sa[key], sb[key]), key
+    diff = tree_diff(sa, sb, ordered=True)
+    assert not diff, diff
     wrappers = [t for t in fast.transform if isinstance(t, ControllerWrapper)]
     if wrappers:
         ca, cb = wrappers[0], controller_of(slow)
         assert (ca.fallbacks, ca.group_fallbacks) == (cb.fallbacks, cb.group_fallbacks)
         assert ca.last_compute_ns > 0 and cb.last_compute_ns > 0
-
-
-def _equal(a, b) -> bool:
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and torch.equal(a, b)
-    if isinstance(a, dict):
-        return list(a) == list(b) and all(_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
-    return a == b
 
 
 @pytest.mark.parametrize("name", list(CASES))
