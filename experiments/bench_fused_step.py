@@ -47,7 +47,7 @@ from cps_bench.envs.plants.lpv import LPVPlant
 from cps_bench.registry import ATTACKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench_common import tree_diff  # noqa: E402
+from experiments.bench_common import interleaved_cpu_ms, tree_diff  # noqa: E402
 from experiments.bench_env import kernel_stepper, stepper  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
@@ -349,22 +349,9 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
         ),
         "numpy": numpy_side(cfg, num_envs, actions),
     }
-    for f in fns.values():
-        for _ in range(20):
-            f()
-    c0 = time.process_time()
-    for _ in range(20):
-        fns["env"]()
-    n = max(20, int(min_time / rounds / max((time.process_time() - c0) / 20, 1e-6)))
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(rounds):
-        for name, f in fns.items():
-            c0 = time.process_time()
-            for _ in range(n):
-                f()
-            times[name].append((time.process_time() - c0) / n * 1e3)
-    for name, t in times.items():
-        row[f"{name}_cpu_ms_per_step"] = statistics.median(t)
+    ms, n = interleaved_cpu_ms(fns, min_time=min_time, rounds=rounds, calibrate="env")
+    for name, t in ms.items():
+        row[f"{name}_cpu_ms_per_step"] = t
     for name in fns:
         row[f"{name}_over_numpy_speed"] = (
             row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]

@@ -235,6 +235,22 @@ class CPSEnv(TransformedEnv):
             fast = self.__dict__["_fast_mdp"] = FastStepMDP(generic)
         return fast
 
+    def compile(self, **kwargs):
+        """Refused: TorchRL's ``compile`` (and ``compile=`` at construction) of this env's step.
+
+        Measured with torch 2.13 and TorchRL 0.15 (``experiments/bench_env_compile.py``), the
+        compiled ``step_and_maybe_reset`` splits into about 20 graphs (the generator's draws,
+        the controller's compute timing, data-dependent branches), is slower than the eager
+        step, and gives other observations: an in-place update of a 0-dim float64 buffer
+        (the running normaliser's count) is lost under ``torch.compile``. Use the eager
+        step (its shortcuts are on by default).
+        """
+        raise NotImplementedError(
+            "CPSEnv.compile: torch.compile of the environment's step is refused: it gives "
+            "other observations (in-place updates of 0-dim float64 buffers are lost) and runs "
+            "slower than the eager step (experiments/bench_env_compile.py); step it eagerly"
+        )
+
     def state_dict(self, *args, **kwargs) -> OrderedDict:
         out = OrderedDict(
             (BASE_PREFIX + k, v) for k, v in self.base_env.state_dict(*args, **kwargs).items()

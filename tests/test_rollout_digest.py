@@ -1,0 +1,33 @@
+"""experiments/rollout_digest.py: the digest repeats for the same env and moves with any change."""
+
+from __future__ import annotations
+
+from cps_bench.assembly import make_env
+from cps_bench.config import load
+from experiments.rollout_digest import compare, digest
+
+
+def _env(*overrides, shortcuts=True):
+    cfg = load(["episode.steps=30", "channel=lossy", *overrides])
+    env = make_env(cfg, 4, attacks=list(cfg.train.attacks))
+    env.shortcuts = shortcuts
+    return env
+
+
+def test_digest_repeats_and_the_two_steps_agree():
+    a = digest(_env())
+    assert a == digest(_env())
+    assert a == digest(_env(shortcuts=False))  # the fast and TorchRL's step, bit for bit
+
+
+def test_digest_moves_with_a_parameter_the_seed_or_an_action():
+    base = digest(_env())
+    assert digest(_env("reward.beta_du=0.11")) != base
+    assert digest(_env("seed=1")) != base
+    assert digest(_env(), seed=8) != base  # other actions and partial resets
+
+
+def test_compare_names_moved_and_missing_cases():
+    old = {"a": "1", "b": "2", "c": "3"}
+    assert compare({"a": "1", "b": "9", "d": "4"}, old) == (["b", "d"], ["c"])
+    assert compare(dict(old), old) == ([], [])
