@@ -11,9 +11,12 @@ channel, the training attack mix, ``lya``), with the shortcuts on and off:
 * equality: stepped beside an eager env of the same seed with the same actions over two
   episodes, the first step at which an entry differs and which entries;
 * time: CPU ms per step of the compiled and the eager env, interleaved blocks, medians;
-* the cause of the difference, reduced: an in-place ``add_`` on a registered 0-dim float64
-  buffer inside ``torch.compile`` (what the running normaliser's count does) against the
-  same with a float32 and a 1-element float64 buffer.
+* the cause of the difference, reduced to two cases of lost state under ``torch.compile``
+  (what the running normaliser does): a Python float attribute incremented every call and
+  used in the tensor arithmetic (its count, ``_n``; after the recompile that makes it
+  dynamic the increments are lost and the output differs), and an in-place ``add_`` on a
+  registered 0-dim float64 buffer (its ``count`` buffer; lost from the first call), the
+  latter against a float32 and a 1-element float64 buffer.
 
     python experiments/bench_env_compile.py --out experiments/results/bench_env_compile.json
 """
@@ -117,6 +120,31 @@ def buffer_update_cases() -> list[dict]:
     return out
 
 
+class _FloatCount(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.n = 0.0
+
+    def forward(self, x):
+        self.n += x.shape[-1]
+        return x / self.n
+
+
+def float_attribute_case(calls: int = 6) -> dict:
+    """``n += 16`` then ``x / n`` per call, eager against compiled: ``n`` after each call and
+    the first call whose output differs."""
+    torch._dynamo.reset()
+    eager, comp = _FloatCount(), _FloatCount()
+    f = torch.compile(comp)
+    first, ns = None, []
+    for i in range(calls):
+        x = torch.randn(4, 16)
+        if not torch.equal(f(x), eager(x)) and first is None:
+            first = i
+        ns.append([eager.n, comp.n])
+    return {"n_eager_compiled_per_call": ns, "first_differing_call": first}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="16,4096")
@@ -140,6 +168,9 @@ def main() -> None:
                 f"({r['compiled_over_eager_time']:.2f}x the time)",
                 flush=True,
             )
+    floats = float_attribute_case()
+    print(f"n += 16 per call, eager/compiled: {floats['n_eager_compiled_per_call']}; first "
+          f"differing output at call {floats['first_differing_call']}")  # fmt: skip
     buffers = buffer_update_cases()
     for b in buffers:
         print(f"count.add_(16) x4 on a {b['buffer']} buffer: eager {b['eager']}, "
@@ -149,6 +180,7 @@ def main() -> None:
         "torch": torch.__version__,
         "threads": 1,
         "rows": rows,
+        "float_attribute": floats,
         "buffer_update": buffers,
     }
     if args.out is not None:

@@ -241,13 +241,14 @@ class CPSEnv(TransformedEnv):
         Measured with torch 2.13 and TorchRL 0.15 (``experiments/bench_env_compile.py``), the
         compiled ``step_and_maybe_reset`` splits into about 20 graphs (the generator's draws,
         the controller's compute timing, data-dependent branches), is slower than the eager
-        step, and gives other observations: an in-place update of a 0-dim float64 buffer
-        (the running normaliser's count) is lost under ``torch.compile``. Use the eager
-        step (its shortcuts are on by default).
+        step, and gives other observations: ``torch.compile`` loses the updates of the
+        running normaliser's count, both the Python float it keeps (once dynamo makes it
+        dynamic) and its 0-dim float64 buffer (an in-place ``add_``). Use the eager step
+        (its shortcuts are on by default).
         """
         raise NotImplementedError(
             "CPSEnv.compile: torch.compile of the environment's step is refused: it gives "
-            "other observations (in-place updates of 0-dim float64 buffers are lost) and runs "
+            "other observations (the updates of the normaliser's count are lost) and runs "
             "slower than the eager step (experiments/bench_env_compile.py); step it eagerly"
         )
 
