@@ -4,8 +4,10 @@ bench_env_train.py), and the comparison of nested results (state dicts, checkpoi
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
@@ -39,6 +41,18 @@ def timed(fn) -> tuple[float, float]:
     c0, w0 = time.process_time(), time.perf_counter()
     fn()
     return time.process_time() - c0, time.perf_counter() - w0
+
+
+def size_parser(doc: str, *, min_time: float, rounds: int) -> argparse.ArgumentParser:
+    """The arguments of the per-size step benchmarks: ``--sizes`` (episodes, comma-separated),
+    ``--min-time`` (CPU seconds per side and size), ``--rounds`` (interleaved blocks) and
+    ``--out`` (the JSON to write); the description is ``doc``'s first line."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--sizes", default="16,4096")
+    ap.add_argument("--min-time", type=float, default=min_time, help="CPU s per side and size")
+    ap.add_argument("--rounds", type=int, default=rounds, help="interleaved timing blocks")
+    ap.add_argument("--out", type=Path, default=None)
+    return ap
 
 
 def interleaved_cpu_ms(

@@ -23,7 +23,6 @@ channel, the training attack mix, ``lya``), with the shortcuts on and off:
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -38,7 +37,7 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench_common import interleaved_cpu_ms  # noqa: E402
+from experiments.bench_common import interleaved_cpu_ms, size_parser  # noqa: E402
 from experiments.bench_env import stepper  # noqa: E402
 from experiments.numpy_env import PAPER_TASK  # noqa: E402
 
@@ -146,11 +145,7 @@ def float_attribute_case(calls: int = 6) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="16,4096")
-    ap.add_argument("--min-time", type=float, default=2.0, help="CPU seconds per side and case")
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=None)
+    ap = size_parser(__doc__, min_time=2.0, rounds=5)
     args = ap.parse_args()
     torch.set_num_threads(1)
     cfg = load(OVERRIDES)

@@ -30,7 +30,6 @@ compiled call alone on fixed inputs and the four draws alone are in ``compiled_c
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
@@ -47,7 +46,7 @@ from cps_bench.envs.plants.lpv import LPVPlant
 from cps_bench.registry import ATTACKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench_common import interleaved_cpu_ms, tree_diff  # noqa: E402
+from experiments.bench_common import interleaved_cpu_ms, size_parser, tree_diff  # noqa: E402
 from experiments.bench_env import kernel_stepper, stepper  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
@@ -382,11 +381,7 @@ def breakdown(runner: FusedRunner, fn, rounds: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="16,4096")
-    ap.add_argument("--min-time", type=float, default=3.0, help="CPU seconds per variant and size")
-    ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--out", type=Path, default=None)
+    ap = size_parser(__doc__, min_time=3.0, rounds=7)
     args = ap.parse_args()
     torch.set_num_threads(1)
     cfg = load(OVERRIDES)

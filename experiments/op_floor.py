@@ -16,7 +16,6 @@ numpy kernel's whole step (``experiments/numpy_env.py``) and the environment tar
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 import sys
@@ -31,7 +30,7 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench_common import interleaved_cpu_ms  # noqa: E402
+from experiments.bench_common import interleaved_cpu_ms, size_parser  # noqa: E402
 from experiments.bench_env import kernel_stepper, stepper  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
@@ -133,11 +132,7 @@ def floor_row(cfg, num_envs: int, calls: float, kinds: dict, min_time: float, ro
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="16,4096")
-    ap.add_argument("--min-time", type=float, default=2.0)
-    ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--out", type=Path, default=None)
+    ap = size_parser(__doc__, min_time=2.0, rounds=7)
     args = ap.parse_args()
     torch.set_num_threads(1)
     cfg = load(OVERRIDES)
