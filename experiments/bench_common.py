@@ -1,10 +1,14 @@
 """What the benchmarks share: the training benchmarks' summary (bench_ppo.py,
-bench_ddpg.py), timing a call and the medians of its repeats (bench_seed_train.py,
-bench_env_train.py), and the comparison of nested results (state dicts, checkpoints)."""
+bench_ddpg.py); timing a call, the medians of its repeats and the command line of the
+seed-set training benchmarks (bench_seed_train.py, bench_env_train.py); the arguments and
+the interleaved timing of the per-size step benchmarks (bench_fused_step.py,
+bench_env_compile.py, op_floor.py); the comparison of nested results (state dicts,
+checkpoints)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 from pathlib import Path
@@ -41,6 +45,33 @@ def timed(fn) -> tuple[float, float]:
     c0, w0 = time.process_time(), time.perf_counter()
     fn()
     return time.process_time() - c0, time.perf_counter() - w0
+
+
+def seed_train_main(doc: str, bench, *, repeats: int) -> dict:
+    """The command line of a seed-set training benchmark: ``--seeds`` (how many, from 0),
+    ``--frames`` (per seed), ``--repeats``, ``--algos`` and ``--out``; runs
+    ``bench(algo, frames, seeds, repeats)`` for each algorithm on one torch thread, prints
+    the result and writes it to ``--out``; returns it."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--frames", type=int, default=24_000)
+    ap.add_argument("--repeats", type=int, default=repeats)
+    ap.add_argument("--algos", nargs="+", default=["ppo", "ddpg"])
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    seeds = list(range(args.seeds))
+    out = {
+        "seeds": seeds,
+        "repeats": args.repeats,
+        "threads": 1,
+        "results": [bench(a, args.frames, seeds, args.repeats) for a in args.algos],
+    }
+    print(json.dumps(out, indent=2))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(out, indent=2) + "\n")
+    return out
 
 
 def size_parser(doc: str, *, min_time: float, rounds: int) -> argparse.ArgumentParser:

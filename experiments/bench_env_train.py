@@ -14,8 +14,6 @@ shortcuts change no result): ``identical`` in the JSON, and the script exits non
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import tempfile
 from pathlib import Path
@@ -27,7 +25,7 @@ from cps_bench.envs.state import CPSEnv
 from cps_bench.training import train_seeds
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench_common import medians, timed, tree_diff  # noqa: E402
+from experiments.bench_common import medians, seed_train_main, timed, tree_diff  # noqa: E402
 
 
 def run(cfg, seeds: list[int], root: Path, shortcuts: bool) -> tuple[float, float]:
@@ -73,25 +71,7 @@ def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--frames", type=int, default=24_000)
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--algos", nargs="+", default=["ppo", "ddpg"])
-    ap.add_argument("--out", type=Path, default=None)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    seeds = list(range(args.seeds))
-    out = {
-        "seeds": seeds,
-        "repeats": args.repeats,
-        "threads": 1,
-        "results": [bench(a, args.frames, seeds, args.repeats) for a in args.algos],
-    }
-    print(json.dumps(out, indent=2))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(out, indent=2) + "\n")
+    out = seed_train_main(__doc__, bench, repeats=2)
     if not all(r["identical"] for r in out["results"]):
         print("the two sides trained different policies", file=sys.stderr)
         sys.exit(1)

@@ -19,15 +19,12 @@ own env draws); on a version without it, a stand-in of the same size (``make_env
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import inspect
-import json
 import sys
 import tempfile
 from pathlib import Path
 
-import torch
 from torchrl.envs import RewardSum
 
 from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
@@ -37,7 +34,7 @@ from cps_bench.scenarios import training_config
 from cps_bench.training import make_train_env, train, train_seeds
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench_common import medians, timed  # noqa: E402
+from experiments.bench_common import medians, seed_train_main, timed  # noqa: E402
 
 
 def grouped_env(cfg, seeds: list[int]):
@@ -93,25 +90,7 @@ def bench(algo: str, frames: int, seeds: list[int], repeats: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--frames", type=int, default=24_000)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--algos", nargs="+", default=["ppo", "ddpg"])
-    ap.add_argument("--out", type=Path, default=None)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    seeds = list(range(args.seeds))
-    out = {
-        "seeds": seeds,
-        "repeats": args.repeats,
-        "threads": 1,
-        "results": [bench(a, args.frames, seeds, args.repeats) for a in args.algos],
-    }
-    print(json.dumps(out, indent=2))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(out, indent=2) + "\n")
+    seed_train_main(__doc__, bench, repeats=3)
 
 
 if __name__ == "__main__":

@@ -61,15 +61,14 @@ CASES = {
     "koopman": ["controller=koopman", "controller.id_steps=200"],
     "detector": ["detector=cusum", "channel=lossy"],
 }
-# attack mixes beyond the training one: every registered type on its own, and replay
+# beyond the training mix: each attack type of the evaluation on its own
 SINGLE = ["drift", "noise", "dos", "fdi"]
 
 
 def _feed(h, td) -> None:
+    """Every entry of ``td``, in order (:func:`_feed_tree` of each)."""
     for key in td.keys(True, True):
-        x = td.get(key)
-        h.update(f"{key}|{x.dtype}|{tuple(x.shape)}|".encode())
-        h.update(x.detach().reshape(-1).contiguous().view(torch.uint8).numpy().tobytes())
+        _feed_tree(h, str(key), td.get(key))
 
 
 def digest(env, *, seed: int = 7) -> str:
