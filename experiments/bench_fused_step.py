@@ -13,17 +13,20 @@ It then times, interleaved in one process (one torch thread, CPU ms per step, me
 
 * ``env``: ``make_env``'s environment through ``step_and_maybe_reset`` (what ``bench_env.py``
   calls ``full``);
-* ``env_fused_eager`` and ``env_fused_compiled``: that environment with its step replaced by
-  the function (:func:`install`: the state read from and written back to the components'
-  buffers, the step's tensordict built, resets and ``step_and_maybe_reset`` the env's own),
-  checked equal to ``env`` in every entry of every step and in the final state dict;
-* ``fused_eager`` and ``fused_compiled``: the function with its draws alone, no TensorDicts
-  and no TorchRL step (what the arithmetic of a step can cost);
+* ``env_fused_eager``, ``env_fused_compiled`` and ``env_fused_aot``: that environment with
+  its step replaced by the function (:func:`install`: the state read from and written back to
+  the components' buffers, the step's tensordict built, resets and ``step_and_maybe_reset``
+  the env's own), checked equal to ``env`` in every entry of every step and in the final
+  state dict. ``compiled`` is ``torch.compile`` (one graph); ``aot`` is the function compiled
+  ahead of time for the batch size (:func:`aot_fused_step`: ``torch.export``, AOTInductor,
+  called through its loader without dynamo's guards);
+* ``fused_eager``, ``fused_compiled`` and ``fused_aot``: the function with its draws alone,
+  no TensorDicts and no TorchRL step (what the arithmetic of a step can cost);
 * ``numpy``: ``experiments/numpy_env.py``'s float64 kernel.
 
-The compile time is in ``check_compiled_s`` (the first call at each size compiles); the
-compiled call alone on fixed inputs and the four draws alone are in ``compiled_call_us`` and
-``draws_us``.
+The compile times are in ``check_compiled_s`` (the first call at each size compiles) and
+``compile_aot_s``; one call on fixed inputs and the four draws alone are in
+``compiled_call_us``, ``aot_call_us`` and ``draws_us``.
 
     python experiments/bench_fused_step.py --out experiments/results/bench_fused_step.json
 """
@@ -33,6 +36,7 @@ from __future__ import annotations
 import json
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -51,8 +55,11 @@ from experiments.bench_env import kernel_stepper, stepper  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
 
 OVERRIDES = ["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK]
-SIDES = ("env", "env_fused_eager", "env_fused_compiled", "fused_eager", "fused_compiled", "numpy")
-CHECKS = ("eager", "compiled", "env_eager", "env_compiled")
+SIDES = (
+    "env", "env_fused_eager", "env_fused_compiled", "env_fused_aot", "fused_eager",
+    "fused_compiled", "fused_aot", "numpy",
+)  # fmt: skip
+CHECKS = ("eager", "compiled", "aot", "env_eager", "env_compiled", "env_aot")
 STATE = (
     "x", "k", "params", "integ", "deriv", "e_prev", "u", "pend_val", "pend_idx", "last_val",
     "last_idx", "now", "hold", "n_sum", "n_sq", "n_count", "r_integ", "r_uprev", "y0",
@@ -83,8 +90,16 @@ def check_task(env) -> None:
         raise ValueError(f"the fused step covers {OVERRIDES} only")
 
 
-def make_fused_step(env):
-    """``step(fixed, state, noise, drop, delay, attack_noise, action) -> (state, obs, reward)``."""
+SECTIONS = ("pid", "plant", "channel", "attack", "observation", "reward")
+
+
+def make_fused_step(env, *, sections: bool = False):
+    """``step(fixed, state, noise, drop, delay, attack_noise, action) -> (state, obs, reward)``.
+
+    ``sections``: a graph break between the parts of the step (:data:`SECTIONS`, in order),
+    so that ``torch.compile`` makes one kernel of each (``compile_probe.py`` times them); the
+    arithmetic is the same."""
+    cut = torch._dynamo.graph_break if sections else (lambda: None)
     plant = env.base_env
     channel, attack, ctrl, reward = list(env.transform)
     pc, ch, cc, rc = plant.cfg, channel.cfg, ctrl.cfg, reward.cfg
@@ -104,10 +119,12 @@ def make_fused_step(env):
         deriv = (1.0 - ad) * s["deriv"] + (ad / Ts) * (e - s["e_prev"])
         kp, ki, kd = params.unbind(-1)
         u = (kp * e + ki * integ + kd * deriv).clamp(pc.u_min, pc.u_max)
+        cut()
         # the plant
         x = f["a"] * s["x"] + f["b"] * u.clamp(pc.u_min, pc.u_max)
         k = k + 1
         last = k >= N
+        cut()
         # the channel: the packet's arrival row, the newest arrival, the drift
         row = wrap.index_select(0, s["now"] + delay).masked_fill(drop < ch.p_drop, S).unsqueeze(0)
         pend_val = s["pend_val"].scatter(0, row, (x + ch.noise_std * noise).unsqueeze(0))
@@ -119,6 +136,7 @@ def make_fused_step(env):
         last_val = torch.where(fresh, cand_val, s["last_val"])
         last_idx = torch.where(fresh, cand_idx, s["last_idx"])
         y = last_val + bias.index_select(0, k.clamp(max=N))
+        cut()
         # the attack effects in the registry's order: drift, noise, DoS, FDI
         window = (k >= f["k_a"]) & (k < f["k_b"])
         ym = torch.where(window, y + f["c_drift"] * (k - f["k_a"]).to(y.dtype), y)
@@ -126,6 +144,7 @@ def make_fused_step(env):
         hold = torch.where(k == f["k_a"], y, s["hold"])
         ym = torch.where(window & f["dos_mine"], hold, ym)
         ym = torch.where(window, ym + f["c_fdi"], ym)
+        cut()
         # the observation: running normaliser (float64 sums), scaled gains, s_k
         kk = k.clamp(max=N)
         r, sk = r_table.index_select(0, kk), s_table.index_select(0, kk)
@@ -140,6 +159,7 @@ def make_fused_step(env):
         zn = ((z - loc) * scale).clamp(-clip, clip)
         pf = (params - low) / (high - low)
         obs = torch.cat([zn, pf.T, sk.unsqueeze(0)]).T
+        cut()
         # the reward: lya, effort, the terminal reward at the last step
         en = r - ym
         ri = (s["r_integ"] + en * Ts).clamp(-rc.i_max, rc.i_max)
@@ -158,6 +178,42 @@ def make_fused_step(env):
         return new, obs, rew, extra | {"last": last}
 
     return step
+
+
+def aot_fused_step(env, directory: str | Path):
+    """The fused step ahead-of-time compiled for ``env``'s batch size: ``torch.export`` of
+    the function, AOTInductor's package (written under ``directory``), called through its
+    loader on a flat list of tensors; the same signature as :func:`make_fused_step`'s.
+
+    AOTInductor runs the generated kernel without dynamo's guards and Python wrapper, which
+    cost ``torch.compile``'s call about 60 µs here even for a five-op function
+    (``compile_probe.py``)."""
+    step = make_fused_step(env)
+    fixed, state = read_state(env, env.reset().get("y_meas"))
+    draws = draw(torch.Generator().manual_seed(0), env.batch_size[0], env.transform[0].slots)
+    nf, ns = len(fixed), len(state)
+    keys: dict = {}
+
+    class Step(torch.nn.Module):
+        def forward(self, *flat):
+            f, s = dict(zip(fixed, flat[:nf])), dict(zip(state, flat[nf : nf + ns]))
+            new, obs, rew, extra = step(f, s, *flat[nf + ns :])
+            keys["new"], keys["extra"] = list(new), list(extra)
+            return (*new.values(), obs, rew, *extra.values())
+
+    example = (*fixed.values(), *state.values(), *draws, env.action_spec.rand())
+    program = torch.export.export(Step(), example)
+    path = Path(directory) / f"fused_step_{env.batch_size[0]}.pt2"
+    package = torch._inductor.aoti_compile_and_package(program, package_path=str(path))
+    run = torch._inductor.aoti_load_package(package).loader.run
+    nk, ek = keys["new"], keys["extra"]
+    n = len(nk)
+
+    def fused(f: dict, s: dict, *rest):
+        out = run([*f.values(), *s.values(), *rest])
+        return dict(zip(nk, out[:n])), out[n], out[n + 1], dict(zip(ek, out[n + 2 :]))
+
+    return fused
 
 
 def parts(env) -> tuple:
@@ -319,11 +375,14 @@ def numpy_side(cfg, num_envs: int, actions):
     return kernel_stepper(kern, [a.numpy().astype("float64") for a in actions])
 
 
-def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
+def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int, directory) -> dict:
     torch.manual_seed(0)
     probe = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     actions = [probe.action_spec.rand() for _ in range(8)]
     eager = make_fused_step(probe)
+    t0 = time.perf_counter()
+    aot = aot_fused_step(make_env(cfg, num_envs, attacks=cfg.train.attacks), directory)
+    compile_aot_s = time.perf_counter() - t0
     steps = 2 * cfg.episode.steps + 7  # two episodes, the reset between them, a few more
     row: dict = {"num_envs": num_envs}
     row["bitwise_equal_eager"] = check_equal(cfg, num_envs, eager, actions, steps)
@@ -332,6 +391,9 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
     row["check_compiled_s"] = time.perf_counter() - t0  # includes compiling for this size
     row["bitwise_equal_env_eager"] = check_env_equal(cfg, num_envs, eager, actions, steps)
     row["bitwise_equal_env_compiled"] = check_env_equal(cfg, num_envs, compiled, actions, steps)
+    row["compile_aot_s"] = compile_aot_s
+    row["bitwise_equal_aot"] = check_equal(cfg, num_envs, aot, actions, steps)
+    row["bitwise_equal_env_aot"] = check_env_equal(cfg, num_envs, aot, actions, steps)
 
     def fused_env(fn):
         return stepper(install(make_env(cfg, num_envs, attacks=cfg.train.attacks), fn), actions)
@@ -340,12 +402,14 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
         "env": stepper(make_env(cfg, num_envs, attacks=cfg.train.attacks), actions),
         "env_fused_eager": fused_env(eager),
         "env_fused_compiled": fused_env(compiled),
+        "env_fused_aot": fused_env(aot),
         "fused_eager": FusedRunner(
             make_env(cfg, num_envs, attacks=cfg.train.attacks), eager, actions
         ),
         "fused_compiled": FusedRunner(
             make_env(cfg, num_envs, attacks=cfg.train.attacks), compiled, actions
         ),
+        "fused_aot": FusedRunner(make_env(cfg, num_envs, attacks=cfg.train.attacks), aot, actions),
         "numpy": numpy_side(cfg, num_envs, actions),
     }
     ms, n = interleaved_cpu_ms(fns, min_time=min_time, rounds=rounds, calibrate="env")
@@ -356,20 +420,22 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int) -> dict:
             row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
         )
     row["steps_per_block"], row["rounds"] = n, rounds
-    row.update(breakdown(fns["fused_compiled"], compiled, rounds))
+    row.update(breakdown(fns["fused_compiled"], compiled, aot, rounds))
     return row
 
 
-def breakdown(runner: FusedRunner, fn, rounds: int) -> dict:
-    """CPU µs of one compiled call on fixed inputs (guards, wrapper and kernel) and of the
-    four draws alone, medians over ``rounds`` blocks of 300."""
+def breakdown(runner: FusedRunner, fn, aot, rounds: int) -> dict:
+    """CPU µs of one compiled call on fixed inputs (guards, wrapper and kernel), of one
+    call of the ahead-of-time compiled step and of the four draws alone, medians over
+    ``rounds`` blocks of 300."""
 
     def draws():
         return draw(runner.gen, runner.B, runner.S)
 
     args = (runner.fixed, runner.state, *draws(), runner.actions[0])
     out = {}
-    for name, call in (("compiled_call_us", lambda: fn(*args)), ("draws_us", draws)):
+    calls = {"compiled_call_us": lambda: fn(*args), "aot_call_us": lambda: aot(*args)}
+    for name, call in (*calls.items(), ("draws_us", draws)):
         times = []
         for _ in range(rounds):
             c0 = time.process_time()
@@ -378,6 +444,19 @@ def breakdown(runner: FusedRunner, fn, rounds: int) -> dict:
             times.append((time.process_time() - c0) / 300 * 1e6)
         out[name] = statistics.median(times)
     return out
+
+
+def report(r: dict) -> None:
+    size = r["num_envs"]
+    cells = "  ".join(f"{k} {r[f'{k}_cpu_ms_per_step']:.3f}" for k in SIDES)
+    checks = " ".join(f"{k} {r[f'bitwise_equal_{k}']}" for k in CHECKS)
+    print(f"{size:>6} envs, CPU ms a step: {cells}; bitwise equal: {checks}", flush=True)
+    print(
+        f"{'':>6} the compiled call alone {r['compiled_call_us']:.0f} µs, the "
+        f"ahead-of-time compiled call {r['aot_call_us']:.0f} µs (compiled in "
+        f"{r['compile_aot_s']:.0f} s), the draws {r['draws_us']:.0f} µs",
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -389,17 +468,10 @@ def main() -> None:
     t0 = time.perf_counter()
     compiled = torch.compile(make_fused_step(probe), fullgraph=True, dynamic=False)
     rows = []
-    for size in (int(s) for s in args.sizes.split(",")):
-        rows.append(bench(cfg, size, compiled, args.min_time, args.rounds))
-        r = rows[-1]
-        cells = "  ".join(f"{k} {r[f'{k}_cpu_ms_per_step']:.3f}" for k in SIDES)
-        checks = " ".join(f"{k} {r[f'bitwise_equal_{k}']}" for k in CHECKS)
-        print(f"{size:>6} envs, CPU ms a step: {cells}; bitwise equal: {checks}", flush=True)
-        print(
-            f"{'':>6} the compiled call alone {r['compiled_call_us']:.0f} µs, the draws "
-            f"{r['draws_us']:.0f} µs",
-            flush=True,
-        )
+    with tempfile.TemporaryDirectory(prefix="cps_bench_aot_") as directory:
+        for size in (int(s) for s in args.sizes.split(",")):
+            rows.append(bench(cfg, size, compiled, args.min_time, args.rounds, directory))
+            report(rows[-1])
     out = {
         "task": OVERRIDES,
         "torch": torch.__version__,

@@ -14,9 +14,12 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from experiments.bench_fused_step import (
     OVERRIDES,
+    SECTIONS,
     FusedRunner,
+    aot_fused_step,
     check_env_equal,
     check_equal,
+    draw,
     make_fused_step,
 )
 
@@ -73,3 +76,34 @@ def test_the_compiled_fused_step_equals_the_env():
     compiled = torch.compile(make_fused_step(env), fullgraph=True, dynamic=False)
     assert check_equal(cfg, 16, compiled, actions, 2 * 40 + 5)
     assert check_env_equal(cfg, 16, compiled, actions, 2 * 40 + 5)
+
+
+@pytest.mark.slow
+def test_the_fused_step_compiled_ahead_of_time_equals_the_env(tmp_path):
+    """torch.export + AOTInductor for the batch size, called through the package's loader."""
+    cfg = _cfg()
+    env, actions = _actions(cfg, 16)
+    aot = aot_fused_step(env, tmp_path)
+    assert (tmp_path / "fused_step_16.pt2").is_file()
+    assert check_equal(cfg, 16, aot, actions, 2 * 40 + 5)
+    assert check_env_equal(cfg, 16, aot, actions, 2 * 40 + 5)
+
+
+@pytest.mark.slow
+def test_the_sections_compile_to_one_kernel_each_and_the_same_arithmetic():
+    """compile_probe.py's split: a graph break between the parts, each part one kernel."""
+    import torch._inductor.config as inductor_config
+
+    from experiments.compile_probe import kernel_us
+
+    cfg = _cfg()
+    env, actions = _actions(cfg, 8)
+    assert check_equal(cfg, 8, make_fused_step(env, sections=True), actions, 2 * 40 + 5)
+    with inductor_config.patch({"cpp.enable_kernel_profile": True}):
+        fn = torch.compile(make_fused_step(env, sections=True))
+        run = FusedRunner(env, fn, actions)
+        run()
+        args = (run.fixed, run.state, *draw(run.gen, run.B, run.S), actions[0])
+        kernels = kernel_us(lambda: fn(*args), calls=3)
+    assert len(kernels) == len(SECTIONS)
+    assert all(us > 0 for _, us in kernels)
