@@ -87,28 +87,36 @@ def size_parser(doc: str, *, min_time: float, rounds: int) -> argparse.ArgumentP
 
 
 def interleaved_cpu_ms(
-    fns: dict, *, min_time: float, rounds: int, calibrate: str, warmup: int = 20
+    fns: dict,
+    *,
+    min_time: float,
+    rounds: int,
+    calibrate: str,
+    warmup: int = 20,
+    clock=time.process_time,
 ) -> tuple[dict[str, float], int]:
     """Median CPU ms per call of each no-argument call in ``fns``, and the calls per block.
 
     Each side is called ``warmup`` times, then ``rounds`` rounds time one block of every side
     in turn (machine noise hits all sides alike); the block size comes from the time of
-    ``fns[calibrate]``, so that side gets about ``min_time`` CPU seconds in all.
+    ``fns[calibrate]``, so that side gets about ``min_time`` CPU seconds in all. ``clock``:
+    ``time.perf_counter`` gives wall ms instead (what several threads shorten; their CPU time
+    adds up).
     """
     for f in fns.values():
         for _ in range(warmup):
             f()
-    c0 = time.process_time()
+    c0 = clock()
     for _ in range(warmup):
         fns[calibrate]()
-    n = max(20, int(min_time / rounds / max((time.process_time() - c0) / warmup, 1e-6)))
+    n = max(20, int(min_time / rounds / max((clock() - c0) / warmup, 1e-6)))
     times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(rounds):
         for name, f in fns.items():
-            c0 = time.process_time()
+            c0 = clock()
             for _ in range(n):
                 f()
-            times[name].append((time.process_time() - c0) / n * 1e3)
+            times[name].append((clock() - c0) / n * 1e3)
     return {name: statistics.median(t) for name, t in times.items()}, n
 
 

@@ -9,7 +9,8 @@ a candidate for ``torch.compile`` as one graph (the generator calls cannot be tr
 reset is the environment's own (``env.reset()``, the state read back). The script checks the
 function, eager and compiled, against ``make_env``'s env over two episodes and a reset, with
 the same actions; every observation and reward must be equal bit for bit (exit 1 if not).
-It then times, interleaved in one process (one torch thread, CPU ms per step, medians):
+It then times, interleaved in one process (one torch thread and CPU ms per step unless
+``--threads`` asks for more, then wall ms; medians):
 
 * ``env``: ``make_env``'s environment through ``step_and_maybe_reset`` (what ``bench_env.py``
   calls ``full``);
@@ -375,7 +376,11 @@ def numpy_side(cfg, num_envs: int, actions):
     return kernel_stepper(kern, [a.numpy().astype("float64") for a in actions])
 
 
-def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int, directory) -> dict:
+def bench(
+    cfg, num_envs: int, compiled, min_time: float, rounds: int, directory, *, wall: bool = False
+) -> dict:
+    """One size's checks and timings; ``wall``: wall ms per step (``{side}_wall_ms_per_step``)
+    in place of CPU ms, for more than one thread."""
     torch.manual_seed(0)
     probe = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     actions = [probe.action_spec.rand() for _ in range(8)]
@@ -412,22 +417,21 @@ def bench(cfg, num_envs: int, compiled, min_time: float, rounds: int, directory)
         "fused_aot": FusedRunner(make_env(cfg, num_envs, attacks=cfg.train.attacks), aot, actions),
         "numpy": numpy_side(cfg, num_envs, actions),
     }
-    ms, n = interleaved_cpu_ms(fns, min_time=min_time, rounds=rounds, calibrate="env")
+    clock, unit = (time.perf_counter, "wall") if wall else (time.process_time, "cpu")
+    ms, n = interleaved_cpu_ms(fns, min_time=min_time, rounds=rounds, calibrate="env", clock=clock)
     for name, t in ms.items():
-        row[f"{name}_cpu_ms_per_step"] = t
+        row[f"{name}_{unit}_ms_per_step"] = t
     for name in fns:
-        row[f"{name}_over_numpy_speed"] = (
-            row["numpy_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
-        )
+        row[f"{name}_over_numpy_speed"] = ms["numpy"] / ms[name]
     row["steps_per_block"], row["rounds"] = n, rounds
-    row.update(breakdown(fns["fused_compiled"], compiled, aot, rounds))
+    row.update(breakdown(fns["fused_compiled"], compiled, aot, rounds, clock))
     return row
 
 
-def breakdown(runner: FusedRunner, fn, aot, rounds: int) -> dict:
-    """CPU µs of one compiled call on fixed inputs (guards, wrapper and kernel), of one
-    call of the ahead-of-time compiled step and of the four draws alone, medians over
-    ``rounds`` blocks of 300."""
+def breakdown(runner: FusedRunner, fn, aot, rounds: int, clock=time.process_time) -> dict:
+    """µs of one compiled call on fixed inputs (guards, wrapper and kernel), of one call of
+    the ahead-of-time compiled step and of the four draws alone, medians over ``rounds``
+    blocks of 300, on ``clock`` (CPU time by default)."""
 
     def draws():
         return draw(runner.gen, runner.B, runner.S)
@@ -438,19 +442,19 @@ def breakdown(runner: FusedRunner, fn, aot, rounds: int) -> dict:
     for name, call in (*calls.items(), ("draws_us", draws)):
         times = []
         for _ in range(rounds):
-            c0 = time.process_time()
+            c0 = clock()
             for _ in range(300):
                 call()
-            times.append((time.process_time() - c0) / 300 * 1e6)
+            times.append((clock() - c0) / 300 * 1e6)
         out[name] = statistics.median(times)
     return out
 
 
-def report(r: dict) -> None:
+def report(r: dict, unit: str) -> None:
     size = r["num_envs"]
-    cells = "  ".join(f"{k} {r[f'{k}_cpu_ms_per_step']:.3f}" for k in SIDES)
+    cells = "  ".join(f"{k} {r[f'{k}_{unit}_ms_per_step']:.3f}" for k in SIDES)
     checks = " ".join(f"{k} {r[f'bitwise_equal_{k}']}" for k in CHECKS)
-    print(f"{size:>6} envs, CPU ms a step: {cells}; bitwise equal: {checks}", flush=True)
+    print(f"{size:>6} envs, {unit} ms a step: {cells}; bitwise equal: {checks}", flush=True)
     print(
         f"{'':>6} the compiled call alone {r['compiled_call_us']:.0f} µs, the "
         f"ahead-of-time compiled call {r['aot_call_us']:.0f} µs (compiled in "
@@ -461,8 +465,11 @@ def report(r: dict) -> None:
 
 def main() -> None:
     ap = size_parser(__doc__, min_time=3.0, rounds=7)
+    ap.add_argument(
+        "--threads", type=int, default=1, help="torch threads (more than one: wall time)"
+    )
     args = ap.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     cfg = load(OVERRIDES)
     probe = make_env(cfg, 2, attacks=cfg.train.attacks)
     t0 = time.perf_counter()
@@ -470,12 +477,15 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="cps_bench_aot_") as directory:
         for size in (int(s) for s in args.sizes.split(",")):
-            rows.append(bench(cfg, size, compiled, args.min_time, args.rounds, directory))
-            report(rows[-1])
+            wall = args.threads > 1
+            rows.append(
+                bench(cfg, size, compiled, args.min_time, args.rounds, directory, wall=wall)
+            )
+            report(rows[-1], "wall" if wall else "cpu")
     out = {
         "task": OVERRIDES,
         "torch": torch.__version__,
-        "threads": 1,
+        "threads": args.threads,
         "total_s": time.perf_counter() - t0,
         "rows": rows,
     }
