@@ -77,6 +77,10 @@ def make_train_env(cfg: Config, seeds: Sequence[int] | None = None) -> CPSEnv:
     if is_privileged(cfg.algo):
         env.append_transform(PrivilegedInfo(env.batch_size[0]))
     env.append_transform(RewardSum())
+    if cfg.train.compile_env:
+        from cps_bench.envs.aot import compile_ahead
+
+        compile_ahead(env)
     return env
 
 

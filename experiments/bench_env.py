@@ -7,6 +7,9 @@ the same process and interleaved:
 * ``numpy``: ``experiments/numpy_env.py``'s ``CPSKernel``, the same arithmetic written as
   plain numpy (float64, draws per step), what a user without TorchRL would write; the
   comparison the environment is measured against;
+* ``aot``: the same environment with its step compiled ahead of time
+  (``cps_bench.envs.aot.compile_ahead``: the components' own code exported and compiled by
+  AOTInductor, bit for bit the eager step); the compile time is ``aot_compile_s``;
 * ``transforms``: the same environment with ``CPSEnv``'s shortcuts off (TorchRL's transform
   step, ``_StepMDP``, ``batch_size`` and ``device``; ``full`` has them on), the step before
   them;
@@ -29,6 +32,7 @@ import json
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,11 +41,14 @@ import torch
 from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law
+from cps_bench.envs.aot import compile_ahead
 from cps_bench.envs.rewards import perf_reward, terminal_reward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
+
+_AOT_DIR = tempfile.TemporaryDirectory(prefix="cps_bench_bench_env_")
 
 
 def make_raw_step(env):
@@ -132,6 +139,10 @@ def variants(num_envs: int, cfg) -> dict:
     env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     actions = [env.action_spec.rand() for _ in range(8)]
     out = {"full": stepper(env, actions)}
+    # the same env with its step compiled ahead of time (cps_bench.envs.aot; the first step
+    # traces and compiles, in the warm-up)
+    aot_env = compile_ahead(make_env(cfg, num_envs, attacks=cfg.train.attacks), _AOT_DIR.name)
+    out["aot"] = stepper(aot_env, actions)
     generic = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     generic.shortcuts = False  # TorchRL's step, _StepMDP, batch_size and device: no shortcut
     out["transforms"] = stepper(generic, actions)
@@ -177,6 +188,9 @@ NUMPY = "numpy_float64"  # the reference kernel (float64, as the numpy env is wr
 def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
     """Median wall and CPU ms per step of every variant, interleaved over ``rounds``."""
     fns = variants(num_envs, cfg)
+    t0 = time.perf_counter()
+    fns["aot"]()  # traces and compiles
+    compile_s = time.perf_counter() - t0
     for f in fns.values():  # warm-up
         for _ in range(20):
             f()
@@ -189,6 +203,7 @@ def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
         for name, f in fns.items():
             times[name] += time_blocks(f, n_steps, 1)
     row: dict = {"num_envs": num_envs, "steps_per_block": n_steps, "rounds": rounds}
+    row["aot_compile_s"] = compile_s
     for name, t in times.items():
         wall = statistics.median(w for w, _ in t)
         cpu = statistics.median(c for _, c in t)
@@ -219,17 +234,21 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = load(["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK])
     rows = []
-    names = ("full", "transforms", "raw", "floor", "floor_base", "numpy_float64", "numpy_float32")
+    names = (
+        "full", "aot", "transforms", "raw", "floor", "floor_base", "numpy_float64",
+        "numpy_float32",
+    )  # fmt: skip
     print(
         f"{'num_envs':>9} "
         + " ".join(f"{n + ' ms':>18}" for n in names)
-        + "  full/numpy64 full/numpy32"
+        + "  full/numpy64 full/numpy32 aot/numpy64"
     )
     for n in [int(s) for s in args.sizes.split(",")]:
         row = bench(n, args.min_time, cfg, args.rounds)
         rows.append(row)
         cells = " ".join(f"{row[f'{m}_ms_per_step']:>18.3f}" for m in names)
         ratios = f"{row['full_over_numpy_speed']:>12.2f} {row['full_over_numpy32_speed']:>11.2f}"
+        ratios += f" {row['aot_over_numpy_speed']:>11.2f}"
         print(f"{n:>9} {cells}  {ratios}", flush=True)
     result = {
         "env": "lpv + lossy channel + attack mix + RL-PID + lya reward, random actions",

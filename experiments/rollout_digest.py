@@ -12,6 +12,10 @@ order, and the state dict at the end. Run it on two revisions and compare::
     python experiments/rollout_digest.py --against /tmp/before.json  # on the new one
 
 ``--against`` prints the configurations whose digest moved and exits 1 if any did.
+``--aot`` digests each configuration's env with its step compiled ahead of time
+(``cps_bench.envs.aot.compile_ahead``, shortcuts on) beside the eager one: each digest must
+equal the eager one's (exit 1 otherwise); a configuration the compiled step refuses is
+listed with the reason.
 """
 
 from __future__ import annotations
@@ -159,8 +163,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="write the digests (JSON)")
     ap.add_argument("--against", type=Path, default=None, help="compare with a saved run")
+    ap.add_argument(
+        "--aot", action="store_true", help="the step compiled ahead of time against eager"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.aot:
+        sys.exit(aot_main(args.out))
     result = {}
     for name, make in envs():
         for shortcuts in (True, False):
@@ -182,6 +191,42 @@ def main() -> None:
         print(f"{len(result) - len(moved)}/{len(result)} digests unchanged against {args.against}")
         if moved or missing:
             sys.exit(1)
+
+
+def aot_main(out: Path | None) -> int:
+    """:func:`digest` of each case eager and compiled ahead of time (shortcuts on); 1 if a
+    compiled digest differs from the eager one."""
+    import tempfile
+    import time
+
+    from cps_bench.envs.aot import compile_ahead
+
+    result, bad = {}, []
+    with tempfile.TemporaryDirectory(prefix="cps_bench_aot_") as directory:
+        for name, make in envs():
+            eager = digest(make())
+            env = make()
+            t0 = time.perf_counter()
+            try:
+                compiled = digest(compile_ahead(env, Path(directory) / str(len(result))))
+            except (ValueError, RuntimeError) as e:
+                result[name] = {"eager": eager, "refused": str(e).splitlines()[0]}
+                print(f"refused    {name}: {result[name]['refused'][:160]}", flush=True)
+                continue
+            core = env.__dict__["_compiled_core"]
+            same = compiled == eager
+            result[name] = {"eager": eager, "compiled": compiled, "same": same}
+            result[name].update(compiles=core.compiles, seconds=time.perf_counter() - t0)
+            bad += [] if same else [name]
+            print(f"{'same' if same else 'DIFFERENT':10s} {name} ({core.compiles} compiles, "
+                  f"{result[name]['seconds']:.0f} s)", flush=True)  # fmt: skip
+    n = sum("compiled" in r for r in result.values())
+    print(f"{n - len(bad)}/{n} compiled digests equal the eager ones; {len(result) - n} refused")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {out}")
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

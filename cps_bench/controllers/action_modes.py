@@ -93,8 +93,9 @@ class ActionMap(FreshOnLoad, nn.Module):
         else:
             f = (1.0 - self.revert) * self.st.log_factor + self.c * action
             self.st.log_factor = f
-        out = self.init.expand_as(params).clone()
-        out[:, self.driven] = self.init[self.driven] * torch.exp(f)
+        # out of place (a compiled step cannot write traced values into a constant's copy)
+        driven = self.init[self.driven] * torch.exp(f)
+        out = self.init.expand_as(params).index_copy(1, self.driven, driven)
         return torch.clamp(out, self.low, self.high)
 
     def reset(self, mask: torch.Tensor) -> None:

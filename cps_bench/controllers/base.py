@@ -150,10 +150,15 @@ class RunningNorm(_PlainState, nn.Module):
         return (var + self.eps).sqrt()
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        self._loc = None
         out = super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        self._n = float(self.count)
+        self.sync_count()
         return out
+
+    def sync_count(self) -> None:
+        """The python copy of the count from the buffer, the loc/scale cache dropped (after
+        the buffers changed outside :meth:`update`: a loaded state, a compiled step)."""
+        self._n = float(self.count)
+        self._loc = None
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Update with the columns of ``x`` ([dim, N]; those in ``mask``) unless frozen; normalise."""
@@ -167,7 +172,8 @@ class RunningNorm(_PlainState, nn.Module):
             return x
         if self._loc is None or self._loc.dtype != x.dtype:
             # mean and std as the properties compute them, with the count as a python float
-            n = max(self._n, 1.0)
+            # (traced for a compiled step: the count buffer, the same number)
+            n = self.count.clamp(min=1.0) if torch.compiler.is_exporting() else max(self._n, 1.0)
             mean = self.sum / n
             var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
             self._loc = mean.to(x.dtype).unsqueeze(-1)
@@ -254,11 +260,14 @@ class GroupedRunningNorm(RunningNorm):
         return (var + self.eps).sqrt()
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        self._loc = None
         out = nn.Module._load_from_state_dict(self, state_dict, prefix, *args, **kwargs)
-        self._ns = [float(n) for n in self.count]
-        self._n = min(self._ns)
+        self.sync_count()
         return out
+
+    def sync_count(self) -> None:
+        self._ns = [float(n) for n in self.count.tolist()]
+        self._n = min(self._ns)
+        self._loc = None
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Update each group with its columns of ``x`` (those in ``mask``) unless frozen; normalise."""

@@ -131,15 +131,27 @@ class CPSEnv(TransformedEnv):
         ):
             return super()._step(tensordict)
         (channel, attack, ctrl, reward), extras, bs, dev = plan
+        inputs = (
+            tensordict.get("y_meas"),
+            tensordict.get(("ref", "r")),
+            tensordict.get(("plant", "k")),
+            tensordict.get("action") if ctrl.tunable else None,
+        )
+        core = self.__dict__.get("_compiled_core")
+        pieces = self._fast_core(*inputs) if core is None else core(*inputs)
+        return self._fast_out(tensordict, pieces, plan)
+
+    def _fast_core(self, y0, r0, k0, action) -> tuple:
+        """The numbers of the fast step: ``(u, values, ref, truncated, y, active, obs, r)``
+        from the root's measurement, reference, step index and action (``None`` for a wrapper
+        that is not tuned); it moves the components' state on. A pure function of tensors
+        and the components' buffers, so that it can be compiled (``cps_bench.envs.aot``)."""
+        channel, attack, ctrl, reward = self.fast_chain
         plant = self.base_env
-        y0 = tensordict.get("y_meas")
-        r0 = tensordict.get(("ref", "r"))
-        action = tensordict.get("action") if ctrl.tunable else None
         # the inverse path: the wrapper's command, then an actuator attack on it
         u = ctrl.command(y0, r0, action).unsqueeze(-1)
-        u = attack.commanded(tensordict.get(("plant", "k")), u)
-        if extras:  # what their _step sees as the input: the root with the plant's command
-            tensordict = tensordict.clone(False).set("action", u)
+        u = attack.commanded(k0, u)
+        u_cmd = u
         u, truncated = plant.advance_step(u)
         values, ref = plant.output_values(u, plant.time_constant())
         k = values["k"]
@@ -147,6 +159,14 @@ class CPSEnv(TransformedEnv):
         y, active = attack.observed(k, channel.measure(k, values["y"]))
         obs = ctrl.observed(y, ref["r"], ref["s"])
         r = reward.reward(r0 - y0, ref["r"] - y, ctrl.st.u, truncated.reshape(plant.num_envs))
+        return u_cmd, values, ref, truncated, y, active, obs, r
+
+    def _fast_out(self, tensordict: TensorDictBase, pieces: tuple, plan: tuple) -> TensorDictBase:
+        """The step's output tensordict from :meth:`_fast_core`'s ``pieces``."""
+        (channel, attack, ctrl, reward), extras, bs, dev = plan
+        u, values, ref, truncated, y, active, obs, r = pieces
+        if extras:  # what their _step sees as the input: the root with the plant's command
+            tensordict = tensordict.clone(False).set("action", u)
         new = TensorDict._new_unsafe
         out = {
             "plant": new(values, batch_size=bs, device=dev),
@@ -235,6 +255,13 @@ class CPSEnv(TransformedEnv):
             fast = self.__dict__["_fast_mdp"] = FastStepMDP(generic)
         return fast
 
+    def _reset(self, tensordict=None, **kwargs):
+        out = super()._reset(tensordict, **kwargs)
+        core = self.__dict__.get("_compiled_core")
+        if core is not None:  # a reset may change what the compiled step read at its trace
+            core.after_reset()
+        return out
+
     def compile(self, **kwargs):
         """Refused: TorchRL's ``compile`` (and ``compile=`` at construction) of this env's step.
 
@@ -244,12 +271,14 @@ class CPSEnv(TransformedEnv):
         step, and gives other observations: ``torch.compile`` loses the updates of the
         running normaliser's count, both the Python float it keeps (once dynamo makes it
         dynamic) and its 0-dim float64 buffer (an in-place ``add_``). Use the eager step
-        (its shortcuts are on by default).
+        (its shortcuts are on by default), or the step compiled ahead of time
+        (``cps_bench.envs.aot.compile_ahead``), which gives the eager step's results.
         """
         raise NotImplementedError(
             "CPSEnv.compile: torch.compile of the environment's step is refused: it gives "
             "other observations (the updates of the normaliser's count are lost) and runs "
-            "slower than the eager step (experiments/bench_env_compile.py); step it eagerly"
+            "slower than the eager step (experiments/bench_env_compile.py); step it eagerly "
+            "or compile it ahead of time (cps_bench.envs.aot.compile_ahead)"
         )
 
     def state_dict(self, *args, **kwargs) -> OrderedDict:
@@ -266,6 +295,9 @@ class CPSEnv(TransformedEnv):
         rest = OrderedDict((k, v) for k, v in state_dict.items() if not k.startswith(BASE_PREFIX))
         self.base_env.load_state_dict(base, **kwargs)
         self.transform.load_state_dict(rest, **kwargs)
+        core = self.__dict__.get("_compiled_core")
+        if core is not None:
+            core.after_reset()
 
 
 class FastStepMDP:

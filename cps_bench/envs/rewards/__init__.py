@@ -100,7 +100,7 @@ class Reward(FreshOnLoad, Transform):
         r = r - effort_cost(u - st.u_prev, u, cfg)
         if cfg.cost:
             r = r - cfg.cost * e * e
-        if bool(last.any()):
+        if torch.compiler.is_exporting() or bool(last.any()):  # traced: no branch on data
             r = torch.where(last, r + terminal_reward(e, cfg), r)
         st.integ = integ
         st.u_prev = u
