@@ -15,9 +15,12 @@ step under torch 2.13, and each call of a compiled function pays about 60 µs of
 wrapper here, more than the step's arithmetic at 16 episodes
 (``experiments/compile_probe.py``). An ahead-of-time package has no guards; the Python state
 the trace would bake in is checked instead: the normalisers' frozen flags and empty
-statistics select the compiled variant (one compile per combination, e.g. when DDPG freezes
-its normaliser), and a step that changes any other Python attribute of a component is
-refused when compiling.
+statistics select the compiled variant (one compile per combination, e.g. when DDPG with
+``algo.obs_norm=frozen`` freezes its normaliser); the components' Python numbers and flags
+are read again after every reset and loaded state dict, and a change compiles again; and a
+step that changes any other Python attribute of a component is refused (:class:`Refused`,
+one line; the env is uncompiled and steps eagerly on from where it was). So is a step that
+branches on data (the MPC's solve) or draws outside the env's ``Draws``.
 
 What it costs: about 1 s to trace and 10–15 s to compile per batch size and configuration
 (in a fresh process); what it gives: ``experiments/bench_env.py`` (``aot``). The controller's
