@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import logging
 import tempfile
 from pathlib import Path
@@ -194,16 +195,32 @@ RANDOM_OPS = frozenset(
 
 
 def _unflattener(spec):
-    """A function of an iterator over a flat list that builds ``spec``'s structure (dicts,
-    tuples, lists), faster than ``tree_unflatten`` (which costs tens of µs a step here)."""
+    """A function of the flat output list that builds ``spec``'s structure (dicts, tuples,
+    lists of leaves), generated once as one expression: faster than ``tree_unflatten``
+    (which costs tens of µs a step here). Other node types fall back to ``tree_unflatten``."""
+    if not _plain(spec):
+        return lambda flat: tree_unflatten(list(flat), spec)
+    count = iter(range(spec.num_leaves))
+
+    def expr(node) -> str:
+        if node.is_leaf():
+            return f"f[{next(count)}]"
+        kids = [expr(c) for c in node.children()]
+        if node.type is dict:
+            return "{" + ", ".join(f"{k!r}: {v}" for k, v in zip(node.context, kids)) + "}"
+        inner = ", ".join(kids) + ("," if node.type is tuple and len(kids) == 1 else "")
+        return f"({inner})" if node.type is tuple else f"[{inner}]"
+
+    return eval(f"lambda f: {expr(spec)}")  # noqa: S307 (built from the spec's own keys)
+
+
+def _plain(spec) -> bool:
+    """Whether ``spec`` has leaves, tuples, lists and dicts with string keys only."""
     if spec.is_leaf():
-        return next
-    kids, kind, keys = [_unflattener(c) for c in spec.children()], spec.type, spec.context
-    if kind is dict:
-        return lambda it: {k: f(it) for k, f in zip(keys, kids)}
-    if kind in (tuple, list):
-        return lambda it: kind(f(it) for f in kids)
-    return lambda it: tree_unflatten([next(it) for _ in range(spec.num_leaves)], spec)
+        return True
+    if spec.type is dict and not all(type(k) is str for k in spec.context):
+        return False
+    return spec.type in (dict, tuple, list) and all(_plain(c) for c in spec.children())
 
 
 class Refused(ValueError):
@@ -222,9 +239,16 @@ class CompiledCore:
         self.compiles = 0
         modules = dict(env.named_modules())
         self.slots = [(modules[p], n) for p, n in _slots(env)]
+        self._buffers = [(m._buffers, n) for m, n in self.slots]  # the modules' own dicts
         self.norms = _norms(env)
         self.draws = env.base_env.draws
-        self.snapshot = _snapshot(env)
+        # one object per distinct snapshot: the kernel key then compares by identity, not
+        # element by element (an equal snapshot taken at a reset would cost ~10 µs a step)
+        self._snapshots: dict = {}
+        self.snapshot = self._canonical(_snapshot(env))
+
+    def _canonical(self, snapshot: frozenset) -> frozenset:
+        return self._snapshots.setdefault(snapshot, snapshot)
 
     def __call__(self, y0, r0, k0, action):
         key = (_variant(self.norms), self.snapshot)
@@ -235,18 +259,13 @@ class CompiledCore:
             except Refused:
                 uncompile(self.env)  # the env steps eagerly again
                 raise
-        run, calls, touched, spec, tunable = kernel
-        d = self.draws
-        draws = [
-            d.integers(n, h, s) if kind == "integers" else getattr(d, kind)(n, s)
-            for kind, n, s, h in calls
-        ]
+        run, draw_calls, outputs, spec, tunable = kernel
         inputs = [y0, r0, k0, action] if tunable else [y0, r0, k0]
-        flat = run([*inputs, *(m._buffers[n] for m, n in self.slots), *draws])
-        pieces, new = spec(iter(flat))
-        for i, t in zip(touched, new):
-            m, n = self.slots[i]
-            m._buffers[n] = t
+        inputs += [bufs[n] for bufs, n in self._buffers]
+        inputs += [draw() for draw in draw_calls]  # the env's draws, in the eager order
+        pieces, new = spec(run(inputs))
+        for (bufs, n), t in zip(outputs, new):
+            bufs[n] = t
         for norm in self.norms:
             norm.sync_count()
         return pieces
@@ -256,7 +275,7 @@ class CompiledCore:
 
     def after_reset(self) -> None:
         """A reset may change what the step reads from python attributes: look again."""
-        self.snapshot = _snapshot(self.env)
+        self.snapshot = self._canonical(_snapshot(self.env))
 
     def _build(self, example: tuple):
         try:
@@ -344,7 +363,15 @@ class CompiledCore:
             package = torch._inductor.aoti_compile_and_package(program, package_path=str(path))
         run = torch._inductor.aoti_load_package(package).loader.run
         self.compiles += 1
-        return run, calls, list(touched), _unflattener(program.call_spec.out_spec), tunable
+        d = self.draws
+        draw_calls = [
+            functools.partial(d.integers, n, h, s)
+            if kind == "integers"
+            else functools.partial(getattr(d, kind), n, s)
+            for kind, n, s, h in calls
+        ]
+        outputs = [self._buffers[i] for i in touched]  # (buffer dict, name) the kernel returns
+        return run, draw_calls, outputs, _unflattener(program.call_spec.out_spec), tunable
 
 
 def compile_ahead(env, directory: str | Path | None = None):

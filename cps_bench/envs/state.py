@@ -18,6 +18,7 @@ with the state of the first continues with identical tensordicts.
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 
 import torch
@@ -167,21 +168,23 @@ class CPSEnv(TransformedEnv):
         u, values, ref, truncated, y, active, obs, r = pieces
         if extras:  # what their _step sees as the input: the root with the plant's command
             tensordict = tensordict.clone(False).set("action", u)
-        new = TensorDict._new_unsafe
+        # every value below is a tensor or a TensorDict: nested=False skips the check for
+        # dicts to nest (half of _new_unsafe's 1.6 µs an entry set)
+        new = functools.partial(TensorDict._new_unsafe, batch_size=bs, device=dev, nested=False)
         out = {
-            "plant": new(values, batch_size=bs, device=dev),
-            "ref": new(ref, batch_size=bs, device=dev),
+            "plant": new(values),
+            "ref": new(ref),
             "reward": r.unsqueeze(-1),
             "done": truncated,
             "terminated": torch.zeros_like(truncated),
             "truncated": truncated.clone(),
             "y_meas": y,
-            "attack": new({"active": active, "id": attack.ids}, batch_size=bs, device=dev),
+            "attack": new({"active": active, "id": attack.ids}),
         }
         entries = obs.pop("controller")
         out.update(obs)
-        out["controller"] = new(entries, batch_size=bs, device=dev)
-        out = new(out, batch_size=bs, device=dev)
+        out["controller"] = new(entries)
+        out = new(out)
         for t in extras:  # transforms appended after the reward (e.g. RewardSum)
             out = t._step(tensordict, out)
         return out
@@ -368,5 +371,6 @@ class FastStepMDP:
                         return self.generic(tensordict)
                     entries[leaf] = v
             dev = base.device if same else value.device
-            out[key] = new(entries, batch_size=value.batch_size, device=dev)
-        return new(out, batch_size=tensordict.batch_size, device=tensordict.device)
+            out[key] = new(entries, batch_size=value.batch_size, device=dev, nested=False)
+        # tensors and TensorDicts only (nothing to nest): nested=False, as above
+        return new(out, batch_size=tensordict.batch_size, device=tensordict.device, nested=False)
