@@ -218,6 +218,13 @@ def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
             row[f"{name}_over_numpy_speed_cpu"] = (
                 row[f"{NUMPY}_cpu_ms_per_step"] / row[f"{name}_cpu_ms_per_step"]
             )
+    # the same ratio per round (each variant's block beside the kernel's in that round),
+    # median and range: steadier than the ratio of medians on a machine whose speed drifts
+    for name in fns:
+        if name != NUMPY:
+            per_round = sorted(n[0] / v[0] for n, v in zip(times[NUMPY], times[name]))
+            row[f"{name}_over_numpy_speed_paired"] = statistics.median(per_round)
+            row[f"{name}_over_numpy_speed_paired_range"] = [per_round[0], per_round[-1]]
     row["full_over_numpy32_speed"] = row["numpy_float32_ms_per_step"] / row["full_ms_per_step"]
     row["overhead_ratio"] = row["full_ms_per_step"] / row["raw_ms_per_step"]
     return row
@@ -241,7 +248,7 @@ def main() -> None:
     print(
         f"{'num_envs':>9} "
         + " ".join(f"{n + ' ms':>18}" for n in names)
-        + "  full/numpy64 full/numpy32 aot/numpy64"
+        + "  full/numpy64 full/numpy32 aot/numpy64 aot/numpy64 paired"
     )
     for n in [int(s) for s in args.sizes.split(",")]:
         row = bench(n, args.min_time, cfg, args.rounds)
@@ -249,6 +256,7 @@ def main() -> None:
         cells = " ".join(f"{row[f'{m}_ms_per_step']:>18.3f}" for m in names)
         ratios = f"{row['full_over_numpy_speed']:>12.2f} {row['full_over_numpy32_speed']:>11.2f}"
         ratios += f" {row['aot_over_numpy_speed']:>11.2f}"
+        ratios += f" {row['aot_over_numpy_speed_paired']:>18.2f}"
         print(f"{n:>9} {cells}  {ratios}", flush=True)
     result = {
         "env": "lpv + lossy channel + attack mix + RL-PID + lya reward, random actions",
