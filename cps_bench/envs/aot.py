@@ -41,6 +41,7 @@ import copy
 import functools
 import logging
 import tempfile
+import warnings
 from pathlib import Path
 
 import torch
@@ -359,7 +360,10 @@ class CompiledCore:
                 "step it eagerly"
             )
         path = self.directory / f"step_{len(self.kernels)}.pt2"
-        with _eager_numerics():
+        with _eager_numerics(), warnings.catch_warnings():
+            # torch 2.13's inductor deep-copies its graph, whose tree specs warn about their
+            # own deprecated LeafSpec check: torch's business, not the user's
+            warnings.filterwarnings("ignore", message=".*LeafSpec.*", category=FutureWarning)
             package = torch._inductor.aoti_compile_and_package(program, package_path=str(path))
         run = torch._inductor.aoti_load_package(package).loader.run
         self.compiles += 1

@@ -7,6 +7,8 @@ refused in one line and the env steps eagerly on, from where it was.
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 
@@ -29,8 +31,12 @@ def test_the_compiled_step_is_the_eager_one(tmp_path):
     """Training mix, lossy channel, default reward and observation; 75 steps with partial
     resets: one compile, the same digest."""
     env = compile_ahead(_env(), tmp_path)
-    assert digest(env) == digest(_env())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = digest(env)  # its first step traces and compiles
+    assert got == digest(_env())
     assert _compiled(env).compiles == 1
+    assert not [w for w in caught if "LeafSpec" in str(w.message)]  # torch's, filtered
     assert list(tmp_path.glob("*.pt2"))
 
 
