@@ -43,10 +43,11 @@ def relative_difference(x: str, y: str | None) -> float:
         fx, fy = float(x), float(y)
     except (TypeError, ValueError):
         return math.inf
-    if math.isnan(fx) and math.isnan(fy):
+    if fx == fy or (math.isnan(fx) and math.isnan(fy)):  # "1" and "1.0"; "nan" and "NaN"
         return 0.0
-    scale = max(abs(fx), abs(fy))
-    return abs(fx - fy) / scale if scale else 0.0
+    if not (math.isfinite(fx) and math.isfinite(fy)):  # a NaN or inf against anything else
+        return math.inf
+    return abs(fx - fy) / max(abs(fx), abs(fy))
 
 
 def compare(a: Path, b: Path, rtol: float = 0.0) -> dict:

@@ -58,7 +58,8 @@ def test_a_real_change_fails_whatever_the_rounding_tolerance(tmp_path):
 
 
 def test_text_cells_and_missing_rows_count_as_differences(tmp_path):
-    assert relative_difference("nan", "nan") == 0.0
+    assert relative_difference("nan", "NaN") == 0.0
+    assert relative_difference("nan", "1.0") == relative_difference("1.0", "inf") == float("inf")
     assert relative_difference("yes", "no") == float("inf")
     a = _csv(tmp_path / "a.csv", [["all", "pid/none", "1", "1", "1"]])
     b = _csv(tmp_path / "b.csv", [["all", "mpc/none", "1", "1", "1"]])
