@@ -239,8 +239,8 @@ class CompiledCore:
         self.kernels: dict = {}
         self.compiles = 0
         modules = dict(env.named_modules())
-        self.slots = [(modules[p], n) for p, n in _slots(env)]
-        self._buffers = [(m._buffers, n) for m, n in self.slots]  # the modules' own dicts
+        # (the module's own buffer dict, buffer name) of every buffer, in _slots' order
+        self._buffers = [(modules[p]._buffers, n) for p, n in _slots(env)]
         self.norms = _norms(env)
         self.draws = env.base_env.draws
         # one object per distinct snapshot: the kernel key then compares by identity, not
@@ -347,7 +347,7 @@ class CompiledCore:
             for kind, n, s, h in calls
         ]  # fmt: skip
         inputs = [y0, r0, k0, action] if tunable else [y0, r0, k0]
-        flat = (*inputs, *(m._buffers[n] for m, n in self.slots), *draws)
+        flat = (*inputs, *(bufs[n] for bufs, n in self._buffers), *draws)
         program = torch.export.export(Step(), flat, strict=False)
         drawn = sorted(
             str(n.target) for n in program.graph.nodes
