@@ -5,6 +5,7 @@ defaults:
   - plant: lpv
   - channel: lossy
   - attack: none
+  - disturbance: load
   - controller: pid
   - algo: none
   - reward: lya

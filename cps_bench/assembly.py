@@ -54,7 +54,8 @@ def make_env(
     run_seeds: Sequence[int] | None = None,
     attack_groups: Sequence | None = None,
 ) -> CPSEnv:
-    """Build plant (``cfg.plant``, a registered one) → channel → attack → (detector) → controller wrapper → reward for ``cfg``.
+    """Build plant (``cfg.plant``, a registered one, with its reference and load disturbance) →
+    channel → attack → (detector) → controller wrapper → reward for ``cfg``.
 
     The result is a ``TransformedEnv`` (:class:`~cps_bench.envs.state.CPSEnv`) whose
     ``state_dict`` holds the whole state of the environment: every component's buffers and
@@ -99,7 +100,12 @@ def make_env(
     draws = draws if draws is not None else Draws(cfg.seed if seed is None else seed, dtype=dtype)
     n = cfg.episode.steps
     plant = plant_class(cfg.plant)(
-        cfg.plant, cfg.episode, num_envs=num_envs, draws=draws, dtype=dtype
+        cfg.plant,
+        cfg.episode,
+        num_envs=num_envs,
+        draws=draws,
+        dtype=dtype,
+        disturbance=cfg.disturbance,
     )
     transforms = [
         CPSChannel(cfg.channel, n_steps=n, num_envs=num_envs, draws=draws),

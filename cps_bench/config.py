@@ -21,7 +21,16 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from cps_bench.envs.plants.lpv import PlantConfig
-from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, PLANTS, REWARDS, load_all
+from cps_bench.envs.reference import REFERENCES
+from cps_bench.registry import (
+    ALGOS,
+    ATTACKS,
+    CONTROLLERS,
+    DISTURBANCES,
+    PLANTS,
+    REWARDS,
+    load_all,
+)
 from cps_bench.scenarios import HELDOUT
 from cps_bench.schemas import (
     ACTION_MODES,
@@ -94,14 +103,28 @@ class ChannelConfig:
 
 @dataclass
 class EpisodeConfig:
-    """Episode length and the piecewise-constant reference (docs/model.md, Episode)."""
+    """Episode length and the reference schedule (docs/model.md, Episode).
+
+    ``reference=random`` (the default): every episode draws a first setpoint and
+    ``ref_changes`` changes at random times, levels in the plant's ``plant.r_range``;
+    ``reference=paper``: the schedule ``ref_times`` / ``ref_values`` (the paper's step).
+    """
 
     steps: int = 300
+    reference: str = "random"  # random | paper
+    ref_changes: int = 3  # reference=random: setpoint changes per episode
     ref_times: list[float] = field(default_factory=lambda: [0.0, 5.0])
     ref_values: list[float] = field(default_factory=lambda: [1.0, 2.0])
 
     def __post_init__(self) -> None:
         check(self.steps >= 10, "episode.steps", self.steps, "must be >= 10")
+        one_of("episode.reference", self.reference, REFERENCES)
+        check(
+            0 <= self.ref_changes < self.steps,
+            "episode.ref_changes",
+            self.ref_changes,
+            f"must be in 0..{self.steps - 1} (at most one change per step)",
+        )
         check(
             len(self.ref_times) == len(self.ref_values) and len(self.ref_times) >= 1,
             "episode.ref_times",
@@ -137,7 +160,7 @@ class AttackConfig:
     timing: str = "random"  # random | fixed
     start: float = 0.5  # timing=fixed: k_a as a fraction of the episode
     end: float = 0.7  # timing=fixed: k_b
-    onset_min: float = 0.3  # timing=random: onset ~ U[onset_min, onset_max]
+    onset_min: float = 0.05  # timing=random: onset ~ U[onset_min, onset_max]
     onset_max: float = 0.6
     duration_min: float = 0.1  # timing=random: duration ~ U[duration_min, duration_max]
     duration_max: float = 0.25
@@ -204,6 +227,9 @@ def __getattr__(name: str):
     if name == "RegisteredAttackConfig":
         load_all()
         return attack_schema()
+    if name == "RegisteredDisturbanceConfig":
+        load_all()
+        return disturbance_schema()
     raise AttributeError(name)
 
 
@@ -233,6 +259,49 @@ def attack_schema() -> type:
         cls.__doc__ = AttackConfig.__doc__
         _ATTACK_SCHEMA.clear()
         _ATTACK_SCHEMA[ATTACKS.version] = cls
+    return cls
+
+
+@dataclass
+class DisturbanceConfig:
+    """The process disturbances of every episode (docs/model.md, Disturbances).
+
+    ``kinds`` are registered kinds (:data:`cps_bench.registry.DISTURBANCES`), summed; each
+    kind's parameters are its own node ``disturbance.<kind>`` (the class composed with
+    them is :func:`disturbance_schema`). The options of ``disturbance=`` select ``kinds``.
+    """
+
+    name: str = "load"
+    kinds: list[str] = field(default_factory=lambda: ["step", "walk"])
+
+    def __post_init__(self) -> None:
+        for k in self.kinds:
+            DISTURBANCES.check("disturbance.kinds", k)
+        check(
+            len(set(self.kinds)) == len(self.kinds),
+            "disturbance.kinds",
+            list(self.kinds),
+            "lists a kind twice",
+        )
+
+
+_DISTURBANCE_SCHEMA: dict[int, type] = {}
+
+
+def disturbance_schema() -> type:
+    """:class:`DisturbanceConfig` with a node ``<kind>`` of each registered kind's schema."""
+    cls = _DISTURBANCE_SCHEMA.get(DISTURBANCES.version)
+    if cls is None:
+        extra = [
+            (e.name, e.schema, field(default_factory=e.schema))
+            for e in DISTURBANCES.entries()
+            if e.schema is not None
+        ]
+        cls = make_dataclass("RegisteredDisturbanceConfig", extra, bases=(DisturbanceConfig,))
+        cls.__module__ = __name__
+        cls.__doc__ = DisturbanceConfig.__doc__
+        _DISTURBANCE_SCHEMA.clear()
+        _DISTURBANCE_SCHEMA[DISTURBANCES.version] = cls
     return cls
 
 
@@ -388,6 +457,7 @@ class Config:
     plant: PlantParams = MISSING  # the registered plant's schema (plant=lpv by default)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     attack: AttackConfig = MISSING
+    disturbance: DisturbanceConfig = MISSING
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     controller: ControllerConfig = MISSING
     algo: AlgoConfig = MISSING
@@ -437,6 +507,14 @@ def _check_plant(cfg: Config) -> None:
     if type(cfg.plant) is not entry.schema:
         return  # plant.name=<other> on a node of another plant: _check_kinds says so
     cfg.controller.check_plant(cfg.plant, entry.impl.nominal_model(cfg.plant))
+    lo, hi = entry.impl.output_range(cfg.plant)
+    check(
+        cfg.episode.reference != "random" or lo <= cfg.plant.r_range[0] <= cfg.plant.r_range[1] <= hi,
+        "plant.r_range",
+        list(cfg.plant.r_range),
+        f"must lie in the outputs plant={cfg.plant.name} can hold at rest, [{lo:.4g}, {hi:.4g}] "
+        "(its input bounds and parameter draws)",
+    )
     check(
         cfg.detector.name == "none" or entry.meta.get("detector", False),
         "detector",
@@ -529,7 +607,7 @@ _STORED: list[tuple[int, ...]] = []
 
 
 def _versions() -> tuple[int, ...]:
-    return tuple(r.version for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS, PLANTS))
+    return tuple(r.version for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS, PLANTS, DISTURBANCES))
 
 
 def register_configs() -> None:
@@ -551,6 +629,13 @@ def register_configs() -> None:
     for entry in ATTACKS.entries():
         if not (CONF_DIR / "attack" / f"{entry.name}.yaml").exists():
             cs.store(group="attack", name=entry.name, node=schema(name=entry.name))
+    dschema = disturbance_schema()
+    cs.store(group="disturbance", name="disturbance_schema", node=dschema)
+    for entry in DISTURBANCES.entries():
+        if not (CONF_DIR / "disturbance" / f"{entry.name}.yaml").exists():
+            # a kind without a yaml file: the option of that kind alone
+            cs.store(group="disturbance", name=entry.name,
+                     node=dschema(name=entry.name, kinds=[entry.name]))  # fmt: skip
     groups = (("reward", REWARDS), ("controller", CONTROLLERS), ("algo", ALGOS), ("plant", PLANTS))
     for group, reg in groups:
         for entry in reg.entries():

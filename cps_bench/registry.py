@@ -1,4 +1,5 @@
-"""Registries of the pluggable components: plants, attacks, rewards, controllers, algorithms.
+"""Registries of the pluggable components: plants, attacks, disturbances, rewards, controllers,
+algorithms.
 
 Each component is one module that registers itself, in the spirit of gymnasium's
 ``register`` and Hydra's ConfigStore::
@@ -148,9 +149,10 @@ REWARDS = Registry("reward", "cps_bench.envs.rewards")
 CONTROLLERS = Registry("controller", "cps_bench.controllers")
 ALGOS = Registry("algo", "cps_bench.agents")
 PLANTS = Registry("plant", "cps_bench.envs.plants")
+DISTURBANCES = Registry("disturbance", "cps_bench.envs.disturbances")
 
 REGISTRIES: dict[str, Registry] = {
-    r.kind: r for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS, PLANTS)
+    r.kind: r for r in (ATTACKS, REWARDS, CONTROLLERS, ALGOS, PLANTS, DISTURBANCES)
 }
 
 

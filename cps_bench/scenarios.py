@@ -54,8 +54,9 @@ HELDOUT: dict[str, Scenario] = {
         Scenario(
             "replay",
             "replay",
-            {},
-            "replay: the measurements of the window length before the attack, played back",
+            {"onset_min": 0.3},
+            "replay: the measurements of the window length before the attack, played back "
+            "(onset in [0.3, onset_max]: a record of one window length must exist)",
         ),
     )
 }

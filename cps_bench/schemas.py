@@ -134,9 +134,11 @@ class PlantParams:
     """
 
     name: str = MISSING
+    # the setpoint range of episode.reference=random (inside the plant's output_range)
+    r_range: list[float] = field(default_factory=lambda: [0.5, 2.5])
 
     def check_common(self, *keys: str) -> None:
-        """``Ts > 0``, ``u_min < u_max`` and every key in ``keys`` finite."""
+        """``Ts > 0``, ``u_min < u_max``, ``r_range`` and every key in ``keys`` finite."""
         for k in ("Ts", "u_min", "u_max", *keys):
             finite(f"plant.{k}", getattr(self, k))
         check(self.Ts > 0, "plant.Ts", self.Ts, "must be > 0")
@@ -145,6 +147,16 @@ class PlantParams:
             "plant.u_min",
             self.u_min,
             f"must be < plant.u_max={self.u_max}",
+        )
+        self.check_r_range()
+
+    def check_r_range(self) -> None:
+        r = list(self.r_range)
+        check(
+            len(r) == 2 and all(math.isfinite(x) for x in r) and r[0] <= r[1],
+            "plant.r_range",
+            r,
+            "needs [min, max] setpoints with min <= max",
         )
 
 
@@ -197,6 +209,9 @@ class ControllerConfig:
     residual_scale: list[float] = field(default_factory=list)  # c, per driven parameter
     revert: float = 0.05  # log_increment: pull of log theta back towards log theta_0 per step
     obs: str = "extended"  # extended | paper (cps_bench/controllers/features.py)
+    # the normalised time s_k = k/N in the agent's observation (the paper's; off: a policy
+    # cannot schedule on the clock, docs/observations.md)
+    obs_clock: bool = False
     # the MPC with the true output and plant parameters, no attack on its loop (the bound of
     # the optimality gap; cps_bench/controllers/oracle.py); every other controller refuses it
     oracle: bool = False

@@ -37,7 +37,7 @@ from cps_bench.agents.common import (
     make_mlp,
 )
 from cps_bench.agents.loop import Algorithm
-from cps_bench.agents.privileged import PRIVILEGED_KEY, critic_in_dim, critic_in_keys
+from cps_bench.agents.privileged import PRIVILEGED_KEY, critic_in_dim, critic_in_keys, time_limit_terminal
 from cps_bench.registry import ALGOS
 from cps_bench.schemas import (
     CRITICS,
@@ -439,7 +439,7 @@ class DDPG(Algorithm):
 
     def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
         algo, wrapper = self.algo, self.wrapper
-        if algo.time_limit_terminal:
+        if time_limit_terminal(self.cfg):
             data = end_at_time_limit(data)
         self.buffer.extend(data.reshape(-1).select(*self.keys))
         anneal_noise(self.noise, data.numel())

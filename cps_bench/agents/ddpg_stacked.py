@@ -23,6 +23,7 @@ from tensordict.utils import expand_as_right, expand_right
 from torchrl.envs import ExplorationType, InitTracker
 from torchrl.envs.utils import exploration_type
 
+from cps_bench.agents.privileged import time_limit_terminal
 from cps_bench.agents.common import BoxMap, end_at_time_limit
 from cps_bench.agents.ddpg import (
     ACTIVATION,
@@ -233,7 +234,7 @@ class StackedDDPG(StackedAlgorithm):
 
     def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> list[dict]:
         algo, S = self.algo, self.S
-        if algo.time_limit_terminal:
+        if time_limit_terminal(self.cfg):
             data = end_at_time_limit(data)
         rows = {k: data.get(k) for k in self.buffer_keys}
         self.buffer.extend({k: v.reshape(S, -1, *v.shape[2:]) for k, v in rows.items()})

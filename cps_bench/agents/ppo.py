@@ -38,7 +38,7 @@ from torchrl.objectives.value import GAE
 
 from cps_bench.agents.common import BoxMap, deterministic_policy, end_at_time_limit, make_mlp
 from cps_bench.agents.loop import Algorithm
-from cps_bench.agents.privileged import critic_in_dim, critic_in_keys
+from cps_bench.agents.privileged import critic_in_dim, critic_in_keys, time_limit_terminal
 from cps_bench.registry import ALGOS
 from cps_bench.schemas import (
     CRITICS,
@@ -305,7 +305,7 @@ class PPO(Algorithm):
         self.lr = algo.lr * max(alpha, 0.0) if algo.anneal_lr else algo.lr
         for group in self.optimizer.param_groups:
             group["lr"] = self.lr
-        if algo.time_limit_terminal:
+        if time_limit_terminal(self.cfg):
             data = end_at_time_limit(data)
         with torch.no_grad():
             data = self.adv_module(data)

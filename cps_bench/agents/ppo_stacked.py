@@ -24,6 +24,7 @@ from torchrl.envs import ExplorationType
 from torchrl.envs.utils import exploration_type
 from torchrl.objectives.value import GAE
 
+from cps_bench.agents.privileged import time_limit_terminal
 from cps_bench.agents.common import BoxMap, end_at_time_limit
 from cps_bench.agents.ppo import _HALF_LOG_2PI, ACTIVATION, LATENT_KEY, LOSS_NAMES
 from cps_bench.agents.stacked import (
@@ -123,7 +124,7 @@ class StackedPPO(StackedAlgorithm):
         self.lr = algo.lr * max(alpha, 0.0) if algo.anneal_lr else algo.lr
         for group in self.optimizer.param_groups:
             group["lr"] = self.lr
-        if algo.time_limit_terminal:
+        if time_limit_terminal(self.cfg):
             data = end_at_time_limit(data)
         data = self.advantages(data)
         keys = [*self.critic_keys, LATENT_KEY, f"{LATENT_KEY}_log_prob"]

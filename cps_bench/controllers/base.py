@@ -3,9 +3,10 @@
 A wrapper sits on the action path (inverse): it updates its parameters with the
 agent's action (gain or weight increments), computes ``u_k`` from the measurement and
 hands it to the plant. On the observation path (forward) it builds the agent's
-observation ``[z, parameters scaled to [0, 1], s_k]`` with ``z = [y_meas, r, e, u_{k-1}]``
-normalised online (frozen for evaluation). A baseline is the same wrapper driven by a
-zero action.
+observation ``[z, parameters]`` with ``z = [y_meas, r, e, u_{k-1}]`` (and the extended
+features) normalised online (frozen for evaluation); with ``controller.obs_clock=true`` also
+the normalised time ``s_k = k/N`` (the paper's observation; off by default, so that a policy
+cannot act on the clock). A baseline is the same wrapper driven by a zero action.
 """
 
 from __future__ import annotations
@@ -387,6 +388,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         self.features: InnovationFeatures | None = None  # controller.obs=extended
         self.param_init: torch.Tensor | None = None
         self.emit_raw = False  # also write "observation_raw" (normalised by the learner)
+        self.observe_clock = False  # s_k in the observation (controller.obs_clock)
         self.detector_features = False  # obs=extended with a detector: its statistic and alarm
         self._det_rows: list[torch.Tensor] = []
         self.st = register_state(
@@ -438,6 +440,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         )
         self.action_dim = self.action_map.action_dim
         self.action_high = self.action_map.high_action.clone()
+        self.observe_clock = bool(cfg.obs_clock)
         if cfg.obs == "extended":
             self.features = make_features(nominal, num_envs=self.num_envs, dtype=self.dtype)
             self.norm = RunningNorm(4 + N_FEATURES + 1)
@@ -527,7 +530,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
     # -- specs -------------------------------------------------------------------------------
     @property
     def obs_dim(self) -> int:
-        return self.norm.dim + self.n_params + 1
+        return self.norm.dim + self.n_params + int(self.observe_clock)
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:
         B = self.num_envs
@@ -590,10 +593,10 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         return torch.stack(rows)
 
     def observation(self, y_meas, r, s, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """``[z (normalised), parameters (scaled), s_k]``, ``[B, obs_dim]``."""
+        """``[z (normalised), parameters (scaled)(, s_k)]``, ``[B, obs_dim]``."""
         raw = self.raw_features(y_meas, r, mask)
         z = self.norm(raw, mask)
-        tail = [s.unsqueeze(0)]
+        tail = [s.unsqueeze(0)] if self.observe_clock else []
         if self.n_params:
             tail.insert(0, self.param_features().T)
         if self.emit_raw:

@@ -15,6 +15,11 @@ feature of ``controller.obs=extended``) runs a Kalman filter on the nominal mode
   measurement: the filter predicts only (``ν = 0``);
 * at a reset the estimate is the state at rest with the measured output
   (:meth:`~cps_bench.envs.plants.LinearModel.steady_state`).
+
+With ``q_d`` the filter runs on the model augmented with a constant input disturbance
+(:meth:`~cps_bench.envs.plants.LinearModel.with_input_disturbance`, ``Q = diag(q I, q_d)``):
+its last state is the estimated load ``d̂`` (0 at a reset), what an offset-free MPC
+predicts with.
 """
 
 from __future__ import annotations
@@ -28,10 +33,16 @@ from cps_bench.envs.state import FreshOnLoad, register_state
 
 
 def kalman_gain(
-    model: LinearModel, *, q: float, r: float, tol: float = 1e-13, max_iter: int = 100_000
+    model: LinearModel,
+    *,
+    q: float | np.ndarray,
+    r: float,
+    tol: float = 1e-13,
+    max_iter: int = 100_000,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(L [n], P [n, n])``: the steady-state filter gain and a-priori covariance.
 
+    ``q`` is the process noise variance of every state, or one per state (``Q = diag(q)``).
     Raises ``ValueError`` if the recursion does not converge (an unobservable unstable mode).
 
     Example:
@@ -40,10 +51,11 @@ def kalman_gain(
         >>> round(float(L[0]), 4)
         0.5974
     """
-    if not (q > 0 and r > 0):
+    qs = np.broadcast_to(np.asarray(q, dtype=float), (model.n,))
+    if not (bool((qs > 0).all()) and r > 0):
         raise ValueError(f"need q > 0 and r > 0; got q={q}, r={r}")
     A, C = model.A, model.C
-    Q = q * np.eye(model.n)
+    Q = np.diag(qs)
     P = Q.copy()
     for _ in range(max_iter):
         S = float((C @ P @ C.T)[0, 0]) + r
@@ -71,18 +83,32 @@ class KalmanFilter(FreshOnLoad, nn.Module):
         q, r: process and measurement noise variances of the design.
         num_envs: batch size.
         dtype: floating dtype.
+        q_d: with a value, the filter runs on ``model`` augmented with an input disturbance
+            of process noise variance ``q_d`` (:attr:`model` is then the augmented one).
     """
 
-    def __init__(self, model: LinearModel, *, q: float, r: float, num_envs: int, dtype=None):
+    def __init__(
+        self,
+        model: LinearModel,
+        *,
+        q: float,
+        r: float,
+        num_envs: int,
+        dtype=None,
+        q_d: float | None = None,
+    ):
         super().__init__()
         dtype = dtype or torch.float32
-        L, _ = kalman_gain(model, q=q, r=r)
+        rest = model.steady_state(model.y_op + 1.0) - model.x_op  # x at rest per unit of y
+        qs = np.full(model.n, float(q))
+        if q_d is not None:  # the load starts at 0, the state at rest
+            model, rest, qs = model.with_input_disturbance(), np.append(rest, 0.0), [*qs, q_d]
+        L, _ = kalman_gain(model, q=np.asarray(qs), r=r)
         self.model = model
         t = lambda a: torch.as_tensor(np.asarray(a, dtype=float), dtype=dtype)  # noqa: E731
         self.At, self.Bt, self.Ct = t(model.A.T), t(model.B[:, 0]), t(model.C[0])
         self.L = t(L)
         self.u_op, self.y_op = float(model.u_op), float(model.y_op)
-        rest = model.steady_state(model.y_op + 1.0) - model.x_op  # x at rest per unit of y
         self.rest = t(rest)
         n = model.n
         self.st = register_state(

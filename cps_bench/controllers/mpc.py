@@ -39,6 +39,11 @@ class MPCControllerConfig(ControllerConfig):
     estimator: str = "auto"
     kf_q: float = 1e-4  # Kalman filter design: process noise variance per state
     kf_r: float = 1e-4  # Kalman filter design: measurement noise variance
+    # offset-free MPC: input (the model gets a constant input disturbance, estimated by the
+    # Kalman filter with process noise kf_q_d, so a load leaves no steady offset) | none |
+    # auto (input when the task has a load disturbance, disturbance.kinds non-empty)
+    disturbance_model: str = "auto"
+    kf_q_d: float = 1e-4
 
     def __post_init__(self) -> None:
         check(self.ny >= 1, "controller.ny", self.ny, "must be >= 1")
@@ -58,6 +63,15 @@ class MPCControllerConfig(ControllerConfig):
         one_of("controller.estimator", self.estimator, ESTIMATORS)
         check(self.kf_q > 0, "controller.kf_q", self.kf_q, "must be > 0")
         check(self.kf_r > 0, "controller.kf_r", self.kf_r, "must be > 0")
+        one_of("controller.disturbance_model", self.disturbance_model, DISTURBANCE_MODELS)
+        check(self.kf_q_d > 0, "controller.kf_q_d", self.kf_q_d, "must be > 0")
+        check(
+            self.disturbance_model != "input" or self.estimator != "measured",
+            "controller.estimator",
+            self.estimator,
+            "controller.disturbance_model=input estimates the load with the Kalman filter: "
+            "use auto or kalman (or controller.disturbance_model=none)",
+        )
 
     def check_plant(self, plant, model: LinearModel) -> None:
         check(
@@ -69,11 +83,21 @@ class MPCControllerConfig(ControllerConfig):
 
 
 ESTIMATORS = ("auto", "measured", "kalman")
+DISTURBANCE_MODELS = ("auto", "input", "none")
 
 
-def uses_kalman(cfg: MPCControllerConfig, model: LinearModel) -> bool:
-    """Whether the MPC estimates its state with the Kalman filter (``controller.estimator``)."""
-    return cfg.estimator == "kalman" or (cfg.estimator == "auto" and not model.state_is_output)
+def offset_free(cfg: MPCControllerConfig, loaded: bool) -> bool:
+    """Whether the MPC models an input disturbance (``controller.disturbance_model``; ``auto``:
+    when the task has a load disturbance, ``loaded``)."""
+    return cfg.disturbance_model == "input" or (cfg.disturbance_model == "auto" and loaded)
+
+
+def uses_kalman(cfg: MPCControllerConfig, model: LinearModel, loaded: bool = False) -> bool:
+    """Whether the MPC estimates its state with the Kalman filter (``controller.estimator``;
+    always when it is offset-free)."""
+    if cfg.estimator == "kalman" or offset_free(cfg, loaded):
+        return True
+    return cfg.estimator == "auto" and not model.state_is_output
 
 
 def solve_mpc(
@@ -112,9 +136,13 @@ class MPCWrapper(ControllerWrapper):
     """RL-MPC: ``W_{k+1} = clip(W_k + a_k, W_min, W_max)``, then the QP (docs/model.md, Controllers).
 
     The MPC predicts with the plant's nominal model (``a = 1 - Ts/τ̄``, ``b = Ts K/τ̄`` on
-    ``plant=lpv``; in deviations from the operating point of a linearised model) from
+    ``plant=lpv``; in deviations from the operating point of a linearised model). Offset-free
+    (``controller.disturbance_model=input``, or ``auto`` on a task with a load disturbance,
+    the default): the model is augmented with a
+    constant input disturbance and the state and the load are estimated by the Kalman filter
+    on ``y_meas``, so an unmeasured load leaves no steady offset. Otherwise it predicts from
     ``x̂ = y_meas`` when the plant's state is its output, else from the Kalman filter's
-    estimate (``controller.estimator``), and applies ``u_0*``. A failed or inaccurate solve
+    estimate (``controller.estimator``). It applies ``u_0*``. A failed or inaccurate solve
     holds ``u_{k-1}`` and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu
     (scaled), s_k]``.
 
@@ -124,6 +152,7 @@ class MPCWrapper(ControllerWrapper):
         model: the plant's nominal model.
         u_min, u_max: input bounds.
         num_envs: batch size.
+        loaded: the task has a load disturbance (``controller.disturbance_model=auto``).
     """
 
     param_names = ("w_y", "w_du")
@@ -138,6 +167,7 @@ class MPCWrapper(ControllerWrapper):
         u_max: float,
         num_envs: int,
         dtype: torch.dtype = torch.float32,
+        loaded: bool = False,
     ):
         super().__init__(
             action_scale=list(cfg.action_scale),
@@ -148,12 +178,17 @@ class MPCWrapper(ControllerWrapper):
             dtype=dtype,
         )
         self.cfg, m = cfg, model
-        lo, hi = u_min - m.u_op, u_max - m.u_op  # the QP works in deviations
-        self.qp = MPCQP(m.A, m.B, m.C, ny=cfg.ny, nu=cfg.nu, u_min=lo, u_max=hi)
-        self.shift = (float(m.x_op[0]), m.u_op, m.y_op) if m.is_affine else None
+        self.offset_free = offset_free(cfg, loaded)
         self.kf = None
-        if uses_kalman(cfg, m):
-            self.kf = KalmanFilter(m, q=cfg.kf_q, r=cfg.kf_r, num_envs=num_envs, dtype=dtype)
+        if uses_kalman(cfg, m, loaded):
+            q_d = cfg.kf_q_d if self.offset_free else None
+            self.kf = KalmanFilter(
+                m, q=cfg.kf_q, r=cfg.kf_r, num_envs=num_envs, dtype=dtype, q_d=q_d
+            )
+        qm = self.kf.model if self.kf is not None else m  # the model the QP predicts with
+        lo, hi = u_min - m.u_op, u_max - m.u_op  # the QP works in deviations
+        self.qp = MPCQP(qm.A, qm.B, qm.C, ny=cfg.ny, nu=cfg.nu, u_min=lo, u_max=hi)
+        self.shift = (float(m.x_op[0]), m.u_op, m.y_op) if m.is_affine else None
         self.register_buffer("param_low", torch.tensor(cfg.w_min, dtype=dtype))
         self.register_buffer("param_high", torch.tensor(cfg.w_max, dtype=dtype))
         self.w_init = torch.tensor(cfg.w_init, dtype=dtype)
@@ -198,6 +233,10 @@ class MPCWrapper(ControllerWrapper):
         if self.kf is not None:
             self.kf.reset(mask, td.get("y_meas"))
 
+    @classmethod
+    def extra(cls, ctx) -> dict:
+        return {"loaded": bool(ctx.cfg.disturbance.kinds)}
+
     from_config = classmethod(tunable_from_config)
 
 
@@ -207,7 +246,8 @@ class OracleMPCWrapper(MPCWrapper):
 
     Every step it reads the plant's :meth:`~cps_bench.envs.plants.Plant.true_model` and
     :meth:`~cps_bench.envs.plants.Plant.true_state` (the plant is the environment's base
-    env) and solves each episode's QP, in deviations from the model's operating point, by
+    env), offset-free also the load acting now (predicted to hold over the horizon), and
+    solves each episode's QP, in deviations from the model's operating point, by
     the exact single-instance path; one :class:`MPCQP` per distinct model, cached. A failed
     solve holds ``u_{k-1}``, as the MPC's.
     """
@@ -243,8 +283,12 @@ class OracleMPCWrapper(MPCWrapper):
         st.integ = (st.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         if self._plant is None:  # the base env of the environment this transform is in
             self._plant = self.parent.base_env
-        m = {k: v.numpy() for k, v in self._plant.true_model().items()}
-        x = self._plant.true_state().numpy() - m["x_op"]
+        plant = self._plant
+        m = {k: v.numpy() for k, v in plant.true_model().items()}
+        x = plant.true_state().numpy() - m["x_op"]
+        if self.offset_free:  # the true load of this step, predicted to hold
+            d = plant.disturbance.at(plant.st.k).double().numpy()
+            m, x = _with_load(m), np.concatenate([x, d[:, None]], axis=1)
         rs, us = r.double().numpy() - m["y_op"], st.u.double().numpy() - m["u_op"]
         w = st.params.double().numpy()
         u = np.empty(self.num_envs)
@@ -255,6 +299,18 @@ class OracleMPCWrapper(MPCWrapper):
             u[i] = (seq[0] if ok[i] else us[i]) + m["u_op"][i]
         self.count_fallbacks(torch.from_numpy(ok))
         return torch.from_numpy(u).to(self.dtype)
+
+
+def _with_load(m: dict) -> dict:
+    """The per-episode true models of ``Plant.true_model`` (numpy) augmented with a constant
+    input load as a last state (as :meth:`LinearModel.with_input_disturbance`)."""
+    A, Bm, C = m["A"], m["B"], m["C"]
+    nb, n = A.shape[0], A.shape[1]
+    Aa = np.zeros((nb, n + 1, n + 1))
+    Aa[:, :n, :n], Aa[:, :n, n:], Aa[:, n, n] = A, Bm, 1.0
+    Ba = np.concatenate([Bm, np.zeros((nb, 1, 1))], axis=1)
+    Ca = np.concatenate([C, np.zeros((nb, 1, 1))], axis=2)
+    return {**m, "A": Aa, "B": Ba, "C": Ca}
 
 
 def build_mpc(ctx):

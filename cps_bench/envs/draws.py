@@ -1,12 +1,18 @@
-"""The single source of randomness of an environment.
+"""The randomness of an environment: one random stream per component.
 
-Every stochastic component (plant, channel, attacks) asks a :class:`Draws` for its
-random numbers, always for the whole batch and in a fixed order, so one seed fixes
-a rollout. Tests replace it with a scripted source to feed the same numbers to a
-scalar reference implementation.
+Every stochastic component (plant, channel, attack timing, each attack type, each
+disturbance, the reference) asks a :class:`Draws` for its random numbers, always for the
+whole batch and in a fixed order. A draw is named ``"<stream>.<what>"`` (``"channel.drop"``,
+``"attack.fdi.bias"``) and comes from the generator of its stream (``"channel"``,
+``"attack.fdi"``), seeded from the run's seed and the stream's name alone
+(:func:`stream_seed`): adding or removing a component, or an attack type, changes no other
+component's draws. Tests replace the source with a scripted one to feed the same numbers
+to a scalar reference implementation.
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import torch
 
@@ -22,48 +28,103 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def stream_seed(seed: int, stream: str) -> int:
+    """The seed of stream ``stream`` of a run seeded ``seed``: 63 bits of SHA-256 of both.
+
+    Example:
+        >>> stream_seed(0, "channel") == stream_seed(0, "channel") != stream_seed(1, "channel")
+        True
+    """
+    digest = hashlib.sha256(f"{int(seed)}/{stream}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & (2**63 - 1)
+
+
+def stream_of(name: str) -> str:
+    """The stream of draw ``name``: everything before its last dot (``"attack.fdi.bias"`` ->
+    ``"attack.fdi"``)."""
+    stream, dot, _ = name.rpartition(".")
+    if not dot:
+        raise ValueError(f"draw {name!r}: a draw is named '<stream>.<what>' (e.g. 'channel.drop')")
+    return stream
+
+
 class Draws:
-    """Random numbers for the whole batch from one ``torch.Generator``.
+    """Random numbers for the whole batch, one ``torch.Generator`` per stream.
+
+    A stream's generator is made on its first draw, seeded :func:`stream_seed` of the seed
+    and its name; :meth:`get_state` holds every stream drawn from so far (a stream not yet
+    drawn from is in its initial state, which the seed gives again).
 
     Args:
-        seed: initial seed.
+        seed: the run's seed (of the environment).
         dtype: floating dtype of the draws.
-        device: device of the generator and draws.
+        device: device of the generators and draws.
 
     Example:
         >>> d = Draws(0)
         >>> d.uniform("channel.drop", (4,)).shape
         torch.Size([4])
+        >>> a = Draws(0).uniform("plant.xi", (3,))
+        >>> b = Draws(0); _ = b.uniform("channel.drop", (3,))
+        >>> torch.equal(a, b.uniform("plant.xi", (3,)))  # other streams do not move it
+        True
     """
 
     def __init__(self, seed: int = 0, *, dtype: torch.dtype = torch.float32, device="cpu"):
         self.dtype = dtype
         self.device = torch.device(device)
-        self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(seed)
+        self.root_seed = int(seed)
+        self.streams: dict[str, torch.Generator] = {}
+        self._by_name: dict[str, torch.Generator] = {}  # draw name -> its stream's generator
 
     def seed(self, seed: int) -> None:
-        self.generator.manual_seed(int(seed))
+        """Start every stream again from ``seed``."""
+        self.root_seed = int(seed)
+        self.streams.clear()
+        self._by_name.clear()
 
-    def get_state(self) -> torch.Tensor:
-        """The generator's state (a uint8 tensor): part of the environment's state dict."""
-        return self.generator.get_state()
+    def stream(self, stream: str) -> torch.Generator:
+        """The generator of ``stream`` (made and seeded on first use)."""
+        g = self.streams.get(stream)
+        if g is None:
+            g = torch.Generator(device=self.device)
+            g.manual_seed(stream_seed(self.root_seed, stream))
+            self.streams[stream] = g
+        return g
 
-    def set_state(self, state: torch.Tensor) -> None:
-        self.generator.set_state(state.clone())
+    def _gen(self, name: str) -> torch.Generator:
+        g = self._by_name.get(name)
+        if g is None:
+            g = self._by_name[name] = self.stream(stream_of(name))
+        return g
+
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """``{stream: generator state}`` (uint8 tensors): part of the environment's state."""
+        return {name: g.get_state() for name, g in sorted(self.streams.items())}
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`get_state`'s streams; the others start from their seeds again."""
+        if not isinstance(state, dict):
+            raise ValueError(
+                "draws state: a dict {stream: generator state} (a checkpoint of this version)"
+            )
+        self.streams.clear()
+        self._by_name.clear()
+        for name, st in state.items():
+            self.stream(name).set_state(st.clone())
 
     def uniform(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        """U[0, 1) samples; ``name`` identifies the stream (used by scripted sources)."""
-        return torch.rand(shape, generator=self.generator, dtype=self.dtype, device=self.device)
+        """U[0, 1) samples from the stream of ``name``."""
+        return torch.rand(shape, generator=self._gen(name), dtype=self.dtype, device=self.device)
 
     def normal(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        """Standard normal samples."""
-        return torch.randn(shape, generator=self.generator, dtype=self.dtype, device=self.device)
+        """Standard normal samples from the stream of ``name``."""
+        return torch.randn(shape, generator=self._gen(name), dtype=self.dtype, device=self.device)
 
     def integers(self, name: str, high: int, shape: tuple[int, ...]) -> torch.Tensor:
-        """Integers uniform in ``0 .. high - 1`` (int64)."""
+        """Integers uniform in ``0 .. high - 1`` (int64) from the stream of ``name``."""
         return torch.randint(
-            0, high, shape, generator=self.generator, dtype=torch.int64, device=self.device
+            0, high, shape, generator=self._gen(name), dtype=torch.int64, device=self.device
         )
 
 
@@ -71,7 +132,7 @@ class GroupedDraws:
     """The :class:`Draws` of several seeds side by side: one batch of ``len(seeds) * per`` episodes.
 
     The batch is laid out by group: group ``k`` is rows ``k * per .. (k + 1) * per - 1`` and
-    draws from its own generator seeded ``seeds[k]``, so every call gives group ``k`` exactly
+    draws from its own streams seeded ``seeds[k]``, so every call gives group ``k`` exactly
     the numbers ``Draws(seeds[k])`` gives a ``per``-episode environment for the same call
     sequence (each call asks every group for shape ``(per, ...)``, in group order). Every
     call must ask for the whole batch, batch first (``shape[0] == len(seeds) * per``), as
@@ -85,7 +146,7 @@ class GroupedDraws:
 
     Example:
         >>> d = GroupedDraws([0, 1], 3)
-        >>> torch.equal(d.uniform("channel.drop", (6,))[3:], Draws(1).uniform("x", (3,)))
+        >>> torch.equal(d.uniform("channel.drop", (6,))[3:], Draws(1).uniform("channel.x", (3,)))
         True
     """
 
@@ -123,15 +184,15 @@ class GroupedDraws:
             g.seed(int(s))
         self.seeds = [int(s) for s in seed]
 
-    def get_state(self) -> torch.Tensor:
-        """The generators' states stacked, ``[num_groups, L]`` uint8 (group ``k``'s is row ``k``)."""
-        return torch.stack([g.get_state() for g in self.groups])
+    def get_state(self) -> list[dict[str, torch.Tensor]]:
+        """The groups' :meth:`Draws.get_state`, in group order."""
+        return [g.get_state() for g in self.groups]
 
-    def set_state(self, state: torch.Tensor) -> None:
-        if state.dim() != 2 or state.shape[0] != self.num_groups:
+    def set_state(self, state: list[dict[str, torch.Tensor]]) -> None:
+        if not isinstance(state, (list, tuple)) or len(state) != self.num_groups:
             raise ValueError(
-                f"draws state of shape {tuple(state.shape)}: a grouped env needs "
-                f"[{self.num_groups}, L] (one generator state per group)"
+                f"draws state: a grouped env needs a list of {self.num_groups} stream states "
+                "(one per group)"
             )
         for g, s in zip(self.groups, state):
             g.set_state(s)
@@ -146,51 +207,16 @@ class GroupedDraws:
         return (self.per, *shape[1:])
 
     def uniform(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        """U[0, 1) samples, each group's rows from its own generator."""
+        """U[0, 1) samples, each group's rows from its own streams."""
         sub = self._per_group(name, shape)
         return torch.cat([g.uniform(name, sub) for g in self.groups])
 
     def normal(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        """Standard normal samples, each group's rows from its own generator."""
+        """Standard normal samples, each group's rows from its own streams."""
         sub = self._per_group(name, shape)
         return torch.cat([g.normal(name, sub) for g in self.groups])
 
     def integers(self, name: str, high: int, shape: tuple[int, ...]) -> torch.Tensor:
-        """Integers uniform in ``0 .. high - 1`` (int64), each group's rows from its own generator."""
+        """Integers uniform in ``0 .. high - 1`` (int64), each group's rows from its own streams."""
         sub = self._per_group(name, shape)
         return torch.cat([g.integers(name, high, sub) for g in self.groups])
-
-    def subset(self, groups) -> GroupSubsetDraws:
-        """Draws of the groups ``groups`` only (each from its own generator, as here); the
-        rows of the other groups are zeros and their generators do not move."""
-        return GroupSubsetDraws(self, groups)
-
-
-class GroupSubsetDraws:
-    """What :meth:`GroupedDraws.subset` returns: a draw for the whole batch in which only the
-    chosen groups draw (an attack type that draws every step, for the groups that carry it)."""
-
-    def __init__(self, parent: GroupedDraws, groups):
-        self.parent = parent
-        self.chosen = sorted({int(g) for g in groups})
-        bad = [g for g in self.chosen if not 0 <= g < parent.num_groups]
-        if bad:
-            raise ValueError(f"subset: groups {bad} outside 0..{parent.num_groups - 1}")
-        self.dtype, self.device = parent.dtype, parent.device
-
-    def _draw(self, name: str, shape, dtype, one) -> torch.Tensor:
-        p = self.parent
-        sub = p._per_group(name, shape)
-        out = torch.zeros(tuple(int(n) for n in shape), dtype=dtype, device=self.device)
-        for g in self.chosen:
-            out[g * p.per : (g + 1) * p.per] = one(p.groups[g], sub)
-        return out
-
-    def uniform(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        return self._draw(name, shape, self.dtype, lambda d, sub: d.uniform(name, sub))
-
-    def normal(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
-        return self._draw(name, shape, self.dtype, lambda d, sub: d.normal(name, sub))
-
-    def integers(self, name: str, high: int, shape: tuple[int, ...]) -> torch.Tensor:
-        return self._draw(name, shape, torch.int64, lambda d, sub: d.integers(name, high, sub))

@@ -52,7 +52,7 @@ class CPSGymEnv(gymnasium.Env):
 
     The agent's action is the controller wrapper's action (``Box(-1, 1)`` for the default
     residual mode, ``Box(-Δ, Δ)`` for increments); the observation is the wrapper's
-    (``[z normalised, parameters, s_k]``, float32), the reward the configured one. ``info``
+    (``[z normalised, parameters]``, float32; ``s_k`` too with ``controller.obs_clock=true``), the reward the configured one. ``info``
     carries the reference ``r``, the true output ``y``, the measurement ``y_meas`` the controller used, the input
     ``u`` it commanded and the ground-truth ``attack`` flag. Stepping on after the end of an
     episode without a reset raises.
@@ -64,9 +64,10 @@ class CPSGymEnv(gymnasium.Env):
       distribution with the generator seeded :data:`CALIB_SEED`, then frozen, so every
       instance of a config, in training and in evaluation, maps a state to the same
       observation (:meth:`norm_state` is what :func:`cps_bench.evaluate.evaluate` needs).
-      The episode **terminates** after ``episode.steps`` steps: the observation holds the
-      time ``s_k = k/N``, so the horizon is part of the task (the last step does not
-      bootstrap), as in cps_bench's own training (``algo.time_limit_terminal``).
+      With ``controller.obs_clock=true`` the episode **terminates** after ``episode.steps``
+      steps: the observation holds the time ``s_k = k/N``, so the horizon is part of the
+      task (the last step does not bootstrap). Without the clock (the default) the agent
+      cannot tell the last step from any other, so the time limit is a *truncation*.
     * ``v0`` (the first adapter): the normaliser adapts online in every instance (each of a
       vector of envs with its own statistics; a seeded reset clears them) and the episode is
       *truncated* after ``episode.steps`` steps.
@@ -114,9 +115,10 @@ class CPSGymEnv(gymnasium.Env):
         clip = float(w.norm.clip)
         n_par = w.n_params
         dim = self.env.observation_spec["observation"].shape[-1]
-        if dim == 4 + n_par + 1:  # the paper's layout: [z normalised, parameters scaled, s_k]
-            low = np.concatenate([np.full(4, -clip), np.zeros(n_par + 1)]).astype(np.float32)
-            high = np.concatenate([np.full(4, clip), np.ones(n_par + 1)]).astype(np.float32)
+        tail = n_par + int(w.observe_clock)
+        if dim == 4 + tail:  # the paper's layout: [z normalised, parameters scaled(, s_k)]
+            low = np.concatenate([np.full(4, -clip), np.zeros(tail)]).astype(np.float32)
+            high = np.concatenate([np.full(4, clip), np.ones(tail)]).astype(np.float32)
         else:  # feature layouts with unbounded entries (controller.obs=extended)
             low = np.full(dim, -np.inf, dtype=np.float32)
             high = np.full(dim, np.inf, dtype=np.float32)
@@ -200,7 +202,7 @@ class CPSGymEnv(gymnasium.Env):
         self._td = nxt
         truncated = bool(nxt.get("truncated").item())
         terminated = bool(nxt.get("terminated").item())
-        if self.interface == "v1":  # the horizon is part of the task (s_k is observed)
+        if self.interface == "v1" and self.wrapper.observe_clock:  # s_k observed: a horizon
             terminated, truncated = terminated or truncated, False
         self._ended = truncated or terminated
         return self._obs(nxt), nxt.get("reward").item(), terminated, truncated, self._info(nxt)

@@ -1,8 +1,20 @@
-"""Reference schedule and normalised time (docs/model.md, Episode)."""
+"""The reference (setpoint) schedule and normalised time (docs/model.md, Episode).
+
+``episode.reference=paper``: the piecewise-constant schedule ``episode.ref_times`` /
+``episode.ref_values`` in every episode (the paper's step from 1 to 2 at 5 s).
+``episode.reference=random`` (the default): every episode draws its own schedule at its
+reset from the stream ``reference``: a first level and ``episode.ref_changes`` changes at
+times uniform over the episode, every level uniform in the plant's ``plant.r_range``.
+"""
 
 from __future__ import annotations
 
 import torch
+from torch import nn
+
+from cps_bench.envs.state import FreshOnLoad
+
+REFERENCES = ("paper", "random")
 
 
 def reference_table(
@@ -25,3 +37,61 @@ def reference_table(
 def normalised_time(n_steps: int, *, dtype=torch.float32) -> torch.Tensor:
     """``s_k = k / N`` for ``k = 0 .. N``."""
     return torch.arange(n_steps + 1, dtype=dtype) / n_steps
+
+
+def random_tables(
+    draws, *, num_envs: int, n_steps: int, changes: int, low: float, high: float
+) -> torch.Tensor:
+    """``[B, N + 1]`` float64 schedules: a first level, then ``changes`` changes at steps
+    uniform in ``1 .. N - 1``, each level uniform in ``[low, high]`` (stream ``reference``)."""
+    B, N = num_envs, n_steps
+    levels = low + (high - low) * draws.uniform("reference.levels", (B, changes + 1)).double()
+    if changes == 0:
+        return levels[:, :1].expand(B, N + 1).clone()
+    at = 1 + (draws.uniform("reference.times", (B, changes)).double() * (N - 1)).long()
+    k = torch.arange(N + 1, dtype=torch.int64)
+    idx = (k.view(1, 1, -1) >= at.unsqueeze(-1)).sum(1)  # changes at or before step k
+    return levels.gather(1, idx)
+
+
+class Reference(FreshOnLoad, nn.Module):
+    """Each episode's reference at every step, ``table`` ([B, N + 1], a buffer).
+
+    Args:
+        episode: the episode config (``reference``, ``ref_times``/``ref_values``,
+            ``ref_changes``).
+        r_range: the plant's setpoint range ``[low, high]`` (``reference=random``).
+        Ts: sampling time.
+        num_envs: batch size.
+        draws: the environment's source of randomness.
+        dtype: floating dtype.
+    """
+
+    def __init__(self, episode, *, r_range, Ts: float, num_envs: int, draws, dtype=torch.float32):
+        super().__init__()
+        self.random = episode.reference == "random"
+        self.n_steps, self.num_envs, self.draws = int(episode.steps), int(num_envs), draws
+        self.changes = int(episode.ref_changes)
+        self.low, self.high = float(r_range[0]), float(r_range[1])
+        paper = reference_table(
+            self.n_steps, Ts, list(episode.ref_times), list(episode.ref_values), dtype=dtype
+        )
+        self.register_buffer("table", paper.expand(self.num_envs, -1).clone())
+
+    def reset(self, mask: torch.Tensor) -> None:
+        """Draw the schedules of the masked episodes ([B] bool; ``reference=random``)."""
+        if not self.random:
+            return
+        new = random_tables(
+            self.draws,
+            num_envs=self.num_envs,
+            n_steps=self.n_steps,
+            changes=self.changes,
+            low=self.low,
+            high=self.high,
+        ).to(self.table.dtype)
+        self.table = torch.where(mask.unsqueeze(-1), new, self.table)
+
+    def at(self, k: torch.Tensor) -> torch.Tensor:
+        """``r_k`` of every episode at its step ``k`` ([B] int64, clamped to ``N``)."""
+        return self.table.gather(1, k.clamp(max=self.n_steps).unsqueeze(-1)).squeeze(-1)

@@ -153,8 +153,8 @@ class CPSEnv(TransformedEnv):
         u = ctrl.command(y0, r0, action).unsqueeze(-1)
         u = attack.commanded(k0, u)
         u_cmd = u
-        u, truncated = plant.advance_step(u)
-        values, ref = plant.output_values(u, plant.time_constant())
+        u, d, truncated = plant.advance_step(u)
+        values, ref = plant.output_values(u, plant.time_constant(), d)
         k = values["k"]
         # the measurement path: channel, sensor attack, observation, reward
         y, active = attack.observed(k, channel.measure(k, values["y"]))

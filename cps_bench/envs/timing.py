@@ -65,8 +65,8 @@ class AttackTiming(FreshOnLoad, nn.Module):
     def draw(self) -> tuple[torch.Tensor, torch.Tensor]:
         """New windows for the whole batch: onset draws first, then duration draws."""
         B, N = self.num_envs, self.n_steps
-        u_on = self.draws.uniform("attack.onset", (B,)).double()
-        u_du = self.draws.uniform("attack.duration", (B,)).double()
+        u_on = self.draws.uniform("timing.onset", (B,)).double()
+        u_du = self.draws.uniform("timing.duration", (B,)).double()
         onset = self.onset[0] + (self.onset[1] - self.onset[0]) * u_on
         dur = self.duration[0] + (self.duration[1] - self.duration[0]) * u_du
         k_a = torch.round(onset * N).long()

@@ -85,24 +85,8 @@ class CountingDraws(Draws):
         return super().integers(name, high, shape)
 
 
-@pytest.mark.parametrize("target", ["sensor", "actuator"])
-@pytest.mark.parametrize("name", ATTACKS.names())
-def test_draws_per_step_says_which_types_draw_on_a_step(name, target):
-    """The grouping of scenarios relies on the flag: a type that draws on a step must say so."""
-    cfg = load(["episode.steps=60", f"attack.target={target}", "attack.timing=fixed",
-                "attack.start=0.5", "attack.end=0.8"])  # fmt: skip
-    draws = CountingDraws(0)
-    env = make_env(cfg, 3, attacks=[name], draws=draws, controller=False, reward=False)
-    td = env.reset()
-    draws.names.clear()
-    for _ in range(40):  # steps 1-40: into the window [30, 48)
-        td.set("action", torch.zeros(env.action_spec.shape))
-        _, td = env.step_and_maybe_reset(td)
-    on_step = {n for n in draws.names if n.startswith("attack.")}
-    assert bool(on_step) == ATTACKS[name].impl.draws_per_step, (name, on_step)
-
-
-STEPWISE = [n for n in ATTACKS.names() if ATTACKS[n].impl.draws_per_step]
+# every type, the one that draws every step (noise) included: each draws from its own stream
+STEPWISE = [n for n in ATTACKS.names() if n != "none"]
 
 
 @pytest.mark.parametrize("target", ["sensor", "actuator"])

@@ -34,8 +34,8 @@ class AttackContext:
         noise_std: σ_n of the channel.
         num_envs: batch size.
         draws: the environment's source of randomness.
-        in_mix: the type is one of the episode mix (a type outside it still draws its
-            random magnitudes, so the draws do not depend on the mix).
+        in_mix: the type is one of the episode mix.
+        name: the type's registered name; its draws are the stream ``attack.<name>``.
     """
 
     n_steps: int
@@ -44,6 +44,7 @@ class AttackContext:
     num_envs: int
     draws: Draws
     in_mix: bool
+    name: str = ""
 
 
 class AttackEffect(FreshOnLoad, nn.Module):
@@ -60,20 +61,21 @@ class AttackEffect(FreshOnLoad, nn.Module):
     """
 
     corrupts: ClassVar[bool] = True  # False: the type never marks the window active
-    # True: apply() draws random numbers every step (for the whole batch, when in the mix)
-    # through ``self.draws``; in an env of several scenarios (Attack groups) that becomes a
-    # draw of the groups carrying the type only
-    draws_per_step: ClassVar[bool] = False
 
     def __init__(self, params: AttackParams, ctx: AttackContext):
         super().__init__()
         self.params = params
         self.ctx = ctx
         self.dtype = ctx.draws.dtype
+        self.draws = ctx.draws
 
-    def uniform(self, name: str, lo_hi) -> torch.Tensor:
+    def draw_name(self, what: str) -> str:
+        """The name of this type's draw ``what``: stream ``attack.<type>`` (its own)."""
+        return f"attack.{self.ctx.name}.{what}"
+
+    def uniform(self, what: str, lo_hi) -> torch.Tensor:
         """``U(lo, hi)`` for the whole batch, float64 (a magnitude drawn at a reset)."""
-        x = self.ctx.draws.uniform(name, (self.ctx.num_envs,)).double()
+        x = self.draws.uniform(self.draw_name(what), (self.ctx.num_envs,)).double()
         return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * x
 
     def draw(self, reset: torch.Tensor | None) -> None:
@@ -109,8 +111,8 @@ class Attack(FreshOnLoad, Transform):
     Each episode carries one attack type: fixed (``types`` of length one) or drawn
     uniformly from ``types`` at every reset (the training mix), and its own window
     ``[k_a, k_b)`` (:class:`~cps_bench.envs.timing.AttackTiming`, ``attack.timing``).
-    With ``attack.magnitudes=random`` every reset draws each registered type's magnitudes
-    (in the registry's order, for the whole batch). The effects of the mix's types are
+    With ``attack.magnitudes=random`` every reset draws each type's magnitudes of the mix
+    (for the whole batch, each type from its own stream). The effects of the mix's types are
     applied in the registry's order, each on its own episodes.
 
     With ``target="sensor"`` it rewrites ``"y_meas"`` after the channel; with
@@ -131,11 +133,9 @@ class Attack(FreshOnLoad, Transform):
             episodes (several scenarios in one env): group ``j`` carries type
             ``groups[j].name`` with ``groups[j]``'s magnitudes and window parameters, as
             ``Attack(groups[j], types=[groups[j].name], ...)`` gives its episodes; ``cfg``
-            and ``types`` are then ignored. The groups share the target and the timing mode,
-            and a type that draws every step (:attr:`AttackEffect.draws_per_step`) draws
-            for the groups that carry it only (its effect's ``draws`` becomes
-            :meth:`~cps_bench.envs.draws.GroupedDraws.subset` of them), so the other groups'
-            generators see the calls of their own envs.
+            and ``types`` are then ignored. The groups share the target and the timing mode;
+            a type that draws every step draws for every group from its own stream, which
+            no other component reads, so the other groups see what their own envs see.
     """
 
     def __init__(
@@ -179,7 +179,9 @@ class Attack(FreshOnLoad, Transform):
         self.effects = nn.ModuleList(
             ATTACKS[n].impl(
                 cfg.params(n),
-                AttackContext(int(n_steps), float(Ts), float(noise_std), B, draws, n in self.types),
+                AttackContext(
+                    int(n_steps), float(Ts), float(noise_std), B, draws, n in self.types, n
+                ),
             )
             for n in names
         )
@@ -205,12 +207,6 @@ class Attack(FreshOnLoad, Transform):
             values = {getattr(g, key) for g in groups}
             if len(values) > 1:
                 raise ValueError(f"Attack groups: attack.{key} must be the same, got {values}")
-        stepwise = sorted({g.name for g in groups if ATTACKS[g.name].impl.draws_per_step})
-        if stepwise and len(self.types) > 1 and not hasattr(self.draws, "subset"):
-            raise ValueError(
-                f"Attack groups: {stepwise} draw every step and can share an env with other "
-                f"types ({list(self.types)}) only on grouped draws (one generator per group)"
-            )
         ids = torch.empty(B, dtype=torch.int64)
         for j, g in enumerate(groups):
             rows = slice(j * per, (j + 1) * per)
@@ -222,11 +218,6 @@ class Attack(FreshOnLoad, Transform):
                 for name, buf in own.named_buffers():
                     eff.get_buffer(name)[rows] = buf[rows]
         self._episode_ids = ids
-        if len(self.types) > 1:  # a type that draws every step draws for its own groups only
-            for n, eff in zip(ATTACKS.names(), self.effects):
-                if n in stepwise:
-                    mine = [j for j, g in enumerate(groups) if g.name == n]
-                    eff.draws = self.draws.subset(mine)
 
     def _set_ids(self, ids: torch.Tensor, reset: torch.Tensor | None) -> None:
         """Per-episode attack ids; each effect sets up its own episodes."""
@@ -328,7 +319,7 @@ class Attack(FreshOnLoad, Transform):
             new_ids = self._type_ids[0].expand(self.num_envs)
         self.timing.reset(mask)
         if self.random_magnitudes:
-            for eff in self.effects:
+            for eff in self._mix_effects:
                 eff.draw(mask)
         ids = new_ids.clone() if mask is None else torch.where(mask, new_ids, self.ids)
         self._set_ids(ids, mask)

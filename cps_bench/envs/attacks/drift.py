@@ -36,7 +36,7 @@ class Drift(AttackEffect):
         self.register_buffer("coef", torch.zeros(ctx.num_envs, dtype=self.dtype))
 
     def draw(self, reset):
-        new = self.uniform("attack.rate", self.params.rate_range)
+        new = self.uniform("rate", self.params.rate_range)
         self.rate = new if reset is None else torch.where(reset, new, self.rate)
 
     def begin(self, mine, reset):

@@ -36,10 +36,9 @@ class FDI(AttackEffect):
         self.register_buffer("coef", torch.zeros(ctx.num_envs, dtype=self.dtype))
 
     def draw(self, reset):
-        new = self.uniform("attack.bias", self.params.bias_range)
-        new = torch.where(
-            self.ctx.draws.uniform("attack.sign", (self.ctx.num_envs,)) < 0.5, -new, new
-        )
+        new = self.uniform("bias", self.params.bias_range)
+        sign = self.draws.uniform(self.draw_name("sign"), (self.ctx.num_envs,))
+        new = torch.where(sign < 0.5, -new, new)
         self.bias = new if reset is None else torch.where(reset, new, self.bias)
 
     def begin(self, mine, reset):

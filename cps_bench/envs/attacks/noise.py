@@ -30,18 +30,17 @@ class Noise(AttackEffect):
     ``attack.magnitudes=random`` each episode draws ``m ~ U(gain_range)``.
     """
 
-    draws_per_step = True
-
     def __init__(self, params: NoiseParams, ctx):
         super().__init__(params, ctx)
-        self.draws, self.num_envs = ctx.draws, ctx.num_envs
+        self.num_envs = ctx.num_envs
+        self._noise = self.draw_name("n")
         self.register_buffer(
             "gain", torch.full((ctx.num_envs,), float(params.gain), dtype=torch.float64)
         )
         self.register_buffer("coef", torch.zeros(ctx.num_envs, dtype=self.dtype))
 
     def draw(self, reset):
-        new = self.uniform("attack.gain", self.params.gain_range)
+        new = self.uniform("gain", self.params.gain_range)
         self.gain = new if reset is None else torch.where(reset, new, self.gain)
 
     def begin(self, mine, reset):
@@ -50,7 +49,7 @@ class Noise(AttackEffect):
     def apply(self, out, *, value, k, k_a, k_b, window, at_start):
         if not self.ctx.in_mix:
             return out
-        n = self.draws.normal("attack.noise", (self.num_envs,))
+        n = self.draws.normal(self._noise, (self.num_envs,))
         return torch.where(window, out + self.coef * n, out)
 
 

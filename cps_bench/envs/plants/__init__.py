@@ -26,8 +26,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from cps_bench.envs.disturbances import Disturbance
 from cps_bench.envs.draws import Draws
-from cps_bench.envs.reference import normalised_time, reference_table
+from cps_bench.envs.reference import Reference, normalised_time
 from cps_bench.envs.state import FreshOnLoad, reset_mask
 from cps_bench.registry import PLANTS
 
@@ -84,6 +85,17 @@ class LinearModel:
         """Steady-state gain ``C (I - A)^{-1} B`` (``dy/du`` at rest)."""
         return float((self.C @ np.linalg.solve(np.eye(self.n) - self.A, self.B))[0, 0])
 
+    def with_input_disturbance(self) -> LinearModel:
+        """The model augmented with a constant input disturbance ``d`` as a last state:
+        ``x_{k+1} = A x_k + B (u_k + d_k)``, ``d_{k+1} = d_k`` (offset-free MPC's model)."""
+        n = self.n
+        A = np.zeros((n + 1, n + 1))
+        A[:n, :n], A[:n, n], A[n, n] = self.A, self.B[:, 0], 1.0
+        B = np.vstack([self.B, [[0.0]]])
+        C = np.hstack([self.C, [[0.0]]])
+        x_op = np.append(self.x_op, 0.0)
+        return LinearModel(A, B, C, Ts=self.Ts, x_op=x_op, u_op=self.u_op, y_op=self.y_op)
+
     def steady_state(self, y: float) -> np.ndarray:
         """The state at rest whose output is ``y`` (on the model's DC line)."""
         du = (y - self.y_op) / self.dc_gain()
@@ -108,7 +120,13 @@ class Plant(FreshOnLoad, EnvBase):
     Output keys (every plant): ``("plant", "y")`` true output, ``("plant", "tau")`` the
     plant's dominant time constant at the current step (the parameter the trajectories show),
     ``("plant", "u")`` the saturated input of the step that led here (0 after a reset),
+    ``("plant", "d")`` the load disturbance that acted with it (input units; 0 after a reset),
     ``("plant", "k")`` step index, ``("ref", "r")`` reference, ``("ref", "s")`` ``k/N``.
+
+    Every plant gets the reference schedule (:class:`~cps_bench.envs.reference.Reference`,
+    levels in ``plant.r_range``) and the load disturbance
+    (:class:`~cps_bench.envs.disturbances.Disturbance`, entering as ``sat(u_k) + d_k``) from
+    this base class; a subclass's dynamics see the loaded input in :meth:`advance`.
 
     A subclass registers its per-episode state as buffers (``register_state``; ``st.k`` is
     required) and implements :meth:`draw_episodes` (the masked episodes' parameters and
@@ -122,6 +140,7 @@ class Plant(FreshOnLoad, EnvBase):
         num_envs: number of parallel episodes (the batch size).
         draws: source of randomness (shared with the other components).
         dtype: floating dtype.
+        disturbance: the disturbance config (``cfg.disturbance``); ``None``: no load.
     """
 
     def __init__(
@@ -133,6 +152,7 @@ class Plant(FreshOnLoad, EnvBase):
         draws: Draws | None = None,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
+        disturbance: Any = None,
     ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.cfg = plant
@@ -140,8 +160,22 @@ class Plant(FreshOnLoad, EnvBase):
         self.num_envs = int(num_envs)
         self.dtype = dtype
         self.draws = draws if draws is not None else Draws(0, dtype=dtype, device=device)
-        self.r_table = reference_table(
-            self.n_steps, plant.Ts, list(episode.ref_times), list(episode.ref_values), dtype=dtype
+        self.reference = Reference(
+            episode,
+            r_range=plant.r_range,
+            Ts=plant.Ts,
+            num_envs=self.num_envs,
+            draws=self.draws,
+            dtype=dtype,
+        )
+        self.disturbance = Disturbance(
+            disturbance if disturbance is not None else _NO_LOAD,
+            n_steps=self.n_steps,
+            Ts=plant.Ts,
+            gain=nominal_gain(plant),
+            num_envs=self.num_envs,
+            draws=self.draws,
+            dtype=dtype,
         )
         self.s_table = normalised_time(self.n_steps, dtype=dtype)
 
@@ -150,6 +184,15 @@ class Plant(FreshOnLoad, EnvBase):
     def nominal_model(cls, cfg: Any) -> LinearModel:
         """The discrete linear model a controller designs with (nominal parameters)."""
         raise NotImplementedError
+
+    @classmethod
+    def output_range(cls, cfg: Any) -> tuple[float, float]:
+        """The outputs every episode can hold at rest with an input in ``[u_min, u_max]``
+        (over the parameter draws): what ``plant.r_range`` must lie in. Default: the nominal
+        DC gain times the input bounds."""
+        g = cls.nominal_model(cfg).dc_gain()
+        lo, hi = sorted((g * cfg.u_min, g * cfg.u_max))
+        return lo, hi
 
     @classmethod
     def simc_model(cls, cfg: Any) -> SIMCModel:
@@ -193,6 +236,7 @@ class Plant(FreshOnLoad, EnvBase):
                 y=Unbounded((B,), dtype=dt),
                 tau=Unbounded((B,), dtype=dt),
                 u=Unbounded((B,), dtype=dt),
+                d=Unbounded((B,), dtype=dt),
                 k=Bounded(0, N, (B,), dtype=torch.int64),
                 shape=(B,),
             ),
@@ -213,15 +257,17 @@ class Plant(FreshOnLoad, EnvBase):
         )
 
     # -- the env -----------------------------------------------------------------------------
-    def output_values(self, u: torch.Tensor, tau: torch.Tensor) -> tuple[dict, dict]:
+    def output_values(
+        self, u: torch.Tensor, tau: torch.Tensor, d: torch.Tensor
+    ) -> tuple[dict, dict]:
         """The ``"plant"`` and ``"ref"`` entries of the output now, as two plain dicts."""
         k = self.st.k
         kk = k.clamp(max=self.n_steps)
-        r, s = self.r_table.index_select(0, kk), self.s_table.index_select(0, kk)
-        return {"y": self.output(), "tau": tau, "u": u, "k": k}, {"r": r, "s": s}
+        r, s = self.reference.at(kk), self.s_table.index_select(0, kk)
+        return {"y": self.output(), "tau": tau, "u": u, "d": d, "k": k}, {"r": r, "s": s}
 
-    def _output(self, u: torch.Tensor, tau: torch.Tensor) -> dict:
-        plant, ref = self.output_values(u, tau)
+    def _output(self, u: torch.Tensor, tau: torch.Tensor, d: torch.Tensor) -> dict:
+        plant, ref = self.output_values(u, tau, d)
         return {"plant": self._td(plant), "ref": self._td(ref)}
 
     def _td(self, source: dict) -> TensorDict:
@@ -236,27 +282,38 @@ class Plant(FreshOnLoad, EnvBase):
         st, B = self.st, self.num_envs
         mask = reset_mask(tensordict, B)
         self.draw_episodes(mask)
+        self.reference.reset(mask)
+        self.disturbance.reset(mask)
         st.k = torch.where(mask, torch.zeros_like(st.k), st.k)
         zeros = torch.zeros((B, 1), dtype=torch.bool)
-        out = self._output(torch.zeros(B, dtype=self.dtype), self.time_constant())
+        nothing = torch.zeros(B, dtype=self.dtype)
+        out = self._output(nothing, self.time_constant(), nothing.clone())
         out.update(done=zeros, terminated=zeros, truncated=zeros.clone())
         return self._td(out)
 
-    def advance_step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step with the commanded input ``action`` (``[B, 1]``): ``(u, truncated)``.
+    def advance_step(
+        self, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step with the commanded input ``action`` (``[B, 1]``): ``(u, d, truncated)``.
 
-        ``u`` ([B]) is the saturated input that acted, ``truncated`` ([B, 1] bool) marks the
-        episodes that reached their last step.
+        ``u`` ([B]) is the saturated input, ``d`` ([B]) the load that acted with it (the
+        plant advances with ``u + d``), ``truncated`` ([B, 1] bool) marks the episodes that
+        reached their last step.
         """
         cfg, st = self.cfg, self.st
         u = action.reshape(self.num_envs).clamp(cfg.u_min, cfg.u_max)
-        self.advance(u)
+        if self.disturbance.active:
+            d = self.disturbance.at(st.k)
+            self.advance(u + d)
+        else:
+            d = self.disturbance.zeros
+            self.advance(u)
         st.k = st.k + 1
-        return u, (st.k >= self.n_steps).unsqueeze(-1)
+        return u, d, (st.k >= self.n_steps).unsqueeze(-1)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        u, truncated = self.advance_step(tensordict.get("action"))
-        out = self._output(u, self.time_constant())
+        u, d, truncated = self.advance_step(tensordict.get("action"))
+        out = self._output(u, self.time_constant(), d)
         out.update(
             reward=torch.zeros((self.num_envs, 1), dtype=self.dtype),
             done=truncated,
@@ -274,6 +331,13 @@ class Plant(FreshOnLoad, EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
             self.draws.seed(seed)
+
+
+class _NoLoad:
+    kinds: tuple = ()
+
+
+_NO_LOAD = _NoLoad()
 
 
 def plant_class(cfg_plant: Any) -> type[Plant]:

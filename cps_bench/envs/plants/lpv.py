@@ -31,6 +31,7 @@ class PlantConfig(PlantParams):
     def __post_init__(self) -> None:
         for k in ("Ts", "K", "tau_mean", "tau_std", "tau_period", "u_min", "u_max", "x0"):
             finite(f"plant.{k}", getattr(self, k))
+        self.check_r_range()
         check(self.Ts > 0, "plant.Ts", self.Ts, "must be > 0")
         check(self.tau_std >= 0, "plant.tau_std", self.tau_std, "must be >= 0")
         check(

@@ -116,6 +116,12 @@ class TankPlant(Plant):
         self._make_spec()
 
     @classmethod
+    def output_range(cls, cfg: TankConfig) -> tuple[float, float]:
+        """Levels every episode holds at rest: ``(u / c)²`` with the largest outlet ``c̄ + σ_c``."""
+        c = cfg.c_mean + cfg.c_std
+        return (cfg.u_min / c) ** 2, (cfg.u_max / c) ** 2
+
+    @classmethod
     def nominal_model(cls, cfg: TankConfig) -> LinearModel:
         a, b, u_op = linearised(cfg.h_op, cfg.c_mean, cfg.area, cfg.Ts)
         return LinearModel(
