@@ -41,21 +41,44 @@ class ScriptedDraws(Draws):
         return v
 
 
-def make_streams(n_calls: int, B: int, *, max_delay: int, n_types: int, seed: int = 0):
+def make_streams(
+    n_calls: int,
+    B: int,
+    *,
+    max_delay: int,
+    n_types: int,
+    seed: int = 0,
+    n_steps: int = 300,
+    ref_changes: int = 3,
+):
+    """Scripted draws of every stream, ``[n_calls, B, ...]`` (the shape of one call per row)."""
     g = torch.Generator().manual_seed(seed)
     f64 = torch.float64
+
+    def rand(*shape):
+        return torch.rand(n_calls, B, *shape, generator=g, dtype=f64)
+
+    N = n_steps
     return {
-        "plant.xi": torch.rand(n_calls, B, generator=g, dtype=f64),
-        "plant.phase": torch.rand(n_calls, B, generator=g, dtype=f64),
+        "plant.xi": rand(),
+        "plant.phase": rand(),
         "channel.noise": torch.randn(n_calls, B, generator=g, dtype=f64),
-        "channel.drop": torch.rand(n_calls, B, generator=g, dtype=f64),
+        "channel.drop": rand(),
         "channel.delay": torch.randint(0, max_delay + 1, (n_calls, B), generator=g),
-        "attack.noise": torch.randn(n_calls, B, generator=g, dtype=f64),
+        "attack.noise.n": torch.randn(n_calls, B, generator=g, dtype=f64),
         "attack.type": torch.randint(0, n_types, (n_calls, B), generator=g),
-        **{
-            f"attack.{k}": torch.rand(n_calls, B, generator=g, dtype=f64)
-            for k in ("onset", "duration", "rate", "gain", "bias", "sign")
-        },
+        "timing.onset": rand(),
+        "timing.duration": rand(),
+        "attack.drift.rate": rand(),
+        "attack.noise.gain": rand(),
+        "attack.fdi.bias": rand(),
+        "attack.fdi.sign": rand(),
+        "reference.levels": rand(ref_changes + 1),
+        "reference.times": rand(ref_changes),
+        "disturbance.step.arrive": rand(N),
+        "disturbance.step.amp": rand(N),
+        "disturbance.step.sign": rand(N),
+        "disturbance.walk.xi": torch.randn(n_calls, B, N, generator=g, dtype=f64),
     }
 
 
@@ -64,12 +87,54 @@ def oracle_window(cfg, streams, b: int) -> tuple[int, int]:
     at, N = cfg.attack, cfg.episode.steps
     if at.timing == "fixed":
         return round(at.start * N), round(at.end * N)
-    onset = at.onset_min + (at.onset_max - at.onset_min) * float(streams["attack.onset"][0, b])
+    onset = at.onset_min + (at.onset_max - at.onset_min) * float(streams["timing.onset"][0, b])
     dur = at.duration_min + (at.duration_max - at.duration_min) * float(
-        streams["attack.duration"][0, b]
+        streams["timing.duration"][0, b]
     )
     k_a = round(onset * N)
     return k_a, min(N, max(k_a + 1, round((onset + dur) * N)))
+
+
+def oracle_reference(cfg, streams, b: int) -> list[float]:
+    """Episode ``b``'s reference ``r_k``, ``k = 0 .. N`` (docs/model.md, Episode), by hand."""
+    ep, N = cfg.episode, cfg.episode.steps
+    if ep.reference == "paper":
+        out = []
+        for k in range(N + 1):
+            t = k * cfg.plant.Ts
+            i = max(j for j, t0 in enumerate(ep.ref_times) if t0 <= t + 1e-9)
+            out.append(float(ep.ref_values[i]))
+        return out
+    lo, hi = cfg.plant.r_range
+    levels = [lo + (hi - lo) * float(v) for v in streams["reference.levels"][0, b]]
+    at = [1 + int(float(v) * (N - 1)) for v in streams["reference.times"][0, b]]
+    return [levels[sum(1 for a in at if a <= k)] for k in range(N + 1)]
+
+
+def oracle_load(cfg, streams, b: int, gain: float) -> list[float]:
+    """Episode ``b``'s load at the input ``d_k``, ``k = 0 .. N`` (input units), by hand."""
+    N, Ts, dist = cfg.episode.steps, cfg.plant.Ts, cfg.disturbance
+    total = [0.0] * (N + 1)
+    if "step" in dist.kinds:
+        p = dist.step
+        prob = 1.0 - math.exp(-p.rate * Ts)
+        level = 0.0
+        for k in range(N):
+            if float(streams["disturbance.step.arrive"][0, b, k]) < prob:
+                a = p.amp_min + (p.amp_max - p.amp_min) * float(streams["disturbance.step.amp"][0, b, k])
+                level = -a if float(streams["disturbance.step.sign"][0, b, k]) < 0.5 else a
+            total[k] += level
+        total[N] += level
+    if "walk" in dist.kinds:
+        p = dist.walk
+        phi = math.exp(-Ts / p.tau)
+        c = p.sigma * math.sqrt(1.0 - phi * phi)
+        w = 0.0
+        for k in range(N):
+            total[k] += w
+            w = phi * w + c * float(streams["disturbance.walk.xi"][0, b, k])
+        total[N] += w
+    return [v / gain for v in total]
 
 
 def oracle_magnitudes(cfg, streams, b: int) -> tuple[float, float, float]:
@@ -81,17 +146,18 @@ def oracle_magnitudes(cfg, streams, b: int) -> tuple[float, float, float]:
     def u(name, lo_hi):
         return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * float(streams[f"attack.{name}"][0, b])
 
-    bias = u("bias", at.bias_range)
-    if float(streams["attack.sign"][0, b]) < 0.5:
+    bias = u("fdi.bias", at.bias_range)
+    if float(streams["attack.fdi.sign"][0, b]) < 0.5:
         bias = -bias
-    return u("rate", at.rate_range), u("gain", at.gain_range), bias
+    return u("drift.rate", at.rate_range), u("noise.gain", at.gain_range), bias
 
 
 def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -> dict:
     """Simulate episode ``b`` of the batch with plant inputs ``u_cmd`` (one per step).
 
-    Returns per-step lists ``y`` (true), ``y_meas``, ``u`` (applied), ``tau``, ``active``
-    for k = 0..len(u_cmd) (``u``/``tau`` for k < len(u_cmd)).
+    Returns per-step lists ``y`` (true), ``y_meas``, ``u`` (applied), ``d`` (the load that
+    acted with it), ``tau``, ``active`` for k = 0..len(u_cmd) (``u``/``d``/``tau`` for
+    k < len(u_cmd)) and the reference ``r`` for k = 0..N.
     """
     p, ch, at = cfg.plant, cfg.channel, cfg.attack
     N = cfg.episode.steps
@@ -115,7 +181,9 @@ def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -
     packets = []  # every packet ever sent: (index, value, arrival, delivered)
     last_val, last_idx = x, -1
     hold = None
-    out = {"y": [], "y_meas": [], "u": [], "tau": [], "active": [], "kind": kind}
+    load = oracle_load(cfg, streams, b, p.K)  # the LPV plant's nominal gain is K
+    out = {"y": [], "y_meas": [], "u": [], "d": [], "tau": [], "active": [], "kind": kind}
+    out["r"] = oracle_reference(cfg, streams, b)
     out["window"] = (k_a, k_b)
     noise_calls = 0
     tape = {}  # replay: the value transmitted at each step
@@ -129,7 +197,7 @@ def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -
         if kind == "drift" and in_win:
             v = v + rate * (k - k_a) * p.Ts
         if "noise" in types:
-            z = float(streams["attack.noise"][noise_calls, b])
+            z = float(streams["attack.noise.n"][noise_calls, b])
             noise_calls += 1
             if kind == "noise" and in_win:
                 v = v + gain * ch.noise_std * z
@@ -167,6 +235,7 @@ def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -
         u = min(max(u, p.u_min), p.u_max)
         tau = tau_at(k)
         out["u"].append(u)
+        out["d"].append(load[k])
         out["tau"].append(tau)
-        x = (1 - p.Ts / tau) * x + (p.Ts * p.K / tau) * u
+        x = (1 - p.Ts / tau) * x + (p.Ts * p.K / tau) * (u + load[k] if cfg.disturbance.kinds else u)
     return out

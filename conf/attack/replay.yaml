@@ -4,3 +4,6 @@ defaults:
   - attack_schema
   - _self_
 name: replay
+# replay plays back the record of one window length before the attack, so the attack starts
+# late enough for a record to exist (the held-out scenario `replay` does the same)
+onset_min: 0.3

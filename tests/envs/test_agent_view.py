@@ -136,12 +136,15 @@ def test_running_norm_state_round_trip():
     torch.testing.assert_close(b(x), a(x))
 
 
+@pytest.mark.parametrize("clock", [False, True])
 @pytest.mark.parametrize("obs", ["paper", "extended"])
 @pytest.mark.parametrize("controller", ["pid", "mpc"])
-def test_observation_contents_and_scaling_by_hand(controller, obs):
+def test_observation_contents_and_scaling_by_hand(controller, obs, clock):
     """The first four normalised features are z; ``paper`` shows the parameters scaled to
-    [0, 1], ``extended`` as ``log((θ + ε) / (θ_0 + ε))``, ε = 1e-3 of the range."""
-    cfg = load([f"controller={controller}", f"controller.obs={obs}", *ATTACKED_LOSSY])
+    [0, 1], ``extended`` as ``log((θ + ε) / (θ_0 + ε))``, ε = 1e-3 of the range; the time
+    ``s_k`` comes last only with ``controller.obs_clock=true`` (not by default)."""
+    over = [f"controller={controller}", f"controller.obs={obs}", *ATTACKED_LOSSY]
+    cfg = load([*over, f"controller.obs_clock={str(clock).lower()}"])
     B, N = 5, cfg.episode.steps
     env = make_env(cfg, B, attacks=list(ATTACKS), seed=2)
     wrapper = controller_of(env)
@@ -160,7 +163,7 @@ def test_observation_contents_and_scaling_by_hand(controller, obs):
         mean = allz.mean(1, keepdim=True)
         std = (allz.var(1, unbiased=False, keepdim=True) + 1e-6).sqrt()
         ob = td["observation"].double()
-        assert ob.shape == (B, n_norm + len(wrapper.param_names) + 1)
+        assert ob.shape == (B, n_norm + len(wrapper.param_names) + int(clock))
         want = ((z - mean) / std).clamp(-10, 10).T
         torch.testing.assert_close(ob[:, :4], want, atol=2e-5, rtol=1e-5)
         params = td["controller", "params"].double()
@@ -169,8 +172,10 @@ def test_observation_contents_and_scaling_by_hand(controller, obs):
         else:
             eps = 1e-3 * (high - low)
             p_want = torch.log((params + eps) / (params0 + eps))
-        torch.testing.assert_close(ob[:, n_norm:-1], p_want, atol=1e-5, rtol=1e-5)
-        torch.testing.assert_close(ob[:, -1], torch.full((B,), k / N, dtype=torch.float64))
+        n_p = len(wrapper.param_names)
+        torch.testing.assert_close(ob[:, n_norm : n_norm + n_p], p_want, atol=1e-5, rtol=1e-5)
+        if clock:
+            torch.testing.assert_close(ob[:, -1], torch.full((B,), k / N, dtype=torch.float64))
         assert torch.equal(td["plant", "k"], torch.full((B,), k))
         td.set("action", (2 * torch.rand(env.action_spec.shape, generator=g) - 1) * 0.1)
         nxt = env.step(td)["next"]
@@ -197,7 +202,7 @@ def test_observation_frozen_normaliser_keeps_statistics():
 
 
 def test_reference_schedule_start_value_and_step_time():
-    cfg = load([])
+    cfg = load(["episode.reference=paper"])
     assert cfg.plant.Ts == 0.1 and cfg.episode.steps == 300
     env = make_env(cfg, 2, controller=False, reward=False)
     td = env.reset()
@@ -216,8 +221,9 @@ def test_reference_schedule_start_value_and_step_time():
 
 def test_reference_follows_the_configured_schedule():
     cfg = load(
-        ["episode.steps=40", "episode.ref_times=[0.0,1.0,2.5]", "episode.ref_values=[0.5,-1.0,3.0]"]
-    )
+        ["episode.steps=40", "episode.reference=paper", "episode.ref_times=[0.0,1.0,2.5]",
+         "episode.ref_values=[0.5,-1.0,3.0]"]
+    )  # fmt: skip
     env = make_env(cfg, 1, controller=False, reward=False)
     td = env.reset()
     rs = [td["ref", "r"].item()]

@@ -13,8 +13,6 @@ import torch
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs.attacks import Attack
-from cps_bench.envs.draws import Draws, GroupedDraws
 from cps_bench.evaluate import scenario_batches
 from cps_bench.registry import ATTACKS
 from cps_bench.scenarios import scenario_config
@@ -41,48 +39,9 @@ def test_attack_groups_refuse_what_would_change_the_draws():
         make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["fdi"], fixed])
     with pytest.raises(ValueError, match="attack_groups needs seeds"):
         make_env(cfg, 2, attack_groups=[attack["fdi"]])
-    # noise beside another type draws for its own groups: it needs one generator per group
-    kw = dict(n_steps=50, Ts=cfg.plant.Ts, noise_std=0.01, num_envs=4, draws=Draws(0))
-    with pytest.raises(ValueError, match=r"\['noise'\] draw every step .* grouped draws"):
-        Attack(cfg.attack, types=["fdi"], groups=[attack["fdi"], attack["noise"]], **kw)
+    # noise beside another type: it draws from its own stream, for every group
     env = make_env(cfg, 2, seeds=[0, 1], attack_groups=[attack["fdi"], attack["noise"]])
     assert env.batch_size[0] == 4
-
-
-def test_a_subset_of_grouped_draws_draws_for_its_groups_only():
-    seeds, per = [3, 4, 5], 2
-    full, sub_parent = GroupedDraws(seeds, per), GroupedDraws(seeds, per)
-    sub = sub_parent.subset([2, 0])
-    for _ in range(2):
-        want = full.normal("x", (6, 3))
-        got = sub.normal("x", (6, 3))
-        assert torch.equal(got[0:2], want[0:2]) and torch.equal(got[4:6], want[4:6])
-        assert not got[2:4].any()
-    # the group left out did not draw: its next numbers are its first ones
-    assert torch.equal(sub_parent.groups[1].normal("x", (2,)), Draws(4).normal("x", (2,)))
-    assert sub.integers("k", 5, (6,)).dtype == torch.int64 and not sub.uniform("u", (6,))[2:4].any()
-    with pytest.raises(ValueError, match="outside 0..2"):
-        full.subset([3])
-
-
-class CountingDraws(Draws):
-    """Draws that record the name of every call."""
-
-    def __init__(self, seed: int):
-        super().__init__(seed)
-        self.names: list[str] = []
-
-    def uniform(self, name, shape):
-        self.names.append(name)
-        return super().uniform(name, shape)
-
-    def normal(self, name, shape):
-        self.names.append(name)
-        return super().normal(name, shape)
-
-    def integers(self, name, high, shape):
-        self.names.append(name)
-        return super().integers(name, high, shape)
 
 
 # every type, the one that draws every step (noise) included: each draws from its own stream
@@ -93,7 +52,7 @@ STEPWISE = [n for n in ATTACKS.names() if n != "none"]
 @pytest.mark.parametrize("name", STEPWISE)
 def test_a_type_that_draws_every_step_shares_an_env_draw_for_draw(name, target):
     """Every group of a shared env (that type between two others) is its own env, bit for bit."""
-    cfg = load(["episode.steps=60", f"attack.target={target}"])
+    cfg = load(["episode.steps=60", f"attack.target={target}", "attack.onset_min=0.3"])
     names, seeds, per = ["fdi", name, "drift"], [5, 6, 7], 3
     groups = [replace(cfg.attack, name=n) for n in names]
     shared = make_env(cfg, per, seeds=seeds, attack_groups=groups, controller=False, reward=False)

@@ -14,7 +14,13 @@ from cps_bench.config import load
 from cps_bench.detection import offline_alarms, record
 from cps_bench.envs.detector import Detector, model_error_bound
 
-NOMINAL = ["channel=ideal", "plant.tau_std=0.0", "controller=pid"]
+NOMINAL = [
+    "channel=ideal",
+    "plant.tau_std=0.0",
+    "controller=pid",
+    "disturbance=none",  # the nominal loop: no load, the paper's reference step
+    "episode.reference=paper",
+]
 
 
 def _rollout(env, steps):

@@ -43,6 +43,7 @@ FIXED = "attack.timing=fixed"
 NO_HELDOUT = "eval.heldout=[]"  # windows too early for the held-out replay
 # random timing within the oracle's T = 120 steps: k_a in [48, 60], k_b - k_a in [30, 45]
 EARLY = [
+    NO_HELDOUT,
     "attack.onset_min=0.16",
     "attack.onset_max=0.2",
     "attack.duration_min=0.1",
@@ -95,6 +96,10 @@ CASES = [
         list(ATTACKS),
     ),
     ([*EARLY, "channel=lossy"], 6, ["replay"]),
+    # many load steps (2 per second) with the paper's reference; no load, a constant setpoint
+    (["disturbance=step", "disturbance.step.rate=2.0", "episode.reference=paper"], 4, ["none"]),
+    (["disturbance=walk", "disturbance.walk.tau=0.5", "episode.ref_changes=0"], 3, ["fdi"]),
+    (["disturbance=none", "plant.r_range=[1.0,4.0]"], 3, ["drift"]),
     ([*EARLY, "channel=lossy", "attack.target=actuator"], 5, ["replay", "fdi"]),
 ]
 
@@ -102,7 +107,10 @@ CASES = [
 @pytest.mark.parametrize("overrides,B,types", CASES)
 def test_matches_scalar_oracle(overrides, B, types):
     cfg = load([*overrides, "episode.steps=300"])
-    streams = make_streams(T + 2, B, max_delay=cfg.channel.max_delay, n_types=len(types), seed=B)
+    streams = make_streams(
+        T + 2, B, max_delay=cfg.channel.max_delay, n_types=len(types), seed=B,
+        ref_changes=cfg.episode.ref_changes,
+    )
     env = make_env(
         cfg,
         B,
@@ -122,6 +130,8 @@ def test_matches_scalar_oracle(overrides, B, types):
         ym = torch.tensor([float(r["y_meas"][b]) for r in rows], dtype=f64)
         act = [bool(r["attack", "active"][b]) for r in rows]
         u = torch.tensor([float(r["plant", "u"][b]) for r in rows[1:]], dtype=f64)
+        d = torch.tensor([float(r["plant", "d"][b]) for r in rows[1:]], dtype=f64)
+        r_ = torch.tensor([float(r["ref", "r"][b]) for r in rows], dtype=f64)
         tau = torch.tensor([float(r["plant", "tau"][b]) for r in rows[:-1]], dtype=f64)
         torch.testing.assert_close(
             y, torch.tensor(ref["y"], dtype=torch.float64), rtol=0, atol=1e-12
@@ -134,6 +144,10 @@ def test_matches_scalar_oracle(overrides, B, types):
         )
         torch.testing.assert_close(
             tau, torch.tensor(ref["tau"], dtype=torch.float64), rtol=0, atol=1e-12
+        )
+        torch.testing.assert_close(d, torch.tensor(ref["d"], dtype=f64), rtol=0, atol=1e-12)
+        torch.testing.assert_close(
+            r_, torch.tensor(ref["r"][: len(rows)], dtype=f64), rtol=0, atol=1e-12
         )
         assert act == ref["active"]
 

@@ -35,8 +35,15 @@ def test_check_env(env_id: str) -> None:
     )
     assert paper.action_space.shape == (n,)
     check_env(paper.unwrapped)
-    assert paper.observation_space.shape == (4 + n + 1,)  # [z, parameters, s_k]
+    assert paper.observation_space.shape == (4 + n,)  # [z, parameters]: no clock by default
     assert np.isfinite(paper.observation_space.high).all()
+    clock = gymnasium.make(
+        env_id,
+        overrides=["controller.obs=paper", "controller.obs_clock=true"],
+        disable_env_checker=True,
+    )
+    check_env(clock.unwrapped)
+    assert clock.observation_space.shape == (4 + n + 1,)  # [z, parameters, s_k]
 
 
 def test_spaces_follow_config() -> None:
@@ -52,20 +59,24 @@ def test_spaces_follow_config() -> None:
     np.testing.assert_allclose(env.action_space.high, np.ones(3), rtol=1e-6)
 
 
+@pytest.mark.parametrize("clock", [False, True])
 @pytest.mark.parametrize("interface", ["v1", "v0"])
-def test_episode_ends_after_300_steps(interface: str) -> None:
-    """v1: the horizon terminates the episode (s_k is observed); v0: it was truncated."""
+def test_episode_ends_after_300_steps(interface: str, clock: bool) -> None:
+    """v1 with the clock observed: the horizon terminates the episode; without it (the
+    default) and with v0: the episode is truncated."""
+    over = ["controller.obs_clock=true"] if clock else []
     env = gymnasium.make(
-        "cps_bench/RLPID-v0", disable_env_checker=True, interface=interface
+        "cps_bench/RLPID-v0", disable_env_checker=True, interface=interface, overrides=over
     ).unwrapped
+    ends = "terminated" if interface == "v1" and clock else "truncated"
     env.action_space.seed(0)
     obs, info = env.reset(seed=0)
     assert set(info) == {"r", "y", "y_meas", "u", "attack"}
     for k in range(1, 301):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert obs in env.observation_space and isinstance(reward, float)
-        assert terminated is (k == 300 and interface == "v1"), k
-        assert truncated is (k == 300 and interface == "v0"), k
+        assert terminated is (k == 300 and ends == "terminated"), k
+        assert truncated is (k == 300 and ends == "truncated"), k
     with pytest.raises(RuntimeError, match="reset"):
         env.step(env.action_space.sample())
     env.reset()
@@ -77,7 +88,7 @@ def test_overrides_reach_the_config() -> None:
     assert env.cfg.episode.steps == 40
     env.reset(seed=1)
     steps = 1
-    while not env.step(np.zeros(3, np.float32))[2]:
+    while not any(env.step(np.zeros(3, np.float32))[2:4]):
         steps += 1
     assert steps == 40
 
@@ -133,7 +144,7 @@ def test_v1_normaliser_is_fixed_and_shared_by_every_instance() -> None:
         torch.testing.assert_close(value, state[key], rtol=0, atol=0)
     a.reset(seed=0)
     for _ in range(400):  # more than one episode, through an unseeded reset
-        if a.step(a.action_space.sample())[2]:
+        if any(a.step(a.action_space.sample())[2:4]):
             a.reset()
     torch.testing.assert_close(a.norm_state()["sum"], state["sum"], rtol=0, atol=0)
     # the agent's view of a state is the same whichever instance and history produced it

@@ -31,7 +31,7 @@ def _expect(cfg, x, tau, u: float) -> torch.Tensor:
 
 
 def test_lpv_coefficients_follow_every_change_of_tau():
-    cfg = load(["channel=ideal"])
+    cfg = load(["channel=ideal", "disturbance=none"])
     env = make_env(cfg, 4, controller=False, reward=False)
     plant = env.base_env
     td = env.reset()
@@ -85,6 +85,8 @@ def test_effects_outside_the_mix_change_nothing():
             after = attack.draws.get_state()
             attack.draws.set_state(before)  # the reference draws the same numbers
             want, want_active = _all_effects(ref, k, value)
-            assert torch.equal(attack.draws.get_state(), after)  # and no other ones
+            now = attack.draws.get_state()  # and no other ones
+            assert now.keys() == after.keys()
+            assert all(torch.equal(now[n], after[n]) for n in now)
             assert torch.equal(got, want), (types, k_step)
             assert torch.equal(active, want_active)

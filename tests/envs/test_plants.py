@@ -212,8 +212,11 @@ def test_kalman_filter_converges_on_the_noiseless_plant():
     assert max(errors[100:]) < 1e-4
 
 
+QUIET = ["episode.reference=paper", "disturbance=none"]  # the paper's step, no load
+
+
 def test_mpc_on_second_order_runs_the_kalman_filter_and_tracks():
-    over = ["plant=second_order", "controller=mpc", "channel=ideal", "plant.tau1_std=0"]
+    over = ["plant=second_order", "controller=mpc", "channel=ideal", "plant.tau1_std=0", *QUIET]
     env = make_env(load([*over, "plant.tau2_std=0"]), 2)
     w = controller_of(env)
     assert w.kf is not None
@@ -224,14 +227,17 @@ def test_mpc_on_second_order_runs_the_kalman_filter_and_tracks():
     torch.testing.assert_close(w.kf.estimate(), env.base_env.st.x, atol=1e-3, rtol=0)
     with pytest.raises(ConfigError, match=r"^controller\.estimator='measured' is not allowed"):
         load(["plant=second_order", "controller=mpc", "controller.estimator=measured"])
-    lpv = controller_of(make_env(load(["controller=mpc"]), 1))
-    assert lpv.kf is None  # the LPV's state is its output: x̂ = y_meas, as before
+    lpv = controller_of(make_env(load(["controller=mpc", *QUIET]), 1))
+    assert lpv.kf is None  # no load: the LPV's state is its output, x̂ = y_meas
+    loaded = controller_of(make_env(load(["controller=mpc"]), 1))
+    assert loaded.kf is not None and loaded.kf.model.n == 2  # offset-free: x and the load
 
 
 @pytest.mark.parametrize("plant", ["lpv", "second_order", "tank"])
 @pytest.mark.parametrize("controller", ["pid", "mpc", "adaptive"])
 def test_every_baseline_tracks_on_every_plant(plant, controller):
-    env = make_env(load([f"plant={plant}", f"controller={controller}", "channel=ideal"]), 4)
+    over = [f"plant={plant}", f"controller={controller}", "channel=ideal", *QUIET]
+    env = make_env(load(over), 4)
     td = fixed(env)
     y, r = td["next", "plant", "y"], td["next", "ref", "r"]
     assert torch.isfinite(y).all()
@@ -321,8 +327,36 @@ def test_an_unknown_plant_key_lists_the_selected_plants_keys():
     msg = precheck(["plant=tank", "plant.K=2"], store=False)
     assert msg == (
         "plant.K is not a configuration key: keys of plant are Ts, area, c_mean, c_std, h0, "
-        "h_op, name, substeps, u_max, u_min"
+        "h_op, name, r_range, substeps, u_max, u_min"
     )
     assert precheck(["plant=second_order", "plant.tau_mean=2"], store=False).endswith(
-        "keys of plant are K, Ts, name, tau1_mean, tau1_std, tau2_mean, tau2_std, u_max, u_min"
+        "keys of plant are K, Ts, name, r_range, tau1_mean, tau1_std, tau2_mean, tau2_std, "
+        "u_max, u_min"
     )
+
+
+@pytest.mark.parametrize("plant", ["lpv", "second_order", "tank"])
+def test_a_constant_load_leaves_no_offset_with_integral_action_or_offset_free_mpc(plant):
+    """A load of 0.3 (input units) from the start: the PID's integral and the offset-free MPC
+    (the default on a loaded task) bring y back to r; the MPC without a disturbance model
+    acts as a proportional feedback on ``x̂ = y_meas``: it keeps an offset of the load's
+    sign, below ``K d`` (the offset with no feedback at all)."""
+    base = [f"plant={plant}", "channel=ideal", "disturbance=step", "episode.reference=paper"]
+    ends = {}
+    for name, over in (
+        ("pid", ["controller=pid", "controller.tuning=simc"]),
+        ("mpc", ["controller=mpc"]),
+        ("mpc_plain", ["controller=mpc", "controller.disturbance_model=none"]),
+    ):
+        cfg = load([*base, *over, "episode.steps=600"])
+        env = make_env(cfg, 2)
+        td = env.reset()
+        env.base_env.disturbance.table = torch.full_like(env.base_env.disturbance.table, 0.3)
+        zeros = torch.zeros(env.action_spec.shape)
+        for _ in range(cfg.episode.steps - 1):
+            td = env.step(td.set("action", zeros))["next"]
+        assert torch.allclose(td["plant", "d"], torch.tensor(0.3))
+        ends[name] = float((td["plant", "y"] - td["ref", "r"]).mean())
+    assert abs(ends["pid"]) < 0.01 and abs(ends["mpc"]) < 0.01, ends
+    gain = nominal_model(load([f"plant={plant}"]).plant).dc_gain()
+    assert 0.05 < ends["mpc_plain"] < gain * 0.3, ends

@@ -78,20 +78,21 @@ def test_grouped_draws_give_each_group_its_seeds_numbers():
         ("normal", ("channel.noise", (B,))),
         ("integers", ("channel.delay", 4, (B,))),
         ("uniform", ("plant.xi", (B, 2))),
-        ("normal", ("attack.noise", (B,))),
+        ("normal", ("attack.noise.n", (B,))),
     ]
     for method, args in calls:
         got = getattr(g, method)(*args)
         sub = (*args[:-1], (PER, *args[-1][1:]))
         want = torch.cat([getattr(d, method)(*sub) for d in singles])
         assert got.shape == args[-1] and torch.equal(got, want), method
-    # the state: one generator state per group, restored exactly
+    # the state: each group's streams, restored exactly
     state = g.get_state()
-    assert state.shape[0] == len(SEEDS)
-    assert torch.equal(state[1], singles[1].get_state())
-    a = g.normal("x", (B,))
+    assert len(state) == len(SEEDS)
+    one = singles[1].get_state()
+    assert state[1].keys() == one.keys() and all(torch.equal(state[1][n], one[n]) for n in one)
+    a = g.normal("x.y", (B,))
     g.set_state(state)
-    assert torch.equal(g.normal("x", (B,)), a)
+    assert torch.equal(g.normal("x.y", (B,)), a)
 
 
 def test_grouped_draws_refuse_what_is_not_the_whole_batch():
@@ -101,12 +102,12 @@ def test_grouped_draws_refuse_what_is_not_the_whole_batch():
             g.uniform("channel.drop", shape)
     with pytest.raises(ValueError, match="one seed per group"):
         g.seed(3)
-    with pytest.raises(ValueError, match="one generator state per group"):
+    with pytest.raises(ValueError, match="stream states \\(one per group\\)"):
         g.set_state(Draws(0).get_state())
     with pytest.raises(ValueError, match="per=0"):
         GroupedDraws([0], 0)
     g.seed([5, 6])
-    assert torch.equal(g.uniform("u", (8,))[4:], Draws(6).uniform("u", (4,)))
+    assert torch.equal(g.uniform("u.v", (8,))[4:], Draws(6).uniform("u.v", (4,)))
 
 
 # -- whole environments ------------------------------------------------------------------------
@@ -179,7 +180,7 @@ def test_grouped_env_state_dict_round_trip():
         td.set("action", torch.rand(a.action_spec.shape, generator=gen) * 0.1)
         _, td = a.step_and_maybe_reset(td)
     state = a.state_dict()
-    assert state["base_env._extra_state"]["draws"].shape[0] == len(SEEDS)
+    assert len(state["base_env._extra_state"]["draws"]) == len(SEEDS)
     b.load_state_dict(state)
     td_b = td.clone()
     for k in range(STEPS):  # across the next reset

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import torch
 
-from cps_bench.envs.draws import Draws
+from cps_bench.envs.draws import Draws, stream_seed
 from cps_bench.envs.timing import AttackTiming
 
 N = 300
@@ -41,7 +41,7 @@ def test_random_windows_differ_and_lie_in_the_ranges():
 def test_windows_by_hand_from_the_generator():
     g = Draws(7)
     t = AttackTiming(_cfg(), n_steps=N, num_envs=4, draws=g)
-    ref = torch.Generator().manual_seed(7)
+    ref = torch.Generator().manual_seed(stream_seed(7, "timing"))  # the stream of the timing
     u_on = torch.rand(4, generator=ref).double()
     u_du = torch.rand(4, generator=ref).double()
     t.reset()
@@ -65,9 +65,8 @@ def test_reset_mask_keeps_running_episodes():
 def test_fixed_timing_is_the_paper_window_and_draws_nothing():
     g = Draws(3)
     t = AttackTiming(_cfg(timing="fixed"), n_steps=N, num_envs=5, draws=g)
-    state = g.generator.get_state()
     t.reset()
-    assert torch.equal(g.generator.get_state(), state)  # no draw: other streams unchanged
+    assert g.get_state() == {}  # no draw: no stream was even made
     assert t.k_a.tolist() == [150] * 5 and t.k_b.tolist() == [210] * 5
     k = torch.tensor([149, 150, 209, 210, 0])
     assert t.window(k).tolist() == [False, True, True, False, False]
