@@ -39,7 +39,7 @@ from cps_bench.envs.attacks import Attack
 from cps_bench.scenarios import get as get_scenario
 from cps_bench.scenarios import scenario_config
 
-TRAJ_FIELDS = ("r", "y", "y_meas", "u", "tau", "attack")
+TRAJ_FIELDS = ("r", "y", "y_meas", "u", "d", "tau", "attack")
 # the header of eval/kpis.csv: the KPIs and costs, then the detection KPIs
 CSV_COLUMNS = ("scenario", *kpi.KPI_COLUMNS, *kpi_detection.DETECTION_KEYS)
 DETECTOR_FIELDS = ("alarm", "det_stat")  # trajectories.csv, after the parameters
@@ -54,7 +54,8 @@ class ScenarioResult:
     """Trajectories ``[E, N]`` of one scenario and its KPIs."""
 
     scenario: str
-    arrays: dict[str, np.ndarray]  # r, y, y_meas, u, tau, attack, params [E, N, P], alarm, det_stat
+    # r, y, y_meas, u, d (the load), tau, attack, params [E, N, P], alarm, det_stat
+    arrays: dict[str, np.ndarray]
     param_names: tuple[str, ...]
     kpis: dict[str, float]
     fallbacks: int = 0
@@ -146,6 +147,7 @@ def rollout_arrays(cfg: Config, env, act: Policy) -> dict[str, np.ndarray]:
             cols["tau"].append(td.get(("plant", "tau")))
             cols["attack"].append(td.get(("attack", "active")))
             cols["u"].append(nxt.get(("plant", "u")))
+            cols["d"].append(nxt.get(("plant", "d")))  # the load that acted with u
             cols["params"].append(nxt.get(("controller", "params")))
             td = nxt
     arrays = {k: torch.stack(v, dim=1).double().numpy() for k, v in cols.items()}
@@ -579,7 +581,7 @@ def _scenario_rows(res: ScenarioResult, Ts: float) -> list[tuple]:
     cols = [[res.scenario] * (E * N), _ints(np.repeat(np.arange(E), N))]
     cols.append(_ints(np.tile(np.arange(N), E)))
     cols.append(list(map(repr, traj_summary.step_times(N, Ts))) * E)
-    cols += [_text(a[k]) for k in ("r", "y", "y_meas", "u", "tau")]
+    cols += [_text(a[k]) for k in ("r", "y", "y_meas", "u", "d", "tau")]
     cols += [_ints(a["attack"]), _ints(np.repeat(a["k_a"], N)), _ints(np.repeat(a["k_b"], N))]
     idx = {name: i for i, name in enumerate(res.param_names)}
     for p in PARAM_COLUMNS:

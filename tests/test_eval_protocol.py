@@ -198,6 +198,7 @@ def test_kpis_are_computed_on_the_true_output():
                 "attack.end=0.4", "kpi.pre_window=1.0", "kpi.post_delay=1.0", "attack.bias=0.5",
                 "eval.heldout=[]")  # fmt: skip
     ev = evaluate(cfg)
+    assert np.abs(ev.scenarios[0].arrays["d"]).max() > 0  # under a load too
     for res in ev.scenarios:
         e = res.arrays["r"] - res.arrays["y"]
         assert res.kpis["mse"] == pytest.approx(float(np.mean(e**2)), rel=1e-12)
@@ -205,10 +206,9 @@ def test_kpis_are_computed_on_the_true_output():
     fdi = next(r for r in ev.scenarios if r.scenario == "fdi")
     e_meas = fdi.arrays["r"] - fdi.arrays["y_meas"]
     assert abs(float(np.mean(e_meas**2)) - fdi.kpis["mse"]) > 0.01
-    # the logged y is the plant's: y_{k+1} = (1 - Ts/tau) y_k + Ts K / tau u_k
+    # the logged y is the plant's: y_{k+1} = (1 - Ts/tau) y_k + Ts K / tau (u_k + d_k)
     a = fdi.arrays
     p = cfg.plant
-    pred = (1 - p.Ts / a["tau"][:, :-1]) * a["y"][:, :-1] + p.Ts * p.K / a["tau"][:, :-1] * a["u"][
-        :, :-1
-    ]
+    u_in = a["u"][:, :-1] + a["d"][:, :-1]
+    pred = (1 - p.Ts / a["tau"][:, :-1]) * a["y"][:, :-1] + p.Ts * p.K / a["tau"][:, :-1] * u_in
     np.testing.assert_allclose(a["y"][:, 1:], pred, atol=1e-5)

@@ -32,6 +32,7 @@ def _arrays(offset: float, n_par: int, detector: bool) -> dict[str, np.ndarray]:
         "y": 0.25 + offset + grid,
         "y_meas": 0.5 + offset + grid,
         "u": 0.125 + offset + grid,
+        "d": 0.0625 + offset + grid,
         "tau": 2.0 + offset + grid,
         "attack": (grid % 2 == 1).astype(float),
         "params": np.stack([grid + 10.0 * (j + 1) for j in range(n_par)], axis=-1),
@@ -116,7 +117,7 @@ def _cell_by_cell(result: EvalResult) -> str:
 
     out = io.StringIO()
     w = csv.writer(out)
-    w.writerow(["scenario", "episode", "k", "t", "r", "y", "y_meas", "u", "tau", "attack",
+    w.writerow(["scenario", "episode", "k", "t", "r", "y", "y_meas", "u", "d", "tau", "attack",
                 "k_a", "k_b", "kp", "ki", "kd", "w_y", "w_du", "alarm", "det_stat"])  # fmt: skip
     for res in result.scenarios:
         a, idx = res.arrays, {n: i for i, n in enumerate(res.param_names)}
@@ -127,7 +128,8 @@ def _cell_by_cell(result: EvalResult) -> str:
                 det = ([int(a["alarm"][e, k]), repr(float(a["det_stat"][e, k]))]
                        if "alarm" in a else ["", ""])  # fmt: skip
                 w.writerow([res.scenario, e, k, repr(round(k * result.Ts, 10)),
-                            *(repr(float(a[f][e, k])) for f in ("r", "y", "y_meas", "u", "tau")),
+                            *(repr(float(a[f][e, k]))
+                              for f in ("r", "y", "y_meas", "u", "d", "tau")),
                             int(a["attack"][e, k]), int(a["k_a"][e]), int(a["k_b"][e]),
                             *par, *det])  # fmt: skip
     return out.getvalue()
@@ -141,7 +143,7 @@ def test_write_csvs_trajectories_text_is_the_cell_by_cell_text(tmp_path, name):
     res = _result()
     res.scenarios[0].scenario = name
     for sc in res.scenarios:
-        for key in ("r", "y", "y_meas", "u", "tau", "params", "det_stat"):
+        for key in ("r", "y", "y_meas", "u", "d", "tau", "params", "det_stat"):
             if key in sc.arrays:
                 draw = rng.normal(size=sc.arrays[key].shape).astype(np.float32)
                 sc.arrays[key] = draw.astype(np.float64)

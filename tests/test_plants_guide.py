@@ -75,9 +75,10 @@ def test_guide_plant_dynamics_match_the_equation(guide):
     m, c, k = float(env.base_env.st.mass[0]), cfg.plant.damping, cfg.plant.stiffness
     assert abs(m - 1.0) > 1e-3
     x, dt = np.zeros(2), cfg.plant.Ts / 400
-    for u in np.linspace(0.0, 3.0, 40):
-        td = env.step(td.set("action", torch.tensor([[u]], dtype=torch.float64)))["next"]
-        for _ in range(400):  # explicit midpoint steps of m y'' + c y' + k y = u
+    for u_cmd in np.linspace(0.0, 3.0, 40):
+        td = env.step(td.set("action", torch.tensor([[u_cmd]], dtype=torch.float64)))["next"]
+        u = u_cmd + float(td["plant", "d"][0])  # the load acts at the input (base class)
+        for _ in range(400):  # explicit midpoint steps of m y'' + c y' + k y = u + d
             f = lambda s, u=u: np.array([s[1], (u - c * s[1] - k * s[0]) / m])  # noqa: E731
             x = x + dt * f(x + 0.5 * dt * f(x))
         assert float(td["plant", "y"][0]) == pytest.approx(x[0], abs=1e-6)
@@ -100,7 +101,7 @@ def test_guide_plant_baselines_evaluate_end_to_end(guide):
         scenarios = [r["scenario"] for r in ev.rows]
         assert scenarios == ["none", "drift", "noise", "dos", "fdi", "fdi_strong", "all",
                              "all_heldout"]  # fmt: skip
-        assert 0.0 < ev.all_row["mse"] < 0.2, controller  # tracks the reference 1 -> 2
+        assert 0.0 < ev.all_row["mse"] < 0.5, controller  # tracks the references
 
 
 @pytest.mark.slow  # a training run (~5 s); the guide's baselines run in the fast suite

@@ -100,9 +100,10 @@ def test_rows_satisfy_plant_recursion(pid_run):
     for rows in _episodes(traj).values():
         y = np.array([float(r["y"]) for r in rows])
         u = np.array([float(r["u"]) for r in rows])
+        d = np.array([float(r["d"]) for r in rows])  # the load that acted with u
         tau = np.array([float(r["tau"]) for r in rows])
-        assert np.all((u >= 0) & (u <= 10))
-        pred = (1 - 0.1 / tau[:-1]) * y[:-1] + 0.1 * 1.5 / tau[:-1] * u[:-1]
+        assert np.all((u >= 0) & (u <= 10)) and np.abs(d).max() > 0
+        pred = (1 - 0.1 / tau[:-1]) * y[:-1] + 0.1 * 1.5 / tau[:-1] * (u[:-1] + d[:-1])
         worst = max(worst, float(np.abs(pred - y[1:]).max()))
     assert worst < 1e-5  # float32 simulation, printed exactly
 

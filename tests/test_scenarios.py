@@ -36,10 +36,14 @@ def _attack(env) -> Attack:
         (["attack.bias_range=[0.8,0.2]"], "attack.bias_range", "min <= max"),
         (["attack.gain_range=[10.0]"], "attack.gain_range", "[min, max]"),
         (["eval.heldout=[fdi_huge]"], "eval.heldout", "one of fdi_strong"),
-        (["train.attacks=[fdi,replay]"], "eval.heldout", "must not be trained on"),
+        (["train.attacks=[fdi,replay]", "attack.onset_min=0.3"], "eval.heldout",
+         "must not be trained on"),  # fmt: skip
         (["attack.timing=sometimes"], "attack.timing", "one of random, fixed"),
         (["train.magnitudes=big"], "train.magnitudes", "one of nominal, random"),
-        (["attack.onset_min=0.1"], "eval.heldout", "replay records one window length"),
+        (["attack=replay", "attack.onset_min=0.1"], "attack.onset_min",
+         "replay records one window length"),  # fmt: skip
+        # the held-out replay starts its onsets at 0.3, past this onset range
+        (["attack.onset_max=0.2"], "eval.heldout", "cannot run with this attack config"),
     ],
 )
 def test_bad_input_names_the_key(overrides, key, words):
@@ -111,7 +115,7 @@ def test_random_windows_per_episode_in_evaluation():
     res = run_scenario(cfg, "fdi", policy=None, norm_state=None, seed=5)
     k_a, k_b = res.arrays["k_a"], res.arrays["k_b"]
     assert len(set(k_a.tolist())) >= 6 and len(set((k_b - k_a).tolist())) >= 5
-    assert k_a.min() >= 90 and k_a.max() <= 180 and (k_b - k_a).min() >= 29
+    assert k_a.min() >= 15 and k_a.max() <= 180 and (k_b - k_a).min() >= 29  # onset 0.05-0.6
     assert (k_b - k_a).max() <= 76
     # the ground-truth flag is each episode's own window
     k = np.arange(cfg.episode.steps)
@@ -182,7 +186,9 @@ def _replay_rollout(target: str, B: int = 4):
     """Open loop (no controller) with a ramp input, replay vs no attack, same seed."""
     out = {}
     for name in ("none", "replay"):
-        cfg = load([f"attack={name}", f"attack.target={target}", "channel=lossy"])
+        # the windows of replay's onsets (from 0.3) for both
+        cfg = load([f"attack={name}", f"attack.target={target}", "channel=lossy",
+                    "attack.onset_min=0.3"])  # fmt: skip
         env = make_env(cfg, B, controller=False, reward=False, seed=3, dtype=torch.float64)
         keys = ("plant", "y_meas", "attack")
         td = env.reset()

@@ -26,6 +26,7 @@ def _arrays(rng: np.random.Generator, nan_at: int | None) -> dict[str, np.ndarra
         "y": y,
         "y_meas": y + np.float32(0.5),
         "u": rng.standard_normal((E, N)).astype(np.float32),
+        "d": (0.1 * rng.standard_normal((E, N))).astype(np.float32),
         "tau": np.full((E, N), 1.6, np.float32),
         "attack": (rng.random((E, N)) < 0.3).astype(np.float32),
         "params": rng.random((E, N, 3)).astype(np.float32),

@@ -10,6 +10,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
 from cps_bench.agents import ddpg as D
+from cps_bench.agents.privileged import N_PRIVILEGED
 from cps_bench.config import load
 from cps_bench.training import make_train_env
 
@@ -94,7 +95,7 @@ def _random_batch(n: int, g: torch.Generator, obs_dim: int, act_dim: int):
     def nxt():
         return {
             "observation": torch.randn(n, obs_dim, generator=g),
-            "privileged": torch.randn(n, 2, generator=g),
+            "privileged": torch.randn(n, N_PRIVILEGED, generator=g),
             "reward": torch.randn(n, 1, generator=g),
             "terminated": torch.rand(n, 1, generator=g) < 0.2,
             "done": torch.zeros(n, 1, dtype=torch.bool),
@@ -102,7 +103,7 @@ def _random_batch(n: int, g: torch.Generator, obs_dim: int, act_dim: int):
 
     td = {
         "observation": torch.randn(n, obs_dim, generator=g),
-        "privileged": torch.randn(n, 2, generator=g),
+        "privileged": torch.randn(n, N_PRIVILEGED, generator=g),
         UNIT: torch.rand(n, act_dim, generator=g) * 2 - 1,
         "next": nxt(),
     }

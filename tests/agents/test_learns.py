@@ -47,9 +47,12 @@ SMALL = [
     "eval.episodes=16",
     "eval.timing_steps=5",
     "seed=0",
-    # the paper's formulation (see the module docstring)
+    # the paper's task (one reference step, no load) and formulation (module docstring)
+    "episode.reference=paper",
+    "disturbance=none",
     "controller.action_mode=increment",
     "controller.obs=paper",
+    "controller.obs_clock=true",
     "reward.cost=0.0",
     "reward.du_penalty=abs",
     "reward.shaping_gamma=1.0",

@@ -12,6 +12,7 @@ from cps_bench.config import load
 from cps_bench.controllers.adaptive import pole_placement_pi
 from cps_bench.controllers.adaptive_wrapper import AdaptiveWrapper
 from cps_bench.controllers.koopman_wrapper import KoopmanWrapper, collect_id_data, identify
+from tests.tasks import PAPER_TASK
 
 B = 4
 STEPS = 300
@@ -56,7 +57,7 @@ def _rollout(env, steps: int = STEPS):
 def test_settles_on_reference_step(controller: str, channel: str) -> None:
     extra = ["controller.tuning=simc"] if controller == "pid-simc" else []
     name = controller.split("-")[0]
-    cfg = load([f"channel={channel}", "attack=none", f"controller={name}", *extra])
+    cfg = load([f"channel={channel}", "attack=none", f"controller={name}", *extra, *PAPER_TASK])
     env = make_env(cfg, B)
     td = _rollout(env)
     r, y = td["next", "ref", "r"], td["next", "plant", "y"]
@@ -78,12 +79,14 @@ def test_check_env_specs(controller: str) -> None:
     assert env.action_spec.shape == (3, 1)  # dummy action
     td = env.reset()
     n_params = 3 if controller == "adaptive" else 2  # (kp, ki, kd) | (w_y, w_du)
-    assert td["observation"].shape == (3, 4 + n_params + 1)
+    assert td["observation"].shape == (3, 4 + n_params)  # no clock by default
 
 
 def test_rls_identifies_true_plant_noise_free() -> None:
     """tau_std=0: tau = 2 in every episode, so a = 1 - Ts/tau = 0.95 and b = Ts K/tau = 0.075."""
-    cfg = load(["channel=ideal", "attack=none", "controller=adaptive", "plant.tau_std=0"])
+    cfg = load(
+        ["channel=ideal", "attack=none", "controller=adaptive", "plant.tau_std=0", *PAPER_TASK]
+    )
     env = make_env(cfg, 2)
     w = _wrapper(env)
     td = _rollout(env)
@@ -118,7 +121,7 @@ def test_adaptive_resets_per_episode() -> None:
 
 @pytest.mark.parametrize("channel", ["ideal", "lossy"])
 def test_koopman_one_step_prediction_held_out(channel: str) -> None:
-    cfg = load([f"channel={channel}", "controller=koopman"])
+    cfg = load([f"channel={channel}", "controller=koopman", *PAPER_TASK])  # no load in the data
     model = identify(cfg, open_loop_env(cfg))
     Y, U, Y_next = collect_id_data(
         cfg, episodes=4, steps=1200, seed=cfg.seed + 12345, open_loop_env=open_loop_env(cfg)

@@ -9,8 +9,9 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import controller_of
 from cps_bench.controllers.features import InnovationFeatures
+from tests.tasks import PAPER_TASK
 
-NOMINAL = ["channel=ideal", "plant.tau_std=0.0", "controller.obs=extended"]
+NOMINAL = ["channel=ideal", "plant.tau_std=0.0", "controller.obs=extended", *PAPER_TASK]
 
 
 @pytest.mark.parametrize("controller", ["pid", "mpc"])
@@ -34,7 +35,7 @@ def test_innovation_is_zero_on_the_nominal_plant_without_noise(controller):
         td = env.step(td)["next"]
     assert ctrl.features.last[1].max() > 1e-4  # 10x the nominal bound above
     n_p = ctrl.n_params
-    assert td["observation"].shape == (2, 9 + n_p + 1)
+    assert td["observation"].shape == (2, 9 + n_p)
 
 
 def test_innovation_by_hand_on_a_scripted_trajectory():
@@ -113,5 +114,5 @@ def test_integral_and_log_parameters_in_the_observation():
 def test_paper_observation_unchanged():
     env = make_env(load(["controller=mpc", "controller.obs=paper", "channel=ideal"]), 2)
     td = env.rollout(3)
-    assert td["observation"].shape == (2, 3, 7)
+    assert td["observation"].shape == (2, 3, 6)
     assert controller_of(env).features is None

@@ -7,8 +7,10 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.mpc import solve_mpc
 from tests.controllers.qp_faults import corrupt_all
+from tests.tasks import PAPER_TASK
 
-PAPER = ["controller.action_mode=increment", "controller.obs=paper"]  # the paper's RL-MPC
+# the paper's RL-MPC on the paper's task
+PAPER = ["controller.action_mode=increment", "controller.obs=paper", *PAPER_TASK]
 
 
 def test_specs_batched_and_single():
@@ -26,7 +28,7 @@ def test_weights_projected_and_observed():
         td["controller", "params"], torch.tensor([[100.0, 0.01], [0.1, 10.0]])
     )
     torch.testing.assert_close(td["observation"][:, 4:6], torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
-    assert td["observation"].shape == (2, 7)
+    assert td["observation"].shape == (2, 6)
 
 
 def test_batched_and_reference_solvers_agree_in_closed_loop():
