@@ -30,6 +30,9 @@ ATTACKS = ("none", "drift", "noise", "dos", "fdi")
 # overrides that make make_env's RL-PID the task this module replicates: the paper's setup
 # (incremented gains, the paper's observation and reward; cps_bench's defaults differ)
 PAPER_TASK = [
+    "episode.reference=paper",  # the paper's reference step, no load, the clock observed
+    "disturbance=none",
+    "controller.obs_clock=true",
     "controller.action_mode=increment",
     "controller.obs=paper",
     "reward.shaping_gamma=1.0",
@@ -130,7 +133,7 @@ class CPSKernel:
         k = self.k
         if k == self.k_a:
             self.hold = v.copy()
-        noise = self.draws.normal("attack.noise", (self.B,)) if "noise" in self.types else 0.0
+        noise = self.draws.normal("attack.noise.n", (self.B,)) if "noise" in self.types else 0.0
         if not self.k_a <= k < self.k_b:
             return v
         shift = self.c_drift * (k - self.k_a) + self.c_fdi + self.c_noise * noise

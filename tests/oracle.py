@@ -50,8 +50,11 @@ def make_streams(
     seed: int = 0,
     n_steps: int = 300,
     ref_changes: int = 3,
+    plant_dims: int = 0,
 ):
-    """Scripted draws of every stream, ``[n_calls, B, ...]`` (the shape of one call per row)."""
+    """Scripted draws of every stream, ``[n_calls, B, ...]`` (the shape of one call per row);
+    ``plant_dims`` > 0: ``plant.xi`` of ``[n_calls, B, plant_dims]`` (a plant drawing several
+    parameters per episode)."""
     g = torch.Generator().manual_seed(seed)
     f64 = torch.float64
 
@@ -60,7 +63,7 @@ def make_streams(
 
     N = n_steps
     return {
-        "plant.xi": rand(),
+        "plant.xi": rand(plant_dims) if plant_dims else rand(),
         "plant.phase": rand(),
         "channel.noise": torch.randn(n_calls, B, generator=g, dtype=f64),
         "channel.drop": rand(),

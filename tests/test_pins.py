@@ -18,9 +18,9 @@ import pytest
 
 from tests.pins.make_pins import (
     BASELINES,
-    FIXED,
+    LITERAL,
     PINS,
-    PINS_FIXED,
+    PINS_LITERAL,
     TRAINED,
     baseline_pins,
     train_pins,
@@ -29,11 +29,11 @@ from tests.pins.make_pins import (
 REL = ABS = 1e-12
 TRAIN_REL, TRAIN_ABS = 1e-4, 1e-8  # float32 kernels differ across CPUs (module docstring)
 PINNED = json.loads(PINS.read_text())
-# Pinned before random attack timing became the default: FIXED must still give them.
-PINNED_FIXED = json.loads(PINS_FIXED.read_text())
-# KPIs renamed by design since the pins were taken: the former ratio ReI is ``rei_rel``
-# (``rei`` is now the absolute index). KPIs added since (detection, ``rei``) are not pinned.
-RENAMED = {"rei": "rei_rel"}
+# The paper's literal setup (experiment=paper_literal): its results stay as committed.
+PINNED_LITERAL = json.loads(PINS_LITERAL.read_text())
+# KPIs renamed by design since the pins were taken (none since they were re-made with the
+# benchmark task of one random stream per component): ``{pinned name: current name}``.
+RENAMED: dict[str, str] = {}
 
 
 def _compare(got, want, path: str = "", rel: float = REL, abs_: float = ABS) -> list[str]:
@@ -78,18 +78,18 @@ def test_smoke_training_is_pinned(controller, algo):
     assert not bad, "\n".join(bad[:20])
 
 
-@pytest.mark.slow  # the former (fixed-timing) pins; the current ones run in make test
 @pytest.mark.parametrize("controller", BASELINES)
-def test_fixed_timing_reproduces_the_former_baseline_pins(controller):
-    bad = _compare(baseline_pins(controller, FIXED), PINNED_FIXED[f"baseline/{controller}"])
+def test_paper_literal_baselines_are_pinned(controller):
+    bad = _compare(baseline_pins(controller, LITERAL), PINNED_LITERAL[f"baseline/{controller}"])
     assert not bad, "\n".join(bad[:20])
 
 
-@pytest.mark.slow  # the former (fixed-timing) pins; the current ones run in make test
+@pytest.mark.slow  # the default setup's training pins run in make test
 @pytest.mark.parametrize(("controller", "algo"), TRAINED)
-def test_fixed_timing_reproduces_the_former_training_pins(controller, algo):
-    got = train_pins(controller, algo, FIXED)
-    bad = _compare(got, PINNED_FIXED[f"train/{controller}_{algo}"], rel=TRAIN_REL, abs_=TRAIN_ABS)
+def test_paper_literal_training_is_pinned(controller, algo):
+    got = train_pins(controller, algo, LITERAL)
+    want = PINNED_LITERAL[f"train/{controller}_{algo}"]
+    bad = _compare(got, want, rel=TRAIN_REL, abs_=TRAIN_ABS)
     assert not bad, "\n".join(bad[:20])
 
 

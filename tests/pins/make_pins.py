@@ -1,11 +1,12 @@
 """Pinned numbers: the KPIs of the four baselines and of two smoke training runs.
 
-``python tests/pins/make_pins.py`` recomputes them and writes ``tests/pins/pins.json``;
-``tests/test_pins.py`` recomputes them and compares. ``tests/pins/pins_fixed.json`` holds
-the pins taken before random attack timing became the default: the same runs with
-:data:`FIXED` (the paper's 50–70 % window, nominal training magnitudes, no held-out
-scenarios) must still reproduce them (``make_pins.py --fixed`` would rewrite them). Regenerate the file only when a
-change alters results by design, and say why in the commit message.
+``python tests/pins/make_pins.py`` recomputes them and writes ``tests/pins/pins.json`` (the
+default benchmark and learning setup); ``python tests/pins/make_pins.py --literal`` writes
+``tests/pins/pins_literal.json``, the same runs in the paper's literal setup
+(``experiment=paper_literal``: the fixed 50-70 % window, the one reference step, no load,
+the clock observed, the paper's learning formulation). ``tests/test_pins.py`` recomputes
+both and compares. Regenerate a file only when a change alters results by design, and say
+why in the commit message.
 
 What is pinned (all in-process, one torch thread):
 
@@ -14,7 +15,7 @@ What is pinned (all in-process, one torch thread):
   (``step_time_max_ms``, ``train_time_s``, ``cpu_pct``), plus the sum of the true output
   ``y`` of each scenario (a trajectory checksum);
 * ``train/<controller>_<algo>``: ``debug=smoke`` training of RL-PID/PPO and RL-MPC/DDPG
-  (seed 0) in the paper's literal setup (``experiment=paper_literal``, :func:`literal`): the sum of every parameter of the saved deterministic policy, the non-timing
+  (seed 0): the sum of every parameter of the saved deterministic policy, the non-timing
   training curves, and the evaluation KPIs of that policy.
 """
 
@@ -29,9 +30,9 @@ import numpy as np
 import torch
 
 PINS = Path(__file__).with_name("pins.json")
-PINS_FIXED = Path(__file__).with_name("pins_fixed.json")
-FIXED = ("attack.timing=fixed", "train.magnitudes=nominal", "eval.heldout=[]")
-"""The overrides that give back the behaviour before random timing and held-out scenarios."""
+PINS_LITERAL = Path(__file__).with_name("pins_literal.json")
+LITERAL = ("experiment=paper_literal",)
+"""The paper's literal setup (task and learning), the overrides of ``pins_literal.json``."""
 BASELINES = ("pid", "mpc", "adaptive", "koopman")
 TRAINED = (("pid", "ppo"), ("mpc", "ddpg"))
 WALL_CLOCK = {
@@ -56,10 +57,10 @@ def _rows(ev) -> dict[str, dict[str, float]]:
     return out
 
 
-def literal(algo: str) -> list[str]:
-    """The paper's literal learning setup (the pins predate the learning options)."""
+def literal_algo(algo: str) -> list[str]:
+    """The algorithm keys of the literal setup (its grid sets them, not the experiment)."""
     extra = ["algo.obs_norm=stored"] if algo == "ddpg" else []
-    return ["experiment=paper_literal", "eval.episodes=2", "algo.critic=actor_obs", *extra]
+    return ["algo.critic=actor_obs", *extra]
 
 
 def baseline_pins(controller: str, extra: tuple[str, ...] = ()) -> dict:
@@ -78,7 +79,10 @@ def train_pins(controller: str, algo: str, extra: tuple[str, ...] = ()) -> dict:
     from cps_bench.evaluate import evaluate
     from cps_bench.training import train
 
-    cfg = load([f"controller={controller}", f"algo={algo}", "debug=smoke", *literal(algo), *extra])
+    over = [f"controller={controller}", f"algo={algo}", "debug=smoke", "eval.episodes=2"]
+    if "experiment=paper_literal" in extra:
+        over += literal_algo(algo)
+    cfg = load([*over, *extra])
     seed_everything(cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         res = train(cfg, job_dir=Path(tmp))
@@ -110,8 +114,9 @@ def compute(extra: tuple[str, ...] = ()) -> dict:
 
 
 if __name__ == "__main__":
-    fixed = "--fixed" in sys.argv[1:]
-    args = [a for a in sys.argv[1:] if a != "--fixed"]
-    out = Path(args[0]) if args else PINS_FIXED if fixed else PINS
-    out.write_text(json.dumps(compute(FIXED if fixed else ()), indent=1, sort_keys=True) + "\n")
+    literal = "--literal" in sys.argv[1:]
+    args = [a for a in sys.argv[1:] if a != "--literal"]
+    out = Path(args[0]) if args else PINS_LITERAL if literal else PINS
+    pins = compute(LITERAL if literal else ())
+    out.write_text(json.dumps(pins, indent=1, sort_keys=True) + "\n")
     print(f"wrote {out}")
