@@ -191,6 +191,13 @@ def open_loop_env(cfg: Config) -> Callable[..., CPSEnv]:
     return build
 
 
+def closed_loop_env(cfg: Config, num_envs: int, *, seeds: Sequence[int]) -> CPSEnv:
+    """The training env of ``cfg`` (``train.attacks``; no reward) for the seed set ``seeds``
+    (a seed may repeat: its groups then run the same episodes); what an offline search of a
+    controller's parameters evaluates its candidates in (:mod:`cps_bench.controllers.search`)."""
+    return make_env(cfg, num_envs, attacks=cfg.train.attacks, seeds=seeds, reward=False)
+
+
 def seed_groups(
     cfg: Config,
     seeds: Sequence[int],
@@ -227,9 +234,10 @@ def make_controller(
     """
     entry = CONTROLLERS[cfg.controller.name]
     if seeds is None:
-        return entry.impl(BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg)))
+        ctx = BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg), closed_loop_env)
+        return entry.impl(ctx)
     cfg = replace(cfg, seed=int(seeds[0]))
-    ctx = BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg))
+    ctx = BuildContext(cfg, int(num_envs), dtype, open_loop_env(cfg), closed_loop_env)
     wrapper = entry.impl(ctx)
     wrapper.set_groups(int(num_envs) // len(seeds), seeds, ctx)
     return wrapper

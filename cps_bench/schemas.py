@@ -215,10 +215,30 @@ class ControllerConfig:
     # the MPC with the true output and plant parameters, no attack on its loop (the bound of
     # the optimality gap; cps_bench/controllers/oracle.py); every other controller refuses it
     oracle: bool = False
+    # the offline search of controller.tuning=tuned | clock (cps_bench/controllers/search.py):
+    # training episodes per candidate, grid points per parameter, finer rounds
+    search_episodes: int = 16
+    search_points: int = 9
+    search_rounds: int = 2
 
     def check_plant(self, plant: Any, model: Any) -> None:
         """Cross-check against the configured plant (``cfg.plant``, its nominal model);
         raise :class:`ConfigError` if this controller cannot run on it."""
+
+    def _check_search(self, tunings: tuple[str, ...]) -> None:
+        one_of("controller.tuning", self.tuning, tunings)
+        check(self.search_episodes >= 1, "controller.search_episodes", self.search_episodes,
+              "must be >= 1")  # fmt: skip
+        check(self.search_points >= 2, "controller.search_points", self.search_points,
+              "must be >= 2")  # fmt: skip
+        check(self.search_rounds >= 0, "controller.search_rounds", self.search_rounds,
+              "must be >= 0")  # fmt: skip
+        check(
+            self.tuning == "manual" or not self.oracle,
+            "controller.tuning",
+            self.tuning,
+            "not with controller.oracle=true (the oracle's weights are its own)",
+        )
 
     def _check_action_mode(self, n_driven: int) -> None:
         one_of("controller.action_mode", self.action_mode, ACTION_MODES)

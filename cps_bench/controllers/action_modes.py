@@ -31,7 +31,8 @@ class ActionMap(FreshOnLoad, nn.Module):
 
     Args:
         mode: ``increment`` | ``residual`` | ``log_increment``.
-        init, low, high: start and bounds of the parameters, ``[P]``.
+        init, low, high: start and bounds of the parameters, ``[P]`` (``init`` may be one
+            start per episode, ``[B, P]``).
         action_scale: ``Δ`` per parameter (``increment``), ``[P]``.
         driven: indices of the parameters the log modes set.
         residual_scale: ``c`` per driven parameter.
@@ -94,7 +95,7 @@ class ActionMap(FreshOnLoad, nn.Module):
             f = (1.0 - self.revert) * self.st.log_factor + self.c * action
             self.st.log_factor = f
         # out of place (a compiled step cannot write traced values into a constant's copy)
-        driven = self.init[self.driven] * torch.exp(f)
+        driven = self.init[..., self.driven] * torch.exp(f)  # init: [P] or [B, P]
         out = self.init.expand_as(params).index_copy(1, self.driven, driven)
         return torch.clamp(out, self.low, self.high)
 

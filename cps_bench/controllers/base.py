@@ -24,6 +24,7 @@ from torchrl.envs import Transform
 
 from cps_bench.controllers.action_modes import ActionMap
 from cps_bench.controllers.features import N_FEATURES, InnovationFeatures, make_features
+from cps_bench.controllers.search import apply_tuning
 from cps_bench.envs.plants import LinearModel, plant_class
 from cps_bench.envs.state import FreshOnLoad, register_state, reset_mask
 
@@ -39,12 +40,16 @@ class BuildContext:
         open_loop_env: ``open_loop_env(num_envs, *, seed, dtype)`` builds the configured
             plant and channel without attack, controller or reward (the input is the plant
             input ``u``), for controllers that identify a model before they run.
+        closed_loop_env: ``closed_loop_env(cfg, num_envs, *, seeds)`` builds the training
+            env of ``cfg`` (``train.attacks``, no reward) for a seed set, for controllers
+            whose parameters are searched offline (:mod:`cps_bench.controllers.search`).
     """
 
     cfg: Any
     num_envs: int
     dtype: torch.dtype
     open_loop_env: Callable[..., Any]
+    closed_loop_env: Callable[..., Any] | None = None
 
     @property
     def plant(self):
@@ -72,6 +77,7 @@ def tunable_from_config(cls, ctx: BuildContext):
     wrapper.emit_raw = getattr(ctx.cfg.algo, "obs_norm", None) == "sample"
     if ctx.cfg.detector.name != "none":  # the agent sees the detector's statistic (obs=extended)
         wrapper.observe_detector()
+    apply_tuning(wrapper, ctx)  # controller.tuning=tuned | clock: the searched start
     return wrapper
 
 
@@ -427,6 +433,7 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         innovation feature.
         """
         self.param_init = init
+        self.fixed_start = init  # the configured start (param_init may be a searched one)
         self.action_map = ActionMap(
             cfg.action_mode,
             init,
@@ -444,6 +451,20 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         if cfg.obs == "extended":
             self.features = make_features(nominal, num_envs=self.num_envs, dtype=self.dtype)
             self.norm = RunningNorm(4 + N_FEATURES + 1)
+
+    def set_start(self, start: torch.Tensor) -> None:
+        """Start every episode from ``start`` (``[P]``, or ``[B, P]`` one per episode) instead
+        of the configured parameters: the fixed controller (zero action) holds it, the
+        residual action acts around it."""
+        start = start.to(self.dtype).clamp(self.param_low, self.param_high)
+        self.param_init = start
+        self.action_map.init = start
+        self.st.params = start.expand(self.num_envs, -1).clone()
+
+    def set_clock(self, clocks, per: int) -> None:
+        """A schedule of the parameters in time (``controller.tuning=clock``): refused by a
+        wrapper that has none."""
+        raise ValueError(f"controller.tuning=clock is not available for {type(self).__name__}")
 
     def observe_detector(self) -> None:
         """With ``obs=extended``, add the detector's statistic ``S_k`` and alarm to the observation."""
@@ -497,6 +518,8 @@ class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
         self.norm.frozen = old.frozen
         self.groups = (groups, per)
         self.group_fallbacks = [0] * groups
+        if ctx is not None and self.action_map is not None:
+            apply_tuning(self, ctx, seeds)  # each seed's searched start and schedule
 
     @property
     def group_size(self) -> int:

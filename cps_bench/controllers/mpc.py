@@ -22,6 +22,9 @@ class MPCControllerConfig(ControllerConfig):
     """RL-MPC / fixed MPC (docs/model.md, Controllers)."""
 
     name: str = "mpc"
+    # manual (w_init) | tuned (the best constant w_du on the training draws) | clock (the clock
+    # canary: the tuned MPC with w_du scheduled in time alone; cps_bench/controllers/search.py)
+    tuning: str = "manual"
     ny: int = 20
     nu: int = 5
     w_init: list[float] = field(default_factory=lambda: [1.0, 0.1])
@@ -59,6 +62,7 @@ class MPCControllerConfig(ControllerConfig):
         self._check_action_scale(2)
         self._check_action_mode(1)
         one_of("controller.solver", self.solver, ("fast", "clarabel", "cvxpy"))
+        self._check_search(("manual", "tuned", "clock"))
         one_of("controller.oracle_weights", self.oracle_weights, ("bound", "fixed"))
         one_of("controller.estimator", self.estimator, ESTIMATORS)
         check(self.kf_q > 0, "controller.kf_q", self.kf_q, "must be > 0")
@@ -153,6 +157,7 @@ class MPCWrapper(ControllerWrapper):
         u_min, u_max: input bounds.
         num_envs: batch size.
         loaded: the task has a load disturbance (``controller.disturbance_model=auto``).
+        n_steps: episode length N (``controller.tuning=clock``'s time ``s = k/N``).
     """
 
     param_names = ("w_y", "w_du")
@@ -168,6 +173,7 @@ class MPCWrapper(ControllerWrapper):
         num_envs: int,
         dtype: torch.dtype = torch.float32,
         loaded: bool = False,
+        n_steps: int = 300,
     ):
         super().__init__(
             action_scale=list(cfg.action_scale),
@@ -178,6 +184,7 @@ class MPCWrapper(ControllerWrapper):
             dtype=dtype,
         )
         self.cfg, m = cfg, model
+        self.cfg_steps = int(n_steps)  # episode length N (the clock's s = k/N)
         self.offset_free = offset_free(cfg, loaded)
         self.kf = None
         if uses_kalman(cfg, m, loaded):
@@ -196,14 +203,38 @@ class MPCWrapper(ControllerWrapper):
             self,
             params=self.w_init.expand(num_envs, 2).clone(),
             integ=torch.zeros(num_envs, dtype=dtype),  # observed with controller.obs=extended
+            k_clock=torch.zeros(num_envs, dtype=torch.int64),  # steps since the reset
         )
+        self.clock: tuple[torch.Tensor, ...] | None = None  # (k_on, k_off, w_in, w_out), [B]
         # the log action modes set w_du only: the QP depends on rho = w_du / w_y alone
         self.setup_learning(cfg, init=self.w_init, driven=[1], nominal=m)
+
+    def set_clock(self, clocks, per: int) -> None:
+        """The clock canary's schedules (:class:`~cps_bench.controllers.search.Clock`, one per
+        group of ``per`` episodes): ``w_Δu`` by the step count since the episode's reset."""
+        N = self.cfg_steps
+
+        def col(values, dtype):
+            return torch.tensor(values, dtype=dtype).repeat_interleave(per)
+
+        ons, offs = zip(*(c.steps(N) for c in clocks))
+        self.clock = (
+            col(ons, torch.int64),
+            col(offs, torch.int64),
+            col([c.w_in for c in clocks], self.dtype),
+            col([c.w_out for c in clocks], self.dtype),
+        )
 
     def control(self, e, y_meas, r, action):
         st = self.st
         if action is not None:
             st.params = self.action_map.apply(st.params, action)
+        if self.clock is not None:  # the canary: w_du from the clock alone
+            k_on, k_off, w_in, w_out = self.clock
+            kc = st.k_clock
+            w = torch.where((kc >= k_on) & (kc < k_off), w_in, w_out)
+            st.params = torch.stack((st.params[:, 0], w), dim=-1)
+            st.k_clock = kc + 1
         st.integ = (st.integ + e * self.Ts).clamp(-self.cfg.i_max, self.cfg.i_max)
         w_y, w_du = st.params.unbind(-1)
         if self.kf is not None:
@@ -228,14 +259,15 @@ class MPCWrapper(ControllerWrapper):
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         st = self.st
-        st.params = torch.where(mask.unsqueeze(-1), self.w_init, st.params)
+        st.params = torch.where(mask.unsqueeze(-1), self.param_init, st.params)
         st.integ = torch.where(mask, 0.0, st.integ)
+        st.k_clock = torch.where(mask, 0, st.k_clock)
         if self.kf is not None:
             self.kf.reset(mask, td.get("y_meas"))
 
     @classmethod
     def extra(cls, ctx) -> dict:
-        return {"loaded": bool(ctx.cfg.disturbance.kinds)}
+        return {"loaded": bool(ctx.cfg.disturbance.kinds), "n_steps": ctx.cfg.episode.steps}
 
     from_config = classmethod(tunable_from_config)
 

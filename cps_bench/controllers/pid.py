@@ -80,7 +80,9 @@ class PIDControllerConfig(ControllerConfig):
     """RL-PID / fixed PID (docs/model.md, Controllers)."""
 
     name: str = "pid"
-    tuning: str = "manual"  # manual (gains_init) | simc (from the nominal model)
+    # manual (gains_init) | simc (from the nominal model) | tuned (the best constant gains on
+    # the training draws, cps_bench/controllers/search.py)
+    tuning: str = "manual"
     gains_init: list[float] = field(default_factory=lambda: [1.0, 0.5, 0.05])
     gains_min: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     gains_max: list[float] = field(default_factory=lambda: [10.0, 10.0, 2.0])
@@ -89,9 +91,10 @@ class PIDControllerConfig(ControllerConfig):
     i_max: float = 10.0
     simc_tau_c: float = 1.0  # SIMC closed-loop time constant (s)
     residual_scale: list[float] = field(default_factory=lambda: [0.7, 0.7, 0.7])
+    search_points: int = 7  # tuning=tuned: 7^3 candidates in the first round (three gains)
 
     def __post_init__(self) -> None:
-        one_of("controller.tuning", self.tuning, ("manual", "simc"))
+        self._check_search(("manual", "simc", "tuned"))
         box("gains", self.gains_init, self.gains_min, self.gains_max, 3, "Kp, Ki, Kd")
         self._check_action_scale(3)
         self._check_action_mode(3)
@@ -190,7 +193,7 @@ class PIDWrapper(ControllerWrapper):
 
     def reset_state(self, mask: torch.Tensor, td: TensorDictBase) -> None:
         st = self.st
-        st.params = torch.where(mask.unsqueeze(-1), self.gains_init, st.params)
+        st.params = torch.where(mask.unsqueeze(-1), self.param_init, st.params)
         st.integ = torch.where(mask, 0.0, st.integ)
         st.deriv = torch.where(mask, 0.0, st.deriv)
         e0 = td.get(("ref", "r")) - td.get("y_meas")
