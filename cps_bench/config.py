@@ -509,7 +509,8 @@ def _check_plant(cfg: Config) -> None:
     cfg.controller.check_plant(cfg.plant, entry.impl.nominal_model(cfg.plant))
     lo, hi = entry.impl.output_range(cfg.plant)
     check(
-        cfg.episode.reference != "random" or lo <= cfg.plant.r_range[0] <= cfg.plant.r_range[1] <= hi,
+        cfg.episode.reference != "random"
+        or lo <= cfg.plant.r_range[0] <= cfg.plant.r_range[1] <= hi,
         "plant.r_range",
         list(cfg.plant.r_range),
         f"must lie in the outputs plant={cfg.plant.name} can hold at rest, [{lo:.4g}, {hi:.4g}] "

@@ -49,6 +49,7 @@ import yaml
 
 from cps_bench import (
     jobs,
+    report_canary,
     report_claims,
     report_detection,
     report_oracle,
@@ -100,6 +101,7 @@ OUTPUT_PATTERNS = (
     "error_bars.png",
     "paired.csv",
     "claims.md",
+    "canary.csv",
     "oracle_gap.csv",
 )
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
@@ -268,8 +270,9 @@ def load_job(job_dir: Path) -> Job:
     algo = str(_cfg_get(cfg, "algo.name", "none") or "none")
     if not controller:
         raise ValueError("controller.name missing in .hydra/config.yaml")
-    if controller == "pid" and algo == "none" and _cfg_get(cfg, "controller.tuning") == "simc":
-        controller = "pid_simc"  # the SIMC-tuned fixed PID, a baseline of its own
+    tuning = str(_cfg_get(cfg, "controller.tuning", "manual") or "manual")
+    if tuning != "manual":  # pid_simc, pid_tuned, mpc_tuned, mpc_clock: baselines of their own
+        controller = f"{controller}_{tuning}"
     if controller == "mpc" and _cfg_get(cfg, "controller.oracle"):
         controller = "mpc_oracle"  # the oracle (true output and model), a baseline of its own
     detector = str(_cfg_get(cfg, "detector.name", "none") or "none")
@@ -672,10 +675,15 @@ def build_report(
             res.notes.append("only baselines in the sweep: no radar or training-curve figures")
     paired = report_paired.paired_table(configs, n_boot=n_boot, seed=seed)
     claims = report_claims.evaluate_claims(configs, n_boot, seed)
+    canary = report_canary.canary_rows(configs, n_boot, seed)
+    res.leaking = report_canary.leaking(canary)
     res.files.append(report_paired.write_paired_csv(out / "paired.csv", paired))
-    res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot))
+    head = report_canary.verdict_line(canary)
+    res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot, head))
     res.claims = {c.number: c.verdict for c in claims}
-    sections = heldout_md(stats) + report_paired.paired_md(paired, n_boot)
+    canary_files, canary_md = report_canary.write(out, configs, n_boot, seed)
+    res.files += canary_files
+    sections = heldout_md(stats) + canary_md + report_paired.paired_md(paired, n_boot)
     sections += report_claims.claims_md(claims, n_boot)
     det_files, det_md = report_detection.write(out, configs, n_boot, seed)
     res.files += det_files

@@ -27,10 +27,11 @@ The claims (paper wording shortened):
 3. ``pro`` and ``lin`` converge faster but are less robust: frames to 90 % of the final
    training return and ``rei``, ``{pro, lin}`` minus ``{exp, lya}``, both < 0.
 4. RL-MPC is more resilient than RL-PID: ``rei(mpc/a/r) - rei(pid/a/r) > 0``.
-5. RL-PID trains faster than RL-MPC: ``train_cpu_s(pid/a/r) - train_cpu_s(mpc/a/r) < 0`` (the
-   training's CPU time, which other load on a shared machine changes far less than wall time).
-   Seeds trained as a seed set share one time (the set's over its seeds), so they are not
-   separate measurements: then the CI resamples the (algorithm, reward) pairs instead.
+5. RL-PID trains faster than RL-MPC, in samples: frames until the training return covers 90 %
+   of its rise, RL-PID minus RL-MPC, < 0 (deterministic). The cost per frame is not a
+   verdict here: a sweep's jobs run beside each other on a shared machine, so their times
+   move with the load (two runs of one study gave opposite verdicts); it is measured side
+   by side in ``benchmarks/train_cost.py``.
 6. PPO's KPIs vary less across seeds than DDPG's: mean over (controller, reward) and over
    ``all.mse``, ``all.rei`` of ``log(std_seeds(ppo) / std_seeds(ddpg)) < 0``, the CI from
    resampling the seeds.
@@ -290,38 +291,19 @@ def claim_mpc_resilient(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOO
     )
 
 
-def _shared_per_set(configs: Sequence, get: Getter) -> bool:
-    """Whether every configuration's seeds have one and the same value (a seed set's share
-    of its time): then the seeds are not separate measurements."""
-    vals = [list(get(c).values()) for c in configs if c.trained]
-    return bool(vals) and all(len(v) > 1 and len(set(v)) == 1 for v in vals)
-
-
-def _per_pair(configs, groups, get: Getter, name: str, expect: int, n_boot: int, seed: int):
-    """Per (algo, reward) pair: ``mean(get(A)) - mean(get(B))``; mean and CI over the pairs."""
-    idx = _index(configs)
-    values = [
-        float(np.mean(list(get(idx[a]).values())) - np.mean(list(get(idx[b]).values())))
-        for (a,), (b,) in groups
-        if a in idx and b in idx
-    ]
-    mean, lo, hi = bootstrap_ci(values, n_boot, seed=seed)
-    return Check(name, expect, mean, lo, hi, len(values))
-
-
 def claim_pid_faster(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> Claim:
     _, algos, rewards = _pairs(configs)
     groups = [([("pid", a, r)], [("mpc", a, r)]) for a in algos for r in rewards]
-    get = _kpi("all", "train_cpu_s")
-    if _shared_per_set(configs, get):  # seed sets: one time per set, resample the pairs
-        name = "train_cpu_s per seed set: RL-PID − RL-MPC (n = algorithm-reward pairs)"
-        test = _per_pair(configs, groups, get, name, -1, n_boot, seed)
-    else:
-        test = _pooled(configs, groups, get, "train_cpu_s: RL-PID − RL-MPC", -1, n_boot, seed)
+    name = "frames to converge: RL-PID − RL-MPC"
+    test = _pooled(configs, groups, _converge_by_seed, name, -1, n_boot, seed)
     return Claim(
         5,
-        "RL-PID trains faster than RL-MPC",
-        "training CPU time of RL-PID minus RL-MPC [s], same algorithm, reward and seed (< 0)",
+        "RL-PID trains faster than RL-MPC (sample efficiency)",
+        f"frames until the training return covers {CONVERGED_FRACTION:.0%} of its rise, RL-PID "
+        "minus RL-MPC, same algorithm, reward and seed (< 0). Deterministic: no verdict of "
+        "this report rests on the wall or CPU time of jobs that ran beside other work; the "
+        "cost per frame is measured side by side, interleaved, in `benchmarks/train_cost.py` "
+        "(docs/benchmarks.md)",
         _single([test]),
     )
 
@@ -410,10 +392,14 @@ def claims_md(claims: Sequence[Claim], n_boot: int = N_BOOT) -> list[str]:
     return lines
 
 
-def write_claims_md(path: Path, claims: Sequence[Claim], n_boot: int = N_BOOT) -> Path:
-    """``claims.md`` of the report."""
+def write_claims_md(
+    path: Path, claims: Sequence[Claim], n_boot: int = N_BOOT, canary: str = ""
+) -> Path:
+    """``claims.md`` of the report; ``canary``: the clock canary's verdict line, first."""
     counts = {v: sum(c.verdict == v for c in claims) for v in VERDICTS}
     head = ["# The paper's claims on this sweep", ""]
+    if canary:
+        head += [canary, ""]
     head.append(", ".join(f"{n} {v}" for v, n in counts.items()) + ".")
     path.write_text("\n".join([*head, "", *claims_md(claims, n_boot)]))
     return path

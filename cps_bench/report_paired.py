@@ -2,7 +2,10 @@
 
 Every trained configuration ``controller/algo/reward`` is compared, seed by seed, with
 
-* its **fixed start**: the same controller with ``algo=none`` (``<controller>/none``), and
+* its **fixed start**: the same controller with ``algo=none`` (``<controller>/none``),
+* its **tuned constant**: the best constant parameters of the same controller found offline
+  on the training draws (``<controller>_tuned/none``, ``controller.tuning=tuned``): beating
+  the fixed start shows tuning, beating the tuned constant shows adaptation, and
 * the **strongest baseline of its kind** (:data:`STRONGEST_BASELINE`): the SIMC-tuned PID
   (``pid_simc/none``) for RL-PID, the fixed MPC (``mpc/none``) for RL-MPC.
 
@@ -79,7 +82,7 @@ class PairedRow:
     """One row of the paired table."""
 
     config: str
-    comparison: str  # "fixed start" | "strongest baseline"
+    comparison: str  # "fixed start" | "tuned constant" | "strongest baseline"
     reference: str
     metric: str  # "<scenario>.<kpi>"
     direction: str  # "min" | "max"
@@ -159,6 +162,7 @@ def verdict(diff: PairedDiff, direction: str) -> str:
 def references(config) -> list[tuple[str, str]]:
     """``(comparison, reference label)`` of a trained configuration."""
     out = [("fixed start", f"{config.controller}/none")]
+    out.append(("tuned constant", f"{config.controller}_tuned/none"))
     if config.controller in STRONGEST_BASELINE:
         out.append(("strongest baseline", STRONGEST_BASELINE[config.controller]))
     return out
@@ -229,7 +233,9 @@ def paired_md(rows: Sequence[PairedRow], n_boot: int = N_BOOT) -> list[str]:
         f"mean over the paired seeds and its {CI_LEVEL:.0%} percentile-bootstrap CI "
         f"({n_boot} resamples); **better** / **worse** when the CI excludes 0, "
         "**undecided** otherwise. MSE: lower is better; ReI: higher is better. "
-        "Fixed start = the same controller with `algo=none`; strongest baseline = "
+        "Fixed start = the same controller with `algo=none`; tuned constant = its best "
+        "constant parameters found offline on the training draws (`controller.tuning=tuned`: "
+        "beating it shows adaptation, not only tuning); strongest baseline = "
         + ", ".join(f"`{v}` for RL-{k.upper()}" for k, v in STRONGEST_BASELINE.items())
         + ". Every number in `paired.csv`."
     )

@@ -167,6 +167,7 @@ class ReportResult:
     notes: list[str] = field(default_factory=list)
     radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
     claims: dict[int, str] = field(default_factory=dict)  # claim number -> verdict
+    leaking: bool | None = None  # the clock canary's verdict (None: no canary in the sweep)
     n_boot: int = N_BOOT
 
     def summary(self) -> str:
@@ -182,5 +183,9 @@ class ReportResult:
         lines += [f"skipped {d}: {why}" for d, why in self.skipped]
         if self.claims:
             lines.append("paper claims: " + ", ".join(f"({n}) {v}" for n, v in self.claims.items()))
+        if self.leaking is not None:
+            lines.append(
+                "clock canary: " + ("LEAKING TIMING" if self.leaking else "no timing leak")
+            )
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)

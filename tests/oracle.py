@@ -124,7 +124,9 @@ def oracle_load(cfg, streams, b: int, gain: float) -> list[float]:
         level = 0.0
         for k in range(N):
             if float(streams["disturbance.step.arrive"][0, b, k]) < prob:
-                a = p.amp_min + (p.amp_max - p.amp_min) * float(streams["disturbance.step.amp"][0, b, k])
+                a = p.amp_min + (p.amp_max - p.amp_min) * float(
+                    streams["disturbance.step.amp"][0, b, k]
+                )
                 level = -a if float(streams["disturbance.step.sign"][0, b, k]) < 0.5 else a
             total[k] += level
         total[N] += level
@@ -240,5 +242,7 @@ def oracle_episode(cfg, streams, b: int, u_cmd: list[float], types: list[str]) -
         out["u"].append(u)
         out["d"].append(load[k])
         out["tau"].append(tau)
-        x = (1 - p.Ts / tau) * x + (p.Ts * p.K / tau) * (u + load[k] if cfg.disturbance.kinds else u)
+        x = (1 - p.Ts / tau) * x + (p.Ts * p.K / tau) * (
+            u + load[k] if cfg.disturbance.kinds else u
+        )
     return out

@@ -42,9 +42,10 @@ def _runs() -> list[dict[str, str]]:
     return out
 
 
-def test_paper_grid_is_22_seed_sets():
+def test_paper_grid_is_25_seed_sets():
     jobs = _jobs()
-    assert len(jobs) == 2 * 2 * 4 + 4 + 1 + 1  # 16 trained, 4 + 1 baselines, the oracle
+    # 16 trained, 4 + 1 baselines, 2 tuned constants, the clock canary, the oracle
+    assert len(jobs) == 2 * 2 * 4 + 4 + 1 + 2 + 1 + 1
     assert {j["seeds"] for j in jobs} == {"[0,1,2,3,4]"}
     dcfg = compose(["experiment=paper", *(f"{k}={v}" for k, v in jobs[0].items())])
     assert list(dcfg.seeds) == [0, 1, 2, 3, 4]
@@ -52,8 +53,9 @@ def test_paper_grid_is_22_seed_sets():
 
 def test_paper_grid_seeds_and_baselines():
     jobs = _runs()
-    assert len(jobs) == 2 * 2 * 4 * 5 + 4 * 5 + 5 + 5  # 80 trained, 20 + 5 baselines, oracle
-    assert Counter(j["seed"] for j in jobs) == {str(s): 22 for s in range(5)}
+    # 80 trained, 20 + 5 baselines, 10 tuned constants, 5 canaries, 5 oracles
+    assert len(jobs) == 2 * 2 * 4 * 5 + 4 * 5 + 5 + 10 + 5 + 5
+    assert Counter(j["seed"] for j in jobs) == {str(s): 25 for s in range(5)}
     oracle = [j for j in jobs if j.get("controller.oracle") == "True"]
     assert len(oracle) == 5 and all(
         j["controller"] == "mpc" and j["algo"] == "none" for j in oracle
@@ -61,6 +63,10 @@ def test_paper_grid_seeds_and_baselines():
     assert load(["experiment=paper", *(f"{k}={v}" for k, v in oracle[0].items())]).controller.oracle
     simc = [j for j in jobs if j.get("controller.tuning") == "simc"]
     assert len(simc) == 5 and all(j["controller"] == "pid" and j["algo"] == "none" for j in simc)
+    tuned = Counter(j["controller"] for j in jobs if j.get("controller.tuning") == "tuned")
+    assert tuned == {"pid": 5, "mpc": 5}
+    clock = [j for j in jobs if j.get("controller.tuning") == "clock"]
+    assert len(clock) == 5 and all(j["controller"] == "mpc" and j["algo"] == "none" for j in clock)
     trained = Counter(
         (j["controller"], j["algo"], j["reward"]) for j in jobs if j["algo"] != "none"
     )
@@ -71,7 +77,7 @@ def test_paper_grid_seeds_and_baselines():
     }
     assert {r for _, _, r in trained} == {"exp", "pro", "lya", "lin"}
     fixed = Counter(j["controller"] for j in jobs if j["algo"] == "none")
-    assert fixed == {"pid": 10, "mpc": 10, "adaptive": 5, "koopman": 5}
+    assert fixed == {"pid": 15, "mpc": 20, "adaptive": 5, "koopman": 5}
 
 
 def test_paper_job_composes_with_16_episodes():
@@ -99,7 +105,7 @@ def square():
 
 def test_a_registered_reward_joins_the_paper_grid(square):
     jobs = _runs()
-    assert len(jobs) == 2 * 2 * 5 * 5 + 4 * 5 + 5 + 5  # every trained configuration gets it
+    assert len(jobs) == 2 * 2 * 5 * 5 + 4 * 5 + 5 + 10 + 5 + 5  # every trained config gets it
     toy = [j for j in jobs if j.get("reward") == "square"]
     assert len(toy) == 2 * 2 * 5 and all(j["algo"] in ("ppo", "ddpg") for j in toy)
     assert Counter(j["controller"] for j in toy) == {"pid": 10, "mpc": 10}
@@ -182,8 +188,8 @@ def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
     (batch,) = sweeper.split_arguments(
         OverridesParser.create().parse_overrides(["experiment=paper"]), None
     )
-    sweeper.validate_batch_is_legal(batch)  # nothing prechecked: Hydra composes all 22
-    assert composed == batch and len(batch) == 22
+    sweeper.validate_batch_is_legal(batch)  # nothing prechecked: Hydra composes all 25
+    assert composed == batch and len(batch) == 25
     assert cli.precheck(["-m", "experiment=paper"], store=False) is None
     assert {tuple(job) for job in batch} == cli.PRECHECKED
     composed.clear()

@@ -42,10 +42,14 @@ def _kpis(controller: str, algo: str, reward: str, i: int) -> dict[str, dict[str
     return {"all": row, "all_heldout": {**row, "mse": 2 * mse}}
 
 
-def _curve(reward: str) -> tuple[np.ndarray, np.ndarray]:
-    """Training return: `pro`, `lin` reach their final level at 1000 frames, `exp`, `lya` at 5000."""
-    frames = np.arange(0, 10001, 1000, dtype=float)
-    reach = 1000.0 if reward in ("pro", "lin") else 5000.0
+def _curve(controller: str, reward: str) -> tuple[np.ndarray, np.ndarray]:
+    """Training return: `pro`, `lin` reach their final level at 1000 frames, `exp`, `lya` at
+    5000; RL-PID at 500 and 4000 (so 90 % of the rise at 500 / 1000 and 3750 / 4500)."""
+    frames = np.arange(0, 10001, 250, dtype=float)
+    fast = controller == "pid"
+    reach = (
+        (500.0 if fast else 1000.0) if reward in ("pro", "lin") else (4000.0 if fast else 5000.0)
+    )
     return frames, np.minimum(1.0, frames / reach)
 
 
@@ -56,7 +60,7 @@ def _jobs() -> list[report.Job]:
             for r in ("exp", "pro", "lya", "lin"):
                 for i, s in enumerate(SEEDS):
                     j = report.Job(Path(f"{c}_{a}_{r}_{s}"), c, a, r, s, _kpis(c, a, r, i))
-                    j.curves = {report_claims.RETURN_CURVE: _curve(r)}
+                    j.curves = {report_claims.RETURN_CURVE: _curve(c, r)}
                     jobs.append(j)
     for c in ("pid", "pid_simc", "mpc"):
         for i, s in enumerate(SEEDS):
@@ -128,9 +132,10 @@ def test_claims_known_answers(configs):
     # (4) holds: RL-MPC's ReI is 0.2 above RL-PID's on every seed, in- and held-out
     assert claims[4].verdict == "holds"
     assert [t.mean for t in claims[4].tests] == pytest.approx([0.2, 0.2])
-    # (5) does not hold: RL-PID takes 10 s longer
-    assert claims[5].verdict == "does not hold"
-    assert claims[5].tests[0].mean == pytest.approx(10.0) and claims[5].tests[0].lo > 0
+    # (5) holds: RL-PID converges 500 (pro, lin) and 750 (exp, lya) frames sooner; its 10 s
+    # more training time is no part of it
+    assert claims[5].verdict == "holds"
+    assert claims[5].tests[0].mean == pytest.approx(-625.0) and claims[5].tests[0].hi < 0
     # (1) undecided: lya - r = zero-mean noise for every other reward
     assert claims[1].verdict == "undecided"
     assert len(claims[1].tests) == 3 * 2  # exp, pro, lin x (all, all_heldout)
@@ -139,9 +144,10 @@ def test_claims_known_answers(configs):
     assert claims[2].verdict == "does not hold"
     outcomes = [p.outcome for p in claims[2].parts]  # vs pro, lya, lin
     assert outcomes == ["fails", "undecided", "undecided"]
-    # (3) undecided: pro, lin converge 4000 frames sooner, but their ReI is the same
+    # (3) undecided: pro, lin converge 3500 (MPC) and 3250 (PID) frames sooner, but their ReI
+    # is the same
     assert claims[3].verdict == "undecided"
-    assert claims[3].tests[0].mean == pytest.approx(-4000.0)
+    assert claims[3].tests[0].mean == pytest.approx(-3375.0)
     assert claims[3].tests[0].outcome == "holds"
     # (6) holds: PPO's spread is a tenth of DDPG's on MSE (and near it on ReI)
     assert claims[6].verdict == "holds"
@@ -215,9 +221,9 @@ def test_report_writes_paired_csv_and_claims_md(tmp_path):
     assert float(row["diff_mean"]) == pytest.approx(-0.05) and row["verdict"] == "better"
     assert row["seeds"] == "0;1;2;3;4" and float(row["rel_diff_pct"]) == pytest.approx(-10.0)
     claims = (out / "claims.md").read_text()
-    assert "2 holds, 2 does not hold, 2 undecided." in claims
+    assert "3 holds, 1 does not hold, 2 undecided." in claims
     assert "| 4 | RL-MPC is more resilient than RL-PID | **holds** |" in claims
-    assert "| 5 | RL-PID trains faster than RL-MPC | **does not hold** |" in claims
+    assert "| 5 | RL-PID trains faster than RL-MPC (sample efficiency) | **holds** |" in claims
     md = (out / "kpis.md").read_text()
     assert "## Does learning help? (paired over seeds)" in md
     assert "## The paper's claims, tested" in md
@@ -229,24 +235,30 @@ def test_report_writes_paired_csv_and_claims_md(tmp_path):
         2: "does not hold",
         3: "undecided",
         4: "holds",
-        5: "does not hold",
+        5: "holds",
         6: "holds",
     }
 
 
-def test_claim_5_on_seed_sets_resamples_the_pairs_not_the_seeds():
-    """A seed set's seeds share one training time: the CI is over (algorithm, reward) pairs."""
-    jobs = []
-    for c in ("pid", "mpc"):
-        for k, (a, r) in enumerate((a, r) for a in ("ppo", "ddpg") for r in ("exp", "lya")):
-            t = (10.0 if c == "pid" else 12.0) + (k % 2) * (1.0 if c == "pid" else 3.0)
-            for s in SEEDS:  # every seed of a set: the set's share of its time
-                row = {"mse": 0.1, "rei": 0.5, "train_cpu_s": t}
-                jobs.append(report.Job(Path(f"{c}_{a}_{r}_{s}"), c, a, r, s,
-                                       {"all": row, "all_heldout": row}))  # fmt: skip
-    claim = report_claims.claim_pid_faster(report.group_jobs(jobs), n_boot=500)
-    (test,) = claim.tests
-    assert test.n == 4 and "per seed set" in test.name  # 4 pairs, not 5 seeds
-    assert test.mean == pytest.approx(-3.0)  # differences -2, -4, -2, -4
-    assert test.lo < test.hi  # not the zero-width interval of identical seeds
-    assert claim.verdict == "holds"
+def test_claim_5_rests_on_samples_not_on_the_clock():
+    """RL-PID four times as long in CPU time but the same training curves: undecided (the
+    frames to converge are equal); the same times and faster curves: holds."""
+
+    def jobs(pid_time, pid_reach):
+        out = []
+        for c in ("pid", "mpc"):
+            for a, r in ((a, r) for a in ("ppo", "ddpg") for r in ("exp", "lya")):
+                for s in SEEDS:
+                    row = {"mse": 0.1, "rei": 0.5, "train_cpu_s": pid_time if c == "pid" else 10.0}
+                    j = report.Job(Path(f"{c}_{a}_{r}_{s}"), c, a, r, s,
+                                   {"all": row, "all_heldout": row})  # fmt: skip
+                    reach = pid_reach if c == "pid" else 4000.0
+                    f = np.arange(0, 8001, 100, dtype=float)
+                    j.curves = {report_claims.RETURN_CURVE: (f, np.minimum(1.0, f / reach))}
+                    out.append(j)
+        return report.group_jobs(out)
+
+    slow_clock = report_claims.claim_pid_faster(jobs(40.0, 4000.0), n_boot=200)
+    assert slow_clock.verdict == "undecided" and slow_clock.tests[0].mean == 0.0
+    fast = report_claims.claim_pid_faster(jobs(10.0, 2000.0), n_boot=200)
+    assert fast.verdict == "holds" and fast.tests[0].mean == pytest.approx(1800.0 - 3600.0)

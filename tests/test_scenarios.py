@@ -36,12 +36,18 @@ def _attack(env) -> Attack:
         (["attack.bias_range=[0.8,0.2]"], "attack.bias_range", "min <= max"),
         (["attack.gain_range=[10.0]"], "attack.gain_range", "[min, max]"),
         (["eval.heldout=[fdi_huge]"], "eval.heldout", "one of fdi_strong"),
-        (["train.attacks=[fdi,replay]", "attack.onset_min=0.3"], "eval.heldout",
-         "must not be trained on"),  # fmt: skip
+        (
+            ["train.attacks=[fdi,replay]", "attack.onset_min=0.3"],
+            "eval.heldout",
+            "must not be trained on",
+        ),  # fmt: skip
         (["attack.timing=sometimes"], "attack.timing", "one of random, fixed"),
         (["train.magnitudes=big"], "train.magnitudes", "one of nominal, random"),
-        (["attack=replay", "attack.onset_min=0.1"], "attack.onset_min",
-         "replay records one window length"),  # fmt: skip
+        (
+            ["attack=replay", "attack.onset_min=0.1"],
+            "attack.onset_min",
+            "replay records one window length",
+        ),  # fmt: skip
         # the held-out replay starts its onsets at 0.3, past this onset range
         (["attack.onset_max=0.2"], "eval.heldout", "cannot run with this attack config"),
     ],

@@ -11,3 +11,8 @@ train:
 
 eval:
   episodes: 2
+
+controller:  # the offline searches of controller.tuning=tuned | clock, at a toy size
+  search_episodes: 2
+  search_points: 3
+  search_rounds: 1

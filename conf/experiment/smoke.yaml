@@ -11,6 +11,8 @@ hydra:
     grids:
       - {controller: "${cps_bench.choices:controller,tunable}", algo: "${cps_bench.choices:algo,trains}", reward: "${cps_bench.choices:reward}", seeds: "[0,1,2]"}
       - {controller: "${cps_bench.choices:controller}", algo: none, seeds: "[0,1,2]"}
+      - {controller: mpc, controller.tuning: tuned, algo: none, seeds: "[0,1,2]"}
+      - {controller: mpc, controller.tuning: clock, algo: none, seeds: "[0,1,2]"}
   sweep:
     dir: multirun/smoke/${now:%Y-%m-%d_%H-%M-%S}
 

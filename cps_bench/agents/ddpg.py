@@ -37,7 +37,12 @@ from cps_bench.agents.common import (
     make_mlp,
 )
 from cps_bench.agents.loop import Algorithm
-from cps_bench.agents.privileged import PRIVILEGED_KEY, critic_in_dim, critic_in_keys, time_limit_terminal
+from cps_bench.agents.privileged import (
+    PRIVILEGED_KEY,
+    critic_in_dim,
+    critic_in_keys,
+    time_limit_terminal,
+)
 from cps_bench.registry import ALGOS
 from cps_bench.schemas import (
     CRITICS,

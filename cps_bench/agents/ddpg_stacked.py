@@ -23,7 +23,6 @@ from tensordict.utils import expand_as_right, expand_right
 from torchrl.envs import ExplorationType, InitTracker
 from torchrl.envs.utils import exploration_type
 
-from cps_bench.agents.privileged import time_limit_terminal
 from cps_bench.agents.common import BoxMap, end_at_time_limit
 from cps_bench.agents.ddpg import (
     ACTIVATION,
@@ -34,6 +33,7 @@ from cps_bench.agents.ddpg import (
     anneal_noise,
     buffer_keys,
 )
+from cps_bench.agents.privileged import time_limit_terminal
 from cps_bench.agents.stacked import (
     StackedAlgorithm,
     clip_grad_norm_per_seed,

@@ -24,9 +24,9 @@ from torchrl.envs import ExplorationType
 from torchrl.envs.utils import exploration_type
 from torchrl.objectives.value import GAE
 
-from cps_bench.agents.privileged import time_limit_terminal
 from cps_bench.agents.common import BoxMap, end_at_time_limit
 from cps_bench.agents.ppo import _HALF_LOG_2PI, ACTIVATION, LATENT_KEY, LOSS_NAMES
+from cps_bench.agents.privileged import time_limit_terminal
 from cps_bench.agents.stacked import (
     StackedAlgorithm,
     clip_grad_norm_per_seed,

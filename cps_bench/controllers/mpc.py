@@ -358,5 +358,9 @@ CONTROLLERS.register(
     order=20,
     tunable=True,
     style={"color": "tab:brown", "ls": "-."},
-    variants={"mpc_oracle": {"color": "tab:gray", "ls": ":"}},  # controller.oracle=true
+    variants={
+        "mpc_tuned": {"color": "tab:pink", "ls": "-."},  # controller.tuning=tuned
+        "mpc_clock": {"color": "tab:cyan", "ls": ":"},  # the clock canary (tuning=clock)
+        "mpc_oracle": {"color": "tab:gray", "ls": ":"},  # controller.oracle=true
+    },
 )

@@ -11,7 +11,7 @@ from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
 from cps_bench.envs.plants import LinearModel, SIMCModel, simc_model
 from cps_bench.envs.state import register_state
 from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, box, check, one_of
+from cps_bench.schemas import ControllerConfig, box, check
 
 
 def pid_law(
@@ -213,6 +213,9 @@ CONTROLLERS.register(
     order=10,
     tunable=True,
     style={"color": "tab:gray", "ls": "--"},
-    # report label of the fixed PID with controller.tuning=simc, a baseline of its own
-    variants={"pid_simc": {"color": "black", "ls": "--"}},
+    # report labels of the fixed PID with controller.tuning=simc | tuned, baselines of their own
+    variants={
+        "pid_simc": {"color": "black", "ls": "--"},
+        "pid_tuned": {"color": "tab:olive", "ls": "--"},
+    },
 )

@@ -108,7 +108,11 @@ CASES = [
 def test_matches_scalar_oracle(overrides, B, types):
     cfg = load([*overrides, "episode.steps=300"])
     streams = make_streams(
-        T + 2, B, max_delay=cfg.channel.max_delay, n_types=len(types), seed=B,
+        T + 2,
+        B,
+        max_delay=cfg.channel.max_delay,
+        n_types=len(types),
+        seed=B,
         ref_changes=cfg.episode.ref_changes,
     )
     env = make_env(

@@ -291,9 +291,7 @@ class Plant(FreshOnLoad, EnvBase):
         out.update(done=zeros, terminated=zeros, truncated=zeros.clone())
         return self._td(out)
 
-    def advance_step(
-        self, action: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def advance_step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step with the commanded input ``action`` (``[B, 1]``): ``(u, d, truncated)``.
 
         ``u`` ([B]) is the saturated input, ``d`` ([B]) the load that acted with it (the
