@@ -7,6 +7,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
+from cps_bench import atomic
+
 
 def cell(v: object) -> str:
     """A CSV cell: floats round-trip exactly (``repr``), non-finite ones are ``nan``."""
@@ -16,8 +18,8 @@ def cell(v: object) -> str:
 
 
 def write_rows(path: Path, columns: Sequence[str], rows: Iterable[Mapping]) -> Path:
-    """``columns`` as the header, then one line per row (its values in that order)."""
-    with Path(path).open("w", newline="") as f:
+    """``columns`` as the header, then one line per row (its values in that order); atomic."""
+    with atomic.open_atomic(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(columns)
         for row in rows:

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from cps_bench import kpi_detection
+from cps_bench import atomic, kpi_detection
 from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.envs.detector import alarm_step, stat_state
@@ -54,9 +54,7 @@ class Calibration:
     sigma_given: bool
 
     def save(self, path: Path) -> Path:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(asdict(self), indent=2) + "\n")
-        return path
+        return atomic.write_text(path, json.dumps(asdict(self), indent=2) + "\n")
 
     def apply(self, cfg: Config) -> Config:
         """A copy of ``cfg`` with the calibrated threshold and σ."""

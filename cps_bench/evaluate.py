@@ -29,7 +29,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from cps_bench import kpi, kpi_detection, traj_summary
+from cps_bench import atomic, kpi, kpi_detection, traj_summary
 from cps_bench.assembly import make_env
 from cps_bench.config import Config
 from cps_bench.controllers.base import ControllerWrapper, controller_of
@@ -592,13 +592,25 @@ def _scenario_rows(res: ScenarioResult, Ts: float) -> list[tuple]:
 
 
 def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
-    """``trajectories.csv`` and ``kpis.csv`` (docs/model.md, Outputs; and ``roc.csv``) into
-    ``out_dir``, and the report's summary of the trajectories (:mod:`cps_bench.traj_summary`)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """``kpis.csv``, ``roc.csv`` and ``trajectories.csv`` (docs/model.md, Outputs) into
+    ``out_dir``, in that order (the small, precious files first: a full disk loses the least),
+    each written atomically, and the report's summary of the trajectories
+    (:mod:`cps_bench.traj_summary`)."""
+    kpi_path = write_kpis(result, out_dir)
     write_roc(result, out_dir)
-    traj_path, kpi_path = out_dir / "trajectories.csv", out_dir / "kpis.csv"
+    return write_trajectories(result, out_dir), kpi_path
+
+
+def write_kpis(result: EvalResult, out_dir: Path) -> Path:
+    """``out_dir/kpis.csv``: one row per scenario, then ``all`` and ``all_heldout``."""
+    return write_rows(out_dir / "kpis.csv", CSV_COLUMNS, result.rows)
+
+
+def write_trajectories(result: EvalResult, out_dir: Path) -> Path:
+    """``out_dir/trajectories.csv`` (atomically) and its summary for the report."""
+    traj_path = out_dir / "trajectories.csv"
     header = ["scenario", "episode", "k", "t", *TRAJ_FIELDS, *WINDOW_FIELDS, *PARAM_COLUMNS]
-    with traj_path.open("w", newline="") as f:
+    with atomic.open_atomic(traj_path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow([*header, *DETECTOR_FIELDS])
         for res in result.scenarios:
@@ -608,8 +620,7 @@ def write_csvs(result: EvalResult, out_dir: Path) -> tuple[Path, Path]:
             else:  # numbers and plain names: csv's own text, joined directly
                 f.write("".join(",".join(row) + "\r\n" for row in rows))
     traj_summary.write(traj_path, result.scenarios, result.Ts)
-    write_rows(kpi_path, CSV_COLUMNS, result.rows)
-    return traj_path, kpi_path
+    return traj_path
 
 
 def format_table(rows: list[dict]) -> str:

@@ -22,9 +22,11 @@ from typing import Any
 import psutil
 from omegaconf import DictConfig, OmegaConf
 
+from cps_bench import atomic
+
 JOB_FILE = "job.json"
 DONE = ("FINISHED", "SKIPPED")
-ENDED = ("FINISHED", "SKIPPED", "FAILED")
+ENDED = ("FINISHED", "SKIPPED", "FAILED", "KILLED")
 _NOT_HASHED = ("tracking",)  # where a run is logged does not change what it computes
 
 
@@ -62,10 +64,7 @@ def write_state(job_dir: Path, **fields: Any) -> dict:
     """Merge ``fields`` into ``<job_dir>/job.json`` (written atomically); return the state."""
     state = read_state(job_dir) or {}
     state.update(fields, updated=time.time())
-    job_dir.mkdir(parents=True, exist_ok=True)
-    tmp = job_dir / f".{JOB_FILE}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(state, indent=2, default=str))
-    os.replace(tmp, job_dir / JOB_FILE)
+    atomic.write_text(job_dir / JOB_FILE, json.dumps(state, indent=2, default=str))
     return state
 
 

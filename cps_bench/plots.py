@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from cps_bench import atomic  # noqa: E402
 from cps_bench.evaluate import EvalResult, ScenarioResult  # noqa: E402
 
 
@@ -106,9 +107,10 @@ class ResponseFigure:
         the default level 6, the file 14 % larger)."""
         self._draw()
         rgba = np.asarray(self.fig.canvas.buffer_rgba())
-        Image.fromarray(np.ascontiguousarray(rgba[..., :3])).save(
-            path, format="png", compress_level=1
-        )
+        with atomic.replacing(path) as tmp:
+            Image.fromarray(np.ascontiguousarray(rgba[..., :3])).save(
+                tmp, format="png", compress_level=1
+            )
 
     def clear(self) -> None:
         for ax in self.axes:

@@ -82,7 +82,7 @@ def snapshot(sweep_dir: Path, total: int, t0: float, parallel: int = 1) -> Snaps
             running += 1
         elif status in jobs.ENDED and st.get("ended", 0) >= t0:
             done += status in jobs.DONE
-            failed += status == "FAILED"
+            failed += status in ("FAILED", "KILLED")
             if status == "FINISHED" and st.get("duration_s"):
                 durations.append(float(st["duration_s"]))
     remaining = max(0, total - done - failed)

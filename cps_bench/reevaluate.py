@@ -34,6 +34,7 @@ import torch
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
+from cps_bench import atomic
 from cps_bench.config import ConfigError, to_object
 
 TRAINING_KPIS = ("train_time_s", "train_cpu_s", "cpu_pct")
@@ -181,10 +182,9 @@ def default_out(name: str) -> Path:
 
 def _write_job_files(out_dir: Path, dcfg: DictConfig, overrides: list[str], source: dict) -> None:
     hydra_dir = out_dir / ".hydra"
-    hydra_dir.mkdir(parents=True, exist_ok=True)
-    (hydra_dir / "config.yaml").write_text(OmegaConf.to_yaml(dcfg, resolve=True))
-    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
-    (out_dir / "source.json").write_text(json.dumps(source, indent=2) + "\n")
+    atomic.write_text(hydra_dir / "config.yaml", OmegaConf.to_yaml(dcfg, resolve=True))
+    atomic.write_text(hydra_dir / "overrides.yaml", yaml.safe_dump(overrides))
+    atomic.write_text(out_dir / "source.json", json.dumps(source, indent=2) + "\n")
 
 
 def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None, say=print) -> Path:
@@ -211,7 +211,8 @@ def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None,
     }
     _write_job_files(out_dir, dcfg, [*original, *overrides], source)
     if policy is not None:
-        shutil.copy2(job_dir / "policy.pt", out_dir / "policy.pt")
+        with atomic.replacing(out_dir / "policy.pt") as tmp:
+            shutil.copy2(job_dir / "policy.pt", tmp)
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     say(

@@ -48,6 +48,7 @@ import numpy as np
 import yaml
 
 from cps_bench import (
+    atomic,
     jobs,
     report_claims,
     report_detection,
@@ -392,7 +393,7 @@ def _num(x: float) -> str:
 def write_kpis_csv(path: Path, configs: Sequence[Configuration], stats: Mapping) -> Path:
     """The long-format ``kpis.csv`` (see the module docstring)."""
     by_label = {c.label: c for c in configs}
-    with path.open("w", newline="") as f:
+    with atomic.open_atomic(path, "w", newline="") as f:
         w = csv.writer(f)
         head = ["scenario", "config", "controller", "algo", "reward", "n_seeds", "seeds"]
         w.writerow(head + [f"{k}_{s}" for k in KPI_COLUMNS for s in ("mean", "lo", "hi", "rank")])
@@ -467,7 +468,7 @@ def write_kpis_md(
             lines += _md_abs_error(errs)
     lines += list(sections)
     lines += _md_skipped_notes_files(res)
-    path.write_text("\n".join(lines))
+    atomic.write_text(path, "\n".join(lines))
     return path
 
 

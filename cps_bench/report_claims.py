@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cps_bench import atomic
 from cps_bench.report_paired import by_seed, sign_verdict
 from cps_bench.report_stats import BOOT_SEED, CI_LEVEL, N_BOOT, bootstrap_ci, sig3
 
@@ -415,5 +416,5 @@ def write_claims_md(path: Path, claims: Sequence[Claim], n_boot: int = N_BOOT) -
     counts = {v: sum(c.verdict == v for c in claims) for v in VERDICTS}
     head = ["# The paper's claims on this sweep", ""]
     head.append(", ".join(f"{n} {v}" for v, n in counts.items()) + ".")
-    path.write_text("\n".join([*head, "", *claims_md(claims, n_boot)]))
+    atomic.write_text(path, "\n".join([*head, "", *claims_md(claims, n_boot)]))
     return path

@@ -222,6 +222,8 @@ def roc_figures(out: Path, configs: Sequence) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from cps_bench.report_plots import save_png
+
     curves = roc_curves(configs)
     by_det: dict[str, list[str]] = {}
     for label in curves:
@@ -263,7 +265,7 @@ def roc_figures(out: Path, configs: Sequence) -> list[Path]:
         )
         fig.tight_layout()
         path = out / f"roc_{det}.png"
-        fig.savefig(path, dpi=110)
+        save_png(fig, path, dpi=110, bbox_inches=None)
         plt.close(fig)
         files.append(path)
     return files

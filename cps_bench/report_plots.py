@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cps_bench import atomic  # noqa: E402
 from cps_bench.kpi import RADAR_KPIS  # noqa: E402
 from cps_bench.registry import CONTROLLERS, REWARDS  # noqa: E402
 from cps_bench.report_stats import Table, curve_band, normalise  # noqa: E402
@@ -33,6 +34,13 @@ from cps_bench.report_types import (  # noqa: E402
 
 RL_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:cyan")
 DPI = 120
+
+
+def save_png(fig, path: Path, dpi: int = DPI, **kwargs) -> Path:
+    """``fig.savefig`` as PNG, atomically (:mod:`cps_bench.atomic`); ``bbox_inches="tight"``."""
+    with atomic.replacing(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi, **{"bbox_inches": "tight", **kwargs})
+    return path
 
 
 def baseline_style(controller: str) -> dict:
@@ -73,7 +81,7 @@ def radar(
     ax.legend(loc="upper right", bbox_to_anchor=(1.28, 1.12), title="reward", fontsize=8)
     ax.set_title(title, fontsize=10, pad=24)
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    save_png(fig, path)
     plt.close(fig)
     return RadarInfo(
         path=path,
@@ -176,7 +184,7 @@ def dynamic_response(
         bottom = 0.04 + 0.025 * (-(-len(labels) // 4))
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, bottom, 1, 0.97))
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    save_png(fig, path)
     plt.close(fig)
     return drawn
 
@@ -211,7 +219,7 @@ def error_bars(
     ax.grid(axis="x", alpha=0.3)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    save_png(fig, path)
     plt.close(fig)
     return n
 
@@ -252,7 +260,7 @@ def training_curves(
         axes[j // ncols][j % ncols].axis("off")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    save_png(fig, path)
     plt.close(fig)
     return drawn
 

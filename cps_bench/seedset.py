@@ -30,7 +30,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
-from cps_bench import jobs
+from cps_bench import atomic, jobs
 from cps_bench.config import Config, to_object
 from cps_bench.envs.draws import seed_everything
 
@@ -80,17 +80,15 @@ def members_of(dcfg: DictConfig, job_dir: Path) -> list[Member]:
 def write_member_hydra(set_dir: Path, member: Member) -> None:
     """``<member>/.hydra/``: the config and overrides of the single-seed job of its seed."""
     src, dst = set_dir / ".hydra", member.job_dir / ".hydra"
-    dst.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(member.dcfg, dst / "config.yaml")
+    atomic.write_text(dst / "config.yaml", OmegaConf.to_yaml(member.dcfg))
     overrides: list[str] = []
     if (src / "overrides.yaml").is_file():
         loaded = OmegaConf.load(src / "overrides.yaml")
         overrides = [str(o) for o in loaded] if isinstance(loaded, ListConfig) else []
-    OmegaConf.save(
-        OmegaConf.create(member_overrides(overrides, member.seed)), dst / "overrides.yaml"
-    )
+    text = OmegaConf.to_yaml(OmegaConf.create(member_overrides(overrides, member.seed)))
+    atomic.write_text(dst / "overrides.yaml", text)
     if (src / "hydra.yaml").is_file():
-        (dst / "hydra.yaml").write_bytes((src / "hydra.yaml").read_bytes())
+        atomic.write_bytes(dst / "hydra.yaml", (src / "hydra.yaml").read_bytes())
 
 
 def is_set(dcfg: DictConfig) -> bool:
@@ -244,7 +242,7 @@ def finish_members(members, trackers, trained, evs, *, wall: float, eval_s: floa
             "set_eval_time_s": eval_s,
             "set_seeds": n,
         }
-        (m.job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
+        atomic.write_text(m.job_dir / "timing.json", json.dumps(timing, indent=2))
         _finish_state(m.job_dir, tr, ev.all_row, wall / n)
 
 

@@ -26,6 +26,8 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from cps_bench import atomic
+
 PARENT_RUN_ENV = "CPS_BENCH_PARENT_RUN_ID"
 PARENT_FILE = "parent_run_id"
 SWEEP_FILE = "sweep.json"
@@ -107,7 +109,7 @@ class SweepCallback(Callback):
             "jobs": total,
             "started": time.time(),
         }
-        (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2))
+        atomic.write_text(sweep_dir / SWEEP_FILE, json.dumps(info, indent=2))
         self.progress = SweepProgress(
             sweep_dir, total, parallel=parallelism(config), on_update=self._log_progress
         ).start()
@@ -139,7 +141,7 @@ class SweepCallback(Callback):
             )
             print(f"[cps_bench] sweep parent run {self.parent} in {self.uri}", flush=True)
         os.environ[PARENT_RUN_ENV] = self.parent
-        (sweep_dir / PARENT_FILE).write_text(self.parent)
+        atomic.write_text(sweep_dir / PARENT_FILE, self.parent)
 
     def _log_progress(self, snap) -> None:
         from cps_bench import tracking
@@ -170,8 +172,9 @@ class SweepCallback(Callback):
         failed = [j for j in jobs_ if not (j / "eval" / "kpis.csv").is_file()]
         wall = time.perf_counter() - self.t0
         summary = summarise(jobs_, wall, sweep_dir)
-        (sweep_dir / "report").mkdir(exist_ok=True)
-        (sweep_dir / "report" / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
+        atomic.write_text(
+            sweep_dir / "report" / "sweep_summary.json", json.dumps(summary, indent=2)
+        )
         reachable = self.parent is not None and tracking.check_uri(self.uri) is None
         report_ok = True
         try:

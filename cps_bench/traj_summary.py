@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cps_bench import atomic
+
 SUFFIX = ".summary.npz"
 VERSION = 1
 
@@ -70,7 +72,7 @@ def write(csv_path: Path, scenarios: Sequence, Ts: float) -> Path | None:
     e = np.concatenate(e_parts) if e_parts else np.zeros(0)
     sums = np.array([np.cumsum(e)[-1], np.cumsum(e * e)[-1]]) if e.size else np.full(2, math.nan)
     out = path_of(csv_path)
-    with out.open("wb") as f:
+    with atomic.open_atomic(out, "wb") as f:
         np.savez(
             f,
             version=np.int64(VERSION),

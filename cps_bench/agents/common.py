@@ -20,6 +20,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
 
+from cps_bench import atomic
 from cps_bench.schemas import ConfigError
 
 if TYPE_CHECKING:
@@ -375,12 +376,16 @@ def atomic_save(obj: Any, path: Path, *, keep_previous: bool = False) -> None:
     so a latest checkpoint that turns out unreadable still has one to fall back on.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    if keep_previous and path.exists():
-        os.replace(path, previous_checkpoint(path))
-    os.replace(tmp, path)
+    with atomic.replacing(path) as tmp:
+        try:
+            torch.save(obj, tmp)
+        except RuntimeError as exc:  # torch's writer does not say why a write failed
+            full = atomic.full_disk_error(path)
+            if full is None:
+                raise
+            raise full from exc
+        if keep_previous and path.exists():
+            os.replace(path, previous_checkpoint(path))
 
 
 class CheckpointError(ConfigError):
