@@ -213,12 +213,17 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
     """The one-line error for the first bad job of the command line, or None.
 
     Checks every job's values and keys, the ``hydra/<group>`` choices and, with
-    ``store``, that the tracking store can be used (scheme, writable path, server up).
+    ``store``, that the tracking store can be used (scheme, writable path, server up) and
+    that the output folder (``hydra.run.dir`` / ``hydra.sweep.dir``) can be written and has
+    room for every job's outputs (:func:`check_output`).
     The jobs of a command line found good are noted in :data:`PRECHECKED`.
     """
+    from cps_bench import storage
+
     overrides, multirun, info = split_args(argv)
     if info:
         return None
+    need = 0
     try:
         if _hydra_groups(argv):
             compose(_hydra_groups(argv), return_hydra=True)
@@ -229,6 +234,7 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
             err = check_job(cfg)
             if err is not None:
                 return err
+            need += storage.job_bytes(to_object(cfg))
             uris.setdefault(f"{cfg.tracking.uri}|{cfg.tracking.enabled}", cfg)
     except ConfigError as exc:
         return str(exc)
@@ -239,8 +245,49 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
             err = check_tracking(cfg)
             if err is not None:
                 return err
+        err = check_output(argv, jobs[0], multirun, need)
+        if err is not None:
+            return err
     if multirun and not _hydra_keys(jobs):
         PRECHECKED.update(tuple(job) for job in jobs)
+    return None
+
+
+def output_folder(argv: list[str], job: list[str], multirun: bool) -> tuple[str, Path]:
+    """``(setting, folder)``: the setting naming the command's output folder
+    (``hydra.sweep.dir`` for a multirun, else ``hydra.run.dir``; ``key=value`` when the
+    command line gives it), and the folder to check: the value itself, or the part of it
+    before its first interpolation (``multirun/paper/${now:...}``: ``multirun/paper``)."""
+    from cps_bench.config import compose
+
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    raw, setting = None, key
+    for a in argv:
+        k, eq, v = a.partition("=")
+        if eq and k.lstrip("+") == key:
+            raw, setting = v, f"{key}={v}"
+    if raw is None:
+        hydra = compose([*job, *_hydra_groups(argv)], return_hydra=True).hydra
+        raw = str(OmegaConf.to_container(hydra, resolve=False)[key.split(".")[1]]["dir"])
+    static = raw.split("${", 1)[0]
+    if "${" in raw and not static.endswith("/"):
+        static = str(Path(static).parent) if static else ""
+    return setting, Path(static or ".")
+
+
+def check_output(argv: list[str], job: list[str], multirun: bool, need: int) -> str | None:
+    """The one-line error when the output folder cannot be written or has less free space
+    than the jobs' outputs (``need`` bytes), naming ``hydra.run.dir`` / ``hydra.sweep.dir``;
+    a warning line when they take more than half of it. Leaves no folder behind."""
+    from cps_bench import storage
+    from cps_bench.schemas import warn_once
+
+    key, folder = output_folder(argv, job, multirun)
+    err, warn = storage.check(folder, need, keep=False)
+    if err is not None:
+        return f"{key} is not allowed: {err}"
+    if warn is not None:
+        warn_once(f"{key}: {warn}")
     return None
 
 

@@ -61,11 +61,79 @@ def process_alive(host: str | None, pid: str | None, started: str | None = None)
 
 
 def write_state(job_dir: Path, **fields: Any) -> dict:
-    """Merge ``fields`` into ``<job_dir>/job.json`` (written atomically); return the state."""
+    """Merge ``fields`` into ``<job_dir>/job.json`` (written atomically; a field of value
+    :data:`DROP` is removed); return the state."""
     state = read_state(job_dir) or {}
     state.update(fields, updated=time.time())
+    for key in [k for k, v in state.items() if v is DROP]:
+        del state[key]
     atomic.write_text(job_dir / JOB_FILE, json.dumps(state, indent=2, default=str))
     return state
+
+
+DROP = object()
+"""A field value for :func:`write_state` that removes the field."""
+CLEARED = dict.fromkeys(("ended", "error", "fault", "kpis_logged"), DROP)
+"""What a job starting again clears of its directory's former state."""
+
+
+def end_own(job_dir: Path, status: str, **fields: Any) -> bool:
+    """End the state of a job this process runs (``RUNNING`` with this pid) as ``status``
+    with ``fields``; True if it did (a state of another process, or none, is left)."""
+    state = read_state(job_dir) or {}
+    if state.get("status") != "RUNNING" or state.get("pid") != str(os.getpid()):
+        return False
+    write_state(job_dir, status=status, **fields)
+    return True
+
+
+def take_over(job_dir: Path, uri: str | None, key: str, say=print) -> str | None:
+    """A job starting in ``job_dir``: a state left RUNNING by a process that is gone (SIGKILL,
+    out of memory) is ended KILLED, with its MLflow run (on ``uri``; None: tracking off).
+
+    Raises ``Fault`` when the process of a RUNNING state still runs on this host (two jobs
+    in one folder). Returns the run id of the directory's former run when that run did not
+    finish (``train.resume=true`` continues it), else None.
+    """
+    from cps_bench import tracking
+    from cps_bench.faults import Fault
+
+    state = read_state(job_dir) or {}
+    rid = state.get("run_id")
+    if state.get("status") == "RUNNING":
+        host, pid = state.get("host"), state.get("pid")
+        ours = host == socket.gethostname() and pid == str(os.getpid())
+        alive = process_alive(host, pid, state.get("pid_started"))
+        if alive and not ours:
+            raise Fault(f"{key} is not allowed: {job_dir} is in use by a running job "
+                        f"(host {host}, pid {pid})")  # fmt: skip
+        if alive is None:
+            say(f"[cps_bench] warning: {job_dir}/{JOB_FILE} is RUNNING on host {host}: "
+                "cannot tell whether it still runs there; going on")  # fmt: skip
+        else:
+            reason = (
+                f"its process (host {host}, pid {pid}) is gone: killed (SIGKILL, out of memory)"
+            )
+            ended = False
+            if rid and uri is not None:
+                try:
+                    ended = tracking.end_orphan(uri, rid, reason)
+                except Exception as exc:
+                    if not tracking.is_outage(exc):
+                        raise
+            write_state(job_dir, status="KILLED", ended=time.time(), error=reason,
+                        fault="killed")  # fmt: skip
+            run = f" and MLflow run {rid}" if ended else ""
+            say(f"[cps_bench] ended the job left RUNNING in {job_dir}{run} as KILLED: {reason}")
+    if not rid or uri is None:
+        return None
+    try:
+        status = tracking.run_status(uri, rid)
+    except Exception as exc:
+        if not tracking.is_outage(exc):
+            raise
+        return None
+    return rid if status in ("KILLED", "FAILED", "RUNNING") else None
 
 
 def read_state(job_dir: Path) -> dict | None:

@@ -3,7 +3,9 @@
 ``python -m cps_bench.report <sweep dir> [--out DIR] [--tracking-uri URI --parent-run-id ID]``
 or :func:`build_report`. A *job* is any directory below the sweep dir (any depth) holding
 ``eval/kpis.csv`` (docs/model.md, Outputs); a directory with ``.hydra/config.yaml`` but no ``eval/kpis.csv``
-is a crashed job: skipped and listed. A *configuration* is ``controller/algo/reward`` for trained
+is a crashed job: skipped and listed. A finished job whose files are unreadable is rebuilt
+from its FINISHED MLflow run (:mod:`cps_bench.report_rebuild`); one that cannot be is
+missing: listed, and the command exits with status 2 unless ``--allow-missing``. A *configuration* is ``controller/algo/reward`` for trained
 runs and ``controller/none`` for baselines (``algo=none``; the reward is ignored there; the PID
 with ``controller.tuning=simc`` is ``pid_simc/none``); the seeds of a configuration are its
 replicates.
@@ -54,6 +56,7 @@ from cps_bench import (
     report_detection,
     report_oracle,
     report_paired,
+    report_rebuild,
     traj_summary,
 )
 from cps_bench import report_plots as rp
@@ -119,11 +122,14 @@ def _int(s: object, default: int = 0) -> int:
 
 
 def read_kpis(path: Path) -> dict[str, dict[str, float]]:
-    """``eval/kpis.csv`` as ``{scenario: {kpi: value}}`` (``all`` computed if missing)."""
+    """``eval/kpis.csv`` as ``{scenario: {kpi: value}}`` (``all`` computed if missing);
+    ``ValueError`` for a row of another length than the header (a file cut short)."""
     with path.open(newline="") as f:
         rows = list(csv.DictReader(f))
     out = {}
-    for row in rows:
+    for i, row in enumerate(rows, start=2):
+        if None in row or None in row.values():
+            raise ValueError(f"line {i} has another number of cells than the header")
         sc = (row.get("scenario") or "").strip()
         if sc:
             out[sc] = {k: _float(v) for k, v in row.items() if k and k != "scenario"}
@@ -253,9 +259,14 @@ def _cfg_get(cfg: Mapping, dotted: str, default=None):
     return node
 
 
-def load_job(job_dir: Path) -> Job:
-    """Read one job directory; raises ``ValueError`` naming what is missing or broken."""
-    kpis_path, cfg_path = job_dir / "eval" / "kpis.csv", job_dir / ".hydra" / "config.yaml"
+def load_job(job_dir: Path, *, kpis_path: Path | None = None, cfg_path: Path | None = None) -> Job:
+    """Read one job directory; raises ``ValueError`` naming what is missing or broken.
+
+    ``kpis_path``, ``cfg_path``: other copies of its ``eval/kpis.csv`` and
+    ``.hydra/config.yaml`` (a job rebuilt from its MLflow run, :mod:`cps_bench.report_rebuild`).
+    """
+    kpis_path = kpis_path or job_dir / "eval" / "kpis.csv"
+    cfg_path = cfg_path or job_dir / ".hydra" / "config.yaml"
     if not kpis_path.is_file():
         raise ValueError("no eval/kpis.csv (crashed or unfinished)")
     if not cfg_path.is_file():
@@ -586,6 +597,10 @@ def _md_abs_error(errs: Mapping) -> list[str]:
 
 def _md_skipped_notes_files(res: ReportResult) -> list[str]:
     lines = []
+    if res.rebuilt:
+        lines += ["## Jobs rebuilt from MLflow", ""]
+        lines += [f"* `{d}`: {why}" for d, why in res.rebuilt]
+        lines.append("")
     if res.skipped:
         lines += ["## Skipped jobs", ""]
         lines += [f"* `{d}`: {why}" for d, why in res.skipped]
@@ -643,12 +658,18 @@ def build_report(
     for pattern in OUTPUT_PATTERNS:  # a re-run must not leave figures of a former state behind
         for old in out.glob(pattern):
             old.unlink()
-    jobs, skipped = [], []
+    jobs, skipped, rebuilt = [], [], []
     for d in find_job_dirs(sweep_dir, exclude=out):
+        rel = str(d.relative_to(sweep_dir)) or "."
         try:
             jobs.append(load_job(d))
         except ValueError as exc:
-            skipped.append((str(d.relative_to(sweep_dir)) or ".", str(exc)))
+            job, rid_or_why = report_rebuild.rebuild(d, str(exc), load_job)
+            if job is None:
+                skipped.append((rel, rid_or_why))
+                continue
+            jobs.append(job)
+            rebuilt.append((rel, f"{exc}: rebuilt from its FINISHED MLflow run {rid_or_why}"))
     configs = group_jobs(jobs)
     stats = summarise(configs, n_boot, seed) if configs else {}
     tab = mean_table(stats["all"]) if configs else {}
@@ -658,6 +679,7 @@ def build_report(
         files=[],
         n_jobs=len(jobs),
         skipped=skipped,
+        rebuilt=rebuilt,
         configurations=[c.label for c in configs],
         best_resilience=best_by(tab, RESILIENCE_KPIS, trained or None) if tab else None,
         best_error=best_by(tab, ERROR_KPIS, trained or None) if tab else None,
@@ -725,6 +747,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--tracking-uri", default=None, help="MLflow tracking URI")
     ap.add_argument("--parent-run-id", default=None, help="MLflow run to attach the report to")
     ap.add_argument("--n-boot", type=int, default=N_BOOT, help="bootstrap resamples")
+    ap.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="exit 0 although jobs are missing (crashed, or files unreadable and no FINISHED run)",
+    )
     args = ap.parse_args(argv)
     if not args.sweep_dir.is_dir():
         ap.error(f"sweep directory not found: {args.sweep_dir}")
@@ -740,6 +767,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         n_boot=args.n_boot,
     )
     print(res.summary())
+    if res.missing and not args.allow_missing:
+        print(f"error: {res.missing_line()}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -158,7 +158,7 @@ class ReportResult:
     out_dir: Path
     files: list[Path]
     n_jobs: int
-    skipped: list[tuple[str, str]]  # (job dir relative to the sweep dir, reason)
+    skipped: list[tuple[str, str]]  # (job dir relative to the sweep dir, reason): missing
     configurations: list[str]
     best_resilience: str | None
     best_error: str | None
@@ -168,6 +168,22 @@ class ReportResult:
     radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
     claims: dict[int, str] = field(default_factory=dict)  # claim number -> verdict
     n_boot: int = N_BOOT
+    rebuilt: list[tuple[str, str]] = field(default_factory=list)  # (job dir, how): from MLflow
+
+    @property
+    def missing(self) -> list[tuple[str, str]]:
+        """The jobs the report could not read, from their files or their MLflow runs."""
+        return self.skipped
+
+    def missing_line(self, shown: int = 3) -> str:
+        """One line naming the missing jobs (the first ``shown``, with their reasons)."""
+        n = len(self.missing)
+        names = "; ".join(f"{d} ({why})" for d, why in self.missing[:shown])
+        more = f"; and {n - shown} more (kpis.md lists them)" if n > shown else ""
+        return (
+            f"{n} job{'s' * (n != 1)} missing from the report: {names}{more}; "
+            "--allow-missing accepts it"
+        )
 
     def summary(self) -> str:
         """A few lines for the terminal."""
@@ -179,6 +195,7 @@ class ReportResult:
             f"best by error (MSE, IAE): {self.best_error}",
             f"best RL-MPC by MSE: {self.best_rl_mpc}; best RL-PID by MSE: {self.best_rl_pid}",
         ]
+        lines += [f"rebuilt {d}: {why}" for d, why in self.rebuilt]
         lines += [f"skipped {d}: {why}" for d, why in self.skipped]
         if self.claims:
             lines.append("paper claims: " + ", ".join(f"({n}) {v}" for n, v in self.claims.items()))

@@ -162,8 +162,33 @@ def evaluate_members(members: list[Member], trained: list) -> list:
 # --------------------------------------------------------------------------- the set job
 
 
-def start_members(members: list[Member], set_dir: Path, parent: str | None, stack) -> list:
-    """Member dirs, ``RUNNING`` states and one open tracker (MLflow run) per member."""
+def check_start(members: list[Member], set_dir: Path, key: str) -> dict[int, str | None]:
+    """What a set checks before its work (:func:`cps_bench.run.start_job` for a set): the
+    set's storage, each seed's folder left RUNNING by a dead process, the set's checkpoint.
+    Returns the MLflow run each seed continues (``train.resume=true``), or None."""
+    from cps_bench.agents.common import CheckpointError, load_checkpoint
+    from cps_bench.agents.loop import CHECKPOINT, check_format
+    from cps_bench.run import _uri, check_storage, say
+
+    cfg, seeds = members[0].cfg, [m.seed for m in members]
+    check_storage(cfg, set_dir, key, seeds=len(seeds))
+    uri = _uri(cfg) if cfg.tracking.enabled else None
+    runs = {m.seed: jobs.take_over(m.job_dir, uri, key, say) for m in members}
+    if cfg.train.resume and cfg.algo.name != "none":
+        path = set_dir / "train" / CHECKPOINT
+        ckpt = load_checkpoint(path, cfg, warn=False)
+        if ckpt is not None:
+            check_format(ckpt, path)
+            if ckpt.get("seeds") != seeds:
+                raise CheckpointError(path, f"it holds seeds {ckpt.get('seeds')}, not {seeds}")
+    return runs if cfg.train.resume and cfg.tracking.enabled else {}
+
+
+def start_members(
+    members: list[Member], set_dir: Path, parent: str | None, stack, resume: dict | None = None
+) -> list:
+    """Member dirs, ``RUNNING`` states and one open tracker (MLflow run) per member
+    (``resume``: the run each seed continues)."""
     from cps_bench import tracking
     from cps_bench.run import job_tags
 
@@ -174,11 +199,12 @@ def start_members(members: list[Member], set_dir: Path, parent: str | None, stac
         jobs.write_state(m.job_dir, status="RUNNING", name=m.name, config_hash=m.chash,
                          started=time.time(), uri=uri, experiment=m.cfg.tracking.experiment,
                          parent_run_id=parent, seed_set=str(set_dir),
-                         **jobs.process_identity())  # fmt: skip
+                         **jobs.process_identity(), **jobs.CLEARED)  # fmt: skip
         params = tracking.flatten(OmegaConf.to_container(m.dcfg, resolve=True))
         tr = tracking.Tracker(uri, m.cfg.tracking.experiment, m.name, params=params,
                               tags={**job_tags(m.cfg, m.job_dir, m.chash), "seed_set": set_dir.name},
-                              parent_run_id=parent, enabled=m.cfg.tracking.enabled)  # fmt: skip
+                              parent_run_id=parent, enabled=m.cfg.tracking.enabled,
+                              resume_run_id=(resume or {}).get(m.seed))  # fmt: skip
         stack.enter_context(tr)
         jobs.write_state(m.job_dir, run_id=tr.run_id)
         trackers.append(tr)
@@ -186,10 +212,11 @@ def start_members(members: list[Member], set_dir: Path, parent: str | None, stac
 
 
 def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
-                only: list[int] | None = None) -> list[dict]:  # fmt: skip
+                only: list[int] | None = None, key: str | None = None) -> list[dict]:  # fmt: skip
     """Run the seed set ``dcfg`` into ``job_dir`` (the seeds in ``only``, default all).
 
-    Returns the ``all`` KPI row of every member run.
+    Returns the ``all`` KPI row of every member run. Before any work it checks
+    :func:`check_start` (``key``: the setting naming the job's folder, for its errors).
     """
     import torch
 
@@ -198,6 +225,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
     torch.set_num_threads(to_object(dcfg).threads)
     every = members_of(dcfg, job_dir)
     members = [m for m in every if only is None or m.seed in only]
+    resume = check_start(members, job_dir, key or f"hydra.run.dir={job_dir}")
     t_job = time.perf_counter()
     names = [m.job_dir.name for m in every]
     jobs.write_state(job_dir, status="RUNNING", name=set_name(members), members=names,
@@ -205,7 +233,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
                      **jobs.process_identity())  # fmt: skip
     say(f"[cps_bench] seed set {set_name(members)} ({len(members)} seeds) -> {job_dir}")
     with contextlib.ExitStack() as stack:
-        trackers = start_members(members, job_dir, parent, stack)
+        trackers = start_members(members, job_dir, parent, stack, resume)
         trained = train_members(members, trackers, job_dir)
         t_eval = time.perf_counter()
         evs = evaluate_members(members, trained)

@@ -7,9 +7,12 @@ sweep directory that already has one (a resumed sweep), opens it again. The jobs
 their runs under it (the id travels in an environment variable and in
 ``<sweep dir>/parent_run_id`` for launchers that start jobs elsewhere). While the jobs
 run, :class:`~cps_bench.progress.SweepProgress` shows counts, ETA and the best job. At
-the end it ends the sweep's orphans (runs still RUNNING) as KILLED, builds the report
-from the jobs that finished, logs it to the parent, and ends the parent FINISHED, or
-FAILED when a job failed; then the process exits with status 1 if anything failed.
+the end it ends the sweep's orphans (runs still RUNNING, and ``job.json`` files left
+RUNNING by processes that are gone) as KILLED, builds the report from the jobs that
+finished, logs it to the parent, and ends the parent FINISHED, or FAILED when a job
+failed; then the process exits with status 1 if anything failed, 2 if a job met a fault
+(a full disk, a signal). SIGINT or SIGTERM stop the sweep: :func:`interrupted` ends it the
+same way (the parent KILLED) and gives the one line the command prints.
 """
 
 from __future__ import annotations
@@ -76,10 +79,78 @@ def parent_name(experiment: str, total: int) -> str:
     return f"{experiment} sweep {datetime.now():%Y-%m-%d %H:%M} ({total} jobs)"
 
 
+_ACTIVE: list[SweepCallback] = []  # the sweep this process launches (for interrupted())
+
+
+def end_dead_jobs(sweep_dir: Path, wait_s: float = 0.0) -> list[str]:
+    """Jobs of the sweep left RUNNING by a process that is gone (a worker the launcher
+    killed) ended KILLED, after waiting up to ``wait_s`` for running ones to end on their
+    own; ``[job]``. Jobs of this process (an in-process launcher) count as gone."""
+    import psutil
+
+    from cps_bench import jobs
+
+    def running() -> dict[str, dict]:
+        states = {**jobs.states(sweep_dir), **jobs.run_states(sweep_dir)}
+        return {n: s for n, s in states.items() if s.get("status") == "RUNNING"}
+
+    others = set()
+    for st in running().values():
+        pid = st.get("pid")
+        if pid and pid != str(os.getpid()) and jobs.process_alive(st.get("host"), pid):
+            others.add(int(pid))
+    if others and wait_s > 0:
+        procs = []
+        for pid in others:
+            try:
+                procs.append(psutil.Process(pid))
+            except psutil.Error:
+                continue
+        psutil.wait_procs(procs, timeout=wait_s)
+    ended = []
+    for name, st in running().items():
+        pid = st.get("pid")
+        ours = pid == str(os.getpid())
+        if not ours and jobs.process_alive(st.get("host"), pid, st.get("pid_started")) is not False:
+            continue
+        reason = f"its sweep ended while it was RUNNING (host {st.get('host')}, pid {pid})"
+        jobs.write_state(sweep_dir / name, status="KILLED", ended=time.time(), error=reason,
+                         fault="killed")  # fmt: skip
+        ended.append(name)
+    return ended
+
+
+def interrupted(exc: BaseException) -> str:
+    """The one line of a command stopped by a signal; a sweep of this process is ended
+    first (its jobs and runs KILLED, the report of what finished, the parent KILLED)."""
+    from cps_bench.faults import signal_name
+
+    sig = signal_name(exc)
+    cb = _ACTIVE[0] if _ACTIVE else None
+    if cb is None or cb.config is None:
+        return f"interrupted by {sig} before any job started: nothing was written"
+    if not cb._ended:
+        cb.finish(cb.config, interrupted=exc)
+    counts = cb.counts
+    parts = [f"{counts.get(s, 0)} {s}" for s in ("FINISHED", "KILLED", "FAILED") if counts.get(s)]
+    left = cb.total - sum(counts.values())
+    parent = f"; its parent run {cb.parent} KILLED" if cb.parent else ""
+    return (
+        f"interrupted by {sig}: the sweep in {cb.sweep_dir} stopped "
+        f"({', '.join([*parts, f'{left} not started'])}){parent}; "
+        "continue it with the same command and sweep.resume=true"
+    )
+
+
 class SweepCallback(Callback):
     """Parent MLflow run, progress, report and exit status of a multirun (see the module)."""
 
     def __init__(self) -> None:
+        self.config: DictConfig | None = None
+        self.sweep_dir: Path | None = None
+        self.total = 0
+        self.counts: dict[str, int] = {}
+        self.exit_status = 1
         self.parent: str | None = None
         self.uri: str | None = None
         self.experiment = "cps_bench"
@@ -99,6 +170,8 @@ class SweepCallback(Callback):
         sweep_dir = Path(str(config.hydra.sweep.dir))
         sweep_dir.mkdir(parents=True, exist_ok=True)
         total = count_jobs(config)
+        self.config, self.sweep_dir, self.total = config, sweep_dir, total
+        _ACTIVE[:] = [self]
         if config.tracking.enabled:
             self._start_parent(config, sweep_dir, total)
         info = {
@@ -151,7 +224,7 @@ class SweepCallback(Callback):
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if not self.finish(config):
-            raise SystemExit(1)
+            raise SystemExit(self.exit_status)
 
     def _abandoned(self, config: DictConfig) -> None:
         """At exit after the launcher itself failed (e.g. a worker was SIGKILLed)."""
@@ -159,16 +232,27 @@ class SweepCallback(Callback):
             print("[cps_bench] the launcher stopped before the sweep's end", flush=True)
             self.finish(config)
 
-    def finish(self, config: DictConfig) -> bool:
-        """End the sweep: orphans, report, parent status, summary line; True if all went well."""
+    def finish(self, config: DictConfig, interrupted: BaseException | None = None) -> bool:
+        """End the sweep: orphans, report, parent status, summary line; True if all went well.
 
-        from cps_bench import tracking
+        ``interrupted``: the signal that stopped it (the parent then ends KILLED).
+        """
+        from cps_bench import jobs, tracking
 
         self._ended = True
         if self.progress is not None:
             self.progress.stop()
         sweep_dir = Path(str(config.hydra.sweep.dir))
+        for name in end_dead_jobs(sweep_dir, wait_s=10.0 if interrupted else 0.0):
+            print(f"[cps_bench] job {name} left RUNNING by a process that is gone: KILLED")
         jobs_ = job_dirs(sweep_dir)
+        states = [jobs.read_state(j) or {} for j in jobs_]
+        self.counts = {}
+        for st in states:
+            status = "FINISHED" if st.get("status") in jobs.DONE else st.get("status", "FAILED")
+            self.counts[status] = self.counts.get(status, 0) + 1
+        faulted = interrupted is not None or any(st.get("fault") for st in states)
+        self.exit_status = 2 if faulted else 1
         failed = [j for j in jobs_ if not (j / "eval" / "kpis.csv").is_file()]
         wall = time.perf_counter() - self.t0
         summary = summarise(jobs_, wall, sweep_dir)
@@ -181,13 +265,16 @@ class SweepCallback(Callback):
             from cps_bench.report import build_report
 
             if reachable:
-                build_report(sweep_dir, tracking_uri=self.uri, parent_run_id=self.parent)
+                res = build_report(sweep_dir, tracking_uri=self.uri, parent_run_id=self.parent)
             else:
-                build_report(sweep_dir)
+                res = build_report(sweep_dir)
+            if res.missing:
+                report_ok = False
+                print(f"[cps_bench] {res.missing_line()}", flush=True)
         except Exception:  # the sweep's results stay; say what went wrong
             report_ok = False
             traceback.print_exc()
-        ok = not failed and report_ok
+        ok = not failed and report_ok and interrupted is None
         if self.parent is not None and not reachable:
             print(
                 f"[cps_bench] tracking store {self.uri} unreachable at the end of the sweep: "
@@ -197,7 +284,8 @@ class SweepCallback(Callback):
             )
             ok = False
         elif self.parent is not None:
-            ok = self._end_parent(summary, len(jobs_), len(failed), ok) and ok
+            end = "KILLED" if interrupted is not None else None
+            ok = self._end_parent(summary, len(jobs_), len(failed), ok, end) and ok
         print(
             f"[cps_bench] sweep done in {wall:.0f} s: {len(jobs_) - len(failed)}/{len(jobs_)} "
             f"jobs finished"
@@ -207,7 +295,9 @@ class SweepCallback(Callback):
         )
         return ok
 
-    def _end_parent(self, summary: dict, n_jobs: int, n_failed: int, ok: bool) -> bool:
+    def _end_parent(
+        self, summary: dict, n_jobs: int, n_failed: int, ok: bool, status: str | None = None
+    ) -> bool:
         from cps_bench import tracking
 
         try:
@@ -220,7 +310,7 @@ class SweepCallback(Callback):
                 "sweep/tracking_overhead_s": summary["tracking_overhead_s"],
             }
             tracking.log_to_run(self.uri, self.parent, metrics=metrics)
-            tracking.end_run(self.uri, self.parent, "FINISHED" if ok else "FAILED")
+            tracking.end_run(self.uri, self.parent, status or ("FINISHED" if ok else "FAILED"))
         except Exception as exc:
             if not tracking.is_outage(exc):
                 raise

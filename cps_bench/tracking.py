@@ -100,12 +100,44 @@ _HTTP_DEFAULTS = {
 }
 
 
+LOCK_SUFFIX = ".lock"
+_READY: set[str] = set()  # sqlite URIs whose store this process has created or opened
+
+
+@contextlib.contextmanager
+def store_lock(db: Path) -> Iterator[None]:
+    """An exclusive ``fcntl.flock`` on ``<db>.lock`` (created next to the database, kept).
+
+    MLflow creates a fresh sqlite store's tables and runs its migrations in whichever
+    process opens it first; two processes doing so at once crash (alembic's "Online
+    migration expected to match one row"). Held while a process opens a store for the
+    first time, it makes the others wait until the tables exist and are migrated.
+    """
+    import fcntl
+
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + LOCK_SUFFIX), "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _client(uri: str) -> MlflowClient:
+    """A client of ``uri``; the first one of a sqlite store in this process opens (creates,
+    migrates) the store under :func:`store_lock`."""
     from mlflow.tracking import MlflowClient
 
     for key, value in _HTTP_DEFAULTS.items():
         os.environ.setdefault(key, value)
-    return MlflowClient(tracking_uri=uri)
+    db = _sqlite_path(uri)
+    if db is None or uri in _READY:
+        return MlflowClient(tracking_uri=uri)
+    with store_lock(db):
+        client = MlflowClient(tracking_uri=uri)  # opens the store: tables, migrations
+        _READY.add(uri)
+    return client
 
 
 def is_outage(exc: BaseException) -> bool:
@@ -123,8 +155,8 @@ def is_outage(exc: BaseException) -> bool:
 def init_store(uri: str | None) -> None:
     """Create the tracking store (run MLflow's DB migrations) in the calling process.
 
-    Call it once before starting parallel jobs: two processes migrating a fresh sqlite DB at the
-    same time crash. Idempotent.
+    Idempotent; safe in several processes at once (:func:`store_lock`). A sweep calls it
+    before starting its jobs.
 
     Args:
         uri: tracking URI (None: :func:`default_uri`).
@@ -238,6 +270,54 @@ def end_orphans(uri: str, experiment: str, parent: str | None = None) -> list[tu
         client.set_terminated(run.info.run_id, "KILLED")
         ended.append((run.info.run_name, reason))
     return ended
+
+
+def run_status(uri: str, run_id: str) -> str | None:
+    """The status of run ``run_id`` (``RUNNING``, ``FINISHED``, ...); None if it is gone."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        run = _client(_resolve_uri(uri)).get_run(run_id)
+    except MlflowException:
+        return None
+    return None if run.info.lifecycle_stage == "deleted" else run.info.status
+
+
+def finished_run(uri: str, run_id: str) -> dict | None:
+    """``{"metrics": {...}, "params": {...}}`` of run ``run_id`` when it is FINISHED, else
+    None (gone, deleted, or another status)."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        run = _client(_resolve_uri(uri)).get_run(run_id)
+    except MlflowException:
+        return None
+    if run.info.lifecycle_stage == "deleted" or run.info.status != "FINISHED":
+        return None
+    return {"metrics": dict(run.data.metrics), "params": dict(run.data.params)}
+
+
+def download_artifact(uri: str, run_id: str, path: str, dst: Path) -> Path | None:
+    """Copy artifact ``path`` of run ``run_id`` into folder ``dst``; its local path, or None
+    when the run has no such artifact."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        local = _client(_resolve_uri(uri)).download_artifacts(run_id, path, str(dst))
+    except (MlflowException, OSError):
+        return None
+    return Path(local) if Path(local).is_file() else None
+
+
+def end_orphan(uri: str, run_id: str, reason: str) -> bool:
+    """End run ``run_id`` as KILLED, tagged with ``reason``, if it is still RUNNING; True if
+    it was (a single run's job dir found RUNNING by a dead process)."""
+    if run_status(uri, run_id) != "RUNNING":
+        return False
+    client = _client(_resolve_uri(uri))
+    _log_tags(client, run_id, {KILLED_REASON_TAG: reason})
+    client.set_terminated(run_id, "KILLED")
+    return True
 
 
 def reopen_run(uri: str, run_id: str) -> bool:
@@ -487,9 +567,12 @@ class Tracker:
     """One MLflow run as a context manager.
 
     The run is created on ``__enter__`` (experiment created if missing, params flattened and
-    logged in batches) and ended on ``__exit__``: FINISHED, or FAILED when an exception
-    propagates (``KeyboardInterrupt`` and ``SystemExit`` with a non-zero code included).
-    With ``enabled=False`` nothing is created and every method is a no-op.
+    logged in batches) and ended on ``__exit__``, as MLflow's own run lifecycle does:
+    FINISHED, KILLED when the process is interrupted (``KeyboardInterrupt``, a signal's
+    :class:`cps_bench.faults.Interrupted`), FAILED when another exception propagates
+    (``SystemExit`` with a non-zero code included). With ``resume_run_id`` the run of that
+    id is continued instead (set RUNNING again, its params kept; its metric histories go
+    on). With ``enabled=False`` nothing is created and every method is a no-op.
 
     Args:
         uri: tracking URI (None: :func:`default_uri`).
@@ -500,6 +583,7 @@ class Tracker:
         parent_run_id: make this a nested run of that run (tag ``mlflow.parentRunId``, which is
             what ``mlflow.start_run(nested=True, parent_run_id=...)`` sets).
         enabled: False for a no-op tracker.
+        resume_run_id: continue this existing run (a resumed job); ``tags`` are set on it.
 
     Attributes:
         overhead_s: total wall time spent in tracking calls (enter/exit included; the one-off
@@ -520,6 +604,7 @@ class Tracker:
         tags: Mapping[str, Any] | None = None,
         parent_run_id: str | None = None,
         enabled: bool = True,
+        resume_run_id: str | None = None,
     ) -> None:
         self.uri = uri
         self.experiment = experiment
@@ -528,6 +613,8 @@ class Tracker:
         self.tags = dict(tags or {})
         self.parent_run_id = parent_run_id
         self.enabled = bool(enabled)
+        self.resume_run_id = resume_run_id
+        self.resumed = False
         self.overhead_s = 0.0
         self.import_s = 0.0
         self.status: str | None = None
@@ -596,15 +683,19 @@ class Tracker:
             self.uri = _resolve_uri(self.uri)
             self._client = _client(self.uri)
             try:
-                self._run_id = _create_run(
-                    self._client,
-                    self.uri,
-                    self.experiment,
-                    self.run_name,
-                    self.params,
-                    self.tags,
-                    self.parent_run_id,
-                )
+                if self.resume_run_id is not None and reopen_run(self.uri, self.resume_run_id):
+                    self._run_id, self.resumed = self.resume_run_id, True
+                    _log_tags(self._client, self._run_id, self.tags)
+                else:
+                    self._run_id = _create_run(
+                        self._client,
+                        self.uri,
+                        self.experiment,
+                        self.run_name,
+                        self.params,
+                        self.tags,
+                        self.parent_run_id,
+                    )
             except Exception as exc:
                 if not is_outage(exc):
                     raise
@@ -624,12 +715,19 @@ class Tracker:
             return
         if not self.active:
             return
+        from cps_bench.faults import is_interrupt, signal_name
+
         failed = exc_type is not None
         if isinstance(exc, SystemExit) and exc.code in (None, 0):
             failed = False
         status = "FAILED" if failed else "FINISHED"
+        if is_interrupt(exc):
+            status = "KILLED"
         with self._timed():
             try:
+                if status == "KILLED":
+                    reason = f"interrupted by {signal_name(exc)}"
+                    _log_tags(self._client, self._run_id, {KILLED_REASON_TAG: reason})
                 self._client.set_terminated(self._run_id, status)
             except Exception as exc:
                 if is_outage(exc):

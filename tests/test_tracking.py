@@ -125,6 +125,11 @@ def test_run_finished_with_params_metrics_artifact(store, tmp_path):
 
 
 def test_exception_marks_failed_and_reraises(store):
+    """MLflow's lifecycle: an exception FAILED, a signal (Ctrl-C, SIGTERM) KILLED."""
+    from mlflow.tracking import MlflowClient
+
+    from cps_bench.faults import Interrupted
+
     uri, _ = store
     with pytest.raises(RuntimeError, match="boom"), Tracker(uri, "exp-a", "bad") as tr:
         tr.log_metrics({"x": 1.0})
@@ -132,7 +137,12 @@ def test_exception_marks_failed_and_reraises(store):
     assert _status(uri, tr.run_id) == "FAILED"
     with pytest.raises(KeyboardInterrupt), Tracker(uri, "exp-a", "ctrl-c") as tr2:
         raise KeyboardInterrupt
-    assert _status(uri, tr2.run_id) == "FAILED"
+    assert _status(uri, tr2.run_id) == "KILLED"
+    with pytest.raises(Interrupted), Tracker(uri, "exp-a", "sigterm") as tr5:
+        raise Interrupted(15)
+    assert _status(uri, tr5.run_id) == "KILLED"
+    tags = MlflowClient(uri).get_run(tr5.run_id).data.tags
+    assert tags[tracking.KILLED_REASON_TAG] == "interrupted by SIGTERM"
     with pytest.raises(SystemExit), Tracker(uri, "exp-a", "exit1") as tr3:
         raise SystemExit(1)
     assert _status(uri, tr3.run_id) == "FAILED"

@@ -38,7 +38,9 @@ class TrainResult:
             writing ``"action"`` (no exploration context needed).
         norm_state: state dict of the controller wrapper's ``RunningNorm`` after training.
         frames: frames collected (over all parallel episodes).
-        train_time_s: wall time of the training phase (this process, resumed part only).
+        train_time_s: wall time of the training loop, over every segment of a resumed run
+            (the time of the segments before a kill, up to the checkpoint resumed from, is
+            carried in the checkpoint).
         cpu_pct: mean process CPU % over the training phase (100 % = all cores).
         curves: ``"train/<name>" -> [(frames, value)]``.
         policy_path: where ``policy.pt`` was written.
@@ -49,6 +51,9 @@ class TrainResult:
             policy of every seed of the set at once (the same module on each result): reads
             a group-major ``"observation"`` ``[S*E, d]`` (group ``k`` = seed ``k``),
             writes ``"action"``; None from :func:`cps_bench.training.train`.
+        resumed_from: the frame a resumed run continued from (None: not resumed).
+        prior_cpu_s: CPU seconds of the segments before the checkpoint resumed from (a
+            caller measuring ``train_cpu_s`` itself adds them).
     """
 
     policy: nn.Module
@@ -60,6 +65,8 @@ class TrainResult:
     policy_path: Path
     train_cpu_s: float | None = None
     batched_policy: nn.Module | None = None
+    resumed_from: int | None = None
+    prior_cpu_s: float = 0.0
 
 
 # --------------------------------------------------------------------------- data
@@ -175,7 +182,10 @@ def load_policy(path: Path, cfg: Config | None = None) -> tuple[TensorDictModule
         ``(policy, norm_state)``: the actor in eval mode, and the ``RunningNorm`` state to
         load into the evaluation env's controller wrapper (then freeze it).
     """
-    blob = torch.load(Path(path), weights_only=True)
+    try:
+        blob = load_tensors(Path(path))
+    except UnreadableFile as exc:
+        raise ValueError(f"{exc}; retrain the job or copy its policy.pt again") from None
     if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
         found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         raise ValueError(
@@ -388,6 +398,47 @@ def atomic_save(obj: Any, path: Path, *, keep_previous: bool = False) -> None:
             os.replace(path, previous_checkpoint(path))
 
 
+class UnreadableFile(ValueError):
+    """A ``policy.pt`` or ``checkpoint.pt`` torch cannot read; the message names the file."""
+
+    def __init__(self, path: Path, reason: str):
+        self.path, self.reason = Path(path), reason
+        super().__init__(f"{path} cannot be read ({reason})")
+
+
+def _unreadable_reason(exc: BaseException) -> str:
+    """Why torch could not read a file, in our words: torch's own message of a file of
+    other objects than tensors advises ``weights_only=False``, which would run the file's
+    code (unsafe) and is never what a damaged file needs."""
+    import pickle
+
+    text = str(exc)
+    if isinstance(exc, PermissionError):
+        return "permission denied"
+    if isinstance(exc, pickle.UnpicklingError) or "weights_only" in text:
+        return "damaged, or not a file of tensors written by cps_bench"
+    if isinstance(exc, EOFError) or not text.strip():
+        return "empty or cut short"
+    if "zip archive" in text or "central directory" in text or isinstance(exc, OSError):
+        return "cut short or damaged: not a complete torch file"
+    return f"{type(exc).__name__}: {text.splitlines()[0][:100]}"
+
+
+def load_tensors(path: Path) -> Any:
+    """``torch.load(path, weights_only=True)``; an unreadable file raises
+    :class:`UnreadableFile` (torch's warnings and advice left out)."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(Path(path), weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # truncated or corrupt: torch raises several kinds
+        raise UnreadableFile(path, _unreadable_reason(exc)) from exc
+
+
 class CheckpointError(ConfigError):
     """``train.resume=true`` found no readable checkpoint; the message names the file."""
 
@@ -397,18 +448,17 @@ class CheckpointError(ConfigError):
 
 def _read_checkpoint(path: Path) -> dict:
     try:
-        return torch.load(path, weights_only=True)
-    except Exception as exc:  # truncated or corrupt: torch raises several kinds
-        first = (str(exc).splitlines() or [""])[0][:120]
-        raise CheckpointError(path, f"{type(exc).__name__}: {first}") from exc
+        return load_tensors(path)
+    except UnreadableFile as exc:
+        raise CheckpointError(path, exc.reason) from exc
 
 
-def load_checkpoint(path: Path, cfg: Config) -> dict | None:
+def load_checkpoint(path: Path, cfg: Config, *, warn: bool = True) -> dict | None:
     """The checkpoint of ``path`` if ``train.resume`` is set and it exists, else None.
 
-    A latest checkpoint that cannot be read falls back, with a warning, to the one kept
-    before it; when there is none (or it is unreadable too) a :class:`CheckpointError`
-    names the file.
+    A latest checkpoint that cannot be read falls back, with a warning (unless not
+    ``warn``), to the one kept before it; when there is none (or it is unreadable too) a
+    :class:`CheckpointError` names the file.
     """
     path = Path(path)
     prev = previous_checkpoint(path)
@@ -419,7 +469,8 @@ def load_checkpoint(path: Path, cfg: Config) -> dict | None:
     except CheckpointError as exc:
         if not path.exists() or not prev.exists():
             raise
-        print(f"warning: {exc}; resuming from {prev}", file=sys.stderr, flush=True)
+        if warn:
+            print(f"warning: {exc}; resuming from {prev}", file=sys.stderr, flush=True)
         ckpt = _read_checkpoint(prev)
     if ckpt.get("algo") != cfg.algo.name:
         raise ValueError(f"{path} is a {ckpt.get('algo')!r} checkpoint, not {cfg.algo.name!r}")

@@ -20,7 +20,12 @@ stream and ends bit-identical to the uninterrupted run:
   episode return so far and the noise state the policy keeps there) and its trajectory
   counter;
 * the global RNGs (python, numpy, torch), the counters, the curves and the episode
-  statistics accumulated since the last logged point.
+  statistics accumulated since the last logged point;
+* the training time and CPU seconds spent up to it (``"spent"``, over every segment of a
+  resumed run), so a resumed run's ``train_time_s`` and ``train_cpu_s`` count the segments
+  before a kill too (not part of what the next iteration depends on).
+
+A resumed run prints the frame it continues from.
 
 A checkpoint of another format (written by an older version) stops the run with one line
 (:class:`~cps_bench.agents.common.CheckpointError`).
@@ -36,6 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+import psutil
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
@@ -128,6 +134,40 @@ class LoopState:
         state = cls(Curves(tracker, ckpt["curves"]), ckpt["iteration"], ckpt["frames"])
         state.stats.load_state_dict(ckpt["stats"])
         return state
+
+
+class Spent:
+    """Training time and CPU seconds over the segments of a run: those before the checkpoint
+    resumed from (``ckpt["spent"]``) plus this process's since :meth:`start`."""
+
+    def __init__(self, ckpt: dict | None):
+        prior = (ckpt or {}).get("spent") or {}
+        self.prior_s = float(prior.get("train_time_s", 0.0))
+        self.prior_cpu_s = float(prior.get("train_cpu_s", 0.0))
+        self.start()
+
+    def start(self) -> None:
+        self.t0, self.cpu0 = time.perf_counter(), _process_cpu_s()
+
+    def now(self) -> dict[str, float]:
+        """``{"train_time_s", "train_cpu_s"}`` up to now: what a checkpoint stores."""
+        return {
+            "train_time_s": self.prior_s + time.perf_counter() - self.t0,
+            "train_cpu_s": self.prior_cpu_s + _process_cpu_s() - self.cpu0,
+        }
+
+
+def _process_cpu_s() -> float:
+    t = psutil.Process().cpu_times()
+    return t.user + t.system
+
+
+def say_resumed(path: Path, frames: int, total: int, iteration: int) -> None:
+    """The line of a resumed run: which checkpoint, from which frame."""
+    print(
+        f"[cps_bench] resuming from {path} at frame {frames} of {total} (iteration {iteration})",
+        flush=True,
+    )
 
 
 # --------------------------------------------------------------------------- RNGs, collector
@@ -225,9 +265,12 @@ class CheckpointClock:
         return True
 
 
-def save_checkpoint(path: Path, algo: Algorithm, state: LoopState, env, collector) -> None:
+def save_checkpoint(
+    path: Path, algo: Algorithm, state: LoopState, env, collector, spent: Spent | None = None
+) -> None:
     """Write the checkpoint of the run as it is now (see the module docstring)."""
     ckpt = {
+        "spent": spent.now() if spent is not None else {},
         "format": CHECKPOINT_FORMAT,
         "algo": algo.name,
         "iteration": state.iteration,
@@ -286,26 +329,30 @@ def train_loop(
         collector = make_collector(env, algo.policy, cfg.algo.frames_per_batch, remaining)
     if ckpt is not None:
         resume(ckpt, algo, env, collector)
+        say_resumed(path, state.frames, cfg.train.total_frames, state.iteration)
     bar = Progress(cfg, initial=state.frames, desc=f"{algo.name}/{cfg.controller.name}")
     state.rate = Rate()
-    t0 = time.perf_counter()
+    spent = Spent(ckpt)
     clock = CheckpointClock(cfg.train.checkpoint_every, cfg.train.checkpoint_interval_s)
     try:
         with CPUMonitor() as mon:
             for data in collector if collector is not None else ():
                 iterate(algo, state, data, bar)
                 if clock.due(state.iteration):
-                    save_checkpoint(path, algo, state, env, collector)
+                    save_checkpoint(path, algo, state, env, collector, spent)
                     state.curves.flush()
-        train_time = time.perf_counter() - t0
+        train_time = spent.now()["train_time_s"]
         if collector is not None or ckpt is None:  # (a finished run resumed keeps its own)
-            save_checkpoint(path, algo, state, env, collector)
+            save_checkpoint(path, algo, state, env, collector, spent)
     finally:
         if collector is not None:
             collector.shutdown()
         bar.close()
     state.curves.flush()
-    return finish(cfg, algo, state, job_dir, train_time, mon.mean_pct)
+    result = finish(cfg, algo, state, job_dir, train_time, mon.mean_pct)
+    if ckpt is not None:
+        result.resumed_from, result.prior_cpu_s = int(ckpt["frames"]), spent.prior_cpu_s
+    return result
 
 
 def iterate(algo: Algorithm, state: LoopState, data: TensorDictBase, bar) -> None:
@@ -411,30 +458,34 @@ def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> lis
         collector = make_collector(env, algo.policy, S * fpb, S * remaining)
     if ckpt is not None:
         resume(ckpt, algo, env, collector)
+        say_resumed(path, loops[0].frames, cfg.train.total_frames, loops[0].iteration)
     desc = f"{algo.name}/{cfg.controller.name} x{S} seeds"
     bar = Progress(cfg, initial=loops[0].frames, desc=desc)
     for st in loops:
         st.rate = Rate()
-    t0 = time.perf_counter()
+    spent = Spent(ckpt)
     clock = CheckpointClock(cfg.train.checkpoint_every, cfg.train.checkpoint_interval_s)
     try:
         with CPUMonitor() as mon:
             for data in collector if collector is not None else ():
                 iterate_set(algo, loops, data, bar)
                 if clock.due(loops[0].iteration):
-                    save_set_checkpoint(path, run.seeds, algo, loops, env, collector)
+                    save_set_checkpoint(path, run.seeds, algo, loops, env, collector, spent)
                     for st in loops:
                         st.curves.flush()
-        train_time = time.perf_counter() - t0
+        train_time = spent.now()["train_time_s"]
         if collector is not None or ckpt is None:
-            save_set_checkpoint(path, run.seeds, algo, loops, env, collector)
+            save_set_checkpoint(path, run.seeds, algo, loops, env, collector, spent)
     finally:
         if collector is not None:
             collector.shutdown()
         bar.close()
     for st in loops:
         st.curves.flush()
-    return finish_set(cfg, algo, loops, run, train_time, mon)
+    results = finish_set(cfg, algo, loops, run, train_time, mon, spent.prior_cpu_s)
+    for r in results if ckpt is not None else ():
+        r.resumed_from = int(ckpt["loops"][0]["frames"])
+    return results
 
 
 def iterate_set(algo, loops: list[LoopState], data: TensorDictBase, bar) -> None:
@@ -463,10 +514,13 @@ def iterate_set(algo, loops: list[LoopState], data: TensorDictBase, bar) -> None
     bar.update(n, ret)
 
 
-def save_set_checkpoint(path: Path, seeds, algo, loops: list[LoopState], env, collector) -> None:
+def save_set_checkpoint(
+    path: Path, seeds, algo, loops: list[LoopState], env, collector, spent: Spent | None = None
+) -> None:
     """The set's checkpoint: as :func:`save_checkpoint`, with every seed's counters, curves
-    and statistics (``"loops"``) and the seeds."""
+    and statistics (``"loops"``) and the seeds; ``"spent"`` is the set's."""
     ckpt = {
+        "spent": spent.now() if spent is not None else {},
         "format": CHECKPOINT_FORMAT,
         "algo": algo.name,
         "seeds": list(seeds),
@@ -487,11 +541,12 @@ def save_set_checkpoint(path: Path, seeds, algo, loops: list[LoopState], env, co
     atomic_save(ckpt, path, keep_previous=True)
 
 
-def finish_set(cfg, algo, loops: list[LoopState], run: SeedSet, train_time, mon):
+def finish_set(cfg, algo, loops: list[LoopState], run: SeedSet, train_time, mon, prior_cpu_s=0.0):
     """Per seed: its deterministic actor, ``policy.pt`` and :class:`TrainResult`.
 
     ``train_time_s`` and ``train_cpu_s`` are the set's divided by S (each seed's share of
-    the one process); ``cpu_pct`` is the set's (a utilisation, the same for every share).
+    the one process; ``prior_cpu_s``: the set's CPU seconds before the checkpoint resumed
+    from); ``cpu_pct`` is the set's (a utilisation, the same for every share).
     ``batched_policy`` (the same module on every result) is the stacked deterministic
     policy: it reads a group-major ``"observation"`` ``[S*E, d]`` and writes ``"action"``.
     """
@@ -509,7 +564,8 @@ def finish_set(cfg, algo, loops: list[LoopState], run: SeedSet, train_time, mon)
         )  # fmt: skip
         res = TrainResult(
             policy, norms[k], loops[k].frames, train_time / S, mon.mean_pct,
-            loops[k].curves.as_dict(), path, train_cpu_s=mon.cpu_s / S, batched_policy=batched,
+            loops[k].curves.as_dict(), path, train_cpu_s=(mon.cpu_s + prior_cpu_s) / S,
+            batched_policy=batched,
         )  # fmt: skip
         out.append(res)
     return out
