@@ -36,21 +36,22 @@ def temp_path(path: Path) -> Path:
 
 
 def is_temp(path: Path) -> bool:
-    """Whether ``path`` is a temporary file of :func:`temp_path` (left by a killed writer)."""
-    return path.name.startswith(".") and path.name.endswith(TMP_SUFFIX)
+    """Whether ``path`` is a temporary file (left by a killed writer): ``*.tmp``."""
+    return path.name.endswith(TMP_SUFFIX)
 
 
 @contextlib.contextmanager
-def replacing(path: Path | str) -> Iterator[Path]:
+def replacing(path: Path | str, tmp: Path | None = None) -> Iterator[Path]:
     """Yield a temporary path to write ``path``'s new content to; rename it onto ``path``
     when the block ends, remove it when the block raises.
 
-    An ``OSError`` of a full or read-only disk becomes a :class:`WriteError` naming
-    ``path``; other errors pass unchanged.
+    ``tmp``: the temporary path (default :func:`temp_path`), for writers whose output
+    depends on the file's name. An ``OSError`` of a full or read-only disk becomes a
+    :class:`WriteError` naming ``path``; other errors pass unchanged.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_path(path)
+    tmp = temp_path(path) if tmp is None else Path(tmp)
     try:
         yield tmp
         os.replace(tmp, path)

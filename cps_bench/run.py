@@ -387,7 +387,7 @@ def crashed(job_dir: Path, job_num: int, exc: BaseException, members=None) -> fl
 
 
 def set_job(
-    dcfg: DictConfig, job_dir: Path, job_num: int, parent: str | None, sweep_dir: Path
+    dcfg: DictConfig, job_dir: Path, job_num: int, parent: str | None, sweep_dir: Path | None = None
 ) -> float:
     """A seed set in a multirun: the seeds that FINISHED before are skipped, never fatal."""
     todo = seedset.unfinished_seeds(dcfg, job_dir, parent)
@@ -402,7 +402,11 @@ def set_job(
     try:
         with sigterm_as_exit():
             rows = seedset.execute_set(
-                dcfg, job_dir, parent=parent, only=todo, key=f"hydra.sweep.dir={sweep_dir}"
+                dcfg,
+                job_dir,
+                parent=parent,
+                only=todo,
+                key=f"hydra.sweep.dir={sweep_dir or job_dir.parent}",
             )
     except SystemExit:
         raise

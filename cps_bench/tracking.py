@@ -134,8 +134,14 @@ def _client(uri: str) -> MlflowClient:
     db = _sqlite_path(uri)
     if db is None or uri in _READY:
         return MlflowClient(tracking_uri=uri)
+    store_log = logging.getLogger("mlflow.store.db.utils")  # "Creating initial ... tables"
+    level = store_log.level
     with store_lock(db):
-        client = MlflowClient(tracking_uri=uri)  # opens the store: tables, migrations
+        store_log.setLevel(logging.WARNING)
+        try:
+            client = MlflowClient(tracking_uri=uri)  # opens the store: tables, migrations
+        finally:
+            store_log.setLevel(level)
         _READY.add(uri)
     return client
 

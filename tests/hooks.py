@@ -37,3 +37,29 @@ class CrashJob(Callback):
 
         if self._original is not None:
             evaluate.evaluate, self._original = self._original, None
+
+
+class FillDisk(Callback):
+    """The job's disk fills up as it writes ``eval/trajectories.csv``: a ballast file next to
+    the job's folder takes all but ``leave_kb`` of the free space first (a real full disk:
+    the folder must be on a small file system, e.g. a tmpfs)."""
+
+    def __init__(self, leave_kb: int = 16) -> None:
+        self.leave = int(leave_kb) * 1024
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        import shutil
+        from pathlib import Path
+
+        import cps_bench.evaluate as evaluate
+
+        original = evaluate.write_trajectories
+        ballast = Path(str(config.hydra.runtime.output_dir)).parent / "ballast.bin"
+
+        def fill_then_write(result, out_dir):
+            free = shutil.disk_usage(out_dir).free
+            with ballast.open("wb") as f:
+                f.write(b"\0" * max(0, free - self.leave))
+            return original(result, out_dir)
+
+        evaluate.write_trajectories = fill_then_write

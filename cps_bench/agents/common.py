@@ -386,7 +386,8 @@ def atomic_save(obj: Any, path: Path, *, keep_previous: bool = False) -> None:
     so a latest checkpoint that turns out unreadable still has one to fall back on.
     """
     path = Path(path)
-    with atomic.replacing(path) as tmp:
+    # torch names the zip's folder after the file: "<name>.tmp" keeps it "<name>/" (the bytes)
+    with atomic.replacing(path, path.with_name(path.name + ".tmp")) as tmp:
         try:
             torch.save(obj, tmp)
         except RuntimeError as exc:  # torch's writer does not say why a write failed
