@@ -193,8 +193,9 @@ def test_multirun_expansion():
 
 
 @pytest.mark.slow
-def test_sigterm_marks_run_failed(tmp_path):
-    """A job terminated from outside (a launcher's timeout) leaves its run FAILED, not RUNNING."""
+def test_sigterm_marks_run_killed(tmp_path):
+    """A job terminated from outside (a launcher's timeout) ends its run KILLED (MLflow's
+    status for a run stopped from outside), not RUNNING, in one line, exit status 2."""
     import signal
     import time
 
@@ -224,8 +225,11 @@ def test_sigterm_marks_run_failed(tmp_path):
             break
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=60)
-    assert proc.returncode == 128 + signal.SIGTERM  # exit status 143: ended by the signal
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2, out[-2000:]
+    errors = [ln for ln in out.splitlines() if ln.startswith("error: ")]
+    assert len(errors) == 1 and errors[0].startswith("error: interrupted by SIGTERM: ")
+    assert "Traceback" not in out
     client = MlflowClient(uri)
     runs = client.search_runs([client.get_experiment_by_name("cps_bench").experiment_id])
-    assert [r.info.status for r in runs] == ["FAILED"]
+    assert [r.info.status for r in runs] == ["KILLED"]

@@ -98,4 +98,5 @@ def test_cli_corrupt_checkpoint_is_one_line_exit_2(tmp_path):
 
     client = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
     runs = [r for e in client.search_experiments() for r in client.search_runs([e.experiment_id])]
-    assert runs and all(r.info.status == "FAILED" for r in runs)  # none left RUNNING
+    assert runs == []  # the checkpoint is read before any run is created (none left RUNNING)
+    assert not (job / "job.json").exists()  # nor a RUNNING state

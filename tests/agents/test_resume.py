@@ -145,3 +145,27 @@ def test_older_checkpoint_format_is_one_clear_error(tmp_path):
     assert "\n" not in msg
     assert msg.startswith("train.resume=True is not allowed: ")
     assert "checkpoint format 1, this version resumes format 2 only" in msg
+
+
+def test_resumed_run_counts_the_time_before_the_kill(tmp_path, kill_after, capsys):
+    """The checkpoint carries the training time and CPU seconds spent up to it: the resumed
+    run's ``train_time_s`` adds them (``prior_cpu_s`` for the caller's CPU count), and it
+    says the frame it continues from."""
+    cfg = _cfg("ppo")
+    kill_after(2)
+    with pytest.raises(Killed):
+        train(cfg, job_dir=tmp_path / "cut")
+    path = tmp_path / "cut" / "checkpoint.pt"
+    ckpt = torch.load(path, weights_only=True)
+    spent = ckpt["spent"]
+    assert spent["train_time_s"] > 0 and spent["train_cpu_s"] >= 0
+    capsys.readouterr()
+    resumed = train(_cfg("ppo", "train.resume=true"), job_dir=tmp_path / "cut")
+    assert capsys.readouterr().out.startswith(
+        f"[cps_bench] resuming from {path} at frame {ckpt['frames']} of {cfg.train.total_frames}"
+    )
+    assert resumed.resumed_from == ckpt["frames"]
+    assert resumed.prior_cpu_s == spent["train_cpu_s"]
+    assert resumed.train_time_s > spent["train_time_s"]
+    end = torch.load(path, weights_only=True)["spent"]  # the final checkpoint: the whole run
+    assert end["train_time_s"] == pytest.approx(resumed.train_time_s, abs=0.5)
