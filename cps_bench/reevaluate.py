@@ -244,10 +244,27 @@ def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None,
 
 
 def cli(argv: list[str] | None = None) -> None:
-    """The command line; bad input ends in one ``error: ...`` line and exit status 2."""
+    """The command line; bad input and faults (an unreadable policy.pt, a full disk, SIGINT
+    or SIGTERM: the run KILLED) end in one ``error: ...`` line and exit status 2."""
+    from cps_bench import faults
+
+    out = None
     try:
-        job_dir, overrides, out = parse_args(sys.argv[1:] if argv is None else argv)
-        reevaluate(job_dir, overrides, out, say=lambda m: print(m, flush=True))
+        with faults.signals_raise():
+            job_dir, overrides, out = parse_args(sys.argv[1:] if argv is None else argv)
+            reevaluate(job_dir, overrides, out, say=lambda m: print(m, flush=True))
     except ReevalError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(faults.EXIT_FAULT)
+    except BaseException as exc:
+        if faults.is_interrupt(exc):
+            line = (
+                f"interrupted by {faults.signal_name(exc)}: the evaluation stopped, its run KILLED"
+            )
+        elif (err := faults.storage_error(exc)) is not None:
+            line = f"{faults.describe(err)}: the evaluation stopped, its run FAILED"
+        else:
+            raise
+        where = f"; kept in {out}: {', '.join(faults.kept(out)) or 'nothing'}" if out else ""
+        print(f"error: {line}{where}", file=sys.stderr, flush=True)
+        sys.exit(faults.EXIT_FAULT)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from cps_bench import jobs, tracking, traj_summary
+from cps_bench import atomic, jobs, tracking, traj_summary
 
 
 def _kpi_metrics(job_dir: Path) -> tuple[dict[str, float], dict]:
@@ -56,7 +56,8 @@ def _artifacts(job_dir: Path) -> list[tuple[Path, str | None, str]]:
     items = []
     for sub, folder in (("eval", "eval"), ("plots", "plots"), (".hydra", "config")):
         for f in sorted((job_dir / sub).glob("*")) if (job_dir / sub).is_dir() else []:
-            if not f.name.endswith(traj_summary.SUFFIX):  # the report's cache: not logged
+            # the report's cache and a killed writer's temporary files: not logged
+            if not f.name.endswith(traj_summary.SUFFIX) and not atomic.is_temp(f):
                 items.append((f, folder, f"{folder}/{f.name}"))
     if (job_dir / "train" / "curves.csv").is_file():
         items.append((job_dir / "train" / "curves.csv", "train", "train/curves.csv"))
