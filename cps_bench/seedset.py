@@ -285,14 +285,6 @@ def set_name(members: list[Member]) -> str:
 # --------------------------------------------------------------------------- sweeps
 
 
-def fail_members(dcfg: DictConfig, job_dir: Path, seeds: list[int], error: str) -> None:
-    """Mark the members of a crashed set that were running as ``FAILED`` (their runs are)."""
-    for seed in seeds:
-        d = job_dir / MEMBER_DIR.format(int(seed))
-        if (jobs.read_state(d) or {}).get("status") == "RUNNING":
-            jobs.write_state(d, status="FAILED", ended=time.time(), error=error)
-
-
 def unfinished_seeds(dcfg: DictConfig, job_dir: Path, parent: str | None) -> list[int]:
     """The seeds of the set whose run has not FINISHED before in this sweep (all, first time)."""
     from cps_bench.run import finished_before

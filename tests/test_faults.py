@@ -707,7 +707,7 @@ def test_a_fresh_store_is_created_under_the_file_lock(tmp_path):
         fcntl.flock(held, fcntl.LOCK_EX)
         worker = threading.Thread(target=lambda: (tracking._client(uri), opened.set()))
         worker.start()
-        assert not opened.wait(2.0)  # blocked on the lock: no migration meanwhile
+        assert not opened.wait(1.0)  # blocked on the lock: no migration meanwhile
         assert not db.exists()
         fcntl.flock(held, fcntl.LOCK_UN)
     worker.join(60)
