@@ -34,6 +34,7 @@ import torch
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
+from cps_bench import atomic
 from cps_bench.config import ConfigError, to_object
 
 TRAINING_KPIS = ("train_time_s", "train_cpu_s", "cpu_pct")
@@ -181,10 +182,9 @@ def default_out(name: str) -> Path:
 
 def _write_job_files(out_dir: Path, dcfg: DictConfig, overrides: list[str], source: dict) -> None:
     hydra_dir = out_dir / ".hydra"
-    hydra_dir.mkdir(parents=True, exist_ok=True)
-    (hydra_dir / "config.yaml").write_text(OmegaConf.to_yaml(dcfg, resolve=True))
-    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
-    (out_dir / "source.json").write_text(json.dumps(source, indent=2) + "\n")
+    atomic.write_text(hydra_dir / "config.yaml", OmegaConf.to_yaml(dcfg, resolve=True))
+    atomic.write_text(hydra_dir / "overrides.yaml", yaml.safe_dump(overrides))
+    atomic.write_text(out_dir / "source.json", json.dumps(source, indent=2) + "\n")
 
 
 def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None, say=print) -> Path:
@@ -211,7 +211,8 @@ def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None,
     }
     _write_job_files(out_dir, dcfg, [*original, *overrides], source)
     if policy is not None:
-        shutil.copy2(job_dir / "policy.pt", out_dir / "policy.pt")
+        with atomic.replacing(out_dir / "policy.pt") as tmp:
+            shutil.copy2(job_dir / "policy.pt", tmp)
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     say(
@@ -243,10 +244,27 @@ def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None,
 
 
 def cli(argv: list[str] | None = None) -> None:
-    """The command line; bad input ends in one ``error: ...`` line and exit status 2."""
+    """The command line; bad input and faults (an unreadable policy.pt, a full disk, SIGINT
+    or SIGTERM: the run KILLED) end in one ``error: ...`` line and exit status 2."""
+    from cps_bench import faults
+
+    out = None
     try:
-        job_dir, overrides, out = parse_args(sys.argv[1:] if argv is None else argv)
-        reevaluate(job_dir, overrides, out, say=lambda m: print(m, flush=True))
+        with faults.signals_raise():
+            job_dir, overrides, out = parse_args(sys.argv[1:] if argv is None else argv)
+            reevaluate(job_dir, overrides, out, say=lambda m: print(m, flush=True))
     except ReevalError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(faults.EXIT_FAULT)
+    except BaseException as exc:
+        if faults.is_interrupt(exc):
+            line = (
+                f"interrupted by {faults.signal_name(exc)}: the evaluation stopped, its run KILLED"
+            )
+        elif (err := faults.storage_error(exc)) is not None:
+            line = f"{faults.describe(err)}: the evaluation stopped, its run FAILED"
+        else:
+            raise
+        where = f"; kept in {out}: {', '.join(faults.kept(out)) or 'nothing'}" if out else ""
+        print(f"error: {line}{where}", file=sys.stderr, flush=True)
+        sys.exit(faults.EXIT_FAULT)

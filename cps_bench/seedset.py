@@ -30,7 +30,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
-from cps_bench import jobs
+from cps_bench import atomic, jobs
 from cps_bench.config import Config, to_object
 from cps_bench.envs.draws import seed_everything
 
@@ -80,17 +80,15 @@ def members_of(dcfg: DictConfig, job_dir: Path) -> list[Member]:
 def write_member_hydra(set_dir: Path, member: Member) -> None:
     """``<member>/.hydra/``: the config and overrides of the single-seed job of its seed."""
     src, dst = set_dir / ".hydra", member.job_dir / ".hydra"
-    dst.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(member.dcfg, dst / "config.yaml")
+    atomic.write_text(dst / "config.yaml", OmegaConf.to_yaml(member.dcfg))
     overrides: list[str] = []
     if (src / "overrides.yaml").is_file():
         loaded = OmegaConf.load(src / "overrides.yaml")
         overrides = [str(o) for o in loaded] if isinstance(loaded, ListConfig) else []
-    OmegaConf.save(
-        OmegaConf.create(member_overrides(overrides, member.seed)), dst / "overrides.yaml"
-    )
+    text = OmegaConf.to_yaml(OmegaConf.create(member_overrides(overrides, member.seed)))
+    atomic.write_text(dst / "overrides.yaml", text)
     if (src / "hydra.yaml").is_file():
-        (dst / "hydra.yaml").write_bytes((src / "hydra.yaml").read_bytes())
+        atomic.write_bytes(dst / "hydra.yaml", (src / "hydra.yaml").read_bytes())
 
 
 def is_set(dcfg: DictConfig) -> bool:
@@ -164,8 +162,33 @@ def evaluate_members(members: list[Member], trained: list) -> list:
 # --------------------------------------------------------------------------- the set job
 
 
-def start_members(members: list[Member], set_dir: Path, parent: str | None, stack) -> list:
-    """Member dirs, ``RUNNING`` states and one open tracker (MLflow run) per member."""
+def check_start(members: list[Member], set_dir: Path, key: str) -> dict[int, str | None]:
+    """What a set checks before its work (:func:`cps_bench.run.start_job` for a set): the
+    set's storage, each seed's folder left RUNNING by a dead process, the set's checkpoint.
+    Returns the MLflow run each seed continues (``train.resume=true``), or None."""
+    from cps_bench.agents.common import CheckpointError, load_checkpoint
+    from cps_bench.agents.loop import CHECKPOINT, check_format
+    from cps_bench.run import _uri, check_storage, say
+
+    cfg, seeds = members[0].cfg, [m.seed for m in members]
+    check_storage(cfg, set_dir, key, seeds=len(seeds))
+    uri = _uri(cfg) if cfg.tracking.enabled else None
+    runs = {m.seed: jobs.take_over(m.job_dir, uri, key, say) for m in members}
+    if cfg.train.resume and cfg.algo.name != "none":
+        path = set_dir / "train" / CHECKPOINT
+        ckpt = load_checkpoint(path, cfg, warn=False)
+        if ckpt is not None:
+            check_format(ckpt, path)
+            if ckpt.get("seeds") != seeds:
+                raise CheckpointError(path, f"it holds seeds {ckpt.get('seeds')}, not {seeds}")
+    return runs if cfg.train.resume and cfg.tracking.enabled else {}
+
+
+def start_members(
+    members: list[Member], set_dir: Path, parent: str | None, stack, resume: dict | None = None
+) -> list:
+    """Member dirs, ``RUNNING`` states and one open tracker (MLflow run) per member
+    (``resume``: the run each seed continues)."""
     from cps_bench import tracking
     from cps_bench.run import job_tags
 
@@ -176,11 +199,12 @@ def start_members(members: list[Member], set_dir: Path, parent: str | None, stac
         jobs.write_state(m.job_dir, status="RUNNING", name=m.name, config_hash=m.chash,
                          started=time.time(), uri=uri, experiment=m.cfg.tracking.experiment,
                          parent_run_id=parent, seed_set=str(set_dir),
-                         **jobs.process_identity())  # fmt: skip
+                         **jobs.process_identity(), **jobs.CLEARED)  # fmt: skip
         params = tracking.flatten(OmegaConf.to_container(m.dcfg, resolve=True))
         tr = tracking.Tracker(uri, m.cfg.tracking.experiment, m.name, params=params,
                               tags={**job_tags(m.cfg, m.job_dir, m.chash), "seed_set": set_dir.name},
-                              parent_run_id=parent, enabled=m.cfg.tracking.enabled)  # fmt: skip
+                              parent_run_id=parent, enabled=m.cfg.tracking.enabled,
+                              resume_run_id=(resume or {}).get(m.seed))  # fmt: skip
         stack.enter_context(tr)
         jobs.write_state(m.job_dir, run_id=tr.run_id)
         trackers.append(tr)
@@ -188,10 +212,11 @@ def start_members(members: list[Member], set_dir: Path, parent: str | None, stac
 
 
 def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
-                only: list[int] | None = None) -> list[dict]:  # fmt: skip
+                only: list[int] | None = None, key: str | None = None) -> list[dict]:  # fmt: skip
     """Run the seed set ``dcfg`` into ``job_dir`` (the seeds in ``only``, default all).
 
-    Returns the ``all`` KPI row of every member run.
+    Returns the ``all`` KPI row of every member run. Before any work it checks
+    :func:`check_start` (``key``: the setting naming the job's folder, for its errors).
     """
     import torch
 
@@ -200,6 +225,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
     torch.set_num_threads(to_object(dcfg).threads)
     every = members_of(dcfg, job_dir)
     members = [m for m in every if only is None or m.seed in only]
+    resume = check_start(members, job_dir, key or f"hydra.run.dir={job_dir}")
     t_job = time.perf_counter()
     names = [m.job_dir.name for m in every]
     jobs.write_state(job_dir, status="RUNNING", name=set_name(members), members=names,
@@ -207,7 +233,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
                      **jobs.process_identity())  # fmt: skip
     say(f"[cps_bench] seed set {set_name(members)} ({len(members)} seeds) -> {job_dir}")
     with contextlib.ExitStack() as stack:
-        trackers = start_members(members, job_dir, parent, stack)
+        trackers = start_members(members, job_dir, parent, stack, resume)
         trained = train_members(members, trackers, job_dir)
         t_eval = time.perf_counter()
         evs = evaluate_members(members, trained)
@@ -244,7 +270,7 @@ def finish_members(members, trackers, trained, evs, *, wall: float, eval_s: floa
             "set_eval_time_s": eval_s,
             "set_seeds": n,
         }
-        (m.job_dir / "timing.json").write_text(json.dumps(timing, indent=2))
+        atomic.write_text(m.job_dir / "timing.json", json.dumps(timing, indent=2))
         _finish_state(m.job_dir, tr, ev.all_row, wall / n)
 
 
@@ -257,14 +283,6 @@ def set_name(members: list[Member]) -> str:
 
 
 # --------------------------------------------------------------------------- sweeps
-
-
-def fail_members(dcfg: DictConfig, job_dir: Path, seeds: list[int], error: str) -> None:
-    """Mark the members of a crashed set that were running as ``FAILED`` (their runs are)."""
-    for seed in seeds:
-        d = job_dir / MEMBER_DIR.format(int(seed))
-        if (jobs.read_state(d) or {}).get("status") == "RUNNING":
-            jobs.write_state(d, status="FAILED", ended=time.time(), error=error)
 
 
 def unfinished_seeds(dcfg: DictConfig, job_dir: Path, parent: str | None) -> list[int]:
