@@ -13,6 +13,7 @@ hydra:
       - {controller: "${cps_bench.choices:controller,tunable}", algo: "${cps_bench.choices:algo,trains}", reward: lya, seed: "0,1,2,3,4"}
       - {controller: "${cps_bench.choices:controller,tunable}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
+      - {controller: "${cps_bench.choices:controller,tunable}", controller.tuning: tuned, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/learning/${now:%Y-%m-%d_%H-%M-%S}
 

@@ -39,6 +39,9 @@ hydra:
       - {controller: "${cps_bench.choices:controller,tunable}", algo: ddpg, algo.critic: actor_obs, algo.obs_norm: stored, reward: "${cps_bench.choices:reward}", seed: "0,1,2,3,4"}
       - {controller: "${cps_bench.choices:controller}", algo: none, seed: "0,1,2,3,4"}
       - {controller: pid, controller.tuning: simc, algo: none, seed: "0,1,2,3,4"}
+      # the tuned constants and the clock canary: on this task the canary should find a leak
+      - {controller: "${cps_bench.choices:controller,tunable}", controller.tuning: tuned, algo: none, seed: "0,1,2,3,4"}
+      - {controller: mpc, controller.tuning: clock, algo: none, seed: "0,1,2,3,4"}
   sweep:
     dir: multirun/paper_literal/${now:%Y-%m-%d_%H-%M-%S}
 
