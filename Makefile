@@ -8,8 +8,9 @@ export PYTHONHASHSEED := 0
 .DEFAULT_GOAL := help
 .PHONY: help venv system-deps test test-ci test-slow test-all lint format bench bench-rl smoke sweep ui clean mutate mutate-sample
 
-help: ## list the targets
-	@grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*?## "}{printf "  \033[36m%-12s\033[0m %s\n", $$1, $$2}'
+help: ## list the targets (coloured on a terminal only)
+	@if [ -t 1 ]; then c='\033[36m'; e='\033[0m'; else c=''; e=''; fi; \
+	grep -E '^[a-zA-Z_.-]+:.*?## ' $(MAKEFILE_LIST) | awk -v c="$$c" -v e="$$e" 'BEGIN{FS=":.*?## "}{printf "  %s%-12s%s %s\n", c, $$1, e, $$2}'
 
 venv: $(VENV) ## create .venv: CPU torch first, then the project (editable) with dev extras
 
@@ -81,8 +82,8 @@ mutate-sample: $(VENV) ## mutation testing of a stratified sample (MUTATE_SAMPLE
 	$(PYTHON) experiments/mutation_sample.py score experiments/results/mutation_sample.txt
 
 UI_PORT ?= 5000
-ui: $(VENV) ## the MLflow UI for mlruns/, opened on the latest sweep's runs with their KPI columns
-	$(PYTHON) -m cps_bench.ui --port $(UI_PORT)
+ui: $(VENV) ## the MLflow UI for mlruns/ (URI=<tracking uri> for another store), at the latest sweep's runs
+	$(PYTHON) -m cps_bench.ui --port $(UI_PORT) $(if $(URI),--uri $(URI))
 
 clean: ## remove caches and Hydra outputs (keeps mlruns/)
 	rm -rf outputs multirun .pytest_cache .ruff_cache

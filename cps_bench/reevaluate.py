@@ -243,15 +243,33 @@ def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None,
     return out_dir
 
 
+USAGE = """usage: cps-bench evaluate <job dir> [key=value ...] [--out DIR]
+
+Evaluate the controller of a finished job again (a trained policy or a fixed baseline),
+under other scenarios, magnitudes, channel or plant parameters, e.g.
+
+  cps-bench evaluate <job dir> 'eval.scenarios=[fdi]' 'eval.heldout=[replay]'
+  cps-bench evaluate <job dir> channel.p_drop=0.3 --out outputs/reeval/p_drop_0.3
+
+The job's own configuration with the overrides on top; the scenarios are chosen by
+eval.scenarios and eval.heldout. Writes a new job directory (default
+outputs/reeval/<date>/<time>_<run name>) and prints its KPIs.
+(python -m cps_bench.evaluate is the same command.)"""
+
+
 def cli(argv: list[str] | None = None) -> None:
     """The command line; bad input and faults (an unreadable policy.pt, a full disk, SIGINT
     or SIGTERM: the run KILLED) end in one ``error: ...`` line and exit status 2."""
     from cps_bench import faults
 
+    args = sys.argv[1:] if argv is None else list(argv)
+    if any(a in ("-h", "--help") for a in args):
+        print(USAGE)
+        sys.exit(0)
     out = None
     try:
         with faults.signals_raise():
-            job_dir, overrides, out = parse_args(sys.argv[1:] if argv is None else argv)
+            job_dir, overrides, out = parse_args(args)
             reevaluate(job_dir, overrides, out, say=lambda m: print(m, flush=True))
     except ReevalError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -31,7 +31,9 @@ policy, ``policy.pt``, curves and evaluation KPIs as the uninterrupted run (bit 
 Budget: ``train.total_frames`` defaults to 96 000 frames (conf/config.yaml), 16 envs; one
 default run takes about 15-30 s on one core (RL-PID/PPO ~15 s, RL-MPC/DDPG ~25 s). Both
 trainers treat the episode's time limit as terminal (``algo.time_limit_terminal``, see
-:func:`cps_bench.agents.common.end_at_time_limit`).
+:func:`cps_bench.agents.common.end_at_time_limit`) only when the critic sees the time (the
+privileged critic, or ``controller.obs_clock=true``); otherwise it is a truncation that
+bootstraps (:func:`cps_bench.agents.privileged.time_limit_terminal`).
 """
 
 from __future__ import annotations

@@ -148,7 +148,7 @@ class MPCWrapper(ControllerWrapper):
     ``x̂ = y_meas`` when the plant's state is its output, else from the Kalman filter's
     estimate (``controller.estimator``). It applies ``u_0*``. A failed or inaccurate solve
     holds ``u_{k-1}`` and is counted in ``fallbacks``. Observation: ``[z (4), w_y, w_Δu
-    (scaled), s_k]``.
+    (scaled)]`` (+ the extended features, + ``s_k`` with ``controller.obs_clock=true``).
 
     Args:
         cfg: MPC parameters (horizons, weights, bounds, solver, estimator).

@@ -116,7 +116,8 @@ class PIDWrapper(ControllerWrapper):
     """RL-PID (docs/model.md, Controllers): the action increments the gains, the PID law acts on ``y_meas``.
 
     ``K_k = clip(K_{k-1} + a_k, K_min, K_max)``, then ``u_k`` from :func:`pid_law`.
-    The observation is ``[z (4, normalised), K_p, K_i, K_d (scaled to [0, 1]), s_k]``.
+    The observation is ``[z (4, normalised), K_p, K_i, K_d (scaled to [0, 1])]`` (+ the extended
+    features with ``controller.obs=extended``, + ``s_k`` with ``controller.obs_clock=true``).
     Gains, integral and derivative state reset per episode; the derivative starts
     from ``e_{-1} = e_0`` (no derivative kick at the first step).
 

@@ -155,7 +155,7 @@ def search_constant(ctx, wrapper, seed: int) -> Tuned:
     """The best constant parameters on run seed ``seed``'s training draws (module docstring):
     a grid of ``controller.search_points`` log-spaced values per driven parameter over its
     box, then ``controller.search_rounds`` finer grids (5 points per parameter, spacing
-    shrinking by 4) around the best."""
+    halving every round) around the best."""
     cfg = ctx.cfg
     key = _key("tuned", cfg, seed)
     if key in _CACHE:

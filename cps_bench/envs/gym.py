@@ -57,7 +57,7 @@ class CPSGymEnv(gymnasium.Env):
     ``u`` it commanded and the ground-truth ``attack`` flag. Stepping on after the end of an
     episode without a reset raises.
 
-    ``interface`` (docs/gym.md):
+    ``interface``:
 
     * ``v1`` (default): the observation normaliser is **fixed**: fitted once per config on
       :data:`CALIB_EPISODES` episodes of the fixed controller (zero action) of the training
