@@ -223,7 +223,7 @@ def _canary_rows(*extra: str) -> list[dict]:
         cfg = load(
             ["controller=mpc", f"controller.tuning={tuning}", "algo=none", "debug=smoke"]
             + ["controller.search_episodes=4", "controller.search_points=3"]
-            + ["eval.episodes=4", "eval.scenarios=[none,dos]", "eval.heldout=[dos_act]"]
+            + ["eval.episodes=4", "eval.scenarios=[none,fdi]", "eval.heldout=[fdi_strong]"]
             + list(extra)
         )
         conf = Configuration(f"mpc_{tuning}", "none", "")
