@@ -82,8 +82,8 @@ mutate-sample: $(VENV) ## mutation testing of a stratified sample (MUTATE_SAMPLE
 	$(PYTHON) experiments/mutation_sample.py score experiments/results/mutation_sample.txt
 
 UI_PORT ?= 5000
-ui: $(VENV) ## the MLflow UI for mlruns/ (URI=<tracking uri> for another store), at the latest sweep's runs
-	$(PYTHON) -m cps_bench.ui --port $(UI_PORT) $(if $(URI),--uri $(URI))
+ui: $(VENV) ## the MLflow UI for mlruns/ (URI=<tracking uri>: another store; EXPERIMENT=paper: the study), at the latest sweep's runs
+	$(PYTHON) -m cps_bench.ui --port $(UI_PORT) $(if $(URI),--uri $(URI)) $(if $(EXPERIMENT),--experiment $(EXPERIMENT))
 
 clean: ## remove caches and Hydra outputs (keeps mlruns/)
 	rm -rf outputs multirun .pytest_cache .ruff_cache

@@ -307,7 +307,7 @@ def disturbance_schema() -> type:
 
 @dataclass
 class DetectorConfig:
-    """Residual attack detector on the measurement path and its response (docs: README "Detection").
+    """Residual attack detector on the measurement path and its response (docs/usage.md, "Detection").
 
     ``threshold`` and ``sigma`` are calibrated per run on attack-free episodes (training
     seeds) for the target false-alarm rate ``far`` (alarm onsets per step); a positive

@@ -5,7 +5,7 @@ strongest baseline of its kind (from ``paired.csv``).
 
     python experiments/headline.py multirun/paper/<stamp>/report [--rewards lya]
 
-Prints a Markdown table (the README's "Results of make sweep" tables are made with it).
+Prints a Markdown table (the tables of docs/results.md and docs/history.md are made with it).
 """
 
 from __future__ import annotations

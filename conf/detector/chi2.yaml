@@ -1,4 +1,4 @@
-# detector=chi2: residual attack detection on the measurement path (README "Detection");
+# detector=chi2: residual attack detection on the measurement path (docs/usage.md "Detection");
 # the other values (far, window, drift, hold, response, ...) are the schema defaults
 defaults:
   - detector_schema

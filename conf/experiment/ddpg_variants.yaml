@@ -1,5 +1,5 @@
 # @package _global_
-# DDPG next to its variants (README "Learning"): plain DDPG (algo.action_l2=0, no pull toward
+# DDPG next to its variants (docs/usage.md "Learning"): plain DDPG (algo.action_l2=0, no pull toward
 # the zero action) and the replay buffer normalised with statistics frozen after warm-up
 # (algo.obs_norm=frozen), RL-PID and RL-MPC with reward=lya, with the fixed starts, seeds 0-4.
 # The default DDPG (action_l2=1, obs_norm=sample) is in experiment=paper / learning.

@@ -1,5 +1,5 @@
 # @package _global_
-# Does learning help? (README "Learning"): RL-PID and RL-MPC x PPO and DDPG with reward=lya
+# Does learning help? (docs/learning.md): RL-PID and RL-MPC x PPO and DDPG with reward=lya
 # and the fixed starts (fixed PID, SIMC PID, fixed MPC), seeds 0-4, 16 evaluation episodes
 # per scenario, at the defaults. experiment=learning_literal is the same in the paper's setup.
 #   python -m cps_bench.run -m experiment=learning hydra/launcher=joblib

@@ -14,7 +14,7 @@ The controllers design with the model linearised at the operating point ``h_op``
 ``u_op = c̄ √h_op``), discretised exactly for a held input:
 ``a = exp(-Ts/τ_op)``, ``b = K_op (1 - a)``, in deviations from ``(h_op, u_op)``. Away from
 ``h_op`` (the start from an empty tank, the reference's other level) the model is wrong in
-gain and speed: that is what the linearisation costs (README, Plants).
+gain and speed: that is what the linearisation costs (docs/plants.md).
 """
 
 from __future__ import annotations
