@@ -29,12 +29,20 @@ METRICS = ("all.mse", "all_heldout.mse")
 
 
 def seed_kpis(sweep: Path, label: str) -> dict[int, dict[str, float]]:
-    """``{seed: {"all.mse": ..}}`` of the seed-set job of ``label`` (``ctrl_algo_reward``)."""
+    """``{seed: {"all.mse": ..}}`` of the seed-set job of ``label`` (``ctrl_algo_reward``) with
+    the manual fixed start (not a tuned constant, the canary or the oracle, whose directories
+    carry the same label)."""
+    from omegaconf import OmegaConf
+
     out: dict[int, dict[str, float]] = {}
     for job in sorted(sweep.glob(f"*_{label}_s*")):
         for seed_dir in sorted(job.glob("seed_*")):
             f = seed_dir / "eval" / "kpis.csv"
-            if not f.exists():
+            cfg_file = seed_dir / ".hydra" / "config.yaml"
+            if not (f.exists() and cfg_file.exists()):
+                continue
+            ctrl = OmegaConf.load(cfg_file).controller
+            if ctrl.get("tuning", "manual") != "manual" or ctrl.get("oracle", False):
                 continue
             rows = {r["scenario"]: r for r in csv.DictReader(f.open(newline=""))}
             out[int(seed_dir.name.split("_")[1])] = {
