@@ -33,7 +33,7 @@ from cps_bench.envs.attacks import Attack
 from cps_bench.envs.channel import CPSChannel
 from cps_bench.envs.detector import make_detector
 from cps_bench.envs.draws import Draws, GroupedDraws
-from cps_bench.envs.plants import Plant, plant_class
+from cps_bench.envs.plants import Plant, nominal_model, plant_class
 from cps_bench.envs.rewards import Reward
 from cps_bench.envs.state import CPSEnv
 from cps_bench.registry import CONTROLLERS
@@ -99,6 +99,10 @@ def make_env(
         num_envs *= len(seeds)
     draws = draws if draws is not None else Draws(cfg.seed if seed is None else seed, dtype=dtype)
     n = cfg.episode.steps
+    # the detector (only with the controller wrapper); an attack that knows it replicates it
+    det = None
+    if controller and cfg.detector.name != "none":
+        det = make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {}))
     plant = plant_class(cfg.plant)(
         cfg.plant,
         cfg.episode,
@@ -118,12 +122,15 @@ def make_env(
             num_envs=num_envs,
             draws=draws,
             groups=_attack_groups(attack_groups, seeds),
+            defender=None if det is None else det.model,
+            model=nominal_model(cfg.plant),
+            u_bounds=(cfg.plant.u_min, cfg.plant.u_max),
         ),
     ]
     # the oracle (controller.oracle=true) commands the plant input without an attack on it
     transforms[1].protect_actuator = controller and bool(cfg.controller.oracle)
-    if controller and cfg.detector.name != "none":
-        transforms.append(make_detector(cfg, num_envs=num_envs, dtype=dtype, **(detector or {})))
+    if det is not None:
+        transforms.append(det)
     if controller:
         transforms.append(make_controller(cfg, num_envs=num_envs, dtype=dtype, seeds=run))
     if reward:

@@ -31,7 +31,7 @@ from cps_bench.registry import (
     REWARDS,
     load_all,
 )
-from cps_bench.scenarios import HELDOUT
+from cps_bench.scenarios import DEFAULT_HELDOUT, HELDOUT
 from cps_bench.schemas import (
     ACTION_MODES,
     CRITICS,
@@ -192,6 +192,13 @@ class AttackConfig:
             self.duration_max,
             f"attack.onset_max + attack.duration_max = {self.onset_max + self.duration_max:g} "
             "runs past the end of the episode (must be <= 1)",
+        )
+        targets = ATTACKS[self.name].meta.get("targets", ("sensor", "actuator"))  # types_for
+        check(
+            self.target in targets,
+            "attack.target",
+            self.target,
+            f"attack={self.name} acts on {' and '.join(targets)} only",
         )
         for entry in ATTACKS.entries():
             self.params(entry.name)  # runs each type's checks
@@ -398,7 +405,8 @@ class EvalConfig:
     episodes: int = 16
     # in-distribution: the training attacks at their nominal magnitudes, random timing
     scenarios: list[str] = field(default_factory=lambda: list(trained_attacks()))
-    heldout: list[str] = field(default_factory=lambda: list(HELDOUT))  # see cps_bench.scenarios
+    # see cps_bench.scenarios: the default suite leaves out the attacks that know the defender
+    heldout: list[str] = field(default_factory=lambda: list(DEFAULT_HELDOUT))
     seed_offset: int = 1_000_003  # evaluation seeds differ from training seeds
     timing_steps: int = 0  # steps timed at batch size 1 (0 = one full episode)
 

@@ -8,7 +8,8 @@ An **in-distribution** scenario is an attack type of the training mix at its nom
 magnitudes (``attack.bias``, ``attack.rate``, ``attack.gain``) with the configured timing
 (random windows by default). A **held-out** scenario is an attack the agent never meets in
 training (:data:`HELDOUT`): a larger magnitude, a longer window, the actuator channel instead
-of the sensor, or a new attack type (``replay``). Each is the run's attack config with a few
+of the sensor, or a new attack type (``replay``; the attacks that know the defender,
+``stealthy``, ``stealthy_act`` and ``covert``, outside the default suite). Each is the run's attack config with a few
 fields replaced; ``eval.heldout`` selects which ones the evaluation runs.
 """
 
@@ -34,6 +35,7 @@ class Scenario:
     fields: dict[str, Any] = field(default_factory=dict)
     description: str = ""
     heldout: bool = True
+    default: bool = True  # in the default eval.heldout (DEFAULT_HELDOUT)
 
 
 HELDOUT: dict[str, Scenario] = {
@@ -58,9 +60,35 @@ HELDOUT: dict[str, Scenario] = {
             "replay: the measurements of the window length before the attack, played back "
             "(onset in [0.3, onset_max]: a record of one window length must exist)",
         ),
+        # the attacks that know the defender (docs/attacks.md): chosen in eval.heldout, not
+        # in its default, so that the default suite (and its all_heldout row) stays as it was
+        Scenario(
+            "stealthy",
+            "stealthy",
+            {},
+            "sensor bias 1.0 kept below half the detector's threshold (knows the detector)",
+            default=False,
+        ),
+        Scenario(
+            "stealthy_act",
+            "stealthy",
+            {"target": "actuator"},
+            "input bias 1.0 kept below half the detector's threshold (knows the detector)",
+            default=False,
+        ),
+        Scenario(
+            "covert",
+            "covert",
+            {"target": "actuator"},
+            "input bias 1.0 with the nominal model's response removed from the measurement",
+            default=False,
+        ),
     )
 }
 """The held-out scenarios, by name (the choices of ``eval.heldout``)."""
+
+DEFAULT_HELDOUT: tuple[str, ...] = tuple(n for n, s in HELDOUT.items() if s.default)
+"""The default ``eval.heldout``."""
 
 
 def get(name: str) -> Scenario:

@@ -124,6 +124,29 @@ class AttackParams:
     """
 
 
+KNOWLEDGE = ("detector", "model", "none")
+"""What an attacker may know of the defender (Teixeira et al. 2015's model knowledge):
+``detector`` its statistic, threshold and nominal model, ``model`` the nominal plant model,
+``none`` nothing."""
+
+
+def knowledge(key: str, value: str, usable: tuple[str, ...], why: str) -> None:
+    """``value`` is a knowledge (:data:`KNOWLEDGE`) the attack type can use (``usable``)."""
+    one_of(key, value, KNOWLEDGE)
+    check(
+        value in usable,
+        key,
+        value,
+        f"this attack cannot use it: one of {', '.join(usable)} ({why})",
+    )
+
+
+def open_unit(key: str, value: float) -> None:
+    """``0 < value < 1``."""
+    finite(key, value)
+    check(0.0 < value < 1.0, key, value, "must be in (0, 1)")
+
+
 @dataclass
 class PlantParams:
     """Base of a plant's schema (``plant=<name>``); every plant declares ``Ts``, ``u_min``, ``u_max``.

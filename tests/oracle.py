@@ -12,6 +12,10 @@ import torch
 
 from cps_bench.envs.draws import Draws
 
+ORACLE_TYPES = ["none", "drift", "noise", "dos", "fdi", "replay"]
+"""The attack types the oracle implements (the attacks that know the defender, ``stealthy``
+and ``covert``, are checked by hand in tests/envs/test_stealthy.py)."""
+
 
 class ScriptedDraws(Draws):
     """Pre-generated random numbers per named stream, handed out in call order.

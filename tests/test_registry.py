@@ -64,7 +64,9 @@ def toys():
 
 
 def test_the_choices_read_the_registry():
-    assert ATTACKS.names() == ("none", "drift", "noise", "dos", "fdi", "replay")
+    assert ATTACKS.names() == (
+        "none", "drift", "noise", "dos", "fdi", "replay", "stealthy", "covert"
+    )  # fmt: skip
     assert ATTACKS.names(heldout=False) == ("none", "drift", "noise", "dos", "fdi")
     assert REWARDS.names() == ("exp", "pro", "lya", "lin")
     assert CONTROLLERS.names() == ("pid", "mpc", "adaptive", "koopman")
@@ -78,7 +80,8 @@ def test_unknown_names_fail_with_the_registered_choices():
     with pytest.raises(ConfigError) as exc:
         load(["train.attacks=[none,toy]"])
     assert str(exc.value) == (
-        "train.attacks='toy' is not allowed: one of none, drift, noise, dos, fdi, replay"
+        "train.attacks='toy' is not allowed: one of none, drift, noise, dos, fdi, replay, "
+        "stealthy, covert"
     )
 
 

@@ -17,7 +17,7 @@ from cps_bench.evaluate import CSV_COLUMNS as KPI_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 IN_DIST = ["none", "drift", "noise", "dos", "fdi"]
-HELDOUT = list(scenarios.HELDOUT)
+HELDOUT = list(scenarios.DEFAULT_HELDOUT)
 SCENARIOS = IN_DIST + HELDOUT
 
 

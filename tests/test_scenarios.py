@@ -80,7 +80,7 @@ def test_bad_input_on_the_command_line_is_one_line():
 
 def test_heldout_scenarios_are_never_trained_on():
     cfg = load([])
-    assert set(cfg.eval.heldout) == set(scenarios.HELDOUT)
+    assert set(cfg.eval.heldout) == set(scenarios.DEFAULT_HELDOUT)
     assert not set(cfg.eval.heldout) & set(cfg.train.attacks)
     assert set(cfg.train.attacks) <= set(trained_attacks()) and "replay" not in cfg.train.attacks
     for name in cfg.eval.heldout:
@@ -160,6 +160,8 @@ def _magnitudes(att: Attack) -> dict[str, np.ndarray]:
     """Per-episode ``rate`` (drift), ``gain`` (noise), ``bias`` (fdi) of an Attack's effects."""
     out = {}
     for eff in att.effects:
+        if eff.ctx.name not in ("drift", "noise", "fdi"):
+            continue
         for name in ("rate", "gain", "bias"):
             if name in dict(eff.named_buffers()):
                 out[name] = getattr(eff, name).numpy().copy()

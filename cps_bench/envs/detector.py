@@ -33,6 +33,8 @@ Keys written: ``("detector", "y_raw")`` the measurement as received, ``("detecto
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
@@ -114,6 +116,82 @@ def alarm_step(
     return s
 
 
+@dataclass(frozen=True)
+class ResidualModel:
+    """One step of the detector on tensors: prediction, residual, statistic, estimate.
+
+    What :class:`Detector` computes each step, as a function of its state; a detector-aware
+    attack (``attack=stealthy``, ``stealthy_knows=detector``) runs a replica of it on what
+    it sees, so both compute the same numbers with the same code.
+
+    Args:
+        kind: ``chi2`` or ``cusum``.
+        a, b: the nominal model ``x_{k+1} = a x_k + b u_k``.
+        K, u_min, u_max: the nominal gain and the input bounds.
+        delta: the model-error bound :func:`model_error_bound`.
+        sigma, threshold: the calibrated noise scale and threshold ``h``.
+        drift, window, hold, clear, gain: the detector's parameters (``DetectorConfig``).
+    """
+
+    kind: str
+    a: float
+    b: float
+    K: float
+    u_min: float
+    u_max: float
+    delta: float
+    sigma: float
+    threshold: float
+    drift: float
+    window: int
+    hold: int
+    clear: float
+    gain: float
+
+    def state(self, num_envs: int, dtype=torch.float32) -> dict[str, torch.Tensor]:
+        """A fresh statistic state for ``num_envs`` episodes (:func:`stat_state`)."""
+        return stat_state(self.kind, (num_envs,), self.window, dtype=dtype)
+
+    def predict(self, x_hat: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(p_k, s_k)``: the prediction and the residual's scale for the command ``u``."""
+        pred = self.a * x_hat + self.b * u
+        scale = (self.sigma**2 + (self.delta * (self.K * u - x_hat)).square()).sqrt()
+        return pred, scale
+
+    def step(self, st: dict, x_hat, y_prev, u, y) -> tuple[torch.Tensor, ...]:
+        """Advance on the measurement ``y``: ``(x̂_k, ρ_k, z_k, S_k, alarm)``; ``st`` updated."""
+        pred, scale = self.predict(x_hat, u)
+        fresh = y != y_prev
+        res = torch.where(fresh, y - pred, 0.0)
+        z = res / scale
+        s = alarm_step(
+            self.kind, z, st, drift=self.drift, threshold=self.threshold, hold=self.hold,
+            clear=self.clear,
+        )  # fmt: skip
+        alarm = st["alarm"]
+        trusted = ~alarm & fresh
+        return torch.where(trusted, pred + self.gain * res, pred), res, z, s, alarm
+
+    def z_bounds(self, st: dict, level: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[lo, hi]``: the normalised residuals ``z`` of the next step that keep ``S <= level``.
+
+        CUSUM: ``g⁺ + z - ν <= level`` and ``g⁻ - z - ν <= level``; χ²: ``z² <= level`` minus
+        the squares that stay in the window. An empty range (the statistic is above
+        ``level`` already) shrinks to its nearest point to 0.
+        """
+        if self.kind == "cusum":
+            hi = level - st["g_pos"] + self.drift
+            lo = -(level - st["g_neg"] + self.drift)
+        else:
+            buf = st["buf"]
+            rest = buf.sum(0) - buf[st["pos"]]
+            hi = (level - rest).clamp(min=0.0).sqrt()
+            lo = -hi
+        hi = torch.maximum(hi, lo.clamp(max=0.0))
+        lo = torch.minimum(lo, hi.clamp(min=0.0))
+        return lo, hi
+
+
 class Detector(FreshOnLoad, Transform):
     """A ``chi2`` or ``cusum`` residual detector; optionally replaces ``y_meas`` on alarm.
 
@@ -161,6 +239,10 @@ class Detector(FreshOnLoad, Transform):
         self.b = plant.Ts * plant.K / plant.tau_mean
         self.K, self.u_min, self.u_max = plant.K, plant.u_min, plant.u_max
         self.delta = model_error_bound(plant, max_delay)
+        self.model = ResidualModel(
+            self.kind, self.a, self.b, self.K, self.u_min, self.u_max, self.delta, sig, h,
+            cfg.drift, cfg.window, cfg.hold, cfg.clear, cfg.gain,
+        )  # fmt: skip
         self.replace = cfg.response == "model"
         z = torch.zeros(B, dtype=dtype)
         for name in ("x_hat", "y_prev", "u_prev", "stat"):
@@ -202,20 +284,9 @@ class Detector(FreshOnLoad, Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         y = next_tensordict.get("y_meas")
-        u = self.u_prev
-        pred = self.a * self.x_hat + self.b * u
-        fresh = y != self.y_prev
-        res = torch.where(fresh, y - pred, 0.0)
-        scale = (self.sigma**2 + (self.delta * (self.K * u - self.x_hat)).square()).sqrt()
-        z = res / scale
-        c, st = self.cfg, self.st
-        s = alarm_step(
-            self.kind, z, st, drift=c.drift, threshold=self.threshold, hold=c.hold, clear=c.clear
-        )
+        st = self.st
+        self.x_hat, res, z, s, alarm = self.model.step(st, self.x_hat, self.y_prev, self.u_prev, y)
         self.st = st
-        alarm = st["alarm"]
-        trusted = ~alarm & fresh
-        self.x_hat = torch.where(trusted, pred + self.cfg.gain * res, pred)
         self.y_prev, self.stat = y, s
         return self._write(next_tensordict, y, res, z, s, alarm)
 

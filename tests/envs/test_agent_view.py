@@ -19,8 +19,8 @@ import torch
 from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import RunningNorm, controller_of
+from cps_bench.envs.attacks import types_for
 from cps_bench.envs.rewards import effort_cost, perf_reward, terminal_reward
-from cps_bench.registry import ATTACKS
 
 ATTACKED_LOSSY = [
     "channel=lossy",
@@ -146,7 +146,7 @@ def test_observation_contents_and_scaling_by_hand(controller, obs, clock):
     over = [f"controller={controller}", f"controller.obs={obs}", *ATTACKED_LOSSY]
     cfg = load([*over, f"controller.obs_clock={str(clock).lower()}"])
     B, N = 5, cfg.episode.steps
-    env = make_env(cfg, B, attacks=list(ATTACKS), seed=2)
+    env = make_env(cfg, B, attacks=list(types_for(cfg.attack.target)), seed=2)
     wrapper = controller_of(env)
     low, high = wrapper.param_low.double(), wrapper.param_high.double()
     n_norm = 4 if obs == "paper" else 9

@@ -13,8 +13,8 @@ import torch
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
+from cps_bench.envs.attacks import TARGETS, types_for
 from cps_bench.evaluate import scenario_batches
-from cps_bench.registry import ATTACKS
 from cps_bench.scenarios import scenario_config
 
 
@@ -45,11 +45,10 @@ def test_attack_groups_refuse_what_would_change_the_draws():
 
 
 # every type, the one that draws every step (noise) included: each draws from its own stream
-STEPWISE = [n for n in ATTACKS.names() if n != "none"]
+STEPWISE = [(n, t) for t in TARGETS for n in types_for(t) if n != "none"]
 
 
-@pytest.mark.parametrize("target", ["sensor", "actuator"])
-@pytest.mark.parametrize("name", STEPWISE)
+@pytest.mark.parametrize(("name", "target"), STEPWISE)
 def test_a_type_that_draws_every_step_shares_an_env_draw_for_draw(name, target):
     """Every group of a shared env (that type between two others) is its own env, bit for bit."""
     cfg = load(["episode.steps=60", f"attack.target={target}", "attack.onset_min=0.3"])

@@ -8,8 +8,9 @@ from torchrl.envs.utils import check_env_specs
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
+from cps_bench.envs.attacks import types_for
 from cps_bench.registry import ATTACKS
-from tests.oracle import ScriptedDraws, make_streams, oracle_episode
+from tests.oracle import ORACLE_TYPES, ScriptedDraws, make_streams, oracle_episode
 
 T = 120  # steps simulated in the oracle comparisons
 
@@ -30,13 +31,17 @@ def _rollout_inputs(env, u_seq: torch.Tensor):
 @pytest.mark.parametrize("attack", ATTACKS)
 @pytest.mark.parametrize("target", ["sensor", "actuator"])
 def test_check_env_specs(channel, attack, target):
+    if attack not in types_for(target):
+        pytest.skip(f"attack={attack} does not act on the {target}")
     cfg = load([f"channel={channel}", f"attack={attack}", f"attack.target={target}"])
     check_env_specs(make_env(cfg, 3, controller=False, reward=False))
 
 
 @pytest.mark.parametrize("controller", ["pid"])
 def test_check_env_specs_full_env(controller):
-    check_env_specs(make_env(load([f"controller={controller}"]), 5, attacks=list(ATTACKS)))
+    check_env_specs(
+        make_env(load([f"controller={controller}"]), 5, attacks=list(types_for("sensor")))
+    )
 
 
 FIXED = "attack.timing=fixed"
@@ -52,7 +57,7 @@ EARLY = [
 CASES = [
     # (overrides, batch size, attack types)
     ([FIXED, NO_HELDOUT, "channel=lossy", "attack.start=0.2", "attack.end=0.3"], 1, ["dos"]),
-    ([FIXED, NO_HELDOUT, "channel=lossy", "attack.start=0.2", "attack.end=0.35"], 7, list(ATTACKS)),
+    ([FIXED, NO_HELDOUT, "channel=lossy", "attack.start=0.2", "attack.end=0.35"], 7, ORACLE_TYPES),
     (["channel=lossy", "channel.p_drop=0.4", "channel.max_delay=4"], 5, ["none"]),
     (
         [FIXED, NO_HELDOUT, "channel=ideal", "attack.start=0.1", "attack.end=0.3"],
@@ -69,7 +74,7 @@ CASES = [
             "attack.end=0.3",
         ],
         6,
-        list(ATTACKS),
+        ORACLE_TYPES,
     ),
     (
         ["plant.tau_schedule=sinusoid", "plant.tau_period=3.0", "channel.drift_start=0.05"],
@@ -89,11 +94,11 @@ CASES = [
         ["dos"],
     ),
     # every episode its own window and (training) its own magnitudes, replay included
-    ([*EARLY, "channel=lossy", "attack.magnitudes=random"], 9, list(ATTACKS)),
+    ([*EARLY, "channel=lossy", "attack.magnitudes=random"], 9, ORACLE_TYPES),
     (
         [*EARLY, "channel=ideal", "attack.target=actuator", "attack.magnitudes=random"],
         8,
-        list(ATTACKS),
+        ORACLE_TYPES,
     ),
     ([*EARLY, "channel=lossy"], 6, ["replay"]),
     # many load steps (2 per second) with the paper's reference; no load, a constant setpoint
@@ -273,10 +278,12 @@ def test_channel_drift_starts_at_drift_start():
 
 def test_training_mix_draws_attack_per_episode():
     cfg = load([])
-    env = make_env(cfg, 256, attacks=list(ATTACKS), controller=False, reward=False)
+    types = types_for("sensor")
+    env = make_env(cfg, 256, attacks=list(types), controller=False, reward=False)
     ids = env.reset()["attack", "id"]
-    counts = torch.bincount(ids, minlength=5)
-    assert (counts > 25).all()  # all five types present, roughly uniform
+    counts = torch.bincount(ids, minlength=len(ATTACKS.names()))
+    # every type of the mix present, roughly uniform (256 / 7 = 37 each)
+    assert (counts[[ATTACKS.index(t) for t in types]] > 20).all()
 
 
 def test_partial_reset_only_masked():
@@ -303,7 +310,8 @@ def test_partial_reset_only_masked():
 
 def _random_rollout(seed, B=4, steps=50):
     cfg = load(["channel=lossy", "attack=noise", "attack.start=0.0", "attack.end=0.5"])
-    env = make_env(cfg, B, seed=seed, attacks=list(ATTACKS), controller=False, reward=False)
+    env = make_env(cfg, B, seed=seed, attacks=list(types_for("sensor")), controller=False,
+                   reward=False)  # fmt: skip
     g = torch.Generator().manual_seed(123)
     td = env.reset()
     ys = []
@@ -347,5 +355,7 @@ def test_action_is_plant_input_and_saturates(B):
 
 def test_all_combinations_build():
     for ch, at, tg in itertools.product(["lossy", "ideal"], ATTACKS, ["sensor", "actuator"]):
+        if at not in types_for(tg):
+            continue
         env = make_env(load([f"channel={ch}", f"attack={at}", f"attack.target={tg}"]), 2)
         assert env.rollout(3)["next", "reward"].shape == (2, 3, 1)

@@ -24,8 +24,8 @@ import torch
 from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import controller_of
+from cps_bench.envs.attacks import types_for
 from cps_bench.envs.draws import Draws
-from cps_bench.registry import ATTACKS
 
 B = 6
 K1, K2 = 20, 25  # steps before and after the masked reset
@@ -126,7 +126,7 @@ def _actions(env, n: int) -> list[torch.Tensor]:
 
 
 def _build(cfg, draws):
-    env = make_env(cfg, B, attacks=list(ATTACKS), draws=draws)
+    env = make_env(cfg, B, attacks=list(types_for(cfg.attack.target)), draws=draws)
     norm = controller_of(env).norm
     # the same non-trivial statistics in every copy, frozen: the observation is comparable
     g = torch.Generator().manual_seed(3)

@@ -9,7 +9,7 @@ each episode's type inside the window. The model is in docs/model.md (Attacks).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 from tensordict import TensorDictBase
@@ -22,6 +22,19 @@ from cps_bench.envs.state import FreshOnLoad, partial_reset
 from cps_bench.envs.timing import AttackTiming
 from cps_bench.registry import ATTACKS
 from cps_bench.schemas import AttackParams
+
+if TYPE_CHECKING:
+    from cps_bench.envs.detector import ResidualModel
+    from cps_bench.envs.plants import LinearModel
+
+
+TARGETS = ("sensor", "actuator")
+
+
+def types_for(target: str) -> tuple[str, ...]:
+    """The registered attack types that can act on ``target`` (their ``targets`` meta,
+    default both): ``covert`` injects on the input, so it needs an actuator target."""
+    return tuple(n for n in ATTACKS.names() if target in ATTACKS[n].meta.get("targets", TARGETS))
 
 
 @dataclass(frozen=True)
@@ -36,6 +49,11 @@ class AttackContext:
         draws: the environment's source of randomness.
         in_mix: the type is one of the episode mix.
         name: the type's registered name; its draws are the stream ``attack.<name>``.
+        target: ``sensor`` or ``actuator``.
+        defender: the run's detector, one step of it (``None``: the run has none); what an
+            attacker that knows the detector replicates.
+        model: the plant's nominal model (what an attacker that knows the model uses).
+        u_bounds: the plant's input bounds ``(u_min, u_max)``.
     """
 
     n_steps: int
@@ -45,6 +63,10 @@ class AttackContext:
     draws: Draws
     in_mix: bool
     name: str = ""
+    target: str = "sensor"
+    defender: ResidualModel | None = None
+    model: LinearModel | None = None
+    u_bounds: tuple[float, float] = (-float("inf"), float("inf"))
 
 
 class AttackEffect(FreshOnLoad, nn.Module):
@@ -61,6 +83,9 @@ class AttackEffect(FreshOnLoad, nn.Module):
     """
 
     corrupts: ClassVar[bool] = True  # False: the type never marks the window active
+    # True: the effect also sees the other path (the command on a sensor target, the
+    # measurement on an actuator target): :meth:`command`, :meth:`sense`
+    watches: bool = False
 
     def __init__(self, params: AttackParams, ctx: AttackContext):
         super().__init__()
@@ -104,6 +129,18 @@ class AttackEffect(FreshOnLoad, nn.Module):
         """
         return out
 
+    def command(self, k: torch.Tensor, u: torch.Tensor) -> None:
+        """Sensor target, ``watches``: the command ``u`` ([B]) sent to the plant at step ``k``."""
+
+    def sense(
+        self, out: torch.Tensor, *, value: torch.Tensor, k: torch.Tensor, window: torch.Tensor,
+        reset: torch.Tensor | None,
+    ) -> torch.Tensor:  # fmt: skip
+        """Actuator target, ``watches``: the measurement after the channel (``value``) as the
+        defender will receive it (``out``, corrected or not). ``reset`` marks the restarted
+        episodes at a reset (all of them: a tensor of ``True``), else ``None``."""
+        return out
+
 
 class Attack(FreshOnLoad, Transform):
     """Corrupts the measurement (or the input) inside the window ``[k_a, k_b)``.
@@ -136,6 +173,10 @@ class Attack(FreshOnLoad, Transform):
             and ``types`` are then ignored. The groups share the target and the timing mode;
             a type that draws every step draws for every group from its own stream, which
             no other component reads, so the other groups see what their own envs see.
+        defender: the run's detector step (:class:`~cps_bench.envs.detector.ResidualModel`),
+            ``None`` without a detector; for the types that know it.
+        model: the plant's nominal model; for the types that know it.
+        u_bounds: the plant's input bounds.
     """
 
     def __init__(
@@ -149,6 +190,9 @@ class Attack(FreshOnLoad, Transform):
         num_envs: int,
         draws: Draws,
         groups: list | tuple | None = None,
+        defender: Any = None,
+        model: Any = None,
+        u_bounds: tuple[float, float] = (-float("inf"), float("inf")),
     ):
         if groups:
             cfg, types = groups[0], list(dict.fromkeys(g.name for g in groups))
@@ -164,6 +208,9 @@ class Attack(FreshOnLoad, Transform):
             raise ValueError(
                 f"attack types {list(types)} must be a non-empty subset of {ATTACKS.names()}"
             )
+        wrong = [t for t in types if t not in types_for(cfg.target)]
+        if wrong:
+            raise ValueError(f"attack types {wrong} cannot act on attack.target={cfg.target}")
         self.actuator = actuator
         # the oracle's input is not attacked: the effect is computed (its draws are taken,
         # its window flagged) but the commanded input reaches the plant unaltered
@@ -180,14 +227,25 @@ class Attack(FreshOnLoad, Transform):
             ATTACKS[n].impl(
                 cfg.params(n),
                 AttackContext(
-                    int(n_steps), float(Ts), float(noise_std), B, draws, n in self.types, n
-                ),
+                    int(n_steps),
+                    float(Ts),
+                    float(noise_std),
+                    B,
+                    draws,
+                    n in self.types,
+                    n,
+                    cfg.target,
+                    defender,
+                    model,
+                    tuple(u_bounds),
+                ),  # fmt: skip
             )
             for n in names
         )
         # the types of the mix: only their effects act (an effect outside it carries no
         # episode, so applying it would change nothing but its own unread state)
         self._mix_effects = [eff for eff in self.effects if eff.ctx.in_mix]
+        self._watchers = [eff for eff in self._mix_effects if eff.watches]
         self.register_buffer("_type_ids", torch.tensor([ATTACKS.index(t) for t in self.types]))
         self.register_buffer("ids", torch.zeros(B, dtype=torch.int64))
         self.register_buffer("attacked", torch.zeros(B, dtype=torch.bool))
@@ -274,13 +332,19 @@ class Attack(FreshOnLoad, Transform):
         leaves it and only flags its window.
         """
         if self.actuator:
-            return y, self.timing.window(k) & self.attacked
+            window = self.timing.window(k)
+            out = y
+            for eff in self._watchers:
+                out = eff.sense(out, value=y, k=k, window=window, reset=None)
+            return out, window & self.attacked
         return self.corrupt(k, y)
 
     def commanded(self, k: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The plant input path at step ``k``: ``u`` (any shape of ``[B]`` elements) as the
         plant receives it (an actuator attack corrupts it unless ``protect_actuator``)."""
         if not self.actuator:
+            for eff in self._watchers:
+                eff.command(k, u.reshape(self.num_envs))
             return u
         u_att, _ = self.corrupt(k, u.reshape(self.num_envs))
         return u if self.protect_actuator else u_att.reshape(u.shape)
@@ -301,6 +365,8 @@ class Attack(FreshOnLoad, Transform):
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.actuator:
+            if self._watchers:
+                self.commanded(tensordict.get(("plant", "k")), tensordict.get("action"))
             return tensordict
         u = self.commanded(tensordict.get(("plant", "k")), tensordict.get("action"))
         tensordict.set("action", u)
@@ -325,6 +391,13 @@ class Attack(FreshOnLoad, Transform):
         self._set_ids(ids, mask)
         k = tensordict_reset.get(("plant", "k"))
         if self.actuator:
+            if self._watchers:
+                y = tensordict_reset.get("y_meas")
+                rows = torch.ones_like(self.attacked) if mask is None else mask
+                out, window = y, self.timing.window(k)
+                for eff in self._watchers:
+                    out = eff.sense(out, value=y, k=k, window=window, reset=rows)
+                tensordict_reset.set("y_meas", out)
             self._flags(tensordict_reset, k)
             return tensordict_reset
         y, active = self.corrupt(k, tensordict_reset.get("y_meas"), mask)
