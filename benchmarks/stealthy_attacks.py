@@ -5,11 +5,14 @@ The fixed MPC (``controller=mpc algo=none``) with a calibrated residual detector
 run does, :func:`cps_bench.detection.calibrate`) meets the held-out scenarios ``stealthy``
 (sensor), ``stealthy_act`` (input) and ``covert`` (input with the sensor correction), each
 beside its blind twin (the same bias without the knowledge: ``stealthy_knows=none``,
-``covert_knows=none``) and the nominal FDI, on the evaluation episodes of ``seed``.
+``covert_knows=none``) and the nominal FDI, on the evaluation episodes of ``seed``;
+``stealthy_abrupt`` is the sensor attack whose bias leaves at once at the end of the window
+(``stealthy_exit=0``).
 
 Reported per detector and scenario: ``det_rate`` (episodes with an alarm onset inside the
-window, the project's KPI), ``caught`` (an alarm onset anywhere from ``k_a`` to the end of
-the episode: the end of the window, where the bias leaves, included), the MSE of the true
+window, the project's KPI), ``caught`` (an alarm onset from ``k_a`` to 3 s after ``k_b``: the
+end of the window, where the bias leaves, included; on ``none`` the same drawn windows give
+the chance of a false alarm there), the MSE of the true
 tracking error over the episode relative to ``none`` (same episodes: one random stream per
 component) and its 95 % bootstrap CI over episodes (paired). The issue's target for a
 stealthy sensor attack: undetected in >= 90 % of the episodes while MSE >= 2x ``none``.
@@ -39,6 +42,7 @@ ROWS = (
     ("none", "none", {}),
     ("fdi", "fdi", {}),
     ("stealthy", "stealthy", {}),
+    ("stealthy_abrupt", "stealthy", {"stealthy_exit": 0.0}),
     ("stealthy_blind", "stealthy", {"stealthy_knows": "none"}),
     ("stealthy_act", "stealthy_act", {}),
     ("stealthy_act_blind", "stealthy_act", {"stealthy_knows": "none"}),
@@ -53,13 +57,16 @@ def episode_mse(res) -> np.ndarray:
     return (e.astype(np.float64) ** 2).mean(axis=1)
 
 
-def caught(res) -> np.ndarray:
-    """Per episode: an alarm onset at or after ``k_a`` (inside the window or after it)."""
-    flag = res.arrays["attack"] > 0
+POST = 3.0  # s after the window in which an alarm still counts as catching the attack
+
+
+def caught(res, Ts: float) -> np.ndarray:
+    """Per episode: an alarm onset in ``[k_a, k_b + POST / Ts)``, the episode's drawn window
+    (drawn for ``none`` as well: the chance of a false alarm there is the baseline)."""
     on = onsets(res.arrays["alarm"] > 0)
-    k_a = np.where(flag.any(-1), flag.argmax(-1), flag.shape[-1])
-    after = np.arange(flag.shape[-1])[None, :] >= k_a[:, None]
-    return (on & after).any(-1)
+    k = np.arange(on.shape[-1])[None, :]
+    k_a, k_b = res.arrays["k_a"][:, None], res.arrays["k_b"][:, None]
+    return (on & (k >= k_a) & (k < k_b + round(POST / Ts))).any(-1)
 
 
 def measure(detector: str, episodes: int, seed: int, calib: int) -> list[dict]:
@@ -81,7 +88,7 @@ def measure(detector: str, episodes: int, seed: int, calib: int) -> list[dict]:
         if base is None:
             base = mse
         boot = mse[idx].mean(1) / base[idx].mean(1)
-        got = caught(res)
+        got = caught(res, cfg.plant.Ts)
         r = {
             "detector": detector,
             "row": row,

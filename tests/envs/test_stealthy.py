@@ -92,19 +92,27 @@ def test_the_sensor_attack_is_exact_on_the_noisy_lossy_loop():
 
 
 def test_without_a_detector_the_stealthy_attack_is_its_bias():
-    nxt = _rollout(["channel=ideal", "controller=pid", "attack=stealthy"], B=3)
+    """The bias, and with ``stealthy_exit`` (3 s) its fade over the window's last 30 steps."""
+    over = ["channel=ideal", "controller=pid", "attack=stealthy"]
+    nxt = _rollout([*over, "attack.stealthy_exit=0"], B=3)
     active = nxt["attack", "active"]
     torch.testing.assert_close(
         (nxt["y_meas"] - nxt["plant", "y"])[active], torch.ones(int(active.sum()))
     )
+    nxt = _rollout(over, B=3)
+    dev = (nxt["y_meas"] - nxt["plant", "y"])[0][nxt["attack", "active"][0]]
+    want = torch.ones_like(dev)
+    want[-30:] = torch.arange(30, 0, -1) / 30.0
+    torch.testing.assert_close(dev, want, atol=1e-5, rtol=0)
 
 
-def test_the_covert_measurement_is_the_nominal_models_attack_free_prediction():
+@pytest.mark.parametrize("detector", [[], ["detector=cusum", *GIVEN]])
+def test_the_covert_measurement_is_the_nominal_models_attack_free_prediction(detector):
     """On the nominal plant the covert attack's measurement inside the window equals the
     attack-free run's, which is the nominal model's prediction by hand; the true output
-    is driven away."""
-    att = _rollout([*NOMINAL, "attack=covert"])
-    free = _rollout([*NOMINAL, "attack=none"])
+    is driven away. With a detector (the transforms' step) as without (the fast step)."""
+    att = _rollout([*NOMINAL, *detector, "attack=covert"])
+    free = _rollout([*NOMINAL, *detector, "attack=none"])
     win = att["attack", "active"]
     assert win.any()
     torch.testing.assert_close(att["y_meas"][win], free["y_meas"][win], atol=1e-5, rtol=0)
@@ -120,7 +128,7 @@ def test_the_covert_measurement_is_the_nominal_models_attack_free_prediction():
         pred.append(x)
     torch.testing.assert_close(torch.stack(pred, -1), y, atol=1e-4, rtol=0)
     # blind: the same injection shows in the measurement
-    blind = _rollout([*NOMINAL, "attack=covert", "attack.covert_knows=none"])
+    blind = _rollout([*NOMINAL, *detector, "attack=covert", "attack.covert_knows=none"])
     assert (blind["y_meas"] - free["y_meas"])[win].abs().max() > 0.3
 
 

@@ -358,7 +358,7 @@ class Attack(FreshOnLoad, Transform):
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         k = next_tensordict.get(("plant", "k"))
         y, active = self.observed(k, next_tensordict.get("y_meas"))
-        if not self.actuator:
+        if not self.actuator or self._watchers:  # an actuator attack may correct the sensor
             next_tensordict.set("y_meas", y)
         self._flags(next_tensordict, k, active)
         return next_tensordict

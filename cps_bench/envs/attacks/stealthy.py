@@ -6,16 +6,17 @@ resources: it knows the detector's statistic, its calibrated threshold ``h`` and
 measurement and the command), so it runs an exact replica of the detector
 (:class:`~cps_bench.envs.detector.ResidualModel`, the detector's own step). Inside the
 window it aims at the deviation ``b`` (a step, or a ramp of ``stealthy_rate`` per second up
-to ``b``) and, each step, sends the value closest to it whose residual keeps the
+to ``b``, back to 0 over the window's last ``stealthy_exit`` seconds, so that the bias does
+not leave in one step at the end) and, each step, sends the value closest to it whose residual keeps the
 statistic at most ``stealthy_fraction · h``:
 
 * sensor target: the measurement ``p_k + z s_k``, ``z`` the aimed residual clipped to the
   range :meth:`~cps_bench.envs.detector.ResidualModel.z_bounds` allows (exact: the
   detector computes the same numbers);
-* actuator target: the input ``u + β``, ``β`` the aimed injection clipped so that the
-  residual the attacker predicts for the next measurement (the nominal model from the
-  last one, without noise or load) stays in that range (exact on the nominal plant
-  without noise; a forecast otherwise).
+* actuator target: the input ``u + β``, ``β`` the aimed injection clipped so that its own
+  part of the next residual (what its injections do on the nominal model, less what the
+  detector's observer has absorbed of it) stays in that range: exact on the nominal plant
+  without noise; otherwise the noise and the model error it cannot see come on top.
 
 ``stealthy_knows=none`` is the blind attacker: the bias (or ramp) as is. Against a run
 without a detector the attacker knowing the detector has nothing to hide from and acts as
@@ -40,6 +41,7 @@ class StealthyParams(AttackParams):
     stealthy_rate: float = 0.0  # /s: ramp to b at this rate (0: a step to b)
     stealthy_fraction: float = 0.5  # the statistic stays <= fraction × threshold
     stealthy_knows: str = "detector"  # detector | none
+    stealthy_exit: float = 3.0  # s: the bias aimed at goes to 0 over the window's last seconds
 
     def __post_init__(self) -> None:
         finite("attack.stealthy_bias", self.stealthy_bias)
@@ -47,6 +49,8 @@ class StealthyParams(AttackParams):
         finite("attack.stealthy_rate", self.stealthy_rate)
         check(self.stealthy_rate >= 0, "attack.stealthy_rate", self.stealthy_rate, "must be >= 0")
         open_unit("attack.stealthy_fraction", self.stealthy_fraction)
+        finite("attack.stealthy_exit", self.stealthy_exit)
+        check(self.stealthy_exit >= 0, "attack.stealthy_exit", self.stealthy_exit, "must be >= 0")
         knowledge(
             "attack.stealthy_knows",
             self.stealthy_knows,
@@ -71,7 +75,7 @@ class Stealthy(AttackEffect):
         self.register_buffer("mine", torch.zeros(B, dtype=torch.bool))
         self._restart: torch.Tensor | None = None
         if self.watches:  # the replica: the detector's state, what it last saw and sent
-            for name in ("x_hat", "y_prev", "u_prev", "y_last"):
+            for name in ("x_hat", "y_prev", "u_prev", "dx", "dxh", "own"):
                 self.register_buffer(name, torch.zeros(B, dtype=dt))
             self._st_keys = tuple(self.defender.state(B, dt))
             for k, v in self.defender.state(B, dt).items():
@@ -97,19 +101,25 @@ class Stealthy(AttackEffect):
         self.coef = (mine * self.bias).to(self.dtype)
         self._restart = torch.ones_like(mine) if reset is None else reset
 
-    def aimed(self, k: torch.Tensor, k_a: torch.Tensor) -> torch.Tensor:
-        """The deviation aimed at step ``k``: ``b``, or ``sign(b) min(|b|, ρ (k - k_a + 1) Ts)``."""
-        rate = self.params.stealthy_rate
-        if rate <= 0:
-            return self.coef
-        ramp = rate * self.ctx.Ts * (k - k_a + 1).to(self.dtype)
-        return self.coef.sign() * torch.minimum(self.coef.abs(), ramp)
+    def aimed(self, k: torch.Tensor, k_a: torch.Tensor, k_b: torch.Tensor) -> torch.Tensor:
+        """The deviation aimed at step ``k``: ``b`` (or ``sign(b) min(|b|, ρ (k - k_a + 1) Ts)``),
+        scaled down to 0 over the last ``stealthy_exit`` seconds of the window."""
+        p, Ts = self.params, self.ctx.Ts
+        out = self.coef
+        if p.stealthy_rate > 0:
+            ramp = p.stealthy_rate * Ts * (k - k_a + 1).to(self.dtype)
+            out = out.sign() * torch.minimum(out.abs(), ramp)
+        if p.stealthy_exit > 0:
+            left = (k_b - k).to(self.dtype) * Ts / p.stealthy_exit  # 1/n at the last step
+            out = out * left.clamp(0.0, 1.0)
+        return out
 
     def _restart_rows(self, rows: torch.Tensor, y: torch.Tensor) -> None:
         """A reset, as the detector's: the estimate at the measurement, a fresh statistic."""
-        for name in ("x_hat", "y_prev", "y_last"):
+        for name in ("x_hat", "y_prev"):
             setattr(self, name, torch.where(rows, y, getattr(self, name)))
-        self.u_prev = torch.where(rows, 0.0, self.u_prev)
+        for name in ("u_prev", "dx", "dxh", "own"):
+            setattr(self, name, torch.where(rows, 0.0, getattr(self, name)))
         fresh, st = self.defender.state(self.ctx.num_envs, self.dtype), self.st
         for k, v in st.items():
             if v.dim():
@@ -130,7 +140,7 @@ class Stealthy(AttackEffect):
 
     def apply(self, out, *, value, k, k_a, k_b, window, at_start):
         hit = window & self.mine
-        aimed = self.aimed(k, k_a)
+        aimed = self.aimed(k, k_a, k_b)
         if not self.watches:
             return torch.where(hit, out + aimed, out)
         if self.ctx.target == "actuator":
@@ -158,21 +168,31 @@ class Stealthy(AttackEffect):
         self.u_prev = u_sent
         _, scale = m.predict(self.x_hat, u_sent)
         lo, hi = m.z_bounds(self.st, self.level)
-        # the next residual the attacker forecasts: a (y_k - x̂_k) + b (sat(u + β) - sat(u))
-        free = m.a * (self.y_last - self.x_hat)
+        # its own part of the next residual (the rest, noise and model error, it cannot see):
+        # a (Δx_k - Δx̂_k) + b (sat(u + β) - sat(u)), Δx the plant's deviation its injections
+        # cause on the nominal model, Δx̂ the detector's estimate of it
+        free = m.a * (self.dx - self.dxh)
         inc_lo, inc_hi = (lo * scale - free) / m.b, (hi * scale - free) / m.b
         want = u + aimed
         inc = want.clamp(lo_u, hi_u) - u_sent
         ok = (inc >= inc_lo) & (inc <= inc_hi)
         u_att = torch.where(ok, want, (u_sent + torch.clamp(inc, inc_lo, inc_hi)).clamp(lo_u, hi_u))
-        return torch.where(hit, u_att, out)
+        u_att = torch.where(hit, u_att, out)
+        inc = u_att.clamp(lo_u, hi_u) - u_sent
+        self.own = free + m.b * inc  # its part of the next residual
+        self.dx = m.a * self.dx + m.b * inc
+        return u_att
 
     def sense(self, out, *, value, k, window, reset):
         if reset is not None:
             self._restart_rows(reset, out)
             return out
-        self.y_last = out
+        fresh = out != self.y_prev
         self._see(out)
+        # the detector's estimate absorbs the attacker's part of the residual while trusted
+        trusted = fresh & ~self.st["alarm"]
+        m = self.defender
+        self.dxh = m.a * self.dxh + torch.where(trusted, m.gain * self.own, 0.0)
         return out
 
 
