@@ -51,7 +51,7 @@ from cps_bench.schemas import (
 TIMINGS = ("random", "fixed")
 MAGNITUDES = ("nominal", "random")
 DETECTORS = ("none", "chi2", "cusum")
-RESPONSES = ("none", "model")
+RESPONSES = ("none", "model", "isolate")
 
 __all__ = [
     "ACTION_MODES",
@@ -322,13 +322,17 @@ class DetectorConfig:
     """
 
     name: str = "none"  # none | chi2 | cusum
-    response: str = "none"  # none | model: the controller sees the model estimate on alarm
+    # none | model: the controller sees the model estimate on alarm | isolate: the estimate
+    # unless the alarm is found to come from the actuator (cps_bench/envs/isolation.py)
+    response: str = "none"
     far: float = 1e-3  # target false-alarm onsets per step (x 600 = per minute at Ts = 0.1 s)
     window: int = 10  # chi2: residuals summed over the last `window` steps
     drift: float = 0.25  # cusum: drift parameter nu (half the shift to detect, in units of z)
     hold: int = 10  # the alarm clears after `hold` consistent steps in a row
     clear: float = 4.0  # while the alarm is on, a step with |z| < clear is consistent
     gain: float = 0.5  # observer gain L of the trusted estimate: x = p + L (y_meas - p)
+    isolate_steps: int = 10  # response=isolate: steps of the alarm the decision takes
+    isolate_level: float = 0.8  # |mean shadow innovation| (units of z) above: the actuator
     calib_episodes: int = 64  # attack-free episodes of the calibration (training seeds)
     threshold: float = 0.0  # 0: calibrate for `far`
     sigma: float = 0.0  # residual noise std; 0: calibrate (robust, from the same episodes)
@@ -347,6 +351,9 @@ class DetectorConfig:
         check(
             self.calib_episodes >= 1, "detector.calib_episodes", self.calib_episodes, "must be >= 1"
         )
+        check(self.isolate_steps >= 2, "detector.isolate_steps", self.isolate_steps, "must be >= 2")
+        finite("detector.isolate_level", self.isolate_level)
+        check(self.isolate_level > 0, "detector.isolate_level", self.isolate_level, "must be > 0")
         check(
             self.threshold >= 0, "detector.threshold", self.threshold, "must be >= 0 (0: calibrate)"
         )

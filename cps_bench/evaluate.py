@@ -128,6 +128,9 @@ def rollout_arrays(cfg: Config, env, act: Policy) -> dict[str, np.ndarray]:
     detector = cfg.detector.name != "none"
     if detector:
         cols.update(alarm=[], det_stat=[], det_z=[])
+    isolate = detector and cfg.detector.response == "isolate"
+    if isolate:
+        cols["hypothesis"] = []  # 0 undecided, 1 sensor, 2 actuator (cps_bench.envs.isolation)
     td = env.reset()
     attack = next(t for t in env.transform if isinstance(t, Attack))
     windows = {"k_a": attack.k_a.numpy().copy(), "k_b": attack.k_b.numpy().copy()}
@@ -144,6 +147,8 @@ def rollout_arrays(cfg: Config, env, act: Policy) -> dict[str, np.ndarray]:
                 cols["alarm"].append(td.get(("detector", "alarm")))
                 cols["det_stat"].append(td.get(("detector", "stat")))
                 cols["det_z"].append(td.get(("detector", "z")))
+            if isolate:
+                cols["hypothesis"].append(td.get(("detector", "hypothesis")))
             cols["tau"].append(td.get(("plant", "tau")))
             cols["attack"].append(td.get(("attack", "active")))
             cols["u"].append(nxt.get(("plant", "u")))

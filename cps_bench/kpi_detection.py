@@ -84,3 +84,33 @@ def mean_rows(rows: list[dict[str, float]]) -> dict[str, float]:
         v = np.array([r[k] for r in rows], dtype=float)
         out[k] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
     return out
+
+
+def isolation_kpis(hypothesis: np.ndarray, attack: np.ndarray, truth: int) -> dict[str, float]:
+    """``iso_decided`` and ``iso_acc`` of ``E`` episodes (``detector.response=isolate``).
+
+    ``hypothesis`` ``[E, N]`` is the detector's decision per step (0 undecided, 1 sensor,
+    2 actuator), ``truth`` the attacked channel (1 sensor, 2 actuator). ``iso_decided``: the
+    fraction of attacked episodes with a decision inside their window; ``iso_acc``: the
+    fraction of those whose first decision there is ``truth`` (NaN when none decided).
+
+    Example:
+        >>> hyp = np.array([[0, 0, 1, 1, 0], [0, 2, 2, 0, 0], [0, 0, 0, 0, 0]])
+        >>> attack = np.array([[0, 1, 1, 1, 0], [0, 1, 1, 0, 0], [0, 1, 1, 0, 0]], bool)
+        >>> k = isolation_kpis(hyp, attack, truth=1)
+        >>> round(k["iso_decided"], 3), k["iso_acc"]
+        (0.667, 0.5)
+    """
+    hyp = np.atleast_2d(np.asarray(hypothesis)).astype(np.int64)
+    attack = np.atleast_2d(np.asarray(attack, dtype=bool))
+    if hyp.shape != attack.shape:
+        raise ValueError(f"hypothesis {hyp.shape} and attack {attack.shape} must have one shape")
+    attacked = attack.any(-1)
+    inside = np.where(attack, hyp, 0)
+    decided = (inside > 0).any(-1) & attacked
+    first = inside[np.arange(len(hyp)), (inside > 0).argmax(-1)]
+    n = int(attacked.sum())
+    return {
+        "iso_decided": float(decided.sum() / n) if n else float("nan"),
+        "iso_acc": float((first[decided] == truth).mean()) if decided.any() else float("nan"),
+    }

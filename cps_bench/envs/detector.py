@@ -24,7 +24,13 @@ Every step ``k``:
    ``x̂_k = p_k + L ρ_k`` (gain ``L``, ``detector.gain``), else the model's prediction
    ``x̂_k = p_k`` (open loop from the last trusted estimate);
 6. response ``model``: while the alarm is on, ``y_meas`` (what the controller, the
-   observation and the reward read) is replaced by ``x̂_k``; ``none``: unchanged.
+   observation and the reward read) is replaced by ``x̂_k``; ``none``: unchanged;
+   ``isolate``: as ``model`` unless the alarm is found to come from the actuator
+   (:mod:`cps_bench.envs.isolation`: a shadow observer that keeps trusting the measurement,
+   its innovation tested over the alarm's first ``isolate_steps`` steps, the estimate
+   meanwhile), when the measurement is trusted again (the plant does move; replacing it is
+   what makes an input attack worse under ``model``). Writes ``("detector", "hypothesis")``
+   (0 undecided, 1 sensor, 2 actuator).
 
 Keys written: ``("detector", "y_raw")`` the measurement as received, ``("detector",
 "y_hat")`` the estimate ``x̂_k``, ``("detector", "residual")`` ``ρ_k``, ``("detector",
@@ -37,10 +43,11 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
 from cps_bench.config import DetectorConfig, PlantConfig
+from cps_bench.envs.isolation import ACTUATOR, isolate_step, isolation_state
 from cps_bench.envs.state import FreshOnLoad, reset_mask
 
 
@@ -243,7 +250,8 @@ class Detector(FreshOnLoad, Transform):
             self.kind, self.a, self.b, self.K, self.u_min, self.u_max, self.delta, sig, h,
             cfg.drift, cfg.window, cfg.hold, cfg.clear, cfg.gain,
         )  # fmt: skip
-        self.replace = cfg.response == "model"
+        self.replace = cfg.response in ("model", "isolate")
+        self.isolate = cfg.response == "isolate"
         z = torch.zeros(B, dtype=dtype)
         for name in ("x_hat", "y_prev", "u_prev", "stat"):
             self.register_buffer(name, z.clone())
@@ -251,6 +259,10 @@ class Detector(FreshOnLoad, Transform):
         self._st_keys = tuple(stat_state(self.kind, (B,), cfg.window, dtype=dtype))
         for k, v in stat_state(self.kind, (B,), cfg.window, dtype=dtype).items():
             self.register_buffer(f"s_{k}", v)
+        if self.isolate:  # the shadow observer and the decision's state
+            self.register_buffer("x_shadow", z.clone())
+            for k, v in isolation_state(B, dtype).items():
+                self.register_buffer(f"i_{k}", v)
 
     @property
     def st(self) -> dict[str, torch.Tensor]:
@@ -274,6 +286,8 @@ class Detector(FreshOnLoad, Transform):
             alarm=Categorical(2, B, dtype=torch.bool),
             shape=B,
         )
+        if self.isolate:
+            observation_spec["detector", "hypothesis"] = Bounded(0, 2, B, dtype=torch.int64)
         return observation_spec
 
     # -- the two paths -----------------------------------------------------------------------
@@ -287,8 +301,22 @@ class Detector(FreshOnLoad, Transform):
         st = self.st
         self.x_hat, res, z, s, alarm = self.model.step(st, self.x_hat, self.y_prev, self.u_prev, y)
         self.st = st
+        if self.isolate:
+            self._isolate(y, alarm)
         self.y_prev, self.stat = y, s
         return self._write(next_tensordict, y, res, z, s, alarm)
+
+    def _isolate(self, y: torch.Tensor, alarm: torch.Tensor) -> None:
+        """The shadow observer's step (it always trusts a new sample) and the decision."""
+        m = self.model
+        pred, scale = m.predict(self.x_shadow, self.u_prev)
+        res = torch.where(y != self.y_prev, y - pred, 0.0)
+        self.x_shadow = pred + m.gain * res
+        st = {k: getattr(self, f"i_{k}") for k in ("n", "acc", "peak", "hyp", "was")}
+        isolate_step(st, res / scale, alarm, steps=self.cfg.isolate_steps,
+                     level=self.cfg.isolate_level)  # fmt: skip
+        for k, v in st.items():
+            setattr(self, f"i_{k}", v)
 
     def _write(self, td, y, res, z, s, alarm) -> TensorDictBase:
         td.set(("detector", "y_raw"), y)
@@ -297,6 +325,9 @@ class Detector(FreshOnLoad, Transform):
         td.set(("detector", "z"), z)
         td.set(("detector", "stat"), s)
         td.set(("detector", "alarm"), alarm)
+        if self.isolate:
+            td.set(("detector", "hypothesis"), self.i_hyp)
+            alarm = alarm & (self.i_hyp != ACTUATOR)  # an input attack: trust the sensor
         if self.replace:
             td.set("y_meas", torch.where(alarm, self.x_hat, y))
         return td
@@ -308,6 +339,10 @@ class Detector(FreshOnLoad, Transform):
         y = tensordict_reset.get("y_meas")
         self.x_hat = torch.where(m, y, self.x_hat)
         self.y_prev = torch.where(m, y, self.y_prev)
+        if self.isolate:
+            self.x_shadow = torch.where(m, y, self.x_shadow)
+            for k, v in isolation_state(self.num_envs, self.dtype).items():
+                setattr(self, f"i_{k}", torch.where(m, v, getattr(self, f"i_{k}")))
         for name in ("u_prev", "stat"):
             setattr(self, name, torch.where(m, 0.0, getattr(self, name)))
         fresh = stat_state(self.kind, (self.num_envs,), self.cfg.window, dtype=self.dtype)
