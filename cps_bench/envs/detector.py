@@ -24,7 +24,13 @@ Every step ``k``:
    ``x̂_k = p_k + L ρ_k`` (gain ``L``, ``detector.gain``), else the model's prediction
    ``x̂_k = p_k`` (open loop from the last trusted estimate);
 6. response ``model``: while the alarm is on, ``y_meas`` (what the controller, the
-   observation and the reward read) is replaced by ``x̂_k``; ``none``: unchanged.
+   observation and the reward read) is replaced by ``x̂_k``; ``none``: unchanged;
+   ``isolate``: as ``model`` unless the alarm is found to come from the actuator
+   (:mod:`cps_bench.envs.isolation`: a shadow observer that keeps trusting the measurement,
+   its innovation tested over the alarm's first ``isolate_steps`` steps, the estimate
+   meanwhile), when the measurement is trusted again (the plant does move; replacing it is
+   what makes an input attack worse under ``model``). Writes ``("detector", "hypothesis")``
+   (0 undecided, 1 sensor, 2 actuator).
 
 Keys written: ``("detector", "y_raw")`` the measurement as received, ``("detector",
 "y_hat")`` the estimate ``x̂_k``, ``("detector", "residual")`` ``ρ_k``, ``("detector",
@@ -33,12 +39,15 @@ Keys written: ``("detector", "y_raw")`` the measurement as received, ``("detecto
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
 from cps_bench.config import DetectorConfig, PlantConfig
+from cps_bench.envs.isolation import ACTUATOR, isolate_step, isolation_state
 from cps_bench.envs.state import FreshOnLoad, reset_mask
 
 
@@ -114,6 +123,82 @@ def alarm_step(
     return s
 
 
+@dataclass(frozen=True)
+class ResidualModel:
+    """One step of the detector on tensors: prediction, residual, statistic, estimate.
+
+    What :class:`Detector` computes each step, as a function of its state; a detector-aware
+    attack (``attack=stealthy``, ``stealthy_knows=detector``) runs a replica of it on what
+    it sees, so both compute the same numbers with the same code.
+
+    Args:
+        kind: ``chi2`` or ``cusum``.
+        a, b: the nominal model ``x_{k+1} = a x_k + b u_k``.
+        K, u_min, u_max: the nominal gain and the input bounds.
+        delta: the model-error bound :func:`model_error_bound`.
+        sigma, threshold: the calibrated noise scale and threshold ``h``.
+        drift, window, hold, clear, gain: the detector's parameters (``DetectorConfig``).
+    """
+
+    kind: str
+    a: float
+    b: float
+    K: float
+    u_min: float
+    u_max: float
+    delta: float
+    sigma: float
+    threshold: float
+    drift: float
+    window: int
+    hold: int
+    clear: float
+    gain: float
+
+    def state(self, num_envs: int, dtype=torch.float32) -> dict[str, torch.Tensor]:
+        """A fresh statistic state for ``num_envs`` episodes (:func:`stat_state`)."""
+        return stat_state(self.kind, (num_envs,), self.window, dtype=dtype)
+
+    def predict(self, x_hat: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(p_k, s_k)``: the prediction and the residual's scale for the command ``u``."""
+        pred = self.a * x_hat + self.b * u
+        scale = (self.sigma**2 + (self.delta * (self.K * u - x_hat)).square()).sqrt()
+        return pred, scale
+
+    def step(self, st: dict, x_hat, y_prev, u, y) -> tuple[torch.Tensor, ...]:
+        """Advance on the measurement ``y``: ``(x̂_k, ρ_k, z_k, S_k, alarm)``; ``st`` updated."""
+        pred, scale = self.predict(x_hat, u)
+        fresh = y != y_prev
+        res = torch.where(fresh, y - pred, 0.0)
+        z = res / scale
+        s = alarm_step(
+            self.kind, z, st, drift=self.drift, threshold=self.threshold, hold=self.hold,
+            clear=self.clear,
+        )  # fmt: skip
+        alarm = st["alarm"]
+        trusted = ~alarm & fresh
+        return torch.where(trusted, pred + self.gain * res, pred), res, z, s, alarm
+
+    def z_bounds(self, st: dict, level: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[lo, hi]``: the normalised residuals ``z`` of the next step that keep ``S <= level``.
+
+        CUSUM: ``g⁺ + z - ν <= level`` and ``g⁻ - z - ν <= level``; χ²: ``z² <= level`` minus
+        the squares that stay in the window. An empty range (the statistic is above
+        ``level`` already) shrinks to its nearest point to 0.
+        """
+        if self.kind == "cusum":
+            hi = level - st["g_pos"] + self.drift
+            lo = -(level - st["g_neg"] + self.drift)
+        else:
+            buf = st["buf"]
+            rest = buf.sum(0) - buf[st["pos"]]
+            hi = (level - rest).clamp(min=0.0).sqrt()
+            lo = -hi
+        hi = torch.maximum(hi, lo.clamp(max=0.0))
+        lo = torch.minimum(lo, hi.clamp(min=0.0))
+        return lo, hi
+
+
 class Detector(FreshOnLoad, Transform):
     """A ``chi2`` or ``cusum`` residual detector; optionally replaces ``y_meas`` on alarm.
 
@@ -161,7 +246,12 @@ class Detector(FreshOnLoad, Transform):
         self.b = plant.Ts * plant.K / plant.tau_mean
         self.K, self.u_min, self.u_max = plant.K, plant.u_min, plant.u_max
         self.delta = model_error_bound(plant, max_delay)
-        self.replace = cfg.response == "model"
+        self.model = ResidualModel(
+            self.kind, self.a, self.b, self.K, self.u_min, self.u_max, self.delta, sig, h,
+            cfg.drift, cfg.window, cfg.hold, cfg.clear, cfg.gain,
+        )  # fmt: skip
+        self.replace = cfg.response in ("model", "isolate")
+        self.isolate = cfg.response == "isolate"
         z = torch.zeros(B, dtype=dtype)
         for name in ("x_hat", "y_prev", "u_prev", "stat"):
             self.register_buffer(name, z.clone())
@@ -169,6 +259,10 @@ class Detector(FreshOnLoad, Transform):
         self._st_keys = tuple(stat_state(self.kind, (B,), cfg.window, dtype=dtype))
         for k, v in stat_state(self.kind, (B,), cfg.window, dtype=dtype).items():
             self.register_buffer(f"s_{k}", v)
+        if self.isolate:  # the shadow observer and the decision's state
+            self.register_buffer("x_shadow", z.clone())
+            for k, v in isolation_state(B, dtype).items():
+                self.register_buffer(f"i_{k}", v)
 
     @property
     def st(self) -> dict[str, torch.Tensor]:
@@ -192,6 +286,8 @@ class Detector(FreshOnLoad, Transform):
             alarm=Categorical(2, B, dtype=torch.bool),
             shape=B,
         )
+        if self.isolate:
+            observation_spec["detector", "hypothesis"] = Bounded(0, 2, B, dtype=torch.int64)
         return observation_spec
 
     # -- the two paths -----------------------------------------------------------------------
@@ -202,22 +298,25 @@ class Detector(FreshOnLoad, Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         y = next_tensordict.get("y_meas")
-        u = self.u_prev
-        pred = self.a * self.x_hat + self.b * u
-        fresh = y != self.y_prev
-        res = torch.where(fresh, y - pred, 0.0)
-        scale = (self.sigma**2 + (self.delta * (self.K * u - self.x_hat)).square()).sqrt()
-        z = res / scale
-        c, st = self.cfg, self.st
-        s = alarm_step(
-            self.kind, z, st, drift=c.drift, threshold=self.threshold, hold=c.hold, clear=c.clear
-        )
+        st = self.st
+        self.x_hat, res, z, s, alarm = self.model.step(st, self.x_hat, self.y_prev, self.u_prev, y)
         self.st = st
-        alarm = st["alarm"]
-        trusted = ~alarm & fresh
-        self.x_hat = torch.where(trusted, pred + self.cfg.gain * res, pred)
+        if self.isolate:
+            self._isolate(y, alarm)
         self.y_prev, self.stat = y, s
         return self._write(next_tensordict, y, res, z, s, alarm)
+
+    def _isolate(self, y: torch.Tensor, alarm: torch.Tensor) -> None:
+        """The shadow observer's step (it always trusts a new sample) and the decision."""
+        m = self.model
+        pred, scale = m.predict(self.x_shadow, self.u_prev)
+        res = torch.where(y != self.y_prev, y - pred, 0.0)
+        self.x_shadow = pred + m.gain * res
+        st = {k: getattr(self, f"i_{k}") for k in ("n", "acc", "peak", "hyp", "was")}
+        isolate_step(st, res / scale, alarm, steps=self.cfg.isolate_steps,
+                     level=self.cfg.isolate_level)  # fmt: skip
+        for k, v in st.items():
+            setattr(self, f"i_{k}", v)
 
     def _write(self, td, y, res, z, s, alarm) -> TensorDictBase:
         td.set(("detector", "y_raw"), y)
@@ -226,6 +325,9 @@ class Detector(FreshOnLoad, Transform):
         td.set(("detector", "z"), z)
         td.set(("detector", "stat"), s)
         td.set(("detector", "alarm"), alarm)
+        if self.isolate:
+            td.set(("detector", "hypothesis"), self.i_hyp)
+            alarm = alarm & (self.i_hyp != ACTUATOR)  # an input attack: trust the sensor
         if self.replace:
             td.set("y_meas", torch.where(alarm, self.x_hat, y))
         return td
@@ -237,6 +339,10 @@ class Detector(FreshOnLoad, Transform):
         y = tensordict_reset.get("y_meas")
         self.x_hat = torch.where(m, y, self.x_hat)
         self.y_prev = torch.where(m, y, self.y_prev)
+        if self.isolate:
+            self.x_shadow = torch.where(m, y, self.x_shadow)
+            for k, v in isolation_state(self.num_envs, self.dtype).items():
+                setattr(self, f"i_{k}", torch.where(m, v, getattr(self, f"i_{k}")))
         for name in ("u_prev", "stat"):
             setattr(self, name, torch.where(m, 0.0, getattr(self, name)))
         fresh = stat_state(self.kind, (self.num_envs,), self.cfg.window, dtype=self.dtype)
