@@ -45,8 +45,14 @@ def episode_mse(res) -> np.ndarray:
 
 def freeze_cost(plant: str, task: str, episodes: int, seed: int) -> dict:
     cfg = load(
-        [f"plant={plant}", "controller=mpc", "algo=none", f"eval.episodes={episodes}",
-         f"seed={seed}", *TASKS[task]]  # fmt: skip
+        [
+            f"plant={plant}",
+            "controller=mpc",
+            "algo=none",
+            f"eval.episodes={episodes}",
+            f"seed={seed}",
+            *TASKS[task],
+        ]  # fmt: skip
     )
     s = cfg.seed + cfg.eval.seed_offset
     none = episode_mse(run_scenario(cfg, "none", policy=None, norm_state=None, seed=s))

@@ -36,8 +36,13 @@ CONTROLLERS = ("pid", "mpc")
 def one_run(controller: str, algo: str, frames: int, seed: int) -> tuple[float, float]:
     """``(CPU s, wall s)`` of one training of ``frames`` frames."""
     cfg = load(
-        [f"controller={controller}", f"algo={algo}", f"train.total_frames={frames}",
-         f"seed={seed}", "train.progress=false"]  # fmt: skip
+        [
+            f"controller={controller}",
+            f"algo={algo}",
+            f"train.total_frames={frames}",
+            f"seed={seed}",
+            "train.progress=false",
+        ]  # fmt: skip
     )
     with tempfile.TemporaryDirectory() as tmp:
         c0, w0 = time.process_time(), time.perf_counter()

@@ -90,7 +90,11 @@ def main() -> None:
                     f"[{d.lo:+.4f}, {d.hi:+.4f}] ({rel:+.0f} %) **{v}**"
                 )
             rows.append(row)
-            lines.append(f"| `{row['config']}` | SB3 PPO | {row['all.mse']['n']} | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| `{row['config']}` | SB3 PPO | {row['all.mse']['n']} | "
+                + " | ".join(cells)
+                + " |"
+            )
     print("\n".join(lines))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"sweep": str(args.sweep), "rows": rows}, indent=1) + "\n")

@@ -11,7 +11,6 @@ and the clock canary's verdict.
 
 from __future__ import annotations
 
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -173,7 +172,9 @@ def test_stacked_ppo_gae_by_hand_with_lambda_half(terminal_last):
     if terminal_last:
         data = end_at_time_limit(data)
     out = stacked.gae(data)
-    torch.testing.assert_close(out["advantage"].reshape(-1), torch.tensor(_gae_by_hand(terminal_last)))
+    torch.testing.assert_close(
+        out["advantage"].reshape(-1), torch.tensor(_gae_by_hand(terminal_last))
+    )
 
 
 # --------------------------------------------------------------------------- held-out attacks
