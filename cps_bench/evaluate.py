@@ -36,12 +36,18 @@ from cps_bench.controllers.base import ControllerWrapper, controller_of
 from cps_bench.csv_table import write_rows
 from cps_bench.detection import ROC_COLUMNS, roc_rows
 from cps_bench.envs.attacks import Attack
+from cps_bench.envs.isolation import ACTUATOR, SENSOR
 from cps_bench.scenarios import get as get_scenario
 from cps_bench.scenarios import scenario_config
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "d", "tau", "attack")
 # the header of eval/kpis.csv: the KPIs and costs, then the detection KPIs
-CSV_COLUMNS = ("scenario", *kpi.KPI_COLUMNS, *kpi_detection.DETECTION_KEYS)
+CSV_COLUMNS = (
+    "scenario",
+    *kpi.KPI_COLUMNS,
+    *kpi_detection.DETECTION_KEYS,
+    *kpi_detection.ISOLATION_KEYS,
+)
 DETECTOR_FIELDS = ("alarm", "det_stat")  # trajectories.csv, after the parameters
 PARAM_COLUMNS = ("kp", "ki", "kd", "w_y", "w_du")
 WINDOW_FIELDS = ("k_a", "k_b")  # trajectories.csv: the episode's attack window [k_a, k_b)
@@ -184,8 +190,21 @@ def scenario_result(
     if cfg.detector.name != "none":
         flag = arrays["attack"] > 0
         det = kpi_detection.detection_kpis(arrays["alarm"] > 0, flag, cfg.plant.Ts)
+        det.update(dict.fromkeys(kpi_detection.ISOLATION_KEYS, float("nan")))
+        if "hypothesis" in arrays and flag.any():
+            det.update(
+                kpi_detection.isolation_kpis(
+                    arrays["hypothesis"], flag, attacked_channel(scenario_config(cfg, scenario))
+                )
+            )
         roc = roc_rows(cfg, scenario, arrays["det_z"], flag)
     return ScenarioResult(scenario, arrays, param_names, kpis, fallbacks, det, roc)
+
+
+def attacked_channel(cfg: Config) -> int:
+    """The channel the scenario's attack injects into, as an isolation hypothesis: actuator
+    for ``attack.target=actuator`` (the covert attack's injection included), else sensor."""
+    return ACTUATOR if cfg.attack.target == "actuator" else SENSOR
 
 
 @torch.no_grad()

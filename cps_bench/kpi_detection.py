@@ -21,6 +21,10 @@ import numpy as np
 DETECTION_KEYS: tuple[str, ...] = ("det_rate", "false_alarms_per_min", "det_delay_s")
 """Keys returned by :func:`detection_kpis`, in this order (columns of ``kpis.csv``)."""
 
+ISOLATION_KEYS: tuple[str, ...] = ("iso_decided", "iso_acc")
+"""Keys returned by :func:`isolation_kpis` (``kpis.csv`` columns after the detection KPIs;
+NaN unless ``detector.response=isolate`` and the scenario is attacked)."""
+
 
 def onsets(alarm: np.ndarray) -> np.ndarray:
     """Rising edges of ``alarm`` along the last axis (same shape, bool).
@@ -73,15 +77,15 @@ def detection_kpis(alarm: np.ndarray, attack: np.ndarray, Ts: float) -> dict[str
 
 
 def no_detector() -> dict[str, float]:
-    """The detection KPIs of a run without a detector (all NaN)."""
-    return dict.fromkeys(DETECTION_KEYS, float("nan"))
+    """The detection and isolation KPIs of a run without a detector (all NaN)."""
+    return dict.fromkeys((*DETECTION_KEYS, *ISOLATION_KEYS), float("nan"))
 
 
 def mean_rows(rows: list[dict[str, float]]) -> dict[str, float]:
     """The ``all`` row: the NaN-ignoring mean of each key over scenarios."""
     out = {}
-    for k in DETECTION_KEYS:
-        v = np.array([r[k] for r in rows], dtype=float)
+    for k in (*DETECTION_KEYS, *ISOLATION_KEYS):
+        v = np.array([r.get(k, np.nan) for r in rows], dtype=float)
         out[k] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
     return out
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from cps_bench.csv_table import write_rows
-from cps_bench.kpi_detection import DETECTION_KEYS
+from cps_bench.kpi_detection import DETECTION_KEYS, ISOLATION_KEYS
 from cps_bench.report_paired import by_seed, paired_diff, verdict
 from cps_bench.report_stats import BOOT_SEED, N_BOOT, bootstrap_ci
 
@@ -45,7 +45,7 @@ COLUMNS = (
     "diff_hi",
     "rel_diff_pct",
     "verdict",
-    *(f"{k}{s}" for k in DETECTION_KEYS for s in ("", "_lo", "_hi")),
+    *(f"{k}{s}" for k in (*DETECTION_KEYS, *ISOLATION_KEYS) for s in ("", "_lo", "_hi")),
 )
 
 
@@ -87,7 +87,7 @@ def pair_rows(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) ->
                 "rel_diff_pct": rel,
                 "verdict": verdict(d, "min"),
             }
-            for k in DETECTION_KEYS:
+            for k in (*DETECTION_KEYS, *ISOLATION_KEYS):
                 row[k], row[f"{k}_lo"], row[f"{k}_hi"] = bootstrap_ci(
                     c.values(sc, k), n_boot, seed=seed
                 )
@@ -141,8 +141,19 @@ def detection_md(rows: Sequence[dict], checks: Sequence[dict]) -> list[str]:
         "onset inside the attack window; `FA/min`: alarm onsets outside the windows per "
         "minute; `delay`: first onset in the window − attack start).",
         "",
-        "| config | scenario | MSE | twin MSE | Δ [CI] | Δ % | verdict | det_rate | FA/min | delay [s] |",
-        "|---|---|---:|---:|---|---:|---|---:|---:|---:|",
+    ]
+    iso = any(math.isfinite(r.get("iso_acc", math.nan)) for r in rows)
+    if iso:
+        lines += [
+            "Isolation (`detector.response=isolate`): `iso_acc`, the share of attacked "
+            "episodes with a decision in the window whose first decision names the attacked "
+            "channel (sensor or actuator), mean over seeds.",
+            "",
+        ]
+    head = "| config | scenario | MSE | twin MSE | Δ [CI] | Δ % | verdict | det_rate | FA/min | delay [s] |"
+    lines += [
+        head + (" iso_acc |" if iso else ""),
+        "|---|---|---:|---:|---|---:|---|---:|---:|---:|" + ("---:|" if iso else ""),
     ]
     for r in rows:
         lines.append(
@@ -150,6 +161,7 @@ def detection_md(rows: Sequence[dict], checks: Sequence[dict]) -> list[str]:
             f"{_n(r['diff_mean'], '+.3g')} [{_n(r['diff_lo'], '+.3g')}, {_n(r['diff_hi'], '+.3g')}] | "
             f"{_n(r['rel_diff_pct'], '+.1f')} | {r['verdict']} | {_n(r['det_rate'], '.2f')} | "
             f"{_n(r['false_alarms_per_min'], '.2f')} | {_n(r['det_delay_s'], '.2f')} |"
+            + (f" {_n(r.get('iso_acc', math.nan), '.2f')} |" if iso else "")
         )
     if checks:
         lines += [

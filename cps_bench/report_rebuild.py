@@ -70,7 +70,7 @@ def rebuild(job_dir: Path, why: str, load_job):
     """
     from cps_bench import tracking
     from cps_bench.kpi import KPI_COLUMNS
-    from cps_bench.kpi_detection import DETECTION_KEYS
+    from cps_bench.kpi_detection import DETECTION_KEYS, ISOLATION_KEYS
 
     state = jobs.read_state(job_dir) or {}
     rid, uri = state.get("run_id"), state.get("uri")
@@ -88,7 +88,7 @@ def rebuild(job_dir: Path, why: str, load_job):
         kpis = tracking.download_artifact(uri, rid, "eval/kpis.csv", tmp / "a")
         if kpis is None or not kpis.read_text().strip():
             kpis = tmp / "kpis.csv"
-            kpis.write_text(_kpis_from_metrics(run["metrics"], [*KPI_COLUMNS, *DETECTION_KEYS]))
+            kpis.write_text(_kpis_from_metrics(run["metrics"], [*KPI_COLUMNS, *DETECTION_KEYS, *ISOLATION_KEYS]))
         cfg = job_dir / ".hydra" / "config.yaml"
         if not _readable_yaml(cfg):
             cfg = tracking.download_artifact(uri, rid, "config/config.yaml", tmp / "c")

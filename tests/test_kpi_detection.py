@@ -64,6 +64,10 @@ def test_shapes_must_match_and_all_row_ignores_nan():
     rows.append(
         {"det_rate": float("nan"), "false_alarms_per_min": 1.5, "det_delay_s": float("nan")}
     )
+    rows[1].update(iso_decided=0.5, iso_acc=1.0)  # the isolation KPIs: only where given
     m = mean_rows(rows)
-    assert m == {"det_rate": 1.0, "false_alarms_per_min": 1.0, "det_delay_s": 2.0}
+    want = {"det_rate": 1.0, "false_alarms_per_min": 1.0, "det_delay_s": 2.0}
+    assert {k: m[k] for k in want} == want
+    assert m["iso_decided"] == 0.5 and m["iso_acc"] == 1.0
+    assert set(m) == set(want) | {"iso_decided", "iso_acc"}
     assert all(math.isnan(v) for v in mean_rows([no_detector()]).values())

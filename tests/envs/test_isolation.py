@@ -104,3 +104,27 @@ def test_bad_input_is_one_line_naming_the_key(args, key, message):
     err = precheck(args, store=False)
     assert err is not None and "\n" not in err
     assert err.startswith(f"{key}=") and message in err
+
+
+@pytest.mark.parametrize(("scenario", "truth"), [("fdi", SENSOR), ("fdi_act", ACTUATOR)])
+def test_isolation_kpis_in_the_scenario_row(scenario, truth):
+    """An evaluated scenario's row carries ``iso_decided``/``iso_acc`` of its own recorded
+    hypotheses against the channel the scenario attacks; ``none`` and a run without the
+    isolating response carry NaN."""
+    from cps_bench.evaluate import CSV_COLUMNS, attacked_channel, run_scenario
+    from cps_bench.kpi_detection import ISOLATION_KEYS
+    from cps_bench.scenarios import scenario_config
+
+    over = [*NOMINAL, *GIVEN, "detector=cusum", "detector.response=isolate", "eval.episodes=4"]
+    cfg = load(over)
+    assert attacked_channel(scenario_config(cfg, scenario)) == truth
+    assert set(ISOLATION_KEYS) <= set(CSV_COLUMNS)
+    res = run_scenario(cfg, scenario, policy=None, norm_state=None, seed=3)
+    want = isolation_kpis(res.arrays["hypothesis"], res.arrays["attack"] > 0, truth)
+    assert {k: res.detection[k] for k in ISOLATION_KEYS} == want
+    assert res.detection["iso_decided"] > 0
+    none = run_scenario(cfg, "none", policy=None, norm_state=None, seed=3)
+    assert all(math.isnan(none.detection[k]) for k in ISOLATION_KEYS)
+    model = load([*over[:-2], "detector.response=model", "eval.episodes=4"])
+    other = run_scenario(model, scenario, policy=None, norm_state=None, seed=3)
+    assert all(math.isnan(other.detection[k]) for k in ISOLATION_KEYS)
