@@ -9,7 +9,7 @@ response plays no part in the calibration) on the nominal sensor attacks (``fdi`
 Reported per detector, scenario and response: ``det_rate``; with ``isolate`` the isolation
 KPIs (:func:`cps_bench.kpi_detection.isolation_kpis`: ``iso_decided``, ``iso_acc`` against the
 attacked channel); the MSE of the true tracking error relative to the same scenario without
-a response (``none``) with its 95 % bootstrap CI over episodes (paired). The issue's targets:
+a response (``none``) with its 95 % bootstrap CI over episodes (paired). The benchmark's targets:
 ``isolate`` never worse than no response by more than 5 % MSE, isolation accuracy >= 90 %.
 
     .venv/bin/python benchmarks/isolation.py --episodes 16 --out benchmarks/results/isolation.json

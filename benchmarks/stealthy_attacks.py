@@ -14,7 +14,7 @@ window, the project's KPI), ``caught`` (an alarm onset from ``k_a`` to 3 s after
 end of the window, where the bias leaves, included; on ``none`` the same drawn windows give
 the chance of a false alarm there), the MSE of the true
 tracking error over the episode relative to ``none`` (same episodes: one random stream per
-component) and its 95 % bootstrap CI over episodes (paired). The issue's target for a
+component) and its 95 % bootstrap CI over episodes (paired). The benchmark's target for a
 stealthy sensor attack: undetected in >= 90 % of the episodes while MSE >= 2x ``none``.
 
     .venv/bin/python benchmarks/stealthy_attacks.py --episodes 16 \\

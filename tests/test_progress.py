@@ -25,7 +25,7 @@ def test_snapshot_counts_eta_and_best(tmp_path):
          mse=0.2)  # fmt: skip
     _job(tmp_path, "2_c", status="FAILED", started=t0 + 2, ended=t0 + 3)
     _job(tmp_path, "3_d", status="RUNNING", started=t0 + 60)
-    _job(tmp_path, "4_e", status="FINISHED", ended=t0 - 50, mse=0.1)  # an earlier session
+    _job(tmp_path, "4_e", status="FINISHED", ended=t0 - 50, mse=0.1)  # an earlier sweep
     s = progress.snapshot(tmp_path, total=10, t0=t0, parallel=2)
     assert (s.done, s.failed, s.running, s.ended) == (2, 1, 1, 3)
     assert s.eta_s == pytest.approx(7 * 40.0 / 2)  # 7 left x mean 40 s / 2 at once
