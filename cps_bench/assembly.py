@@ -83,7 +83,7 @@ def make_env(
             ``make_env(cfg with attack=attack_groups[k], ...)``'s episodes; ``attacks`` is
             ignored.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import load
         >>> env = make_env(load(["channel=lossy", "attack=dos"]), 8, controller=False)
         >>> env.rollout(5)["next", "y_meas"].shape

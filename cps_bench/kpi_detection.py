@@ -25,7 +25,7 @@ DETECTION_KEYS: tuple[str, ...] = ("det_rate", "false_alarms_per_min", "det_dela
 def onsets(alarm: np.ndarray) -> np.ndarray:
     """Rising edges of ``alarm`` along the last axis (same shape, bool).
 
-    Example:
+    Examples:
         >>> onsets(np.array([0, 1, 1, 0, 1], bool)).astype(int).tolist()
         [0, 1, 0, 0, 1]
     """
@@ -47,7 +47,7 @@ def _windows(attack: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def detection_kpis(alarm: np.ndarray, attack: np.ndarray, Ts: float) -> dict[str, float]:
     """``det_rate``, ``false_alarms_per_min`` and ``det_delay_s`` of ``E`` episodes.
 
-    Example:
+    Examples:
         >>> alarm = np.array([[0, 0, 0, 1, 1, 0], [1, 0, 0, 0, 0, 0]], bool)
         >>> attack = np.array([[0, 0, 1, 1, 1, 0], [0, 0, 1, 1, 0, 0]], bool)
         >>> k = detection_kpis(alarm, attack, Ts=10.0)
@@ -94,7 +94,7 @@ def isolation_kpis(hypothesis: np.ndarray, attack: np.ndarray, truth: int) -> di
     fraction of attacked episodes with a decision inside their window; ``iso_acc``: the
     fraction of those whose first decision there is ``truth`` (NaN when none decided).
 
-    Example:
+    Examples:
         >>> hyp = np.array([[0, 0, 1, 1, 0], [0, 2, 2, 0, 0], [0, 0, 0, 0, 0]])
         >>> attack = np.array([[0, 1, 1, 1, 0], [0, 1, 1, 0, 0], [0, 1, 1, 0, 0]], bool)
         >>> k = isolation_kpis(hyp, attack, truth=1)

@@ -34,7 +34,7 @@ class CPUMonitor:
         interval: sampling period in seconds (default 0.5 s, i.e. 2 Hz; must be <= 1 s).
         ncores: cores used for normalisation; default ``psutil.cpu_count()``.
 
-    Example:
+    Examples:
         >>> with CPUMonitor() as mon:
         ...     train()
         >>> mon.mean_pct, mon.elapsed_s

@@ -189,7 +189,7 @@ def choices(kind: str, *where: str) -> str:
 def seed_label(seed: int, seeds=None) -> str:
     """The seed part of a job's directory name: ``s3`` for ``seed=3``, ``s0-4`` for a set.
 
-    Example:
+    Examples:
         >>> seed_label(3), seed_label(0, [0, 1, 2, 3, 4]), seed_label(0, [1, 5])
         ('s3', 's0-4', 's1_5')
     """

@@ -39,7 +39,7 @@ class ActionMap(FreshOnLoad, nn.Module):
         revert: ``η`` of ``log_increment``.
         num_envs: batch size.
 
-    Example:
+    Examples:
         >>> m = ActionMap("residual", torch.tensor([1.0, 0.1]), torch.tensor([0.1, 0.01]),
         ...               torch.tensor([100.0, 10.0]), action_scale=[1.0, 0.1], driven=[1],
         ...               residual_scale=[2.0], num_envs=1)

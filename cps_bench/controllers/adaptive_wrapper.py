@@ -109,7 +109,7 @@ class AdaptiveWrapper(ControllerWrapper):
         num_envs: batch size.
         dtype: floating dtype.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import load
         >>> from cps_bench.assembly import make_env
         >>> env = make_env(load(["controller=adaptive", "channel=ideal"]), 2)

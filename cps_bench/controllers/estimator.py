@@ -45,7 +45,7 @@ def kalman_gain(
     ``q`` is the process noise variance of every state, or one per state (``Q = diag(q)``).
     Raises ``ValueError`` if the recursion does not converge (an unobservable unstable mode).
 
-    Example:
+    Examples:
         >>> m = LinearModel([[0.9]], [[0.1]], [[1.0]], Ts=0.1)
         >>> L, P = kalman_gain(m, q=1e-4, r=1e-4)
         >>> round(float(L[0]), 4)

@@ -186,7 +186,7 @@ class KoopmanWrapper(ControllerWrapper):
         num_envs: batch size.
         dtype: floating dtype.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import load
         >>> from cps_bench.assembly import make_env
         >>> env = make_env(load(["controller=koopman", "controller.id_steps=400"]), 2)

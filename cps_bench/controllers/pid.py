@@ -40,7 +40,7 @@ def pid_law(
     Returns:
         ``(u_k, I_k, D_k)``.
 
-    Example:
+    Examples:
         >>> z = torch.zeros(1)
         >>> pid_law(torch.ones(1), z, z, z, torch.tensor([[1.0, 0.5, 0.0]]),
         ...         Ts=0.1, alpha_d=0.2, i_max=10.0, u_min=0.0, u_max=10.0)[0]
@@ -64,7 +64,7 @@ def simc_gains(
     written in the parallel form of :func:`pid_law`: ``K_p = K_c (1 + τ_D/τ_I)``,
     ``K_i = K_c/τ_I``, ``K_d = K_c τ_D``.
 
-    Example:
+    Examples:
         >>> [round(g, 4) for g in simc_gains(1.5, 2.0, theta=0.1, tau_c=1.0, tau2=0.5)]
         [1.5152, 0.6061, 0.6061]
     """

@@ -58,7 +58,7 @@ def model_error_bound(plant: PlantConfig, max_delay: int = 0) -> float:
     ``max |Ts/τ - Ts/τ̄|`` over ``τ ∈ [τ̄ - σ_τ, τ̄ + σ_τ]``; a packet delayed by ``d``
     steps hides ``d`` steps of motion, each at most ``Ts/(τ̄ - σ_τ) |m|``.
 
-    Example:
+    Examples:
         >>> round(model_error_bound(PlantConfig(), max_delay=0), 4)
         0.0167
     """

@@ -31,7 +31,7 @@ def seed_everything(seed: int) -> None:
 def stream_seed(seed: int, stream: str) -> int:
     """The seed of stream ``stream`` of a run seeded ``seed``: 63 bits of SHA-256 of both.
 
-    Example:
+    Examples:
         >>> stream_seed(0, "channel") == stream_seed(0, "channel") != stream_seed(1, "channel")
         True
     """
@@ -60,7 +60,7 @@ class Draws:
         dtype: floating dtype of the draws.
         device: device of the generators and draws.
 
-    Example:
+    Examples:
         >>> d = Draws(0)
         >>> d.uniform("channel.drop", (4,)).shape
         torch.Size([4])
@@ -144,7 +144,7 @@ class GroupedDraws:
         dtype: floating dtype of the draws.
         device: device of the generators and draws.
 
-    Example:
+    Examples:
         >>> d = GroupedDraws([0, 1], 3)
         >>> torch.equal(d.uniform("channel.drop", (6,))[3:], Draws(1).uniform("channel.x", (3,)))
         True

@@ -49,7 +49,7 @@ def isolate_step(
     ``z_shadow`` is the shadow observer's normalised innovation, ``alarm`` the detector's
     alarm after this step.
 
-    Example:
+    Examples:
         >>> st = isolation_state(2)
         >>> alarm = torch.tensor([True, True])
         >>> for k in range(4):  # a spike then nothing (sensor) / a lasting residual (actuator)

@@ -24,7 +24,7 @@ def reference_table(
 
     ``values[i]`` holds from ``times[i]`` (seconds) until the next time.
 
-    Example:
+    Examples:
         >>> reference_table(4, 1.0, [0.0, 2.0], [1.0, 2.0]).tolist()
         [1.0, 1.0, 2.0, 2.0, 2.0]
     """

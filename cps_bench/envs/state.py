@@ -34,7 +34,7 @@ class BufferState:
     ``st.name = tensor`` replaces it (the tensor handed out before stays valid: state is
     replaced, not mutated in place, except where a component says so).
 
-    Example:
+    Examples:
         >>> m = nn.Module()
         >>> m.register_buffer("x", torch.zeros(2))
         >>> st = BufferState(m)
@@ -81,7 +81,7 @@ def register_state(module: nn.Module, **tensors: torch.Tensor) -> BufferState:
 def reset_mask(tensordict: TensorDictBase | None, batch: int) -> torch.Tensor:
     """The episodes a reset restarts, ``[batch]`` bool: TorchRL's ``"_reset"`` or all of them.
 
-    Example:
+    Examples:
         >>> reset_mask(None, 3)
         tensor([True, True, True])
     """

@@ -73,7 +73,7 @@ class Disturbance(FreshOnLoad, nn.Module):
         draws: the environment's source of randomness.
         dtype: floating dtype of the table.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import load
         >>> cfg = load(["disturbance=step"])
         >>> d = Disturbance(cfg.disturbance, n_steps=300, Ts=0.1, gain=1.5, num_envs=4,

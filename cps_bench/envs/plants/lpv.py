@@ -62,7 +62,7 @@ class LPVPlant(Plant):
 
     The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import EpisodeConfig
         >>> env = LPVPlant(PlantConfig(), EpisodeConfig(), num_envs=4)
         >>> env.rollout(3)["next", "plant", "y"].shape

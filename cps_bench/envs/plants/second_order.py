@@ -70,7 +70,7 @@ class SecondOrderPlant(Plant):
 
     The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import EpisodeConfig
         >>> env = SecondOrderPlant(SecondOrderConfig(), EpisodeConfig(), num_envs=2)
         >>> env.rollout(3)["next", "plant", "y"].shape

@@ -97,7 +97,7 @@ class TankPlant(Plant):
 
     The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
-    Example:
+    Examples:
         >>> from cps_bench.config import EpisodeConfig
         >>> env = TankPlant(TankConfig(), EpisodeConfig(), num_envs=2)
         >>> env.rollout(3)["next", "plant", "y"].shape
