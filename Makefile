@@ -6,7 +6,7 @@ PYTHON  := $(BIN)/python
 export PYTHONHASHSEED := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv system-deps test test-ci test-slow test-all lint format bench bench-rl smoke sweep ui clean mutate mutate-sample
+.PHONY: help venv system-deps test test-ci test-slow test-all lint format docs docs-serve bench bench-rl smoke sweep ui clean mutate mutate-sample
 
 help: ## list the targets (coloured on a terminal only)
 	@if [ -t 1 ]; then c='\033[36m'; e='\033[0m'; else c=''; e=''; fi; \
@@ -44,6 +44,13 @@ lint: $(VENV) ## ruff check and format check
 format: $(VENV) ## apply ruff fixes and formatting
 	$(BIN)/ruff check --fix cps_bench tests experiments hydra_plugins
 	$(BIN)/ruff format cps_bench tests experiments hydra_plugins
+
+DOCS_PORT ?= 8000
+docs: $(VENV) ## build the documentation site into site/ (mkdocs, warnings are errors)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+docs-serve: $(VENV) ## serve the documentation site at http://127.0.0.1:$(DOCS_PORT), rebuilt on every change
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve --strict --dev-addr 127.0.0.1:$(DOCS_PORT)
 
 NPROC := $(shell nproc 2>/dev/null || echo 2)
 
@@ -86,4 +93,4 @@ ui: $(VENV) ## the MLflow UI for mlruns/ (URI=<tracking uri>: another store; EXP
 	$(PYTHON) -m cps_bench.ui --port $(UI_PORT) $(if $(URI),--uri $(URI)) $(if $(EXPERIMENT),--experiment $(EXPERIMENT))
 
 clean: ## remove caches and Hydra outputs (keeps mlruns/)
-	rm -rf outputs multirun .pytest_cache .ruff_cache
+	rm -rf outputs multirun site .pytest_cache .ruff_cache

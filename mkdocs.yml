@@ -42,7 +42,10 @@ validation:
   anchors: warn
 
 plugins:
-  - search
+  - search:
+      # the search index of every page; tests/test_docs.py builds without it (DOCS_SEARCH=false:
+      # a third of the build's time, and it writes no warning)
+      enabled: !ENV [DOCS_SEARCH, true]
   - mkdocstrings:
       default_handler: python
       handlers:

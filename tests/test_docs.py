@@ -131,7 +131,7 @@ def site(tmp_path_factory):
     """``mkdocs build --strict`` into a temporary folder, started before the other tests
     of this file run (it overlaps with them) and awaited by the tests that read it."""
     out = tmp_path_factory.mktemp("site")
-    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1", "DOCS_SEARCH": "false"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(out)],
         cwd=ROOT,
