@@ -6,6 +6,10 @@ site_dir: site
 strict: true
 hooks:
   - mkdocs_hooks.py
+watch:  # make docs-serve rebuilds on a change of these too (README page, docstrings)
+  - README.md
+  - mkdocs_hooks.py
+  - cps_bench
 
 theme:
   name: material
@@ -72,14 +76,14 @@ nav:
   - Home: index.md
   - README: readme.md
   - Concepts:
-      - concepts.md
+      - Overview: concepts.md
       - The model: model.md
       - Learning: learning.md
       - Observations and the oracle: observations.md
       - Attacks: attacks.md
       - Plants: plants.md
   - How-to:
-      - howto.md
+      - Overview: howto.md
       - Usage: usage.md
       - Extending: extending.md
       - Faults: faults.md

@@ -7,6 +7,8 @@ keeps those links valid without changing the pages:
 * every folder under ``docs/`` without an ``index.md`` (a committed study: the report's
   ``kpis.md``, ``claims.md``, CSV tables and figures) gets a generated ``index.md`` that lists
   its pages and tables and shows its figures, and a link to the folder points at it;
+* the docstrings' Sphinx roles (``:func:`train```, ``:class:`~a.B```), which the Google-style
+  rendering leaves as text, are shown as the code they name (on the API pages);
 * ``README.md`` becomes the page ``readme.md``, its links into ``docs/`` made relative to the
   site, its links to other files of the repository kept as their paths in code, and a
   link to ``../README.md`` points at that page.
@@ -23,6 +25,7 @@ from mkdocs.structure.files import File, Files
 README_PAGE = "readme.md"
 LINK = re.compile(r"(!?\[[^\]]*\])\(([^)\s]+)\)")
 FENCE = re.compile(r"^\s*(```|~~~)")
+ROLE = re.compile(r":(?:py:)?(?:mod|func|class|meth|data|attr|exc|obj|const):(<code>)~?")
 
 
 def _repo(config) -> Path:
@@ -127,3 +130,8 @@ def on_page_markdown(markdown: str, page, config, files: Files) -> str:
         return LINK.sub(one, line)
 
     return _outside_fences(markdown, rewrite)
+
+
+def on_page_content(html: str, page, config, files: Files) -> str:
+    """``:role:<code>x</code>`` of a rendered docstring → ``<code>x</code>``."""
+    return ROLE.sub(r"\1", html) if page.file.src_uri.startswith("api/") else html

@@ -166,11 +166,32 @@ def test_the_site_builds_strictly_without_a_warning(site):
     # the API reference is rendered from the docstrings
     api = (out / "api" / "config" / "index.html").read_text()
     assert "cps_bench.registry.Registry" in api and "Add <code>name</code>" in api
+    assert ":func:<code>" not in api and ":class:<code>" not in api  # roles shown as code
     # a study folder gets its index with its figures; README.md is a page
     study = (out / "paper_sweep" / "index.html").read_text()
     assert 'src="../dynamic_response.png"' in study or 'src="dynamic_response.png"' in study
     assert (out / "paper_sweep" / "paired.csv").is_file()
-    assert "Headline result" in (out / "readme" / "index.html").read_text()
+    readme = (out / "readme" / "index.html").read_text()
+    assert "Headline result" in readme and 'src="../paper_sweep/dynamic_response.png"' in readme
+    assert 'href="../readme/"' in (out / "usage" / "index.html").read_text()  # ../README.md
+
+
+def test_the_readme_page_keeps_docs_links_and_shows_other_files_as_paths():
+    sys.path.insert(0, str(ROOT))
+    try:
+        import mkdocs_hooks as hooks
+    finally:
+        sys.path.remove(str(ROOT))
+    text = (
+        "[usage](docs/usage.md#train) ![f](docs/paper_sweep/error_bars.png) [make](Makefile) "
+        "[`Makefile`](Makefile) [web](https://example.org) [top](#top)\n"
+        "```\n[not a link](docs/x.md)\n```\n"
+    )
+    assert hooks.readme_page(text, ROOT) == (
+        "[usage](usage.md#train) ![f](paper_sweep/error_bars.png) make (`Makefile`) "
+        "`Makefile` [web](https://example.org) [top](#top)\n"
+        "```\n[not a link](docs/x.md)\n```\n"
+    )
 
 
 # ------------------------------------------------------------------------------ links
