@@ -38,6 +38,8 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+  - mdx_truly_sane_lists:  # the pages nest lists by 2 spaces, as a forge renders them
+      nested_indent: 2
 
 validation:
   omitted_files: warn
