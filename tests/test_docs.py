@@ -43,7 +43,7 @@ MODULE_COMMANDS = {
 
 
 def rel(path: Path) -> str:
-    return path.relative_to(ROOT).as_posix()
+    return path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.name
 
 
 @dataclass
@@ -361,3 +361,36 @@ def run_block(block: Block, module: types.ModuleType, cwd: Path) -> None:
                 assert rc == 0, f"{block.where}: `{cmd}` exited {rc}:\n{out}"
     else:
         pytest.fail(f"{block.where}: no runner for a ```{block.lang} block marked run")
+
+
+def test_commands_read_transcripts_plain_lines_and_continuations():
+    assert commands("$ cps-bench trian\nerror: unknown command\n\n$ cps-bench --help\n") == [
+        ("cps-bench trian", ["error: unknown command"]),
+        ("cps-bench --help", []),
+    ]
+    assert commands("# a comment\ncps-bench run \\\n    --help   # usage\n\nls\n") == [
+        ("cps-bench run      --help   # usage", []),
+        ("ls", []),
+    ]
+
+
+def test_a_block_marked_run_fails_on_other_output_or_a_failing_command(tmp_path):
+    page = tmp_path / "p.md"
+    module = types.ModuleType("docs_page_p")
+
+    def block(lang: str, body: str) -> Block:
+        return Block(page, 1, lang, body, ("run", None))
+
+    run_block(block("", "$ cps-bench trian\nerror: unknown command 'trian'\n"), module, tmp_path)
+    with pytest.raises(AssertionError, match="did not print"):
+        run_block(block("", "$ cps-bench trian\nerror: something else\n"), module, tmp_path)
+    with pytest.raises(AssertionError, match="exited 2"):
+        run_block(block("bash", "cps-bench trian\n"), module, tmp_path)
+    with pytest.raises(AssertionError, match="exited 3"):
+        run_block(block("bash", "exit 3\n"), module, tmp_path)
+    run_block(block("python", "x = 2\n"), module, tmp_path)
+    run_block(
+        block("python", "assert x == 2  # the page's cells share one module\n"), module, tmp_path
+    )
+    with pytest.raises(pytest.fail.Exception, match="no runner"):
+        run_block(block("yaml", "a: 1\n"), module, tmp_path)
