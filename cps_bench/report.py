@@ -24,7 +24,11 @@ Output (default ``<sweep dir>/report/``):
   ranks, per-scenario means, mean |e|, "does learning help?" and the paper's claims, skipped
   jobs.
 * ``paired.csv`` — each trained configuration against its fixed start and the strongest
-  baseline of its kind, paired over seeds (:mod:`cps_bench.report_paired`).
+  baseline of its kind, paired over seeds (:mod:`cps_bench.report_paired`): in-distribution
+  and held-out MSE, ReI, then the MSE of every scenario row (the forest plot's numbers).
+* ``forest.png`` — the forest plot: per scenario (in-distribution and held-out), the paired
+  relative change of MSE of every trained configuration against its fixed start and the
+  strongest baseline, with its 95 % CI (the per-scenario rows of ``paired.csv``).
 * ``claims.md`` — the paper's claims as holds / does not hold / undecided, with the statistic
   and CI behind each verdict (:mod:`cps_bench.report_claims`).
 * ``oracle_gap.csv`` and a "Gap to the oracle" section of ``kpis.md`` when the sweep has the
@@ -32,8 +36,10 @@ Output (default ``<sweep dir>/report/``):
   (:mod:`cps_bench.report_oracle`).
 * ``detection.csv``, ``roc_<detector>.png`` and a "Detection" section of ``kpis.md`` when the
   sweep has runs with a detector: each against its twin without (:mod:`cps_bench.report_detection`).
-* ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
-  (controller, algo); ``dynamic_response.png``; ``error_bars.png``.
+* ``radar_<controller>_<algo>.png`` (each KPI's change against the fixed start),
+  ``training_curves_<controller>_<algo>.png`` (return and tracking error) per trained
+  (controller, algo); ``dynamic_response.png`` (the best RL-MPC and RL-PID, their fixed
+  starts and the strongest baselines, and RL minus fixed start).
 """
 
 from __future__ import annotations
@@ -77,6 +83,7 @@ from cps_bench.report_stats import (  # noqa: F401  (re-exported: the report's p
     sig3,
 )
 from cps_bench.report_types import (  # noqa: F401  (re-exported: the report's public API)
+    HELDOUT_ROW,
     LABELS,
     Configuration,
     Job,
@@ -102,13 +109,15 @@ OUTPUT_PATTERNS = (
     "radar_*.png",
     "training_curves_*.png",
     "dynamic_response.png",
-    "error_bars.png",
+    "forest.png",
+    "error_bars.png",  # drawn by former versions: removed from a rebuilt report
     "paired.csv",
     "claims.md",
     "canary.csv",
     "oracle_gap.csv",
 )
-"""Files :func:`build_report` writes (and removes from the output folder before writing)."""
+"""Files :func:`build_report` writes (and removes from the output folder before writing;
+``error_bars.png``, which former versions drew, only removed)."""
 
 
 def _float(s: object) -> float:
@@ -429,10 +438,6 @@ def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-HELDOUT_ROW = "all_heldout"
-"""The ``kpis.csv`` row with the mean over the held-out scenarios (``all`` = in-distribution)."""
-
-
 def heldout_md(stats: Mapping) -> list[str]:
     """In-distribution (``all``) and held-out (``all_heldout``) KPIs side by side."""
     if HELDOUT_ROW not in stats or "all" not in stats:
@@ -585,10 +590,10 @@ def _md_per_scenario(stats: Mapping) -> list[str]:
 
 
 def _md_abs_error(errs: Mapping) -> list[str]:
-    """Mean and spread of the absolute tracking error (error_bars.png)."""
+    """Mean and spread of the absolute tracking error."""
     rows = [[f"`{lab}`", *(_num(x) for x in v)] for lab, v in errs.items()]
     return [
-        "## Mean |e| (error_bars.png)",
+        "## Mean |e|",
         "",
         "e = r − y (true output) over all scenarios, episodes and steps; std over all "
         "samples (seeds pooled) and across seeds of the per-seed mean |e|.",
@@ -616,12 +621,12 @@ def _md_skipped_notes_files(res: ReportResult) -> list[str]:
 # --------------------------------------------------------------------------- entry points
 
 
-def _draw_figures(out: Path, configs, tab: Table, errs, res: ReportResult) -> None:
+def _draw_figures(out: Path, configs, tab: Table, paired, res: ReportResult) -> None:
     """The report's figures; one that fails is logged and noted, the others still drawn."""
     for name, draw in (
+        ("forest", lambda: rp.forest_figure(out, configs, paired, res)),
         ("radar", lambda: rp.radars(out, configs, tab, res)),
         ("dynamic_response", lambda: rp.dynamic_figure(out, configs, res)),
-        ("error_bars", lambda: rp.error_figure(out, configs, errs, res)),
         ("training_curves", lambda: rp.training_figures(out, configs, res)),
     ):
         try:
@@ -692,11 +697,14 @@ def build_report(
     )
     res.files.append(write_kpis_csv(out / "kpis.csv", configs, stats))
     errs = abs_error_stats(configs)
+    metrics = report_paired.scenario_metrics(scenarios_of(configs) if configs else [])
+    paired = report_paired.paired_table(configs, metrics, n_boot=n_boot, seed=seed)
     if configs:
-        _draw_figures(out, configs, tab, errs, res)
+        _draw_figures(out, configs, tab, paired, res)
         if not trained:
-            res.notes.append("only baselines in the sweep: no radar or training-curve figures")
-    paired = report_paired.paired_table(configs, n_boot=n_boot, seed=seed)
+            res.notes.append(
+                "only baselines in the sweep: no forest, radar or training-curve figures"
+            )
     claims = report_claims.evaluate_claims(configs, n_boot, seed)
     canary = report_canary.canary_rows(configs, n_boot, seed)
     res.leaking = report_canary.leaking(canary)
@@ -707,6 +715,7 @@ def build_report(
     canary_files, canary_md = report_canary.write(out, configs, n_boot, seed)
     res.files += canary_files
     sections = heldout_md(stats) + canary_md + report_paired.paired_md(paired, n_boot)
+    sections += rp.forest_md(res)
     sections += report_claims.claims_md(claims, n_boot)
     det_files, det_md = report_detection.write(out, configs, n_boot, seed)
     res.files += det_files

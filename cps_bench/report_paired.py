@@ -39,7 +39,9 @@ PAIRED_METRICS: tuple[tuple[str, str], ...] = (
     ("all_heldout", "mse"),
     ("all", "rei"),
 )
-"""``(scenario row, KPI)`` of the paired table: in-distribution and held-out MSE, ReI."""
+"""``(scenario row, KPI)`` of the headline paired table: in-distribution and held-out MSE, ReI."""
+SCENARIO_KPI = "mse"
+"""The KPI of the per-scenario rows of ``paired.csv`` (the forest plot's)."""
 STRONGEST_BASELINE: dict[str, str] = {"pid": "pid_simc/none", "mpc": "mpc/none"}
 """The strongest baseline of each learnable controller's kind."""
 PAIRED_COLUMNS = (
@@ -206,6 +208,24 @@ def paired_table(
     return rows
 
 
+def scenario_metrics(scenario_names: Sequence[str]) -> list[tuple[str, str]]:
+    """:data:`PAIRED_METRICS`, then ``(scenario, SCENARIO_KPI)`` of every other scenario row.
+
+    ``scenario_names``: the sweep's rows (:func:`cps_bench.report.scenarios_of`); the
+    per-scenario rows of ``paired.csv`` are the numbers of the forest plot
+    (:func:`cps_bench.report_plots.forest_figure`).
+    """
+    head = list(PAIRED_METRICS)
+    rows = [(sc, SCENARIO_KPI) for sc in scenario_names if (sc, SCENARIO_KPI) not in head]
+    return head + rows
+
+
+def headline(rows: Sequence[PairedRow]) -> list[PairedRow]:
+    """The rows of :data:`PAIRED_METRICS` (the kpis.md table), in their order."""
+    keep = {f"{sc}.{k}" for sc, k in PAIRED_METRICS}
+    return [r for r in rows if r.metric in keep]
+
+
 def write_paired_csv(path: Path, rows: Sequence[PairedRow]) -> Path:
     """``paired.csv``: :data:`PAIRED_COLUMNS`, one line per row."""
     return write_rows(path, PAIRED_COLUMNS, (row.csv_row() for row in rows))
@@ -224,7 +244,9 @@ def _cell(row: PairedRow | None) -> str:
 
 
 def paired_md(rows: Sequence[PairedRow], n_boot: int = N_BOOT) -> list[str]:
-    """The kpis.md section: one line per (configuration, comparison), one column per metric."""
+    """The kpis.md section: one line per (configuration, comparison), one column per metric
+    of :data:`PAIRED_METRICS` (the per-scenario rows are drawn in ``forest.png``)."""
+    rows = headline(rows)
     lines = ["## Does learning help? (paired over seeds)", ""]
     if not rows:
         return lines + ["No trained configuration with its fixed start in the sweep.", ""]
@@ -237,7 +259,8 @@ def paired_md(rows: Sequence[PairedRow], n_boot: int = N_BOOT) -> list[str]:
         "constant parameters found offline on the training draws (`controller.tuning=tuned`: "
         "beating it shows adaptation, not only tuning); strongest baseline = "
         + ", ".join(f"`{v}` for RL-{k.upper()}" for k, v in STRONGEST_BASELINE.items())
-        + ". Every number in `paired.csv`."
+        + ". Every number in `paired.csv`, which also holds the MSE of every scenario "
+        "(drawn in `forest.png`)."
     )
     lines.append("")
     metrics = list(dict.fromkeys(r.metric for r in rows))

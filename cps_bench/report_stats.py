@@ -77,6 +77,38 @@ def normalise(table: Mapping[str, Mapping[str, float]], kpis: Sequence[str] = RA
     return out
 
 
+def relative_to(
+    table: Mapping[str, Mapping[str, float]],
+    reference: str,
+    kpis: Sequence[str] = RADAR_KPIS,
+    labels: Sequence[str] | None = None,
+) -> Table:
+    """Each KPI's change against the row ``reference`` in %, oriented so that positive = better.
+
+    ``100 * (v - f) / |f|`` for a KPI to maximise, ``100 * (f - v) / |f|`` for one to
+    minimise (``KPI_DIRECTION``), ``f`` the reference's value: the reference maps to 0. A
+    reference of 0 gives 0 for an equal value and ±inf otherwise (e.g. the training time of
+    a fixed start); NaN (either side) stays NaN. ``labels``: the rows (default all).
+    """
+    if reference not in table:
+        raise KeyError(f"reference {reference!r} is not a configuration of the table")
+    ref = table[reference]
+    out: Table = {}
+    for label in table if labels is None else labels:
+        row = {}
+        for k in kpis:
+            v, f = float(table[label].get(k, math.nan)), float(ref.get(k, math.nan))
+            sign = -1.0 if KPI_DIRECTION.get(k, "max") == "min" else 1.0
+            if not (math.isfinite(v) and math.isfinite(f)):
+                row[k] = math.nan
+            elif f == 0.0:
+                row[k] = 0.0 if v == 0.0 else math.copysign(math.inf, sign * v)
+            else:
+                row[k] = 100.0 * sign * (v - f) / abs(f)
+        out[label] = row
+    return out
+
+
 def rank(table: Mapping[str, Mapping[str, float]], kpis: Sequence[str] | None = None) -> dict:
     """Rank per KPI: ``{label: {kpi: rank}}``, 1 = best per ``KPI_DIRECTION``.
 

@@ -48,6 +48,9 @@ def baselines() -> tuple[str, ...]:
     return tuple(out)
 
 
+HELDOUT_ROW = "all_heldout"
+"""The ``kpis.csv`` row with the mean over the held-out scenarios (``all`` = in-distribution)."""
+
 LABELS = {
     "mse": "MSE",
     "iae": "IAE",
@@ -141,14 +144,69 @@ class RadarInfo:
     Attributes:
         path: the PNG.
         axis_labels: one per axis, in drawing order.
-        series: ``{name: normalised values}`` (NaN is drawn at the centre).
-        n_polygons: polygons (``Line2D``) in the polar axes, one per series.
+        series: ``{name: values}``: each KPI's change against the fixed start in %,
+            positive = better (:func:`cps_bench.report_stats.relative_to`), before clipping
+            to the radial limits (NaN is drawn at the centre).
+        n_polygons: polygons (``Line2D``) of the series in the polar axes, one per series.
+        reference: the fixed start, drawn as the circle at 0 % (None: not drawn).
+        limit: the radial axis spans ``[-limit, +limit]`` %; a value beyond is drawn at the
+            edge with a hollow marker (NaN: another scale, no fixed start in the sweep).
     """
 
     path: Path
     axis_labels: tuple[str, ...]
     series: dict[str, list[float]]
     n_polygons: int
+    reference: str | None = None
+    limit: float = 100.0
+
+
+@dataclass(frozen=True)
+class ForestPoint:
+    """One interval of the forest plot: a row of ``paired.csv`` in % of the reference.
+
+    Attributes:
+        config: the trained configuration.
+        comparison: ``"fixed start"`` or ``"strongest baseline"``.
+        reference: the configuration it is compared with.
+        scenario: the scenario row (``all``, ``all_heldout`` or a scenario).
+        heldout: whether the scenario is held out (``all_heldout`` included).
+        rel_pct: ``rel_diff_pct`` of ``paired.csv``: ``100 * diff_mean / |reference_mean|``.
+        lo_pct: ``100 * diff_lo / |reference_mean|``.
+        hi_pct: ``100 * diff_hi / |reference_mean|``.
+        verdict: ``better`` / ``worse`` / ``undecided`` (``paired.csv``).
+    """
+
+    config: str
+    comparison: str
+    reference: str
+    scenario: str
+    heldout: bool
+    rel_pct: float
+    lo_pct: float
+    hi_pct: float
+    verdict: str
+
+
+@dataclass(frozen=True)
+class ForestInfo:
+    """What :func:`cps_bench.report_plots.forest` drew.
+
+    Attributes:
+        path: the PNG.
+        kpi: the KPI of the intervals (``mse``).
+        scenarios: the rows, top to bottom (in-distribution first, then held-out).
+        panels: ``{(controller group, comparison): [points drawn]}``.
+    """
+
+    path: Path
+    kpi: str
+    scenarios: tuple[str, ...]
+    panels: dict[tuple[str, str], list[ForestPoint]]
+
+    @property
+    def points(self) -> list[ForestPoint]:
+        return [p for pts in self.panels.values() for p in pts]
 
 
 @dataclass
@@ -166,6 +224,9 @@ class ReportResult:
     best_rl_pid: str | None
     notes: list[str] = field(default_factory=list)
     radars: dict[str, RadarInfo] = field(default_factory=dict)  # "<controller>_<algo>"
+    forest: ForestInfo | None = None  # forest.png: paired.csv's per-scenario rows
+    response: object | None = None  # dynamic_response.png: report_plots.ResponseInfo
+    training: dict[str, dict] = field(default_factory=dict)  # "<controller>_<algo>" -> panels
     claims: dict[int, str] = field(default_factory=dict)  # claim number -> verdict
     leaking: bool | None = None  # the clock canary's verdict (None: no canary in the sweep)
     n_boot: int = N_BOOT

@@ -236,7 +236,7 @@ def test_files_and_summary(built, sweep):
     out = sweep / "report"
     assert built.out_dir == out
     names = {p.name for p in built.files}
-    expected = {"kpis.csv", "kpis.md", "dynamic_response.png", "error_bars.png"}
+    expected = {"kpis.csv", "kpis.md", "dynamic_response.png", "forest.png"}
     expected |= {"paired.csv", "claims.md"}
     for c in CONTROLLERS:
         for a in ALGOS:
@@ -262,10 +262,12 @@ def test_radar_one_polygon_per_reward(built):
     assert set(built.radars) == {f"{c}_{a}" for c in CONTROLLERS for a in ALGOS}
     info = built.radars["pid_ddpg"]
     assert info.n_polygons == 4 and list(info.series) == list(REWARDS)
+    assert info.reference == "pid/none"  # normalised against the fixed start, drawn at 0 %
     assert info.axis_labels[0] == "MSE ↓" and "ReI ↑" in info.axis_labels
-    mse = info.axis_labels.index("MSE ↓")
-    assert info.series["pro"][mse] == 1.0  # the sweep's lowest MSE
-    assert all(0.0 <= v <= 1.0 for vals in info.series.values() for v in vals if v == v)
+    mse, rei = info.axis_labels.index("MSE ↓"), info.axis_labels.index("ReI ↑")
+    assert info.series["pro"][mse] == pytest.approx(100 * (5.0 - 0.2) / 5.0)  # lower: positive
+    assert info.series["exp"][rei] == pytest.approx(100 * (0.5 + 0.01 * 4 - 0.3) / 0.3)
+    assert info.limit == 50.0  # the largest extent: these changes go beyond it
 
 
 def test_normalisation_across_the_sweep(sweep):
@@ -320,8 +322,9 @@ def test_dynamic_response_traces(tmp_path):
     t = np.arange(N) * 0.1
     r, att = np.full(N, 2.0), (t >= 1.5).astype(float)
     tr = [rp.Trace("mpc/ppo/lya", "rl", {"dos": (t, r)}), rp.Trace("pid/none", "pid", {})]
-    drawn = rp.dynamic_response(tmp_path / "d.png", "x", {"dos": (t, r, att)}, tr)
-    assert drawn == {"dos": ["mpc/ppo/lya"]} and (tmp_path / "d.png").is_file()
+    info = rp.dynamic_response(tmp_path / "d.png", "x", {"dos": (t, r, att)}, tr)
+    assert info.drawn == {"dos": ["mpc/ppo/lya"]} and (tmp_path / "d.png").is_file()
+    assert info.diffs == {}  # no trace names a start: no difference panels
 
 
 # --------------------------------------------------------------------------- edge cases
@@ -345,7 +348,6 @@ def test_only_baselines_single_seed(tmp_path):
         "kpis.csv",
         "kpis.md",
         "dynamic_response.png",
-        "error_bars.png",
         "paired.csv",
         "claims.md",
     }
@@ -394,7 +396,7 @@ def test_logs_to_parent_run(tmp_path):
     assert "report.best_rl_mpc" not in run.data.tags
     assert run.data.metrics["report/n_jobs"] == 2.0
     arts = {a.path for a in c.list_artifacts(parent, "report")}
-    assert {"report/kpis.csv", "report/kpis.md", "report/error_bars.png"} <= arts
+    assert {"report/kpis.csv", "report/kpis.md", "report/dynamic_response.png"} <= arts
 
 
 def test_tables_round_to_three_significant_digits():

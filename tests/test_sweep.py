@@ -235,7 +235,6 @@ def test_smoke_card_sweep(tmp_path):
         "radar_pid_ppo.png",
         "radar_pid_ddpg.png",
         "dynamic_response.png",
-        "error_bars.png",
         "kpis.csv",
         "kpis.md",
     ):
