@@ -114,12 +114,13 @@ def radar(
     for i, (name, vals) in enumerate(series.items()):
         v = np.asarray(vals, dtype=float)
         inside = np.nan_to_num(v, nan=r_lo)
-        clipped = ~np.isfinite(v) | (inside < r_lo) | (inside > r_hi)
+        tol = 1e-9 * (r_hi - r_lo)  # a value on the edge (rounding) is not beyond it
+        clipped = ~np.isfinite(v) | (inside < r_lo - tol) | (inside > r_hi + tol)
         v = np.clip(np.nan_to_num(v, nan=r_lo, posinf=r_hi, neginf=r_lo), r_lo, r_hi)
         a, vv = np.append(angles, angles[0]), np.append(v, v[0])
         c = _color(name, i)
         ax.plot(a, vv, color=c, lw=1.8, label=name)
-        ax.fill(a, vv, color=c, alpha=0.06)
+        ax.fill(a, vv, color=c, alpha=0.04)
         ax.plot(angles[~clipped], v[~clipped], "o", color=c, ms=4)
         ax.plot(angles[clipped], v[clipped], "o", mfc="white", mec=c, ms=6, mew=1.5)
         n_polygons += 1
@@ -131,8 +132,8 @@ def radar(
     fmt = (lambda t: f"{t:+g} %" if t else "0") if scale is None else (lambda t: f"{t:g}")
     ax.set_yticklabels([fmt(t) for t in ticks], fontsize=7, color="0.35")
     ax.set_rlabel_position(180 / n)
-    ax.legend(loc="upper right", bbox_to_anchor=(1.42, 1.14), title="reward", fontsize=8)
-    ax.set_title(title, fontsize=10, pad=26)
+    ax.legend(loc="lower left", bbox_to_anchor=(0.92, -0.1), title="reward", fontsize=8)
+    ax.set_title(title, fontsize=10, pad=30)
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)
@@ -258,7 +259,7 @@ def dynamic_response(
     bottom = (0.75 + 0.2 * handles_rows) / height
     outer = fig.add_gridspec(
         nrows, ncols, left=0.6 / (6.4 * ncols), right=0.985, top=1 - 0.75 / height,
-        bottom=bottom, hspace=0.42 if with_diff else 0.5, wspace=0.16,
+        bottom=bottom, hspace=0.3 if with_diff else 0.4, wspace=0.16,
     )  # fmt: skip
     styles = response_styles(traces)
     drawn: dict[str, list[str]] = {}
@@ -393,14 +394,21 @@ def forest(
     y_of = {sc: i for i, sc in enumerate(rows)}
     comps = [c for c in FOREST_COMPARISONS if any(p.comparison == c for p in points)]
     cols = list(groups)
-    height = 0.34 * max(1, len(rows)) + 1.3
-    fig, axes = plt.subplots(
-        max(1, len(comps)),
-        max(1, len(cols)),
-        figsize=(3.5 * max(1, len(cols)) + 1.6, height * max(1, len(comps)) + 0.9),
-        squeeze=False,
-        sharey=True,
+    n_r, n_c = max(1, len(comps)), max(1, len(cols))
+    panel_h, gap_h, top_h, bottom_h = 0.3 * max(1, len(rows)) + 0.2, 0.95, 0.95, 1.0
+    width = 3.6 * n_c + 1.7
+    total = n_r * panel_h + (n_r - 1) * gap_h + top_h + bottom_h
+    fig, axes = plt.subplots(n_r, n_c, figsize=(width, total), squeeze=False, sharey=True)
+    fig.subplots_adjust(
+        left=1.45 / width,
+        right=1 - 0.2 / width,
+        top=1 - top_h / total,
+        bottom=bottom_h / total,
+        hspace=gap_h / panel_h,
+        wspace=0.3 / 3.6,
     )
+    starts = {p.config: p.reference for p in points if p.comparison == "fixed start"}
+    markers: dict[str, tuple[str, int]] = {}
     panels: dict[tuple[str, str], list[ForestPoint]] = {}
     for ci, comp in enumerate(comps):
         for gi, col in enumerate(cols):
@@ -414,10 +422,11 @@ def forest(
                 y = y_of[p.scenario] + (j - (n - 1) / 2) * min(0.18, 0.8 / n)
                 reward = p.config.rsplit("/", 1)[-1]
                 c = _color(reward, j)
+                markers.setdefault(reward, (c, j))
                 decided = p.verdict in ("better", "worse")
                 ax.plot([p.lo_pct, p.hi_pct], [y, y], color=c, lw=1.4)
                 ax.plot(p.rel_pct, y, "o", ms=4.5, color=c, mfc=c if decided else "white",
-                        mew=1.2, label=reward)  # fmt: skip
+                        mew=1.2)  # fmt: skip
             ax.axvline(0.0, color="black", lw=0.9)
             split = [i for i, sc in enumerate(rows) if _heldout(sc)]
             if split and split[0] > 0:
@@ -426,24 +435,24 @@ def forest(
                 if sc in y_of:
                     ax.axhspan(y_of[sc] - 0.45, y_of[sc] + 0.45, color="0.92", lw=0, zorder=0)
             refs = sorted({p.reference for p in pts})
-            ax.set_title(f"{col}\nvs {comp} {', '.join(refs) or '—'}", fontsize=9)
+            same = comp != "fixed start" and all(starts.get(p.config) == p.reference for p in pts)
+            note = " (the fixed start)" if pts and same else ""
+            ax.set_title(f"{col}\nvs {comp} {', '.join(refs) or '—'}{note}", fontsize=9)
             ax.grid(axis="x", alpha=0.3)
             if ci == len(comps) - 1:
                 ax.set_xlabel(f"{kpi_label(kpi)} change [%] (← better)", fontsize=8)
     ax0 = axes[0][0]
     ax0.set_yticks(range(len(rows)))
-    ax0.set_yticklabels([_scenario_label(sc) for sc in rows], fontsize=8)
     ax0.set_ylim(len(rows) - 0.5, -0.5)
-    handles = {}
-    for ax in axes.flat:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    if handles:
-        fig.legend(list(handles.values()), list(handles), loc="lower center", title="reward",
-                   ncol=len(handles), fontsize=8, title_fontsize=8)  # fmt: skip
-    total = height * max(1, len(comps)) + 0.9
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.75 / total if handles else 0, 1, 1 - 0.55 / total))
+    for ci in range(n_r):
+        axes[ci][0].set_yticklabels([_scenario_label(sc) for sc in rows], fontsize=8)
+    if markers:
+        handles = [
+            plt.Line2D([], [], color=c, marker="o", ms=4.5, lw=1.4) for c, _ in markers.values()
+        ]
+        fig.legend(handles, list(markers), loc="lower center", title="reward", ncol=len(markers),
+                   fontsize=8, title_fontsize=8, bbox_to_anchor=(0.5, 0.05 / total))  # fmt: skip
+    fig.suptitle(title, fontsize=10, y=1 - 0.1 / total, va="top")
     save_png(fig, path)
     plt.close(fig)
     return ForestInfo(path=path, kpi=kpi, scenarios=tuple(rows), panels=panels)
@@ -521,10 +530,9 @@ def radars(out: Path, configs: Sequence[Configuration], tab: Table, res: ReportR
             series = {c.reward or "?": [rel[c.label][k] for k in RADAR_KPIS] for c in cs}
             info = radar(
                 out / f"radar_{ctrl}_{algo}.png",
-                f"{_title_controller(ctrl, algo)} — KPIs of scenario all (mean over seeds) "
-                f"against the fixed start {start}\n"
-                "change in %, outward = better; dashed circle: the fixed start; "
-                "hollow marker: beyond the edge",
+                f"{_title_controller(ctrl, algo)}: change of each KPI against the fixed start "
+                f"{start}\nscenario all, mean over seeds; outward = better\n"
+                "dashed circle: the fixed start (0 %); hollow marker: beyond the edge",
                 [kpi_label(k) for k in RADAR_KPIS],
                 series,
                 reference=start,
