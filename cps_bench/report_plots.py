@@ -63,9 +63,13 @@ def _color(name: str, i: int) -> str:
     return REWARDS[name].color if name in REWARDS else f"C{i % 10}"
 
 
-RADAR_LIMITS = (5.0, 10.0, 25.0, 50.0)
+RADAR_LIMITS = (1.0, 2.0, 5.0, 10.0, 25.0, 50.0)
 """The radial extents (± %) a radar chooses from: the smallest that holds every finite change
-of the KPIs that are not clipped anyway; changes beyond the largest are drawn at the edge."""
+of the control KPIs (not :data:`COST_KPIS`); changes beyond it are drawn at the edge."""
+COST_KPIS = ("train_time_s", "cpu_pct", "step_time_max_ms")
+"""The radar's axes of computing cost: they change by much more than the control KPIs (a
+fixed start does not train), so they do not set the radial extent; beyond it, their range is
+written under the axis label."""
 
 
 def radar_limit(values: Sequence[float]) -> float:
@@ -73,6 +77,10 @@ def radar_limit(values: Sequence[float]) -> float:
     finite = [abs(v) for v in values if math.isfinite(v)]
     top = max(finite, default=0.0)
     return next((lim for lim in RADAR_LIMITS if top <= lim * (1 + 1e-9)), RADAR_LIMITS[-1])
+
+
+def _pct(x: float) -> str:
+    return ("+∞" if x > 0 else "−∞") if math.isinf(x) else f"{x:+.3g} %".replace("-", "−")
 
 
 def radar(
@@ -102,7 +110,7 @@ def radar(
     angles = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
     lim = radar_limit([v for vals in series.values() for v in vals]) if limit is None else limit
     r_lo, r_hi = scale if scale is not None else (-lim, lim)
-    fig = plt.figure(figsize=(7.2, 6.8))
+    fig = plt.figure(figsize=(8.0, 7.0))
     ax = fig.add_subplot(projection="polar")
     ax.set_theta_offset(np.pi / 2)
     ax.set_theta_direction(-1)
@@ -124,15 +132,23 @@ def radar(
         ax.plot(angles[~clipped], v[~clipped], "o", color=c, ms=4)
         ax.plot(angles[clipped], v[clipped], "o", mfc="white", mec=c, ms=6, mew=1.5)
         n_polygons += 1
+    labels = list(axis_labels)
+    if scale is None:  # the range of the values beyond the edge, under the axis label
+        for k in range(n):
+            col = np.asarray([vals[k] for vals in series.values()], dtype=float)
+            out = col[~np.isnan(col) & (np.abs(col) > lim * (1 + 1e-9))]
+            if out.size:
+                lo, hi = (_pct(x) for x in (out.min(), out.max()))
+                labels[k] += f"\n({lo})" if lo == hi else f"\n({lo} … {hi})"
     ax.set_xticks(angles)
-    ax.set_xticklabels(list(axis_labels), fontsize=9)
+    ax.set_xticklabels(labels, fontsize=8.5)
     ax.set_ylim(r_lo, r_hi + 0.02 * (r_hi - r_lo))
     ticks = list(np.linspace(r_lo, r_hi, 5))
     ax.set_yticks(ticks)
     fmt = (lambda t: f"{t:+g} %" if t else "0") if scale is None else (lambda t: f"{t:g}")
     ax.set_yticklabels([fmt(t) for t in ticks], fontsize=7, color="0.35")
     ax.set_rlabel_position(180 / n)
-    ax.legend(loc="lower left", bbox_to_anchor=(0.92, -0.1), title="reward", fontsize=8)
+    ax.legend(loc="lower left", bbox_to_anchor=(0.95, -0.12), title="reward", fontsize=8)
     ax.set_title(title, fontsize=10, pad=30)
     fig.tight_layout()
     save_png(fig, path)
@@ -259,7 +275,7 @@ def dynamic_response(
     bottom = (0.75 + 0.2 * handles_rows) / height
     outer = fig.add_gridspec(
         nrows, ncols, left=0.6 / (6.4 * ncols), right=0.985, top=1 - 0.75 / height,
-        bottom=bottom, hspace=0.3 if with_diff else 0.4, wspace=0.16,
+        bottom=bottom, hspace=0.3 if with_diff else 0.4, wspace=0.2,
     )  # fmt: skip
     styles = response_styles(traces)
     drawn: dict[str, list[str]] = {}
@@ -385,6 +401,8 @@ def forest(
 
     Rows: ``all`` and the in-distribution scenarios, then ``all_heldout`` and the held-out
     ones, top to bottom; filled marker: the CI excludes 0 (better / worse), hollow: undecided.
+    A strongest baseline that is the fixed start (RL-MPC's) is not drawn twice: its panel
+    names the one above (the same rows of ``paired.csv``, the same numbers).
     """
     order = scenarios()
     found = dict.fromkeys(p.scenario for p in points)
@@ -392,8 +410,17 @@ def forest(
                 else len(order), sc) for sc in found}  # fmt: skip
     rows = sorted(found, key=key.__getitem__)
     y_of = {sc: i for i, sc in enumerate(rows)}
-    comps = [c for c in FOREST_COMPARISONS if any(p.comparison == c for p in points)]
     cols = list(groups)
+    starts = {p.config: p.reference for p in points if p.comparison == "fixed start"}
+
+    def panel(comp: str, col: str) -> list[ForestPoint]:
+        """The points of a panel; none when the panel above holds them (the fixed start)."""
+        pts = [p for p in points if p.comparison == comp and p.config in groups[col]]
+        if comp != "fixed start" and all(starts.get(p.config) == p.reference for p in pts):
+            return []
+        return pts
+
+    comps = [c for c in FOREST_COMPARISONS if any(panel(c, col) for col in cols)]
     n_r, n_c = max(1, len(comps)), max(1, len(cols))
     panel_h, gap_h, top_h, bottom_h = 0.3 * max(1, len(rows)) + 0.2, 0.95, 0.95, 1.0
     width = 3.6 * n_c + 1.7
@@ -407,15 +434,30 @@ def forest(
         hspace=gap_h / panel_h,
         wspace=0.3 / 3.6,
     )
-    starts = {p.config: p.reference for p in points if p.comparison == "fixed start"}
     markers: dict[str, tuple[str, int]] = {}
     panels: dict[tuple[str, str], list[ForestPoint]] = {}
     for ci, comp in enumerate(comps):
         for gi, col in enumerate(cols):
             ax = axes[ci][gi]
             members = list(groups[col])
-            pts = [p for p in points if p.comparison == comp and p.config in members]
+            pts = panel(comp, col)
+            if not pts:  # nothing to compare with, or the panel above again
+                above = sorted({p.reference for p in points
+                                if p.comparison == comp and p.config in members})  # fmt: skip
+                why = (
+                    f"the {comp} is the fixed start\n{', '.join(above)}: the panel above"
+                    if above
+                    else f"no {comp} in the sweep"
+                )
+                ax.text(0.5, 0.5, why, transform=ax.transAxes, ha="center", va="center",
+                        fontsize=9, color="0.3")  # fmt: skip
+                ax.set_title(f"{col}\nvs {comp}", fontsize=9)
+                ax.tick_params(axis="both", bottom=False, labelbottom=False, left=False)
+                for spine in ax.spines.values():
+                    spine.set_visible(False)
+                continue
             panels[(col, comp)] = pts
+            refs = sorted({p.reference for p in pts})
             n = max(1, len(members))
             for p in pts:
                 j = members.index(p.config)
@@ -434,10 +476,7 @@ def forest(
             for sc in ("all", HELDOUT_ROW):
                 if sc in y_of:
                     ax.axhspan(y_of[sc] - 0.45, y_of[sc] + 0.45, color="0.92", lw=0, zorder=0)
-            refs = sorted({p.reference for p in pts})
-            same = comp != "fixed start" and all(starts.get(p.config) == p.reference for p in pts)
-            note = " (the fixed start)" if pts and same else ""
-            ax.set_title(f"{col}\nvs {comp} {', '.join(refs) or '—'}{note}", fontsize=9)
+            ax.set_title(f"{col}\nvs {comp} {', '.join(refs)}", fontsize=9)
             ax.grid(axis="x", alpha=0.3)
             if ci == len(comps) - 1:
                 ax.set_xlabel(f"{kpi_label(kpi)} change [%] (← better)", fontsize=8)
@@ -500,7 +539,7 @@ def training_curves(
         ax.set_ylabel(ylabel, fontsize=8)
         ax.set_xlabel("environment steps (frames)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, title="reward", title_fontsize=7)
+        ax.legend(fontsize=7, title="reward", title_fontsize=7, loc="best")
     for j in range(len(names), nrows * ncols):
         axes[j // ncols][j % ncols].axis("off")
     fig.suptitle(title, fontsize=10)
@@ -528,14 +567,17 @@ def radars(out: Path, configs: Sequence[Configuration], tab: Table, res: ReportR
         if start in tab:
             rel = relative_to(tab, start, RADAR_KPIS, [c.label for c in cs])
             series = {c.reward or "?": [rel[c.label][k] for k in RADAR_KPIS] for c in cs}
+            control = [r[k] for r in rel.values() for k in RADAR_KPIS if k not in COST_KPIS]
             info = radar(
                 out / f"radar_{ctrl}_{algo}.png",
                 f"{_title_controller(ctrl, algo)}: change of each KPI against the fixed start "
                 f"{start}\nscenario all, mean over seeds; outward = better\n"
-                "dashed circle: the fixed start (0 %); hollow marker: beyond the edge",
+                "dashed circle: the fixed start (0 %); hollow marker: beyond the edge "
+                "(the range beyond it in brackets)",
                 [kpi_label(k) for k in RADAR_KPIS],
                 series,
                 reference=start,
+                limit=radar_limit(control),
             )
         else:  # no fixed start in the sweep: min–max over the sweep, 0 = worst, 1 = best
             norm = normalise(tab)

@@ -196,7 +196,8 @@ class ForestInfo:
         path: the PNG.
         kpi: the KPI of the intervals (``mse``).
         scenarios: the rows, top to bottom (in-distribution first, then held-out).
-        panels: ``{(controller group, comparison): [points drawn]}``.
+        panels: ``{(controller group, comparison): [points drawn]}``; a comparison whose
+            reference is the fixed start is drawn once, in the fixed start's panel.
     """
 
     path: Path

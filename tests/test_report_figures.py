@@ -121,7 +121,8 @@ def test_forest_draws_the_numbers_of_paired_csv(built):
     # one interval per trained configuration x (fixed start, strongest baseline) x scenario row
     rows = ("all", *IN_DIST, "all_heldout", *HELD_OUT)
     assert info.scenarios == rows  # in-distribution block first, each headed by its mean
-    assert len(info.points) == 3 * 2 * len(rows)
+    # RL-MPC's strongest baseline is its fixed start: drawn once
+    assert len(info.points) == (2 * 2 + 1) * len(rows)
     drawn = set()
     for p in info.points:
         row = paired[(p.config, p.comparison, f"{p.scenario}.mse")]
@@ -132,10 +133,24 @@ def test_forest_draws_the_numbers_of_paired_csv(built):
         assert p.hi_pct == pytest.approx(100 * float(row["diff_hi"]) / ref, rel=1e-12)
         assert p.heldout == (p.scenario in ("all_heldout", *HELD_OUT))
         drawn.add((p.config, p.comparison, f"{p.scenario}.mse"))
-    expected = {k for k in paired if k[1] in rp.FOREST_COMPARISONS and k[2].endswith(".mse")}
+    expected = {
+        k
+        for k, r in paired.items()
+        if k[2].endswith(".mse")
+        and (
+            k[1] == "fixed start" or (k[1] == "strongest baseline" and r["reference"] != "mpc/none")
+        )
+    }
+    twice = paired[("mpc/ddpg/lin", "strongest baseline", "fdi.mse")]
+    once = paired[("mpc/ddpg/lin", "fixed start", "fdi.mse")]
+    assert {k: twice[k] for k in ("diff_lo", "diff_hi")} == {
+        k: once[k] for k in ("diff_lo", "diff_hi")
+    }
     assert drawn == expected  # every such row of paired.csv, and nothing else
-    assert {(g, c) for g, c in info.panels} == {
-        (g, c) for g in ("RL-PID, PPO", "RL-MPC, DDPG") for c in rp.FOREST_COMPARISONS
+    assert set(info.panels) == {
+        ("RL-PID, PPO", "fixed start"),
+        ("RL-PID, PPO", "strongest baseline"),
+        ("RL-MPC, DDPG", "fixed start"),
     }
 
 
@@ -152,8 +167,6 @@ def test_forest_known_answers(built):
     assert s.reference == "pid_simc/none" and s.rel_pct == pytest.approx(100 * (0.95 * 1.25 - 1))
     u = pts[("mpc/ddpg/lin", "fixed start", "fdi")]
     assert u.verdict == "undecided" and u.lo_pct < 0 < u.hi_pct
-    # RL-MPC's strongest baseline is its fixed start
-    assert pts[("mpc/ddpg/lin", "strongest baseline", "fdi")].reference == "mpc/none"
 
 
 def test_kpis_md_shows_the_forest_plot(built):
