@@ -15,6 +15,19 @@ KPIs (``train_time_s``, ``train_cpu_s``, ``cpu_pct`` of a trained job) are the s
 With no overrides the KPIs of ``eval/kpis.csv`` are reproduced exactly, except the
 measured compute times (``step_time_*``, a baseline's ``cpu_pct``).
 
+What an override may change (:func:`check_overrides`): the scenarios (``eval.scenarios``,
+``eval.heldout``), the evaluation's budget and draws (``eval.*``), the attacks' magnitudes
+and windows (``attack.*`` but ``attack.name``), the plant, channel, disturbance and
+episode (``plant``, ``channel``, ``disturbance``, ``episode``), the detector, the KPIs'
+settings (``kpi.*``), ``tracking.*`` and ``threads``. An override the run cannot honour —
+one that would change the source's policy or controller (``algo``, ``controller``,
+``seed``, ``seeds``), its training (``train``, ``reward``, ``debug``, ``experiment``), the
+scenario set other than through ``eval.*`` (``attack=<type>``, ``attack.name``), an
+``attack.*_range`` with nominal magnitudes, or Hydra's settings (``hydra.*``) — stops the
+run with one line saying what to use instead. The KPIs are printed beside the source's
+(its ``eval/kpis.csv``) with the relative change, per scenario row both evaluated
+(:func:`against_source`).
+
 Output: a new job directory (default ``outputs/reeval/<date>/<time>_<run name>``) with
 ``.hydra/config.yaml`` and ``overrides.yaml``, ``source.json`` (where it came from),
 ``eval/``, ``plots/`` and a copy of ``policy.pt``, so it can itself be re-evaluated or
@@ -25,6 +38,7 @@ read by the report; and an MLflow run ``<run name>__reeval`` tagged ``source_run
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import sys
 import time
@@ -74,6 +88,64 @@ def parse_args(argv: list[str]) -> tuple[Path, list[str], Path | None]:
     return job_dir, overrides, out
 
 
+_SCENARIOS = (
+    "an evaluate-only run evaluates its suite of scenarios, each with its own attack type; "
+    "choose them with eval.scenarios=[...] (attack types) or eval.heldout=[...] (held-out "
+    "scenarios)"
+)
+_NEW_JOB = "a new one is a new job (cps-bench run ...)"
+REFUSED_KEYS: dict[str, str] = {"attack": _SCENARIOS, "attack.name": _SCENARIOS}
+"""Override keys an evaluate-only run refuses (``attack=<type>``, the group; its other keys
+are honoured), with why and what to use instead."""
+REFUSED: dict[str, str] = {
+    "algo": f"an evaluate-only run scores the source job's policy as it was trained; {_NEW_JOB}",
+    "controller": f"an evaluate-only run scores the source job's controller; {_NEW_JOB}",
+    "seed": (
+        "the seed is the source job's (its policy, controller and detector calibration); "
+        "other evaluation draws: eval.seed_offset=..."
+    ),
+    "seeds": "a seed set is trained together; evaluate each seed's job directory (<job>/seed_<k>)",
+    "reward": "the reward acts in training only (no KPI uses it); an evaluate-only run does not train",
+    "train": "training settings; an evaluate-only run does not train",
+    "debug": (
+        "a debug budget sets training keys too; the evaluation's budget is eval.episodes=... "
+        "and eval.timing_steps=..."
+    ),
+    "experiment": "an experiment is a sweep of new jobs (cps-bench run -m experiment=...)",
+    "hydra": "an evaluate-only run is no Hydra job; its output directory is --out DIR",
+}
+"""Config nodes an evaluate-only run refuses (the group and every key under it), with why and
+what to use instead; every key of the config outside these and :data:`REFUSED_KEYS` is
+honoured."""
+
+
+def check_overrides(overrides: list[str]) -> None:
+    """Raise :class:`ReevalError` for the first override the run cannot honour
+    (:data:`REFUSED_KEYS`, :data:`REFUSED`)."""
+    for o in overrides:
+        raw, _, value = o.partition("=")
+        key = raw.lstrip("+~")
+        if key in REFUSED_KEYS:
+            raise _fail(key, value, REFUSED_KEYS[key])
+        for refused, why in REFUSED.items():
+            if key == refused or key.startswith((f"{refused}.", f"{refused}/")):
+                raise _fail(key, value, why)
+
+
+def _check_ranges(dcfg: DictConfig, overrides: list[str]) -> None:
+    """``attack.*_range`` only acts with ``attack.magnitudes=random``."""
+    if dcfg.attack.magnitudes == "random":
+        return
+    for o in overrides:
+        raw, _, value = o.partition("=")
+        key = raw.lstrip("+~")
+        if key.startswith("attack.") and key.endswith("_range"):
+            raise _fail(
+                key, value, "the evaluation applies the nominal magnitudes (attack.bias, "
+                "attack.rate, ...); a range acts with attack.magnitudes=random only"
+            )  # fmt: skip
+
+
 def _flat(node, prefix: str = "") -> dict[str, object]:
     if isinstance(node, dict):
         out: dict[str, object] = {}
@@ -97,6 +169,7 @@ def compose_job(job_dir: Path, overrides: list[str]) -> tuple[DictConfig, list[s
     from cps_bench.cli import _one_line, check_job
     from cps_bench.config import compose
 
+    check_overrides(overrides)
     ov_path = job_dir / ".hydra" / "overrides.yaml"
     original = (
         [str(o) for o in (yaml.safe_load(ov_path.read_text()) or [])] if ov_path.is_file() else []
@@ -111,6 +184,7 @@ def compose_job(job_dir: Path, overrides: list[str]) -> tuple[DictConfig, list[s
         raise ReevalError(_one_line(exc)) from None
     if err is not None:
         raise ReevalError(err)
+    _check_ranges(dcfg, overrides)
     now = _flat(OmegaConf.to_container(compose(original), resolve=True))
     for key, value in _flat(stored).items():  # defaults changed since the job ran
         if key in now and now[key] != value and not _touched(key, overrides):
@@ -169,6 +243,59 @@ def _source_training(job_dir: Path, algo: str) -> dict[str, float]:
         return {}
     row = read_kpis(path).get("all", {})
     return {k: row[k] for k in TRAINING_KPIS if k in row}
+
+
+COMPARED = ("mse", "iae", "rei", "t_rec_s")
+"""The KPIs :func:`against_source` prints beside the source's."""
+
+
+def _change(now: float, before: float) -> str:
+    """The relative change ``now / before - 1`` in per cent, as text."""
+    if not (math.isfinite(now) and math.isfinite(before)):
+        return "n/a"
+    if before == 0:
+        return "+0.0%" if now == 0 else "n/a"
+    return f"{100.0 * (now - before) / abs(before):+.1f}%"
+
+
+def against_source(job_dir: Path, rows: list[dict], eval_cfg: dict, keys=COMPARED) -> str | None:
+    """This run's KPIs beside the source job's (its ``eval/kpis.csv``), as aligned text.
+
+    One line per scenario row both evaluated, with ``keys`` (source, this run, the relative
+    change); ``all`` and ``all_heldout`` only when they average the same scenarios
+    (``eval.scenarios``, ``eval.heldout`` equal to the source's). None when the source has
+    no readable ``eval/kpis.csv``.
+    """
+    from cps_bench.report import read_kpis
+
+    try:
+        source = read_kpis(job_dir / "eval" / "kpis.csv")
+    except (OSError, ValueError):
+        return None
+    stored = yaml.safe_load((job_dir / ".hydra" / "config.yaml").read_text()) or {}
+    src_eval = stored.get("eval") or {}
+    same = {
+        "all": list(src_eval.get("scenarios") or []) == list(eval_cfg["scenarios"]),
+        "all_heldout": list(src_eval.get("heldout") or []) == list(eval_cfg["heldout"]),
+    }
+    head = f"{'scenario':<13}" + "".join(
+        f"{f'{k} src':>12}{f'{k} now':>12}{'change':>9}" for k in keys
+    )
+    lines, left_out = [head], []
+    for row in rows:
+        sc = row["scenario"]
+        if sc not in source or not same.get(sc, True):
+            left_out.append(sc)
+            continue
+        cells = [f"{sc:<13}"]
+        for k in keys:
+            before, now = float(source[sc].get(k, math.nan)), float(row.get(k, math.nan))
+            cells.append(f"{before:>12.4g}{now:>12.4g}{_change(now, before):>9}")
+        lines.append("".join(cells))
+    if left_out:
+        lines.append(f"(not compared: {', '.join(left_out)}: not evaluated by the source, "
+                     "or over other scenarios)")  # fmt: skip
+    return "\n".join(lines)
 
 
 def default_out(name: str) -> Path:
@@ -234,6 +361,9 @@ def reevaluate(job_dir: Path, overrides: list[str], out_dir: Path | None = None,
         ev = run.evaluate_phase(cfg, trained)
         run.log_results(tr, ev, out_dir, name)
         tr.log_artifact(out_dir / "source.json")
+        table = against_source(job_dir, ev.rows, OmegaConf.to_container(dcfg.eval, resolve=True))
+        if table is not None:
+            say(f"[cps_bench] against the source run ({job_dir / 'eval' / 'kpis.csv'}):\n{table}")
         if tr.run_id:
             say(
                 f"[cps_bench] MLflow run {tr.run_id} in {uri} (source run {source['source_run_id'] or '?'})"
@@ -252,8 +382,11 @@ under other scenarios, magnitudes, channel or plant parameters, e.g.
   cps-bench evaluate <job dir> channel.p_drop=0.3 --out outputs/reeval/p_drop_0.3
 
 The job's own configuration with the overrides on top; the scenarios are chosen by
-eval.scenarios and eval.heldout. Writes a new job directory (default
-outputs/reeval/<date>/<time>_<run name>) and prints its KPIs.
+eval.scenarios and eval.heldout (attack=<type> is refused). An override that would change
+the job's controller or its training (algo, controller, seed, seeds, train, reward, debug,
+experiment) or Hydra's settings stops with one line saying what to use instead. Writes a
+new job directory (default outputs/reeval/<date>/<time>_<run name>) and prints its KPIs,
+then beside the source's with the relative change.
 (python -m cps_bench.evaluate is the same command.)"""
 
 

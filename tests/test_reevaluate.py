@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from omegaconf import OmegaConf
@@ -128,7 +129,8 @@ def test_bad_input_is_one_line(jobs, tmp_path, capsys):
         "error: plant.nope is not a configuration key"
     )
     assert _error([str(trained), "controller=pid"], capsys).startswith(
-        f"error: job_dir={trained} is not allowed: "
+        "error: controller=pid is not allowed: an evaluate-only run scores the source job's "
+        "controller"
     )
     assert _error([str(trained), "detector=cusum"], capsys).startswith(
         "error: overrides= is not allowed: the policy observes 9 normalised features, this "
@@ -165,3 +167,65 @@ def test_a_detector_keeps_its_calibration(jobs):
     assert (out / cal).read_text() == (job / cal).read_text()
     assert _differing(_kpis(job), _kpis(out)) <= MEASURED | {"cpu_pct"}
     assert _kpis(out)["fdi"]["det_rate"] == _kpis(job)["fdi"]["det_rate"] != "nan"
+
+
+@pytest.mark.parametrize(
+    ("override", "key", "instead"),
+    [
+        ("attack=replay", "attack=replay", "eval.scenarios=[...]"),
+        ("attack.name=fdi", "attack.name=fdi", "eval.heldout=[...]"),
+        ("+attack.name=fdi", "attack.name=fdi", "eval.scenarios=[...]"),
+        ("algo.lr=0.1", "algo.lr=0.1", "cps-bench run"),
+        ("controller=pid", "controller=pid", "cps-bench run"),
+        ("seed=3", "seed=3", "eval.seed_offset="),
+        ("train.total_frames=10", "train.total_frames=10", "does not train"),
+        ("reward=exp", "reward=exp", "does not train"),
+        ("debug=smoke", "debug=smoke", "eval.episodes="),
+        ("hydra.run.dir=x", "hydra.run.dir=x", "--out DIR"),
+        ("attack.bias_range=[0.1,0.2]", "attack.bias_range=[0.1,0.2]", "magnitudes=random"),
+    ],
+)
+def test_an_override_it_cannot_honour_is_refused(jobs, capsys, override, key, instead):
+    root, _, trained, _ = jobs
+    err = _error(
+        [str(trained), "eval.episodes=1", override, "--out", str(root / "refused")], capsys
+    )
+    assert err.startswith(f"error: {key} is not allowed: ") and instead in err, err
+    assert not (root / "refused").exists()  # stopped before any work
+
+
+def test_an_honoured_override_runs_and_is_compared_with_the_source(jobs, capsys):
+    root, _, trained, _ = jobs
+    out = root / "re_fdi"
+    reevaluate.cli(
+        [str(trained), "eval.scenarios=[fdi]", "eval.heldout=[fdi_act]", "--out", str(out)]
+    )
+    printed = capsys.readouterr().out
+    assert set(_kpis(out)) == {"fdi", "all", "fdi_act", "all_heldout"}
+    for sc in ("fdi", "fdi_act"):  # the same policy on the same draws: the same numbers
+        assert _kpis(out)[sc]["mse"] == _kpis(trained)[sc]["mse"]
+    table = printed.split("[cps_bench] against the source run", 1)[1].split("[cps_bench]")[0]
+    table = table.splitlines()[1:]
+    lines = {ln.split()[0]: ln.split() for ln in table if ln and not ln.startswith("(")}
+    assert set(lines) == {"scenario", "fdi", "fdi_act", "all_heldout"}  # all: over other ones
+    assert lines["fdi"][3] == lines["fdi_act"][3] == "+0.0%"
+    assert "(not compared: all:" in table[-1]
+
+
+def test_the_kpis_are_printed_beside_the_source_with_the_change(jobs):
+    root, _, trained, _ = jobs
+    said: list[str] = []
+    out = reevaluate.reevaluate(trained, ["attack.bias=1.5"], root / "re_b15", say=said.append)
+    table = next(m for m in said if m.startswith("[cps_bench] against the source run"))
+    rows = {ln.split()[0]: ln.split() for ln in table.splitlines()[2:]}
+    assert set(rows) == {"none", "fdi", "all", "fdi_act", "all_heldout"}
+    before, after = _kpis(trained), _kpis(out)
+    for sc, cells in rows.items():
+        for i, k in enumerate(reevaluate.COMPARED):
+            src, now, change = cells[1 + 3 * i : 4 + 3 * i]
+            b, a = float(before[sc][k]), float(after[sc][k])
+            assert float(src) == pytest.approx(b, rel=1e-3, abs=1e-12)
+            assert float(now) == pytest.approx(a, rel=1e-3, abs=1e-12)
+            if b != 0 and np.isfinite(a) and np.isfinite(b):
+                assert change == f"{100 * (a - b) / abs(b):+.1f}%"
+    assert rows["none"][3] == "+0.0%" and float(rows["fdi"][3].rstrip("%")) > 0
