@@ -4,13 +4,19 @@ Importing this module registers ``cps_bench/RLPID-v0`` (``controller=pid``) and
 ``cps_bench/RLMPC-v0`` (``controller=mpc``); both accept ``overrides: list[str]`` (Hydra
 overrides of the default config), e.g.
 ``gymnasium.make("cps_bench/RLPID-v0", overrides=["reward=exp", "seed=3"])``.
+
+``gymnasium.make`` returns the env inside gymnasium's wrappers (``OrderEnforcing``, the
+passive checker), so this adapter's own methods (:meth:`CPSGymEnv.torchrl_policy`,
+:meth:`CPSGymEnv.norm_state`) are on ``env.unwrapped``; :func:`evaluate_agent` takes the
+wrapped env and scores an agent with the project's evaluation. The ids, spaces, interface
+versions and the normaliser: ``docs/gym.md``; a worked example: ``examples/gym_sb3.py``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -21,6 +27,9 @@ from cps_bench.assembly import make_env
 from cps_bench.config import Config, load
 from cps_bench.controllers.base import controller_of
 from cps_bench.scenarios import training_config
+
+if TYPE_CHECKING:
+    from cps_bench.evaluate import EvalResult
 
 ENV_IDS = {"cps_bench/RLPID-v0": "pid", "cps_bench/RLMPC-v0": "mpc"}
 INTERFACES = ("v1", "v0")
@@ -163,6 +172,9 @@ class CPSGymEnv(gymnasium.Env):
     def torchrl_policy(self, predict: Callable[[np.ndarray], np.ndarray]):
         """A policy for :func:`cps_bench.evaluate.evaluate` from ``predict(obs) -> action``.
 
+        On an env from ``gymnasium.make``: ``env.unwrapped.torchrl_policy(predict)`` (or
+        :func:`evaluate_agent`, which does it all).
+
         ``predict`` is the agent as it was trained on this adapter (e.g.
         ``lambda o: model.predict(o, deterministic=True)[0]``); it receives the batch of
         observations exactly as :meth:`step` returns them and its actions are mapped as
@@ -220,6 +232,50 @@ def make_gym_env(
     """
     cfg = load([f"controller={controller}", *(overrides or [])])
     return CPSGymEnv(cfg, **kwargs)
+
+
+def adapter(env: gymnasium.Env) -> CPSGymEnv:
+    """The :class:`CPSGymEnv` inside ``env`` (``gymnasium.make`` wraps it), or ``env`` itself."""
+    base = getattr(env, "unwrapped", env)
+    if not isinstance(base, CPSGymEnv):
+        raise TypeError(f"env={type(base).__name__} is not allowed: not a cps_bench gymnasium env")
+    return base
+
+
+def evaluate_agent(
+    env: gymnasium.Env,
+    predict: Callable[[np.ndarray], np.ndarray],
+    cfg: Config | None = None,
+    episodes: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> EvalResult:
+    """Score an agent trained on ``env`` with :func:`cps_bench.evaluate.evaluate`.
+
+    The evaluation suite (``eval.scenarios`` and ``eval.heldout``, the evaluation seeds, the
+    same draws as every controller of the project) on ``predict`` through the adapter's
+    observation and action maps and its observation normaliser, e.g.::
+
+        ev = evaluate_agent(env, lambda o: model.predict(o, deterministic=True)[0])
+        ev.all_row["mse"]
+
+    Args:
+        env: the env the agent was trained on (from ``gymnasium.make`` or a
+            :class:`CPSGymEnv`; with a vector of envs, any one of them: the v1 normaliser is
+            the same for every instance).
+        predict: the agent: a batch of observations ``[E, obs_dim]`` -> actions ``[E, act_dim]``.
+        cfg: the evaluation's config; default the env's (its ``eval.*`` settings). It must
+            give the same observation as the env's (controller, detector).
+        episodes: ``eval.episodes`` instead of the config's.
+        progress: a callable for one line per scenario (default: silent).
+    """
+    from cps_bench.evaluate import evaluate
+
+    base = adapter(env)
+    cfg = base.cfg if cfg is None else cfg
+    if episodes is not None:
+        cfg = replace(cfg, eval=replace(cfg.eval, episodes=int(episodes)))
+    policy = base.torchrl_policy(predict)
+    return evaluate(cfg, policy=policy, norm_state=base.norm_state(), progress=progress)
 
 
 for _env_id, _controller in ENV_IDS.items():
