@@ -5,8 +5,17 @@ command first tags the experiment as a model-training one (``mlflow.experimentKi
 and stores a shared view of its runs table (an experiment tag
 ``mlflow.sharedViewState.<key>``, MLflow's "share view" mechanism): the job runs of the
 latest sweep, sorted by ``kpi/all/mse``, with the KPI columns and the compared
-parameters. Then it prints (and, where a browser exists, opens) that view's URL and
-serves the UI.
+parameters, in this order (:func:`metric_columns`): the MSE, the held-out MSE, the ReI and
+the training time first, then the other KPIs, the held-out ReI, the compute costs and the
+parameters (the view's ``columnOrder``, which MLflow 3.18 applies to the runs table; without
+it the table orders metric columns alphabetically). Then it prints (and, where a browser
+exists, opens) that view's URL and serves the UI.
+
+MLflow 3.18's runs table shows a metric's value as logged (all its digits; only the
+compare-runs page and the plots round, to 3 decimals below 10, 2 below 100, 1 above): a view
+cannot set a precision, and the logged metrics keep full precision. The view shows the
+run's description after the first columns: the ``all`` row's KPIs at 3 significant digits
+(:func:`cps_bench.run.kpi_line`).
 """
 
 from __future__ import annotations
@@ -23,9 +32,20 @@ from pathlib import Path
 from cps_bench import tracking
 
 VIEW_KEY = "cps_bench_kpis"
+DESCRIPTION = "attributes.`Description`"  # the runs table's column of mlflow.note.content
 PARAMS = ("controller.name", "algo.name", "reward.name", "seed")
+FIRST = (("all", "mse"), ("all_heldout", "mse"), ("all", "rei"), ("all", "train_time_s"))
+"""The columns the table opens with: ``(kpis.csv row, KPI)``."""
 SHOWN = ("mse", "iae", "du", "rei", "mam", "t_rec_s", "recovered")  # what a user compares
-COMPUTE = ("step_time_max_ms", "step_time_mean_ms", "step_time_p99_ms", "train_cpu_s", "cpu_pct")
+HELDOUT = ("mse", "rei")  # of the all_heldout row
+COMPUTE = (
+    "train_time_s",
+    "step_time_max_ms",
+    "step_time_mean_ms",
+    "step_time_p99_ms",
+    "train_cpu_s",
+    "cpu_pct",
+)
 
 
 def kpi_keys() -> list[str]:
@@ -41,17 +61,33 @@ def kpi_keys() -> list[str]:
     return [c for c in (*SHOWN, *COMPUTE) if c in columns]
 
 
+def metric_columns(kpis: list[str]) -> list[str]:
+    """The metric keys shown, in order: :data:`FIRST`, then the ``all`` row's other ``kpis``
+    but the compute costs, the ``all_heldout`` row's :data:`HELDOUT`, the compute costs
+    (each once, only KPIs in ``kpis``)."""
+    keys = [f"kpi/{row}/{k}" for row, k in FIRST if k in kpis]
+    keys += [f"kpi/all/{k}" for k in kpis if k not in COMPUTE]
+    keys += [f"kpi/all_heldout/{k}" for k in HELDOUT if k in kpis]
+    keys += [f"kpi/all/{k}" for k in kpis if k in COMPUTE]
+    return list(dict.fromkeys(keys))
+
+
 def view_state(parent: str | None, kpis: list[str]) -> dict:
-    """The runs-table view: the sweep's job runs, KPI columns, best ``all.mse`` first."""
+    """The runs-table view: the sweep's job runs, KPI columns (:func:`metric_columns`, then the
+    parameters), best ``all.mse`` first."""
     col = lambda kind, key: f"{kind}.`{key}`"  # noqa: E731  (MLflow's column key format)
+    metrics = [col("metrics", k) for k in metric_columns(kpis)]
+    n = sum(1 for row, k in FIRST if k in kpis)
+    # the run's description (its all-row KPIs at 3 significant digits) after the first ones
+    columns = [*metrics[:n], DESCRIPTION, *metrics[n:], *(col("params", p) for p in PARAMS)]
     return {
         "searchFilter": f"tags.mlflow.parentRunId = '{parent}'" if parent else "",
         "orderByKey": col("metrics", "kpi/all/mse"),
         "orderByAsc": True,
         "startTime": "ALL",
         "lifecycleFilter": "Active",
-        "selectedColumns": [col("params", p) for p in PARAMS]
-        + [col("metrics", f"kpi/all/{k}") for k in kpis],
+        "selectedColumns": columns,
+        "columnOrder": columns,
         "runListHidden": False,
         "viewMaximized": False,
     }
