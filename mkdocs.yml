@@ -88,6 +88,7 @@ nav:
       - Overview: howto.md
       - Usage: usage.md
       - Extending: extending.md
+      - The gymnasium adapter: gym.md
       - Faults: faults.md
   - Results:
       - results.md
