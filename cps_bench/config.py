@@ -12,6 +12,7 @@ objects with :func:`to_object` and raise :class:`ConfigError` (one line naming t
 
 from __future__ import annotations
 
+import math
 import typing
 from dataclasses import MISSING as NO_DEFAULT
 from dataclasses import dataclass, field, fields, make_dataclass, replace
@@ -416,9 +417,14 @@ class EvalConfig:
     heldout: list[str] = field(default_factory=lambda: list(DEFAULT_HELDOUT))
     seed_offset: int = 1_000_003  # evaluation seeds differ from training seeds
     timing_steps: int = 0  # steps timed at batch size 1 (0 = one full episode)
+    # the magnitude ladder (docs/robustness.md): every scenario with a magnitude also at these
+    # multiples of it, rows <scenario>@<m>x; null or [] = none. Any: a wrong value gets the
+    # one-line error of _check_magnitudes, not OmegaConf's
+    magnitudes: typing.Any = None
 
     def __post_init__(self) -> None:
         check(self.episodes >= 1, "eval.episodes", self.episodes, "must be >= 1")
+        _check_magnitudes(self)
         check(
             len(self.scenarios) >= 1,
             "eval.scenarios",
@@ -435,6 +441,23 @@ class EvalConfig:
             list(self.heldout),
             "lists a scenario twice",
         )
+
+
+def _check_magnitudes(ev: EvalConfig) -> None:
+    """``eval.magnitudes``: null, or a list of distinct finite numbers > 0 (a plain list)."""
+    m = ev.magnitudes
+    if m is None:
+        return
+    ok = isinstance(m, (list, tuple)) and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+        for x in m
+    )
+    shown = list(m) if isinstance(m, (list, tuple)) else m
+    check(ok, "eval.magnitudes", shown,
+          "null or a list of positive numbers (multiples of each attack's nominal magnitude), "
+          "e.g. [0.25,0.5,1,2,4]")  # fmt: skip
+    check(len(set(m)) == len(m), "eval.magnitudes", shown, "lists a magnitude twice")
+    ev.magnitudes = [float(x) for x in m] or None
 
 
 @dataclass

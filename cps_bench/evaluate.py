@@ -12,6 +12,11 @@ explicit reset to the step ``N`` at which the env truncates; it records what
 ``env.rollout(N, policy, break_when_any_done=False)`` would, at less cost
 (:func:`run_scenario`). Then one more episode at batch size 1 measures the controller's
 per-step compute time (``step_time_max_ms``, ``step_time_mean_ms``, ``step_time_p99_ms``).
+
+With a magnitude ladder (``eval.magnitudes``, docs/robustness.md) every scenario whose attack
+has a magnitude runs again at each multiple ``m`` of it, with the same seeds (the same
+plants, channel and window draws: paired), as the ``kpis.csv`` rows ``<scenario>@<m>x`` after
+``all`` / ``all_heldout`` (which they do not enter); their trajectories are not kept.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from cps_bench.csv_table import write_rows
 from cps_bench.detection import ROC_COLUMNS, roc_rows
 from cps_bench.envs.attacks import Attack
 from cps_bench.scenarios import get as get_scenario
-from cps_bench.scenarios import scenario_config
+from cps_bench.scenarios import ladder, parse_rung, scenario_config
 
 TRAJ_FIELDS = ("r", "y", "y_meas", "u", "d", "tau", "attack")
 # the header of eval/kpis.csv: the KPIs and costs, then the detection KPIs
@@ -70,6 +75,8 @@ class EvalResult:
     Ts: float
     window: tuple[int, int] | None  # the common window [k_a, k_b) (attack.timing=fixed)
     rows: list[dict] = field(default_factory=list)  # the kpis.csv rows, then all, all_heldout
+    # the rungs of eval.magnitudes (their KPIs; no trajectories), rows after all_heldout
+    rungs: list[ScenarioResult] = field(default_factory=list)
 
     @property
     def all_row(self) -> dict:
@@ -245,19 +252,38 @@ def evaluate(
     """
     seed = cfg.seed + cfg.eval.seed_offset
     results = []
-    for sc in (*cfg.eval.scenarios, *cfg.eval.heldout):
+    names = [*cfg.eval.scenarios, *cfg.eval.heldout]
+    rungs = ladder_names(cfg, names, progress)
+    for sc in (*names, *rungs):
         t0 = time.perf_counter()
         res = run_scenario(cfg, sc, policy=policy, norm_state=norm_state, seed=seed)
-        results.append(res)
+        results.append(_kpis_only(res) if sc in rungs else res)
         if progress is not None:
             progress(_progress_line(res, time.perf_counter() - t0))
     times = step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed)
     costs = {"train_time_s": train_time_s, "train_cpu_s": train_cpu_s, "cpu_pct": cpu_pct}
-    return eval_result(cfg, results, times, costs)
+    n = len(names)
+    return eval_result(cfg, results[:n], times, costs, rungs=results[n:])
+
+
+def ladder_names(cfg: Config, names: Sequence[str], progress=None) -> list[str]:
+    """The rungs of ``eval.magnitudes`` for the scenarios ``names``; the scenarios without a
+    magnitude (``none``, ``dos``, ``replay``, ...) are named to ``progress``, skipped."""
+    if not cfg.eval.magnitudes:
+        return []
+    rungs, skipped = ladder(cfg, names)
+    if skipped and progress is not None:
+        progress(f"  magnitude ladder: {', '.join(skipped)} skipped (no magnitude to scale)")
+    return rungs
+
+
+def _kpis_only(res: ScenarioResult) -> ScenarioResult:
+    """A rung's result without its trajectories and ROC (only its KPI row is kept)."""
+    return replace(res, arrays={}, roc=[])
 
 
 def _progress_line(res: ScenarioResult, seconds: float) -> str:
-    tag = " (held out)" if get_scenario(res.scenario).heldout else ""
+    tag = " (held out)" if get_scenario(parse_rung(res.scenario)[0]).heldout else ""
     return (
         f"  {res.scenario:<10} mse={res.kpis['mse']:.4f} rei={res.kpis['rei']:.3f} "
         f"({seconds:.1f} s){tag}"
@@ -265,14 +291,19 @@ def _progress_line(res: ScenarioResult, seconds: float) -> str:
 
 
 def eval_result(
-    cfg: Config, results: list[ScenarioResult], times: np.ndarray, costs: dict
+    cfg: Config,
+    results: list[ScenarioResult],
+    times: np.ndarray,
+    costs: dict,
+    rungs: Sequence[ScenarioResult] = (),
 ) -> EvalResult:
     """The :class:`EvalResult` of the scenarios' results, the step times (ms) and the
-    training-phase costs (``train_time_s``, ``train_cpu_s``, ``cpu_pct``): the ``kpis.csv`` rows."""
+    training-phase costs (``train_time_s``, ``train_cpu_s``, ``cpu_pct``): the ``kpis.csv`` rows
+    (the ladder's ``rungs`` last, outside ``all`` and ``all_heldout``)."""
     step_ms = float(times.max())
     fixed = cfg.attack.timing == "fixed"
     window = cfg.attack.window(cfg.episode.steps) if fixed else None
-    out = EvalResult(results, step_ms, cfg.plant.Ts, window)
+    out = EvalResult(results, step_ms, cfg.plant.Ts, window, rungs=list(rungs))
     extra = {
         "step_time_max_ms": step_ms,
         "step_time_mean_ms": float(times.mean()),
@@ -282,20 +313,24 @@ def eval_result(
         "cpu_pct": costs["cpu_pct"],
     }
     for res in results:
-        out.rows.append(
-            {
-                "scenario": res.scenario,
-                **res.kpis,
-                **extra,
-                "mpc_fallbacks": res.fallbacks,
-                **res.detection,
-            }
-        )
+        out.rows.append(_row(res, extra))
     n_in = len(cfg.eval.scenarios)
     out.rows.append(_mean_row("all", results[:n_in], extra))
     if cfg.eval.heldout:
         out.rows.append(_mean_row("all_heldout", results[n_in:], extra))
+    out.rows += [_row(res, extra) for res in rungs]
     return out
+
+
+def _row(res: ScenarioResult, extra: dict) -> dict:
+    """The ``kpis.csv`` row of one scenario."""
+    return {
+        "scenario": res.scenario,
+        **res.kpis,
+        **extra,
+        "mpc_fallbacks": res.fallbacks,
+        **res.detection,
+    }
 
 
 class GroupedPolicy(nn.Module):
@@ -515,6 +550,10 @@ def evaluate_seeds(
     if act is None and policies is not None:
         act = GroupedPolicy(pols, cfg.eval.episodes)
     names = [*cfg.eval.scenarios, *cfg.eval.heldout]
+    nominal = len(names)
+    rung_names = ladder_names(cfg, names, lambda msg: [say(k, msg) for k in range(S)])
+    rungs = set(rung_names)
+    names += rung_names
     done: dict[str, tuple[list[ScenarioResult], float]] = {}
     told = 0  # progress lines go out in the suite's order, as each is complete
     for batch in scenario_batches(cfg, names):
@@ -522,6 +561,8 @@ def evaluate_seeds(
         per_sc = run_scenario_seeds(cfg, batch, seeds, policy=act, norm_states=norms)
         seconds = (time.perf_counter() - t0) / len(batch)  # a scenario's share of its env
         for name, per_seed in zip(batch, per_sc, strict=True):
+            if name in rungs:  # (only a rung's KPIs are kept)
+                per_seed = [_kpis_only(r) for r in per_seed]
             done[name] = (per_seed, seconds)
         while told < len(names) and names[told] in done:
             per_seed, sec = done[names[told]]
@@ -534,7 +575,8 @@ def evaluate_seeds(
         cfg_k = replace(cfg, seed=s)
         off = cfg.eval.seed_offset
         times = step_times_ms(cfg_k, policy=pols[k], norm_state=norms[k], seed=s + off)
-        out.append(eval_result(cfg_k, results[k], times, costs[k]))
+        res_k = results[k]
+        out.append(eval_result(cfg_k, res_k[:nominal], times, costs[k], rungs=res_k[nominal:]))
     return out
 
 

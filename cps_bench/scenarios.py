@@ -11,6 +11,13 @@ training (:data:`HELDOUT`): a larger magnitude, a longer window, the actuator ch
 of the sensor, or a new attack type (``replay``; the attacks that know the defender,
 ``stealthy``, ``stealthy_act`` and ``covert``, outside the default suite). Each is the run's attack config with a few
 fields replaced; ``eval.heldout`` selects which ones the evaluation runs.
+
+A **rung** of the magnitude ladder (``eval.magnitudes``, docs/robustness.md) is a scenario at a
+multiple ``m`` of its magnitude: ``<scenario>@<m>x`` (:func:`rung_name`), the scenario's attack
+config with its type's magnitude field (the registry's ``magnitude`` meta: ``attack.bias`` of
+``fdi``, ``attack.rate`` of ``drift``, ...) and that field's ``*_range`` multiplied by ``m``
+(:func:`scale_magnitude`). A type without a magnitude (``none``, ``dos``, ``replay``) has no
+rungs.
 """
 
 from __future__ import annotations
@@ -98,15 +105,74 @@ def get(name: str) -> Scenario:
     return Scenario(name, name, {}, f"{name} at its nominal magnitudes", heldout=False)
 
 
+def rung_name(name: str, m: float) -> str:
+    """The ``kpis.csv`` name of scenario ``name`` at ``m`` times its magnitude: ``fdi@2x``."""
+    return f"{name}@{float(m):g}x"
+
+
+def parse_rung(name: str) -> tuple[str, float | None]:
+    """``(scenario, m)`` of a rung's name (:func:`rung_name`); ``(name, None)`` for any other.
+
+    The name as an MLflow metric key keeps (``@`` becomes ``_``: ``fdi_2x``) is read too.
+    """
+    if not name.endswith("x"):
+        return name, None
+    for sep in ("@", "_"):
+        base, found, m = name[:-1].rpartition(sep)
+        if found and base:
+            try:
+                value = float(m)
+            except ValueError:
+                continue
+            if value > 0 and m.strip() == m:
+                return base, value
+    return name, None
+
+
+def magnitude_field(attack: str) -> str | None:
+    """The field of ``attack.`` that is the type's magnitude (``None``: the type has none)."""
+    from cps_bench.registry import ATTACKS
+
+    return ATTACKS[attack].meta.get("magnitude")
+
+
+def scale_magnitude(attack, m: float):
+    """The attack config ``attack`` with its type's magnitude and its ``*_range`` times ``m``
+    (validated again by the dataclass); ``ValueError`` for a type without a magnitude."""
+    key = magnitude_field(attack.name)
+    if key is None:
+        raise ValueError(f"attack type {attack.name} has no magnitude to scale")
+    m = float(m)
+    lo, hi = getattr(attack, f"{key}_range")
+    return replace(attack, **{key: getattr(attack, key) * m, f"{key}_range": [lo * m, hi * m]})
+
+
+def ladder(cfg, names) -> tuple[list[str], list[str]]:
+    """``(rungs, skipped)``: the rung names of ``eval.magnitudes`` for the scenarios ``names``
+    that have a magnitude (scenario-major, in the ladder's order), and those that have none."""
+    rungs, skipped = [], []
+    for name in names:
+        sc = get(name)
+        if magnitude_field(sc.attack) is None:
+            skipped.append(name)
+            continue
+        rungs += [rung_name(name, m) for m in cfg.eval.magnitudes or ()]
+    return rungs, skipped
+
+
 def scenario_config(cfg, name: str):
     """``cfg`` with the attack of scenario ``name`` (validated again by the dataclasses).
 
     The result runs that one scenario: its ``eval.heldout`` is empty (the held-out scenarios
-    were checked against the run's own attack config).
+    were checked against the run's own attack config), and so is ``eval.magnitudes``. A rung
+    (:func:`rung_name`) is its scenario's attack with the magnitude scaled.
     """
-    sc = get(name)
+    base, m = parse_rung(name)
+    sc = get(base)
     attack = replace(cfg.attack, name=sc.attack, **sc.fields)
-    return replace(cfg, attack=attack, eval=replace(cfg.eval, heldout=[]))
+    if m is not None:
+        attack = scale_magnitude(attack, m)
+    return replace(cfg, attack=attack, eval=replace(cfg.eval, heldout=[], magnitudes=None))
 
 
 def training_config(cfg):

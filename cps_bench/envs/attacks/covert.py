@@ -103,5 +103,11 @@ class Covert(AttackEffect):
 
 
 ATTACKS.register(
-    "covert", schema=CovertParams, impl=Covert, order=70, heldout=True, targets=("actuator",)
+    "covert",
+    schema=CovertParams,
+    impl=Covert,
+    order=70,
+    heldout=True,
+    targets=("actuator",),
+    magnitude="covert_bias",
 )

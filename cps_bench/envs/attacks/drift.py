@@ -46,4 +46,4 @@ class Drift(AttackEffect):
         return torch.where(window, out + self.coef * (k - k_a).to(out.dtype), out)
 
 
-ATTACKS.register("drift", schema=DriftParams, impl=Drift, order=10)
+ATTACKS.register("drift", schema=DriftParams, impl=Drift, order=10, magnitude="rate")

@@ -48,4 +48,4 @@ class FDI(AttackEffect):
         return torch.where(window, out + self.coef, out)
 
 
-ATTACKS.register("fdi", schema=FDIParams, impl=FDI, order=40)
+ATTACKS.register("fdi", schema=FDIParams, impl=FDI, order=40, magnitude="bias")

@@ -53,4 +53,4 @@ class Noise(AttackEffect):
         return torch.where(window, out + self.coef * n, out)
 
 
-ATTACKS.register("noise", schema=NoiseParams, impl=Noise, order=20)
+ATTACKS.register("noise", schema=NoiseParams, impl=Noise, order=20, magnitude="gain")

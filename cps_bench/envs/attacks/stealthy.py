@@ -196,4 +196,11 @@ class Stealthy(AttackEffect):
         return out
 
 
-ATTACKS.register("stealthy", schema=StealthyParams, impl=Stealthy, order=60, heldout=True)
+ATTACKS.register(
+    "stealthy",
+    schema=StealthyParams,
+    impl=Stealthy,
+    order=60,
+    heldout=True,
+    magnitude="stealthy_bias",
+)
