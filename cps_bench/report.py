@@ -32,6 +32,10 @@ Output (default ``<sweep dir>/report/``):
   (:mod:`cps_bench.report_oracle`).
 * ``detection.csv``, ``roc_<detector>.png`` and a "Detection" section of ``kpis.md`` when the
   sweep has runs with a detector: each against its twin without (:mod:`cps_bench.report_detection`).
+* ``robustness.csv``, ``robustness_curves.csv``, ``robustness_<scenario>.png`` and a
+  "Robustness" section of ``kpis.md`` when the jobs ran a magnitude ladder
+  (``eval.magnitudes``): the curves against the magnitude and the magnitude at which MSE
+  doubles (:mod:`cps_bench.report_robustness`); the rungs' rows stay out of the other tables.
 * ``radar_<controller>_<algo>.png``, ``training_curves_<controller>_<algo>.png`` per trained
   (controller, algo); ``dynamic_response.png``; ``error_bars.png``.
 """
@@ -58,6 +62,7 @@ from cps_bench import (
     report_oracle,
     report_paired,
     report_rebuild,
+    report_robustness,
     traj_summary,
 )
 from cps_bench import report_plots as rp
@@ -89,6 +94,7 @@ from cps_bench.report_types import (  # noqa: F401  (re-exported: the report's p
     order_rank,
     scenarios,
 )
+from cps_bench.scenarios import parse_rung
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +113,9 @@ OUTPUT_PATTERNS = (
     "claims.md",
     "canary.csv",
     "oracle_gap.csv",
+    "robustness.csv",
+    "robustness_curves.csv",
+    "robustness_*.png",
 )
 """Files :func:`build_report` writes (and removes from the output folder before writing)."""
 
@@ -342,8 +351,11 @@ def group_jobs(jobs: Iterable[Job]) -> list[Configuration]:
 
 
 def scenarios_of(configs: Sequence[Configuration]) -> list[str]:
-    """``all``, ``all_heldout``, then the known scenarios, then any other, as found."""
-    found = dict.fromkeys(s for c in configs for j in c.jobs for s in j.kpis)
+    """``all``, ``all_heldout``, then the known scenarios, then any other, as found (not the
+    rungs of a magnitude ladder: :mod:`cps_bench.report_robustness`)."""
+    found = dict.fromkeys(
+        s for c in configs for j in c.jobs for s in j.kpis if parse_rung(s)[1] is None
+    )
     known = [s for s in scenarios() if s in found]
     head = ["all", *([HELDOUT_ROW] if HELDOUT_ROW in found else [])]
     return [*head, *known, *(s for s in found if s not in known and s not in head)]
@@ -716,6 +728,9 @@ def build_report(
     )
     res.files += gap_files
     sections += gap_md
+    rob_files, rob_md = report_robustness.write(out, configs, n_boot, seed)
+    res.files += rob_files
+    sections += rob_md
     res.files.append(write_kpis_md(out / "kpis.md", res, sweep_dir, configs, stats, errs, sections))
     if tracking_uri is not None and parent_run_id is not None:
         _log_report(tracking_uri, parent_run_id, res)
