@@ -251,6 +251,9 @@ def figures(out: Path, rows: Sequence[dict]) -> list[Path]:
             if d:
                 ax.axhline(0.0, color="grey", lw=0.6, ls=":")
             ax.set_xscale("log", base=2)
+            ladder = sorted({r["magnitude"] for r in mine})
+            ax.set_xticks(ladder, [f"{m:g}" for m in ladder])
+            ax.minorticks_off()
             ax.set_xlabel("magnitude (× nominal)", fontsize=7)
             name = k.upper() if k == "mse" else "ReI"
             ax.set_title(f"Δ{name} vs fixed start" if d else name, fontsize=8)
