@@ -83,6 +83,7 @@ nav:
       - Learning: learning.md
       - Observations and the oracle: observations.md
       - Attacks: attacks.md
+      - Robustness curves: robustness.md
       - Plants: plants.md
   - How-to:
       - Overview: howto.md
