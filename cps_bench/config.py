@@ -637,7 +637,6 @@ def register_configs() -> None:
         return
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    cs.store(group="plant", name="plant_schema", node=PlantConfig)  # = lpv_schema (older yaml)
     cs.store(group="channel", name="channel_schema", node=ChannelConfig)
     cs.store(group="detector", name="detector_schema", node=DetectorConfig)
     schema = attack_schema()

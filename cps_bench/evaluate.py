@@ -216,13 +216,6 @@ def step_times_ms(
     return np.asarray(times, dtype=float) / 1e6
 
 
-def time_controller(
-    cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
-) -> float:
-    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
-    return float(step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed).max())
-
-
 def evaluate(
     cfg: Config,
     *,

@@ -1,16 +1,15 @@
 """Progress of a sweep in the launching terminal: counts, elapsed, ETA, best so far.
 
 A thread of the launching process reads the jobs' ``job.json`` files (see
-:mod:`cps_bench.jobs`) every ``interval`` seconds, so it works for every launcher. Under
-``CI=true`` or without a terminal it prints one line per change; in a terminal it draws
-a live bar (tqdm). Each change is also handed to ``on_update`` (the sweep's parent run
-logs the counts as metrics).
+:mod:`cps_bench.jobs`) every ``interval`` seconds, so it works for every launcher. Without
+a terminal (stderr not a TTY) it prints one line per change; in one it draws a live bar
+(tqdm). Each change is also handed to ``on_update`` (the sweep's parent run logs the
+counts as metrics).
 """
 
 from __future__ import annotations
 
 import math
-import os
 import sys
 import threading
 import time
@@ -104,9 +103,8 @@ def format_line(s: Snapshot) -> str:
 
 
 def use_bar() -> bool:
-    """A live bar only in an interactive terminal outside CI."""
-    ci = os.environ.get("CI", "").lower() in ("1", "true", "yes")
-    return not ci and sys.stderr.isatty()
+    """A live bar only in an interactive terminal (stderr a TTY)."""
+    return sys.stderr.isatty()
 
 
 class SweepProgress:

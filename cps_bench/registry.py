@@ -79,7 +79,7 @@ class Registry:
         order: float | None = None,
         **meta,
     ) -> Entry:
-        """Add ``name``; registering the same name twice is an error (unregister first)."""
+        """Add ``name``; registering the same name twice is an error."""
         if name in self._entries:
             raise ValueError(f"{self.kind} {name!r} is already registered")
         order = float(len(self._entries) * 10 + 1000) if order is None else float(order)
@@ -87,10 +87,6 @@ class Registry:
         self._entries[name] = entry
         self.version += 1
         return entry
-
-    def unregister(self, name: str) -> None:
-        del self._entries[name]
-        self.version += 1
 
     def load(self) -> None:
         """Import every module of the built-in package once (they register themselves)."""

@@ -746,14 +746,6 @@ class Tracker:
                 self.status = status
 
     # ------------------------------------------------------------------ logging
-    def log_params(self, params: Mapping[str, Any]) -> None:
-        """Log more (nested) params, flattened, in batches of <= 100.
-
-        Args:
-            params: nested mapping.
-        """
-        self._call("params", lambda: _log_params(self._client, self._run_id, params))
-
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Set run tags (values as strings, cut to 8000 characters).
 

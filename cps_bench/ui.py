@@ -77,7 +77,7 @@ def prepare_view(uri: str, experiment: str, host: str, port: int) -> str:
 
 
 def _open_later(url: str) -> None:
-    if os.environ.get("CI") or not (os.environ.get("DISPLAY") or sys.platform == "darwin"):
+    if not (os.environ.get("DISPLAY") or sys.platform == "darwin"):
         return
     threading.Timer(3.0, lambda: webbrowser.open(url)).start()
 

@@ -14,7 +14,7 @@ the same process and interleaved:
   step, ``_StepMDP``, ``batch_size`` and ``device``; ``full`` has them on), the step before
   them;
 * ``raw``: one torch function calling the very same component computations
-  (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, ``perf_reward``, the running
+  (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, the reward shape, the running
   normaliser) on plain tensors, without TensorDicts or TorchRL's step machinery.
 
 The table gives the median over timing blocks, the full env's speed over the numpy
@@ -42,7 +42,8 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.aot import compile_ahead
-from cps_bench.envs.rewards import perf_reward, terminal_reward
+from cps_bench.envs.rewards import terminal_reward
+from cps_bench.registry import REWARDS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402
@@ -96,7 +97,7 @@ def make_raw_step(env):
         # reward
         e_next = r_next - y_next
         integ = (reward.st.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
-        rew = perf_reward(rc.name, e_next, e, integ, reward.st.integ, rc)
+        rew = REWARDS[rc.name].impl(e_next, e, integ, reward.st.integ, rc)
         rew = rew - rc.beta_du * (u - reward.st.u_prev).abs() - rc.gamma_u * u * u
         if bool(done.any()):
             rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)

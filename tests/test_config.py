@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import pickle
+
 import pytest
 
 from cps_bench.config import ConfigError, load
@@ -77,3 +79,13 @@ def test_unknown_key_and_option_fail_at_compose():
         load(["channel=wifi"])
     with pytest.raises(ConfigCompositionException):
         load(["plant.Ts=fast"])
+
+
+def test_a_config_survives_pickling():
+    """A sweep's launcher pickles each job's config: the attack and disturbance schemas
+    built from the registries are found again by name (``cps_bench.config.__getattr__``)."""
+    cfg = load(["attack.rate=0.3"])
+    back = pickle.loads(pickle.dumps(cfg))
+    assert type(back.attack).__name__ == "RegisteredAttackConfig"
+    assert type(back.disturbance).__name__ == "RegisteredDisturbanceConfig"
+    assert back.attack.rate == 0.3 and back == cfg

@@ -14,6 +14,7 @@ from cps_bench.config import ConfigError, compose, load
 from cps_bench.registry import REWARDS
 from cps_bench.schemas import RewardConfig
 from hydra_plugins.cps_bench_sweeper.grids import GridsSweeper, expand_grids
+from tests.registered import unregister
 
 
 def sweeper_jobs(overrides: list[str]) -> list[dict[str, str]]:
@@ -100,7 +101,7 @@ def square_reward(e, e_prev, integ, integ_prev, cfg):
 def square():
     REWARDS.register("square", schema=SquareRewardConfig, impl=square_reward, color="tab:pink")
     yield
-    REWARDS.unregister("square")
+    unregister(REWARDS, "square")
 
 
 def test_a_registered_reward_joins_the_paper_grid(square):

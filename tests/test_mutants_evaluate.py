@@ -4,7 +4,6 @@ roc.csv, the terminal table, and the controller timing."""
 from __future__ import annotations
 
 import csv
-import math
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from cps_bench.evaluate import (
     EvalResult,
     ScenarioResult,
     format_table,
-    time_controller,
+    step_times_ms,
     write_csvs,
 )
 
@@ -190,8 +189,8 @@ def test_format_table_labels_the_kpis_by_their_keys():
     assert "det_rate" not in header  # no detector: its columns are left out
 
 
-def test_time_controller_is_a_positive_duration():
+def test_step_times_are_positive_durations():
     cfg = load(["controller=pid", "eval.timing_steps=20"])
-    ms = time_controller(cfg, policy=None, norm_state=None, seed=0)
-    assert isinstance(ms, float) and math.isfinite(ms)
-    assert 0.0 < ms < 1000.0  # a PID step is micro- to milliseconds
+    ms = step_times_ms(cfg, policy=None, norm_state=None, seed=0)
+    assert ms.shape == (20,) and np.isfinite(ms).all()
+    assert ms.min() > 0.0 and ms.max() < 1000.0  # a PID step is micro- to milliseconds

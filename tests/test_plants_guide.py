@@ -21,6 +21,7 @@ from cps_bench.envs.draws import seed_everything
 from cps_bench.evaluate import evaluate
 from cps_bench.registry import PLANTS
 from cps_bench.training import train
+from tests.registered import unregister
 
 # the yaml sits outside conf/, so the option is in the ConfigStore too (Hydra's notice of it)
 pytestmark = pytest.mark.filterwarnings("ignore:'plant/msd' is validated against ConfigStore")
@@ -47,7 +48,7 @@ def guide(tmp_path_factory):
     sys.modules["guide_msd"] = mod
     spec.loader.exec_module(mod)
     yield mod, f"hydra.searchpath=[file://{tmp / 'conf'}]"
-    PLANTS.unregister("msd")
+    unregister(PLANTS, "msd")
     del sys.modules["guide_msd"]
 
 

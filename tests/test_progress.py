@@ -49,7 +49,7 @@ def test_no_eta_before_a_job_finished(tmp_path):
 
 
 def test_one_line_per_change_without_tty(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("CI", "true")
+    monkeypatch.setattr("sys.stderr.isatty", lambda: False, raising=False)
     seen = []
     p = progress.SweepProgress(tmp_path, 2, interval=0.05, on_update=seen.append)
     p.t0 = time.time() - 1

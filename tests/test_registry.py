@@ -20,6 +20,7 @@ from cps_bench.envs.attacks import AttackEffect
 from cps_bench.evaluate import evaluate, write_csvs
 from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, choices
 from cps_bench.schemas import AttackParams, RewardConfig, check
+from tests.registered import unregister
 
 
 @dataclass
@@ -59,8 +60,8 @@ def toys():
     ATTACKS.register("toy", schema=ToyParams, impl=ToyAttack, order=5)
     REWARDS.register("quad", schema=QuadRewardConfig, impl=quad_reward, order=5, color="tab:pink")
     yield
-    ATTACKS.unregister("toy")
-    REWARDS.unregister("quad")
+    unregister(ATTACKS, "toy")
+    unregister(REWARDS, "quad")
 
 
 def test_the_choices_read_the_registry():

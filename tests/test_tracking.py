@@ -197,7 +197,6 @@ def test_disabled_creates_nothing(tmp_path):
         tr.log_artifact(tmp_path / "missing.txt")
         tr.log_artifacts(tmp_path)
         tr.set_tags({"t": 1})
-        tr.log_params({"b": 2})
         assert tr.run_id is None and not tr.active
     assert tr.overhead_s == 0.0
     assert not (tmp_path / "nothing").exists()

@@ -317,9 +317,7 @@ class Curves:
 
 
 def progress_enabled(cfg: Config) -> bool:
-    """The bar shows unless ``CI=true``, stdout is not a TTY or ``train.progress=false``."""
-    if os.environ.get("CI", "").strip().lower() == "true":
-        return False
+    """The bar shows on a terminal (stdout a TTY) unless ``train.progress=false``."""
     return bool(cfg.train.progress) and sys.stdout.isatty()
 
 

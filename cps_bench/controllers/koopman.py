@@ -99,25 +99,6 @@ class KoopmanModel:
         """Lift measurements with this model's features (``[...]`` -> ``[..., n]``)."""
         return lift(np.asarray(y, dtype=np.float64), self.n_features, y_range=self.y_range)
 
-    def spectral_radius(self) -> float:
-        """Largest ``|eigenvalue|`` of ``A``."""
-        return float(np.abs(np.linalg.eigvals(self.A)).max())
-
-    def predict_one(self, y: np.ndarray | float, u: np.ndarray | float) -> np.ndarray:
-        """One-step prediction ``C (A lift(y) + B u)``.
-
-        Args:
-            y: current measurement(s), any shape.
-            u: applied input(s), broadcastable to ``y``.
-
-        Returns:
-            ``y_next_hat`` with the broadcast shape of ``y`` and ``u``.
-        """
-        z = self.lift(y)
-        u = np.asarray(u, dtype=np.float64)
-        z_next = z @ self.A.T + u[..., None] * self.B[:, 0]
-        return z_next @ self.C[0]
-
     def rollout(self, y0: np.ndarray | float, u_seq: np.ndarray) -> np.ndarray:
         """Free run of the lifted linear model (``y0`` is lifted once, never re-lifted).
 

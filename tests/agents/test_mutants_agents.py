@@ -78,7 +78,6 @@ def test_progress_bar_follows_a_resized_terminal(monkeypatch):
     monkeypatch.setattr(os, "get_terminal_size", lambda *a: os.terminal_size((width["cols"], 24)))
     term = _Terminal()
     monkeypatch.setattr(sys, "stdout", term)
-    monkeypatch.delenv("CI", raising=False)
     cfg = SimpleNamespace(train=SimpleNamespace(progress=True, total_frames=10_000))
 
     bar = Progress(cfg, initial=0, desc="ppo/pid")

@@ -183,11 +183,11 @@ def test_train_logs_curves_to_tracker(tmp_path):
 
 def test_progress_quiet(monkeypatch):
     cfg = smoke_cfg("pid", "ppo", "train.progress=true")
-    monkeypatch.setenv("CI", "true")
-    assert not progress_enabled(cfg)
-    monkeypatch.setenv("CI", "false")
     monkeypatch.setattr("sys.stdout.isatty", lambda: False, raising=False)
     assert not progress_enabled(cfg)
+    monkeypatch.setattr("sys.stdout.isatty", lambda: True, raising=False)
+    assert progress_enabled(cfg)
+    assert not progress_enabled(smoke_cfg("pid", "ppo", "train.progress=false"))
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ from cps_bench.config import load
 from cps_bench.controllers.adaptive import pole_placement_pi
 from cps_bench.controllers.adaptive_wrapper import AdaptiveWrapper
 from cps_bench.controllers.koopman_wrapper import KoopmanWrapper, collect_id_data, identify
+from tests.controllers.koopman_ref import predict_one, spectral_radius
 from tests.tasks import PAPER_TASK
 
 B = 4
@@ -128,7 +129,7 @@ def test_koopman_one_step_prediction_held_out(channel: str) -> None:
     )
     assert Y.shape == U.shape == Y_next.shape == (1200,)
     assert U.min() >= 0.0 and U.max() <= 4.0 / 1.5  # default excitation range: y within [0, 4]
-    rmse = np.sqrt(np.mean((model.predict_one(Y, U) - Y_next) ** 2))
+    rmse = np.sqrt(np.mean((predict_one(model, Y, U) - Y_next) ** 2))
     naive = np.sqrt(np.mean((Y - Y_next) ** 2))  # "nothing changes"
     nominal = np.sqrt(np.mean((0.95 * Y + 0.075 * U - Y_next) ** 2))  # nominal linear model
     # measured: ideal rmse 0.007..0.009 (0.12..0.20 x naive; what is left is tau varying per
@@ -147,7 +148,7 @@ def test_koopman_same_seed_same_model() -> None:
     np.testing.assert_array_equal(m1.A, m2.A)
     np.testing.assert_array_equal(m1.B, m2.B)
     assert not np.array_equal(m1.A, m3.A)
-    assert m1.A.shape == (6, 6) and m1.spectral_radius() < 1.01
+    assert m1.A.shape == (6, 6) and spectral_radius(m1) < 1.01
 
 
 def _identify(overrides):

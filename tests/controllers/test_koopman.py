@@ -12,6 +12,7 @@ from cps_bench.controllers.koopman import (
     fit_edmdc,
     lift,
 )
+from tests.controllers.koopman_ref import predict_one, spectral_radius
 
 TS, K_PLANT = 0.1, 1.5
 U_MAX = 4.0 / K_PLANT  # steady state y = K u covers the operating range 0..4
@@ -81,10 +82,10 @@ def test_edmdc_predicts_held_out_data(n_features: int) -> None:
     assert model.B.shape == (n_features, 1)
     np.testing.assert_array_equal(model.C, np.eye(1, n_features))
     # stable model from stable data (the RBFs nearly span the constant: an eigenvalue ~ 1)
-    assert model.spectral_radius() <= 1.0 + 1e-3
+    assert spectral_radius(model) <= 1.0 + 1e-3
 
     Yt, Ym, U = simulate(seed=123, episodes=4, n_steps=500)  # held-out seed, other taus
-    pred = model.predict_one(Ym[:, :-1], U)
+    pred = predict_one(model, Ym[:, :-1], U)
     rmse1 = np.sqrt(np.mean((pred - Ym[:, 1:]) ** 2))
     # Threshold 0.03: the floor vs noisy targets is sqrt(1 + a^2) sigma ~ 0.014 (noise on
     # y_k and y_{k+1}), plus the unobservable per-episode tau (one y-only model for
@@ -111,11 +112,11 @@ def test_edmdc_one_feature_recovers_linear_plant() -> None:
     assert abs(model.A[0, 0] - a) < 1e-3 and abs(model.B[0, 0] - b) < 1e-3, (model.A, model.B)
     assert abs(model.A[0, 0] - a) < 1e-6  # in fact exact up to the tiny ridge
     # the model reproduces the plant: one step and free run
-    np.testing.assert_allclose(model.predict_one(Y[:, :-1], U), Y[:, 1:], atol=1e-5)
+    np.testing.assert_allclose(predict_one(model, Y[:, :-1], U), Y[:, 1:], atol=1e-5)
     np.testing.assert_allclose(model.rollout(Y[:, 0], U), Y[:, 1:], atol=1e-4)
 
 
-def test_predict_one_rollout_consistency_and_nan_samples() -> None:
+def test_rollout_is_the_lifted_model_and_nan_samples_drop() -> None:
     _, Ym, U = simulate(seed=7, episodes=4, n_steps=300)
     Yn, Un = Ym[:, :-1].copy(), U.copy()
     Yn[0, 10] = np.nan  # dropped, not propagated
@@ -124,8 +125,7 @@ def test_predict_one_rollout_consistency_and_nan_samples() -> None:
     y0, u = np.array([0.5, 2.0, 3.5]), np.array([0.3, 1.0, 2.5])
     z = lift(y0, 6)
     manual = (z @ model.A.T + u[:, None] * model.B.T) @ model.C.T
-    np.testing.assert_allclose(model.predict_one(y0, u), manual[:, 0], rtol=1e-12)
     roll = model.rollout(y0, np.stack([u, u], -1))
     assert roll.shape == (3, 2)
-    np.testing.assert_allclose(roll[:, 0], model.predict_one(y0, u), rtol=1e-12)
+    np.testing.assert_allclose(roll[:, 0], manual[:, 0], rtol=1e-12)
     assert isinstance(model, KoopmanModel) and model.n_features == 6

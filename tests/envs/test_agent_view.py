@@ -20,7 +20,8 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import RunningNorm, controller_of
 from cps_bench.envs.attacks import types_for
-from cps_bench.envs.rewards import effort_cost, perf_reward, terminal_reward
+from cps_bench.envs.rewards import effort_cost, terminal_reward
+from cps_bench.registry import REWARDS
 
 ATTACKED_LOSSY = [
     "channel=lossy",
@@ -58,7 +59,7 @@ def test_reward_uses_the_measured_error_under_attack(mode):
         last = k == cfg.episode.steps - 1
 
         def expected(e_prev, e, i_prev, i_new, last=last, effort=effort):
-            r = perf_reward(mode, e, e_prev, i_new, i_prev, rc) - effort - rc.cost * e * e
+            r = REWARDS[mode].impl(e, e_prev, i_new, i_prev, rc) - effort - rc.cost * e * e
             return r + terminal_reward(e, rc) if last else r
 
         e_prev, e = td["ref", "r"] - td["y_meas"], nxt["ref", "r"] - nxt["y_meas"]

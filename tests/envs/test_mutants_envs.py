@@ -3,6 +3,7 @@ residual scale, the reward's error on an unknown shape, a non-strict partial sta
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -12,7 +13,7 @@ from tensordict import TensorDict
 from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.envs.detector import make_detector
-from cps_bench.envs.rewards import perf_reward
+from cps_bench.envs.rewards import Reward
 from cps_bench.registry import REWARDS
 from cps_bench.schemas import ConfigError
 
@@ -47,10 +48,10 @@ def test_detector_scale_widens_with_the_lossy_channels_delay(delay):
     assert abs(lossy) < abs(ideal)  # the wider scale makes the same residual less alarming
 
 
-def test_perf_reward_unknown_shape_names_the_key():
-    e = torch.zeros(2)
+def test_an_unknown_reward_shape_names_the_key():
+    cfg = dataclasses.replace(load([]).reward, name="nope")
     with pytest.raises(ConfigError) as exc:
-        perf_reward("nope", e, e, e, e, load([]).reward)
+        Reward(cfg, Ts=0.1, num_envs=2)
     msg = str(exc.value)
     assert "\n" not in msg
     assert msg.startswith("reward.name='nope' is not allowed: one of ")

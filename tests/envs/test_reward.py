@@ -7,7 +7,7 @@ import torch
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs.rewards import perf_reward, terminal_reward
+from cps_bench.envs.rewards import terminal_reward
 from cps_bench.registry import REWARDS
 
 E = torch.tensor([0.5, -0.2])
@@ -17,20 +17,19 @@ INTEG_PREV = torch.tensor([0.5, -1.0])
 
 
 def test_exp():
-    r = perf_reward("exp", E, E_PREV, INTEG, INTEG_PREV, REWARDS["exp"].schema(alpha=2.0))
+    r = REWARDS["exp"].impl(E, E_PREV, INTEG, INTEG_PREV, REWARDS["exp"].schema(alpha=2.0))
     torch.testing.assert_close(r, torch.tensor([-(math.e - 1), -(math.exp(0.4) - 1)]))
 
 
 def test_pro():
-    r = perf_reward(
-        "pro", E, E_PREV, INTEG, INTEG_PREV, REWARDS["pro"].schema(kappa=10.0, shaping_gamma=1.0)
+    r = REWARDS["pro"].impl(
+        E, E_PREV, INTEG, INTEG_PREV, REWARDS["pro"].schema(kappa=10.0, shaping_gamma=1.0)
     )
     torch.testing.assert_close(r, torch.tensor([10 * (0.09 - 0.25), 10 * (0.16 - 0.04)]))
 
 
 def test_lya():
-    r = perf_reward(
-        "lya",
+    r = REWARDS["lya"].impl(
         E,
         E_PREV,
         INTEG,
@@ -43,7 +42,7 @@ def test_lya():
 
 
 def test_lin():
-    r = perf_reward("lin", E, E_PREV, INTEG, INTEG_PREV, REWARDS["lin"].schema(alpha_err=1.5))
+    r = REWARDS["lin"].impl(E, E_PREV, INTEG, INTEG_PREV, REWARDS["lin"].schema(alpha_err=1.5))
     torch.testing.assert_close(r, torch.tensor([-0.75, -0.3]))
 
 
@@ -71,7 +70,7 @@ def test_reward_transform_step_by_step(mode):
         e = nxt["ref", "r"] - nxt["y_meas"]
         integ_new = (integ + e * 0.1).clamp(-10, 10)
         u = nxt["controller", "u"]
-        expected = perf_reward(mode, e, e_prev, integ_new, integ, rc)
+        expected = REWARDS[mode].impl(e, e_prev, integ_new, integ, rc)
         expected = expected - 0.1 * (u - u_prev).abs() - 1e-3 * u.square()
         if k == 19:
             expected = expected + terminal_reward(e, rc)

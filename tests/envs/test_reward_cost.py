@@ -7,7 +7,7 @@ import torch
 
 from cps_bench.assembly import make_env
 from cps_bench.config import load
-from cps_bench.envs.rewards import effort_cost, perf_reward, terminal_reward
+from cps_bench.envs.rewards import effort_cost, terminal_reward
 from cps_bench.registry import REWARDS
 
 E = torch.tensor([0.5, -0.2])
@@ -18,7 +18,7 @@ INTEG_PREV = torch.tensor([0.5, -1.0])
 
 def test_lya_with_shaping_gamma_is_potential_based():
     cfg = REWARDS["lya"].schema(kappa=10.0, lambda_i=0.1, shaping_gamma=0.9)
-    r = perf_reward("lya", E, E_PREV, INTEG, INTEG_PREV, cfg)
+    r = REWARDS["lya"].impl(E, E_PREV, INTEG, INTEG_PREV, cfg)
     v_prev = torch.tensor([0.09 + 0.1 * 0.25, 0.16 + 0.1 * 1.0])
     v = torch.tensor([0.25 + 0.1 * 1.0, 0.04 + 0.1 * 4.0])
     torch.testing.assert_close(r, 10 * (v_prev - 0.9 * v))
@@ -26,7 +26,7 @@ def test_lya_with_shaping_gamma_is_potential_based():
 
 def test_pro_with_shaping_gamma():
     cfg = REWARDS["pro"].schema(kappa=10.0, shaping_gamma=0.5)
-    r = perf_reward("pro", E, E_PREV, INTEG, INTEG_PREV, cfg)
+    r = REWARDS["pro"].impl(E, E_PREV, INTEG, INTEG_PREV, cfg)
     torch.testing.assert_close(r, torch.tensor([10 * (0.09 - 0.125), 10 * (0.16 - 0.02)]))
 
 
@@ -36,7 +36,7 @@ def test_shaping_telescopes_to_the_discounted_potential_difference():
     cfg = REWARDS["pro"].schema(kappa=kappa, shaping_gamma=g)
     e = torch.linspace(1.0, 0.0, 31) ** 2
     total = sum(
-        g**k * perf_reward("pro", e[k + 1 : k + 2], e[k : k + 1], e[:1], e[:1], cfg)
+        g**k * REWARDS["pro"].impl(e[k + 1 : k + 2], e[k : k + 1], e[:1], e[:1], cfg)
         for k in range(30)
     )
     want = kappa * (e[0] ** 2 - g**30 * e[30] ** 2)
@@ -67,7 +67,7 @@ def test_reward_transform_with_cost_step_by_step(mode):
         e = nxt["ref", "r"] - nxt["y_meas"]
         integ_new = (integ + e * 0.1).clamp(-10, 10)
         u = nxt["controller", "u"]
-        want = perf_reward(mode, e, e_prev, integ_new, integ, rc)
+        want = REWARDS[mode].impl(e, e_prev, integ_new, integ, rc)
         want = want - 0.1 * (u - u_prev).square() - 1e-3 * u.square() - 3.0 * e.square()
         if k == 29:
             want = want + terminal_reward(e, rc)

@@ -15,6 +15,7 @@ from cps_bench.envs.disturbances import DisturbanceKind
 from cps_bench.envs.draws import Draws, stream_of
 from cps_bench.registry import ATTACKS, DISTURBANCES
 from cps_bench.schemas import AttackParams
+from tests.registered import unregister
 
 
 class RecordingDraws(Draws):
@@ -77,8 +78,8 @@ def toys():
     try:
         yield
     finally:
-        ATTACKS.unregister("toyramp")
-        DISTURBANCES.unregister("gust")
+        unregister(ATTACKS, "toyramp")
+        unregister(DISTURBANCES, "gust")
 
 
 def _draws(overrides, attacks, steps=120, B=8):

@@ -289,10 +289,6 @@ class Attack(FreshOnLoad, Transform):
         self.attacked = attacked
 
     @property
-    def attack_id(self) -> torch.Tensor:
-        return self.ids
-
-    @property
     def k_a(self) -> torch.Tensor:
         """First attacked step of each episode ([B])."""
         return self.timing.k_a

@@ -360,20 +360,3 @@ def nominal_gain(cfg_plant: Any) -> float:
     """The nominal steady-state gain: the SIMC ``K`` if given, else the model's DC gain."""
     simc = simc_model(cfg_plant)
     return simc.K if simc is not None else nominal_model(cfg_plant).dc_gain()
-
-
-def batched_model(model: LinearModel, batch: int) -> dict[str, torch.Tensor]:
-    """``model`` repeated over ``batch`` episodes in the layout of :meth:`Plant.true_model`."""
-
-    def rep(a) -> torch.Tensor:
-        t = torch.as_tensor(np.asarray(a, dtype=float), dtype=torch.float64)
-        return t.expand(batch, *t.shape).clone()
-
-    return {
-        "A": rep(model.A),
-        "B": rep(model.B),
-        "C": rep(model.C),
-        "x_op": rep(model.x_op),
-        "u_op": rep(model.u_op),
-        "y_op": rep(model.y_op),
-    }

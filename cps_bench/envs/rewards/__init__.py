@@ -20,19 +20,6 @@ from cps_bench.registry import REWARDS
 from cps_bench.schemas import RewardConfig
 
 
-def perf_reward(
-    mode: str,
-    e: torch.Tensor,
-    e_prev: torch.Tensor,
-    integ: torch.Tensor,
-    integ_prev: torch.Tensor,
-    cfg: RewardConfig,
-) -> torch.Tensor:
-    """``r_perf`` of the registered shape ``mode`` for the move from ``e_prev`` to ``e``."""
-    REWARDS.check("reward.name", mode)
-    return REWARDS[mode].impl(e, e_prev, integ, integ_prev, cfg)
-
-
 def effort_cost(du: torch.Tensor, u: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
     """``β_Δu |Δu| + γ_u u²`` (``du_penalty=abs``) or ``β_Δu Δu² + γ_u u²`` (``square``)."""
     move = du * du if cfg.du_penalty == "square" else du.abs()
