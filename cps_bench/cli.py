@@ -15,6 +15,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from cps_bench import config
 from cps_bench.config import CONF_DIR, Config, ConfigError, compose, to_object
 
 RESUME_KEY = "sweep.resume"
@@ -204,11 +205,6 @@ def expand(
     return expand_grids(overrides, grids or None, params)
 
 
-PRECHECKED: set[tuple[str, ...]] = set()
-"""The jobs (override lists) :func:`precheck` composed and found good in this process: the
-grids sweeper does not compose them once more before launching them."""
-
-
 def precheck(argv: list[str], *, store: bool = True) -> str | None:
     """The one-line error for the first bad job of the command line, or None.
 
@@ -216,7 +212,7 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
     ``store``, that the tracking store can be used (scheme, writable path, server up) and
     that the output folder (``hydra.run.dir`` / ``hydra.sweep.dir``) can be written and has
     room for every job's outputs (:func:`check_output`).
-    The jobs of a command line found good are noted in :data:`PRECHECKED`.
+    The jobs of a command line found good are noted in :data:`cps_bench.config.PRECHECKED`.
     """
     from cps_bench import storage
 
@@ -249,7 +245,7 @@ def precheck(argv: list[str], *, store: bool = True) -> str | None:
         if err is not None:
             return err
     if multirun and not _hydra_keys(jobs):
-        PRECHECKED.update(tuple(job) for job in jobs)
+        config.PRECHECKED.update(tuple(job) for job in jobs)
     return None
 
 

@@ -20,8 +20,6 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from cps_bench.envs.plants.lpv import PlantConfig
-from cps_bench.envs.reference import REFERENCES
 from cps_bench.registry import (
     ALGOS,
     ATTACKS,
@@ -49,6 +47,7 @@ from cps_bench.schemas import (
 )
 
 TIMINGS = ("random", "fixed")
+REFERENCES = ("paper", "random")  # episode.reference (cps_bench.envs.reference)
 MAGNITUDES = ("nominal", "random")
 DETECTORS = ("none", "chi2", "cusum")
 RESPONSES = ("none", "model", "isolate")
@@ -67,7 +66,6 @@ __all__ = [
     "Config",
     "ConfigError",
     "ControllerConfig",
-    "PlantConfig",
     "RewardConfig",
     "compose",
     "load",
@@ -703,6 +701,12 @@ def to_object(cfg: DictConfig | Config) -> Config:
         raise err from None
     _check_kinds(obj)
     return obj
+
+
+PRECHECKED: set[tuple[str, ...]] = set()
+"""The jobs (override lists) that ``python -m cps_bench.run -m`` composed and found good in
+this process (:func:`cps_bench.cli.precheck`): the grids sweeper does not compose them once
+more before launching them."""
 
 
 def compose(

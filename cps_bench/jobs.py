@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import psutil
 from omegaconf import DictConfig, OmegaConf
 
 from cps_bench import atomic
+from cps_bench.monitor import process_alive, process_identity  # noqa: F401  (a job's tags)
 
 JOB_FILE = "job.json"
 DONE = ("FINISHED", "SKIPPED")
@@ -36,28 +36,6 @@ def config_hash(dcfg: DictConfig | dict) -> str:
     data = {k: v for k, v in dict(data).items() if k not in _NOT_HASHED and k != "hydra"}
     text = json.dumps(data, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def process_identity() -> dict[str, str]:
-    """``host``, ``pid`` and the process start time (tells a reused pid apart)."""
-    return {
-        "host": socket.gethostname(),
-        "pid": str(os.getpid()),
-        "pid_started": f"{psutil.Process().create_time():.3f}",
-    }
-
-
-def process_alive(host: str | None, pid: str | None, started: str | None = None) -> bool | None:
-    """Whether the process that wrote these tags still runs (None: it is on another host)."""
-    if host != socket.gethostname():
-        return None
-    try:
-        proc = psutil.Process(int(pid or -1))
-        if proc.status() == psutil.STATUS_ZOMBIE:
-            return False
-        return started is None or abs(proc.create_time() - float(started)) < 1.0
-    except (psutil.Error, ValueError):
-        return False
 
 
 def write_state(job_dir: Path, **fields: Any) -> dict:

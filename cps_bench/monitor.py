@@ -1,12 +1,37 @@
-"""CPU usage of the current process, sampled in a background thread."""
+"""The current process: who it is (host, pid), whether another one still runs, and its CPU
+usage sampled in a background thread."""
 
 from __future__ import annotations
 
+import os
+import socket
 import threading
 import time
 from types import TracebackType
 
 import psutil
+
+
+def process_identity() -> dict[str, str]:
+    """``host``, ``pid`` and the process start time (tells a reused pid apart)."""
+    return {
+        "host": socket.gethostname(),
+        "pid": str(os.getpid()),
+        "pid_started": f"{psutil.Process().create_time():.3f}",
+    }
+
+
+def process_alive(host: str | None, pid: str | None, started: str | None = None) -> bool | None:
+    """Whether the process that wrote these tags still runs (None: it is on another host)."""
+    if host != socket.gethostname():
+        return None
+    try:
+        proc = psutil.Process(int(pid or -1))
+        if proc.status() == psutil.STATUS_ZOMBIE:
+            return False
+        return started is None or abs(proc.create_time() - float(started)) < 1.0
+    except (psutil.Error, ValueError):
+        return False
 
 
 def _cpu_seconds(proc: psutil.Process) -> float:

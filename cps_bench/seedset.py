@@ -66,7 +66,7 @@ def member_overrides(overrides: list[str], seed: int) -> list[str]:
 
 def members_of(dcfg: DictConfig, job_dir: Path) -> list[Member]:
     """The members of the set ``dcfg`` (its ``seeds`` in order) under ``job_dir``."""
-    from cps_bench.run import run_name
+    from cps_bench.job_steps import run_name
 
     out = []
     for seed in dcfg.seeds:
@@ -102,10 +102,10 @@ def is_set(dcfg: DictConfig) -> bool:
 def train_members(members: list[Member], trackers: list, set_dir: Path) -> list:
     """Train the members together (:func:`cps_bench.training.train_seeds`; nothing for
     ``algo=none``); log each seed's policy and curves into its run. One
-    :class:`~cps_bench.run.Trained` per member, ``batched_policy`` the set's policy.
+    :class:`~cps_bench.job_steps.Trained` per member, ``batched_policy`` the set's policy.
     """
+    from cps_bench.job_steps import Trained, say, write_curves
     from cps_bench.monitor import CPUMonitor
-    from cps_bench.run import Trained, say, write_curves
     from cps_bench.training import train_seeds
 
     cfg = members[0].cfg
@@ -131,8 +131,8 @@ def evaluate_members(members: list[Member], trained: list) -> list:
     applied to its group: the exact single-seed evaluation, which ``policy.pt`` reproduces).
     """
     from cps_bench.evaluate import evaluate_seeds
+    from cps_bench.job_steps import say
     from cps_bench.monitor import CPUMonitor
-    from cps_bench.run import say
 
     cfg = members[0].cfg
     say(
@@ -168,11 +168,11 @@ def check_start(members: list[Member], set_dir: Path, key: str) -> dict[int, str
     Returns the MLflow run each seed continues (``train.resume=true``), or None."""
     from cps_bench.agents.common import CheckpointError, load_checkpoint
     from cps_bench.agents.loop import CHECKPOINT, check_format
-    from cps_bench.run import _uri, check_storage, say
+    from cps_bench.job_steps import check_storage, say, tracking_uri
 
     cfg, seeds = members[0].cfg, [m.seed for m in members]
     check_storage(cfg, set_dir, key, seeds=len(seeds))
-    uri = _uri(cfg) if cfg.tracking.enabled else None
+    uri = tracking_uri(cfg) if cfg.tracking.enabled else None
     runs = {m.seed: jobs.take_over(m.job_dir, uri, key, say) for m in members}
     if cfg.train.resume and cfg.algo.name != "none":
         path = set_dir / "train" / CHECKPOINT
@@ -190,7 +190,7 @@ def start_members(
     """Member dirs, ``RUNNING`` states and one open tracker (MLflow run) per member
     (``resume``: the run each seed continues)."""
     from cps_bench import tracking
-    from cps_bench.run import job_tags
+    from cps_bench.job_steps import job_tags
 
     trackers = []
     for m in members:
@@ -220,7 +220,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
     """
     import torch
 
-    from cps_bench.run import log_results, say
+    from cps_bench.job_steps import log_results, say
 
     torch.set_num_threads(to_object(dcfg).threads)
     every = members_of(dcfg, job_dir)
@@ -256,7 +256,7 @@ def execute_set(dcfg: DictConfig, job_dir: Path, *, parent: str | None = None,
 
 def finish_members(members, trackers, trained, evs, *, wall: float, eval_s: float) -> None:
     """Every member's ``timing.json`` (its share of the set's times) and ``FINISHED`` state."""
-    from cps_bench.run import _finish_state
+    from cps_bench.job_steps import finish_state
 
     n = len(members)
     for m, tr, t, ev in zip(members, trackers, trained, evs, strict=True):
@@ -271,7 +271,7 @@ def finish_members(members, trackers, trained, evs, *, wall: float, eval_s: floa
             "set_seeds": n,
         }
         atomic.write_text(m.job_dir / "timing.json", json.dumps(timing, indent=2))
-        _finish_state(m.job_dir, tr, ev.all_row, wall / n)
+        finish_state(m.job_dir, tr, ev.all_row, wall / n)
 
 
 def set_name(members: list[Member]) -> str:
@@ -287,7 +287,7 @@ def set_name(members: list[Member]) -> str:
 
 def unfinished_seeds(dcfg: DictConfig, job_dir: Path, parent: str | None) -> list[int]:
     """The seeds of the set whose run has not FINISHED before in this sweep (all, first time)."""
-    from cps_bench.run import finished_before
+    from cps_bench.job_steps import finished_before
 
     return [
         m.seed

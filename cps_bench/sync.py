@@ -69,7 +69,7 @@ def _artifacts(job_dir: Path) -> list[tuple[Path, str | None, str]]:
 def _find_or_create_run(client, uri: str, state: dict, job_dir: Path, parent: str | None) -> str:
     from mlflow.exceptions import MlflowException
 
-    from cps_bench.run import job_tags
+    from cps_bench.job_steps import job_tags
 
     rid = state.get("run_id")
     if rid:
@@ -118,7 +118,7 @@ def sync_job(uri: str, job_dir: Path, state: dict, parent: str | None) -> str:
     for local, folder, art in _artifacts(job_dir):
         if art not in present:
             client.log_artifact(rid, str(local), folder)
-    from cps_bench.run import kpi_line
+    from cps_bench.job_steps import kpi_line
 
     tags = {"mlflow.note.content": kpi_line(all_row), "cps_bench.synced": time.strftime("%c")}
     tracking.log_to_run(uri, rid, tags=tags)

@@ -254,7 +254,7 @@ def end_orphans(uri: str, experiment: str, parent: str | None = None) -> list[tu
     with ``parent``, when it is a child of that (ended) sweep, wherever it ran. Each gets the
     tag ``cps_bench.killed_reason``.
     """
-    from cps_bench.jobs import process_alive
+    from cps_bench.monitor import process_alive
 
     client = _client(_resolve_uri(uri))
     exp = client.get_experiment_by_name(experiment)
@@ -333,7 +333,7 @@ def reopen_run(uri: str, run_id: str) -> bool:
     """
     from mlflow.exceptions import MlflowException
 
-    from cps_bench.jobs import process_identity
+    from cps_bench.monitor import process_identity
 
     client = _client(_resolve_uri(uri))
     try:

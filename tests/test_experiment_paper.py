@@ -180,9 +180,9 @@ def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
     sweeper hands Hydra's own pre-launch composition only the jobs it has not seen."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
-    from cps_bench import cli
+    from cps_bench import cli, config
 
-    monkeypatch.setattr(cli, "PRECHECKED", set())
+    monkeypatch.setattr(config, "PRECHECKED", set())
     composed = []
     monkeypatch.setattr(BasicSweeper, "validate_batch_is_legal", lambda s, b: composed.extend(b))
     sweeper = instantiate(compose(["experiment=paper"], return_hydra=True).hydra.sweeper)
@@ -192,7 +192,7 @@ def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
     sweeper.validate_batch_is_legal(batch)  # nothing prechecked: Hydra composes all 25
     assert composed == batch and len(batch) == 25
     assert cli.precheck(["-m", "experiment=paper"], store=False) is None
-    assert {tuple(job) for job in batch} == cli.PRECHECKED
+    assert {tuple(job) for job in batch} == config.PRECHECKED
     composed.clear()
     sweeper.validate_batch_is_legal(batch)
     assert composed == [] and sweeper.validated == 0

@@ -1,12 +1,18 @@
-"""The import graph of cps_bench has no cycle, even with every function-level import.
+"""The import graph of cps_bench has no cycle and points one way, from the runner down to
+the configuration.
 
 The graph is read from the sources (``ast``): an edge for every ``import`` of a cps_bench
 module, at module level or inside a function (so no function-level import is needed to
-break a cycle), plus the package ``__init__`` modules an import runs, plus the registry's
-discovery: :mod:`cps_bench.config` imports every module of the registered packages when
-it is imported. ``TYPE_CHECKING`` blocks are left out (they never run). The entry-point
-modules of the command line (run, sweep, cli, tracking, sync, ui, jobs, progress) are
-outside the layers checked here.
+break a cycle), plus the package ``__init__`` modules an import runs, plus, for the cycle
+check, the registry's discovery: :mod:`cps_bench.config` imports every module of the
+registered packages when it is imported. ``TYPE_CHECKING`` blocks are left out (they never
+run), and so are ``if __name__ == "__main__":`` blocks (they run only in the program's own
+``__main__`` module, never in the module others import).
+
+The layers, lowest first (:data:`LAYERS`): files, processes and records (job states, the
+tracking store) → configuration → envs → controllers → agents → evaluation → report →
+runner. A module may import its own layer and those below it; the discovery of registered
+components is by name, not an import, and is left out of the layer check.
 """
 
 from __future__ import annotations
@@ -22,7 +28,29 @@ import cps_bench
 from cps_bench.registry import REGISTRIES
 
 ROOT = Path(cps_bench.__file__).parent
-ENTRY_POINTS = {"run", "sweep", "cli", "tracking", "sync", "ui", "jobs", "progress"}
+
+# layer name -> the top-level modules and packages of cps_bench in it, lowest layer first
+# ("": the package's own __init__)
+LAYERS = {
+    "files": {"", "atomic", "csv_table", "storage", "faults", "monitor", "jobs", "tracking"},
+    "config": {"config", "registry", "schemas", "scenarios"},
+    "envs": {"envs"},
+    "controllers": {"controllers", "assembly"},
+    "agents": {"agents", "training"},
+    "evaluation": {"evaluate", "kpi", "kpi_detection", "detection", "traj_summary", "plots"},
+    "report": {"report", "report_*"},
+    "runner": {"run", "sweep", "cli", "ui", "sync", "console", "progress", "seedset",
+               "reevaluate", "job_steps"},
+}  # fmt: skip
+# modules whose layer is not their folder's
+PLACED = {"cps_bench.envs.gym": "evaluation"}  # the gymnasium adapter: make_env, zero_policy
+# the imports against the layers that remain, each with its reason; when one goes away the
+# test fails until it is struck here
+KNOWN_BREAKS = {
+    # Config._check_oracle asks the registered plant class for a true model
+    ("cps_bench.config", "cps_bench.controllers"),
+    ("cps_bench.config", "cps_bench.controllers.oracle"),
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -51,13 +79,18 @@ def _is_type_checking(node: ast.If) -> bool:
     )
 
 
+def _is_main(node: ast.If) -> bool:
+    t = node.test
+    return isinstance(t, ast.Compare) and isinstance(t.left, ast.Name) and t.left.id == "__name__"
+
+
 def _imports(name: str, path: Path) -> set[str]:
     found: set[str] = set()
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
 
     def visit(node: ast.AST) -> None:
         for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and _is_type_checking(child):
+            if isinstance(child, ast.If) and (_is_type_checking(child) or _is_main(child)):
                 continue
             if isinstance(child, ast.Import):
                 found.update(a.name for a in child.names)
@@ -75,12 +108,31 @@ def _imports(name: str, path: Path) -> set[str]:
     return {p for m in mods for p in (*_parents(m), m) if p in MODULES and p != name}
 
 
+def _static_graph() -> dict[str, set[str]]:
+    return {name: _imports(name, path) for name, path in MODULES.items()}
+
+
 def _graph() -> dict[str, set[str]]:
-    graph = {name: _imports(name, path) for name, path in MODULES.items()}
+    graph = _static_graph()
     for reg in REGISTRIES.values():  # config.py discovers the registered packages
         graph["cps_bench.config"] |= {m for m in MODULES if m.startswith(reg.package + ".")}
-    skip = {f"cps_bench.{e}" for e in ENTRY_POINTS}
-    return {k: {v for v in vs if v not in skip} for k, vs in graph.items() if k not in skip}
+    return graph
+
+
+def layer_of(module: str) -> int:
+    """The index in :data:`LAYERS` of ``module`` (``cps_bench.report_stats`` -> report)."""
+    if module in PLACED:
+        return list(LAYERS).index(PLACED[module])
+    top = module.removeprefix("cps_bench").lstrip(".").split(".")[0]
+    for i, members in enumerate(LAYERS.values()):
+        if top in members or any(m.endswith("*") and top.startswith(m[:-1]) for m in members):
+            return i
+    raise KeyError(f"{module} is in no layer of LAYERS: add it to the layer of its role")
+
+
+def layer_breaks(graph: dict[str, set[str]]) -> set[tuple[str, str]]:
+    """The edges ``(importer, imported)`` from a lower layer to a higher one."""
+    return {(a, b) for a, bs in graph.items() for b in bs if layer_of(b) > layer_of(a)}
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -110,6 +162,45 @@ def test_import_graph_has_no_cycle():
     assert len(graph) > 40  # the walk found the package
     assert "cps_bench.envs.attacks.drift" in graph["cps_bench.config"]
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+
+
+def test_every_module_has_a_layer():
+    for name in MODULES:
+        layer_of(name)  # raises for a module no layer names
+
+
+def test_the_imports_point_down_the_layers():
+    breaks = layer_breaks(_static_graph())
+    new = sorted(breaks - KNOWN_BREAKS)
+    assert not new, "a lower layer imports a higher one: " + ", ".join(
+        f"{a} -> {b}" for a, b in new
+    )
+    assert breaks == KNOWN_BREAKS, (
+        f"no longer imported, strike from KNOWN_BREAKS: {KNOWN_BREAKS - breaks}"
+    )
+
+
+def test_the_layer_check_finds_an_upward_import():
+    graph = _static_graph()
+    graph["cps_bench.envs.channel"] |= {"cps_bench.agents.ppo"}
+    graph["cps_bench.kpi"] |= {"cps_bench.report_stats"}
+    graph["cps_bench.report"] |= {"cps_bench.evaluate"}  # downward: allowed
+    assert layer_breaks(graph) - KNOWN_BREAKS == {
+        ("cps_bench.envs.channel", "cps_bench.agents.ppo"),
+        ("cps_bench.kpi", "cps_bench.report_stats"),
+    }
+
+
+def test_main_blocks_and_type_checking_imports_are_not_edges(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "import cps_bench.kpi\n"
+        "if TYPE_CHECKING:\n    import cps_bench.report\n"
+        "def f():\n    from cps_bench import evaluate\n"
+        'if __name__ == "__main__":\n    from cps_bench.run import cli\n'
+    )
+    assert _imports("cps_bench.m", src) == {"cps_bench", "cps_bench.kpi", "cps_bench.evaluate"}
 
 
 def test_the_cycle_check_finds_a_cycle():

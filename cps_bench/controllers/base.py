@@ -26,7 +26,7 @@ from cps_bench.controllers.action_modes import ActionMap
 from cps_bench.controllers.features import N_FEATURES, InnovationFeatures, make_features
 from cps_bench.controllers.search import apply_tuning
 from cps_bench.envs.plants import LinearModel, plant_class
-from cps_bench.envs.state import FreshOnLoad, register_state, reset_mask
+from cps_bench.envs.state import FreshOnLoad, RunningStatistics, register_state, reset_mask
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ def controller_of(env) -> ControllerWrapper:
     raise ValueError("the environment has no controller wrapper")
 
 
-class RunningNorm(_PlainState, nn.Module):
+class RunningNorm(_PlainState, RunningStatistics, nn.Module):
     """Running mean/variance of a feature vector, frozen on demand.
 
     Keeps the count and the float64 sums of ``x`` and ``x²`` (two reductions per update,

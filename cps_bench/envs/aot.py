@@ -48,7 +48,7 @@ import torch
 from torch import nn
 from torch.utils._pytree import tree_unflatten
 
-from cps_bench.controllers.base import RunningNorm
+from cps_bench.envs.state import RunningStatistics
 
 # Python attributes a component may change in a step: the normalisers' python copies of
 # the count and their loc/scale cache (re-synced from the buffers after each compiled
@@ -169,8 +169,8 @@ def _python_state(env) -> dict:
     return out
 
 
-def _norms(env) -> list[RunningNorm]:
-    return [m for m in env.modules() if isinstance(m, RunningNorm)]
+def _norms(env) -> list[RunningStatistics]:
+    return [m for m in env.modules() if isinstance(m, RunningStatistics)]
 
 
 def _variant(norms: list) -> tuple:

@@ -46,8 +46,9 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
-from cps_bench.config import DetectorConfig, PlantConfig
+from cps_bench.config import DetectorConfig
 from cps_bench.envs.isolation import ACTUATOR, isolate_step, isolation_state
+from cps_bench.envs.plants.lpv import PlantConfig
 from cps_bench.envs.state import FreshOnLoad, reset_mask
 
 

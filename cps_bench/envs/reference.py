@@ -14,8 +14,6 @@ from torch import nn
 
 from cps_bench.envs.state import FreshOnLoad
 
-REFERENCES = ("paper", "random")
-
 
 def reference_table(
     n_steps: int, Ts: float, times: list[float], values: list[float], *, dtype=torch.float32

@@ -71,6 +71,14 @@ class FreshOnLoad:
         return super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
+class RunningStatistics:
+    """Marker of a module with running statistics that a step updates, or reads ``frozen``:
+    the observation normalisers of the controller wrappers
+    (:class:`cps_bench.controllers.base.RunningNorm`). The step compiled ahead of time
+    (:mod:`cps_bench.envs.aot`) finds them by this class (the environment never imports
+    the controllers)."""
+
+
 def register_state(module: nn.Module, **tensors: torch.Tensor) -> BufferState:
     """Register ``tensors`` as buffers of ``module`` and return the view over its buffers."""
     for name, value in tensors.items():

@@ -128,9 +128,11 @@ class GridsSweeper(BasicSweeper):
     def validate_batch_is_legal(self, batch) -> None:
         """Hydra composes every job of a batch before launching it; the jobs that
         ``python -m cps_bench.run`` composed and checked already in this process
-        (:data:`cps_bench.cli.PRECHECKED`) are not composed again (0.23 s a job: 5 s of
-        the paper study's start-up)."""
-        from cps_bench.cli import PRECHECKED
+        (:data:`cps_bench.config.PRECHECKED`) are not composed again (0.23 s a job: 5 s of
+        the paper study's start-up). The set is read from :mod:`cps_bench.config`, not from
+        this module: Hydra runs its plugin modules outside ``sys.modules``, so the sweeper
+        Hydra launches is not this module's copy."""
+        from cps_bench.config import PRECHECKED
 
         rest = [job for job in batch if tuple(job) not in PRECHECKED]
         self.validated = len(rest)  # what this batch composed (tests)
