@@ -38,12 +38,12 @@ test-slow: $(VENV) ## run the slow tests only (sweeps, MLflow server, SLURM clus
 test-all: test test-slow ## run every test: the fast suite on one worker per core, then the slow one in one process
 
 lint: $(VENV) ## ruff check and format check
-	$(BIN)/ruff check cps_bench tests experiments hydra_plugins
-	$(BIN)/ruff format --check cps_bench tests experiments hydra_plugins
+	$(BIN)/ruff check cps_bench tests experiments benchmarks hydra_plugins
+	$(BIN)/ruff format --check cps_bench tests experiments benchmarks hydra_plugins
 
 format: $(VENV) ## apply ruff fixes and formatting
-	$(BIN)/ruff check --fix cps_bench tests experiments hydra_plugins
-	$(BIN)/ruff format cps_bench tests experiments hydra_plugins
+	$(BIN)/ruff check --fix cps_bench tests experiments benchmarks hydra_plugins
+	$(BIN)/ruff format cps_bench tests experiments benchmarks hydra_plugins
 
 NPROC := $(shell nproc 2>/dev/null || echo 2)
 
@@ -55,15 +55,13 @@ sweep: $(VENV) ## the paper study (experiment=paper; PLANT=<name> for another pl
 smoke: $(VENV) ## the paper grid at the smoke budget (minutes; PLANT=<name> for another plant)
 	$(PYTHON) -m cps_bench.run -m experiment=smoke hydra/launcher=joblib hydra.launcher.n_jobs=$(NPROC) $(PLANT_ARG)
 
-bench: $(VENV) ## run the benchmarks (JSON under experiments/results/)
-	mkdir -p experiments/results
-	$(PYTHON) experiments/bench_env.py --out experiments/results/bench_env.json
-	$(PYTHON) experiments/bench_mpc.py --out experiments/results/bench_mpc.json
+bench: $(VENV) ## the env and MPC benchmarks (JSON under benchmarks/results/; docs/benchmarks.md)
+	$(PYTHON) benchmarks/bench_env.py --out benchmarks/results/bench_env.json
+	$(PYTHON) benchmarks/bench_mpc.py --out benchmarks/results/bench_mpc.json
 
 bench-rl: $(VENV) ## PPO and DDPG against stable-baselines3 on the numpy env (~15 min)
-	mkdir -p experiments/results
-	$(PYTHON) experiments/bench_ppo.py --repeats 3 --out experiments/results/bench_ppo.json
-	$(PYTHON) experiments/bench_ddpg.py --repeats 3 --out experiments/results/bench_ddpg.json
+	$(PYTHON) benchmarks/bench_ppo.py --repeats 3 --out benchmarks/results/bench_ppo.json
+	$(PYTHON) benchmarks/bench_ddpg.py --repeats 3 --out benchmarks/results/bench_ddpg.json
 
 MUTATE_JOBS ?= 1
 MUTANTS ?=

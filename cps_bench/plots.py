@@ -3,7 +3,7 @@
 Every job draws one figure per scenario (13 in the paper study), so the layout is fixed
 margins in inches (:func:`_fixed_layout`) rather than ``tight_layout``, which draws the
 figure once more to measure its text: a third of the drawing time of a figure
-(``experiments/job_overhead.py`` times a job's phases); and a process draws every response
+(measured in docs/history.md); and a process draws every response
 figure of a layout on one reused :class:`ResponseFigure` (its axes and tick objects made
 once): 0.31 → 0.24 s of CPU a figure, the same pixels; PNG compression level 1 instead of
 6: 0.24 → 0.20 s, the files 14 % larger. The axis labels sit at fixed places (matplotlib

@@ -1,6 +1,6 @@
 """The floor of TorchRL's step machinery for ``make_env``'s environment: same specs and keys, no work.
 
-``experiments/bench_env.py`` times these beside the real environment and the numpy kernel:
+``benchmarks/bench_env.py`` times these beside the real environment and the numpy kernel:
 what ``step_and_maybe_reset`` costs when the plant and the transforms compute nothing.
 
 * :func:`floor_env` - one ``EnvBase`` with the full environment's specs whose ``_step``

@@ -1,6 +1,6 @@
 """The benchmark's TorchRL floor (experiments/env_floor.py) has the real environment's keys and specs.
 
-``experiments/bench_env.py`` reads the floor as what any environment with these keys pays
+``benchmarks/bench_env.py`` reads the floor as what any environment with these keys pays
 through TorchRL's public step; that holds only if its specs, its step's keys and its resets
 are those of ``make_env``'s environment.
 """

@@ -13,7 +13,7 @@ bit (``tests/envs/test_aot.py``).
 Why not ``torch.compile`` (``CPSEnv.compile`` is refused): it loses state updates of this
 step under torch 2.13, and each call of a compiled function pays about 60 µs of guards and
 wrapper here, more than the step's arithmetic at 16 episodes
-(``experiments/compile_probe.py``). An ahead-of-time package has no guards; the Python state
+(measured in docs/history.md). An ahead-of-time package has no guards; the Python state
 the trace would bake in is checked instead: the normalisers' frozen flags and empty
 statistics select the compiled variant (one compile per combination, e.g. when DDPG with
 ``algo.obs_norm=frozen`` freezes its normaliser); the components' Python numbers and flags
@@ -23,7 +23,7 @@ one line; the env is uncompiled and steps eagerly on from where it was). So is a
 branches on data (the MPC's solve) or draws outside the env's ``Draws``.
 
 What it costs: about 1 s to trace and 10–15 s to compile per batch size and configuration
-(in a fresh process); what it gives: ``experiments/bench_env.py`` (``aot``). The controller's
+(in a fresh process); what it gives: ``benchmarks/bench_env.py`` (``aot``). The controller's
 compute time (``last_compute_ns``) is not measured inside the kernel; it stays at the value
 of the eager step before.
 

@@ -119,7 +119,7 @@ class CPSEnv(TransformedEnv):
     fast_chain: tuple | None = None
     # False turns every shortcut off (on an env, or on the class for every env): the fast
     # step, FastStepMDP and the kept batch_size and device; TorchRL's own step, e.g. to
-    # compare (experiments/bench_env_train.py)
+    # compare (measured in docs/history.md)
     shortcuts: bool = True
     # step_and_maybe_reset's move to the next root through FastStepMDP (False: TorchRL's)
     fast_step_mdp: bool = True
@@ -276,7 +276,7 @@ class CPSEnv(TransformedEnv):
     def compile(self, **kwargs):
         """Refused: TorchRL's ``compile`` (and ``compile=`` at construction) of this env's step.
 
-        Measured with torch 2.13 and TorchRL 0.15 (``experiments/bench_env_compile.py``), the
+        Measured with torch 2.13 and TorchRL 0.15 (docs/history.md), the
         compiled ``step_and_maybe_reset`` splits into about 20 graphs (the generator's draws,
         the controller's compute timing, data-dependent branches), is slower than the eager
         step, and gives other observations: ``torch.compile`` loses the updates of the
@@ -288,7 +288,7 @@ class CPSEnv(TransformedEnv):
         raise NotImplementedError(
             "CPSEnv.compile: torch.compile of the environment's step is refused: it gives "
             "other observations (the updates of the normaliser's count are lost) and runs "
-            "slower than the eager step (experiments/bench_env_compile.py); step it eagerly "
+            "slower than the eager step (docs/history.md); step it eagerly "
             "or compile it ahead of time (cps_bench.envs.aot.compile_ahead)"
         )
 

@@ -1,7 +1,7 @@
 """algo.compile=true (PPO's update under torch.compile) trains the policy eager training gives.
 
 torch.compile can lose state updates silently (a Python float attribute made dynamic, an
-in-place ``add_`` on a 0-dim float64 buffer: experiments/bench_env_compile.py), so the compiled update is
+in-place ``add_`` on a 0-dim float64 buffer: docs/history.md), so the compiled update is
 checked against the eager one on the same seed: the same frames and, within float32
 rounding of a different kernel, the same parameters and losses (a smoke run moves the
 weights by far more than the tolerance, so a lost optimiser or gradient update fails).

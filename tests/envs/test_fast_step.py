@@ -17,7 +17,7 @@ from torchrl.envs import Transform
 from cps_bench.assembly import fast_chain, make_env
 from cps_bench.config import load
 from cps_bench.controllers.base import ControllerWrapper, controller_of
-from experiments.bench_common import tree_diff
+from tests.trees import tree_diff
 
 B = 6
 

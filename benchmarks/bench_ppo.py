@@ -17,7 +17,7 @@ side in this process (interleaved per repeat), medians over ``--repeats``:
 
 The time is the whole training call (collection + updates).
 
-    python experiments/bench_ppo.py --repeats 2 --out experiments/results/bench_ppo.json
+    python benchmarks/bench_ppo.py --repeats 2 --out benchmarks/results/bench_ppo.json
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
-from experiments.bench_common import summarise  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.*, experiments.*
+from benchmarks.bench_common import summarise  # noqa: E402
 from experiments.numpy_env import PAPER_TASK  # noqa: E402
 
 SETTINGS = {

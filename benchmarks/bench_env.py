@@ -22,7 +22,7 @@ kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw st
 JSON also has the CPU time per step (``time.process_time``), which a loaded machine
 inflates less than the wall time (with one torch thread the two agree on an idle one).
 
-    python experiments/bench_env.py --out experiments/results/bench_env.json
+    python benchmarks/bench_env.py --out benchmarks/results/bench_env.json
 """
 
 from __future__ import annotations
@@ -233,7 +233,7 @@ def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="experiments/results/bench_env.json")
+    ap.add_argument("--out", default="benchmarks/results/bench_env.json")
     ap.add_argument("--sizes", default="16,4096")
     ap.add_argument("--min-time", type=float, default=1.0, help="seconds per variant and size")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())

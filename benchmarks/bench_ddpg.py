@@ -18,7 +18,7 @@ terminal. Variants, side by side in this process (interleaved per repeat), media
 SB3 uses one learning rate for actor and critic (``1e-4`` here, ours 1e-4 / 3e-4); the
 rate does not change the work done. The time is the whole training call.
 
-    python experiments/bench_ddpg.py --repeats 2 --out experiments/results/bench_ddpg.json
+    python benchmarks/bench_ddpg.py --repeats 2 --out benchmarks/results/bench_ddpg.json
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments.numpy_env
-from experiments.bench_common import summarise  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.*, experiments.*
+from benchmarks.bench_common import summarise  # noqa: E402
 from experiments.numpy_env import PAPER_TASK  # noqa: E402
 
 SETTINGS = {

@@ -3,7 +3,7 @@
 Reads ``<sweep dir>/report/sweep_summary.json`` (written by the sweep callback) and the
 jobs' ``timing.json``; prints a table and writes ``<sweep dir>/report/timing.json``.
 
-    python experiments/sweep_timing.py multirun/paper/<date_time>
+    python benchmarks/sweep_timing.py multirun/paper/<date_time>
 """
 
 from __future__ import annotations

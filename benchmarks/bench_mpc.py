@@ -6,7 +6,7 @@ driven by the fast exact solution; on every visited state the cvxpy DPP referenc
 and Clarabel's own API are all timed, and the batched torch path is timed on a batch of 1024 of
 the visited states (time per instance = batch time / 1024).
 
-    .venv/bin/python experiments/bench_mpc.py --out bench_mpc.json
+    .venv/bin/python benchmarks/bench_mpc.py --out benchmarks/results/bench_mpc.json
 """
 
 from __future__ import annotations
