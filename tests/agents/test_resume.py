@@ -14,8 +14,8 @@ from cps_bench.agents.common import CheckpointError, atomic_save
 from cps_bench.config import load
 from cps_bench.evaluate import evaluate
 from cps_bench.training import load_policy, train
-from tests.trees import tree_diff
 from tests.pins.make_pins import WALL_CLOCK
+from tests.trees import tree_diff
 
 TIMING = ("per_s", "time", "cpu")  # wall-clock curves
 ALGOS = ("ppo", "ddpg")
