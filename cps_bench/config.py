@@ -21,8 +21,6 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from cps_bench.envs.plants.lpv import PlantConfig
-from cps_bench.envs.reference import REFERENCES
 from cps_bench.registry import (
     ALGOS,
     ATTACKS,
@@ -50,6 +48,7 @@ from cps_bench.schemas import (
 )
 
 TIMINGS = ("random", "fixed")
+REFERENCES = ("paper", "random")  # episode.reference (cps_bench.envs.reference)
 MAGNITUDES = ("nominal", "random")
 DETECTORS = ("none", "chi2", "cusum")
 RESPONSES = ("none", "model", "isolate")
@@ -68,7 +67,6 @@ __all__ = [
     "Config",
     "ConfigError",
     "ControllerConfig",
-    "PlantConfig",
     "RewardConfig",
     "compose",
     "load",
@@ -660,7 +658,6 @@ def register_configs() -> None:
         return
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    cs.store(group="plant", name="plant_schema", node=PlantConfig)  # = lpv_schema (older yaml)
     cs.store(group="channel", name="channel_schema", node=ChannelConfig)
     cs.store(group="detector", name="detector_schema", node=DetectorConfig)
     schema = attack_schema()
@@ -727,6 +724,12 @@ def to_object(cfg: DictConfig | Config) -> Config:
         raise err from None
     _check_kinds(obj)
     return obj
+
+
+PRECHECKED: set[tuple[str, ...]] = set()
+"""The jobs (override lists) that ``python -m cps_bench.run -m`` composed and found good in
+this process (:func:`cps_bench.cli.precheck`): the grids sweeper does not compose them once
+more before launching them."""
 
 
 def compose(

@@ -118,7 +118,7 @@ def run_scenario(
     An explicit step loop, not ``env.rollout(N, policy, break_when_any_done=False)``: it
     records the same fields bit for bit (``tests/test_evaluate_rollout.py``), but the
     rollout's ``step_mdp`` on every step and its stack of every key cost 9-18 % more CPU per
-    scenario, about 5 % of a baseline run (``experiments/bench_eval.py``). Each step records
+    scenario, about 5 % of a baseline run (docs/history.md). Each step records
     the state it starts from (``r, y, y_meas, tau, attack``, the detector's outputs) and
     what it applied (``u``, the parameters in force); the MPC fallbacks are the controller's
     counter before and after.
@@ -240,13 +240,6 @@ def step_times_ms(
                 times.append(t_policy + ctrl.last_compute_ns)
             td = td_next
     return np.asarray(times, dtype=float) / 1e6
-
-
-def time_controller(
-    cfg: Config, *, policy: Policy | None, norm_state: dict | None, seed: int
-) -> float:
-    """Max over one episode at batch size 1 of policy forward + control law, in ms."""
-    return float(step_times_ms(cfg, policy=policy, norm_state=norm_state, seed=seed).max())
 
 
 def evaluate(

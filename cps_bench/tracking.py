@@ -254,7 +254,7 @@ def end_orphans(uri: str, experiment: str, parent: str | None = None) -> list[tu
     with ``parent``, when it is a child of that (ended) sweep, wherever it ran. Each gets the
     tag ``cps_bench.killed_reason``.
     """
-    from cps_bench.jobs import process_alive
+    from cps_bench.monitor import process_alive
 
     client = _client(_resolve_uri(uri))
     exp = client.get_experiment_by_name(experiment)
@@ -333,7 +333,7 @@ def reopen_run(uri: str, run_id: str) -> bool:
     """
     from mlflow.exceptions import MlflowException
 
-    from cps_bench.jobs import process_identity
+    from cps_bench.monitor import process_identity
 
     client = _client(_resolve_uri(uri))
     try:
@@ -746,14 +746,6 @@ class Tracker:
                 self.status = status
 
     # ------------------------------------------------------------------ logging
-    def log_params(self, params: Mapping[str, Any]) -> None:
-        """Log more (nested) params, flattened, in batches of <= 100.
-
-        Args:
-            params: nested mapping.
-        """
-        self._call("params", lambda: _log_params(self._client, self._run_id, params))
-
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Set run tags (values as strings, cut to 8000 characters).
 

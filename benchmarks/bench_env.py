@@ -14,7 +14,7 @@ the same process and interleaved:
   step, ``_StepMDP``, ``batch_size`` and ``device``; ``full`` has them on), the step before
   them;
 * ``raw``: one torch function calling the very same component computations
-  (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, ``perf_reward``, the running
+  (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, the reward shape, the running
   normaliser) on plain tensors, without TensorDicts or TorchRL's step machinery.
 
 The table gives the median over timing blocks, the full env's speed over the numpy
@@ -22,7 +22,7 @@ kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw st
 JSON also has the CPU time per step (``time.process_time``), which a loaded machine
 inflates less than the wall time (with one torch thread the two agree on an idle one).
 
-    python experiments/bench_env.py --out experiments/results/bench_env.json
+    python benchmarks/bench_env.py --out benchmarks/results/bench_env.json
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ from cps_bench.assembly import make_env
 from cps_bench.config import load
 from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.aot import compile_ahead
-from cps_bench.envs.rewards import perf_reward, terminal_reward
+from cps_bench.envs.rewards import terminal_reward
+from cps_bench.registry import REWARDS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402
@@ -96,7 +97,7 @@ def make_raw_step(env):
         # reward
         e_next = r_next - y_next
         integ = (reward.st.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
-        rew = perf_reward(rc.name, e_next, e, integ, reward.st.integ, rc)
+        rew = REWARDS[rc.name].impl(e_next, e, integ, reward.st.integ, rc)
         rew = rew - rc.beta_du * (u - reward.st.u_prev).abs() - rc.gamma_u * u * u
         if bool(done.any()):
             rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
@@ -232,7 +233,7 @@ def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="experiments/results/bench_env.json")
+    ap.add_argument("--out", default="benchmarks/results/bench_env.json")
     ap.add_argument("--sizes", default="16,4096")
     ap.add_argument("--min-time", type=float, default=1.0, help="seconds per variant and size")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
