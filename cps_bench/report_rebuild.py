@@ -88,7 +88,9 @@ def rebuild(job_dir: Path, why: str, load_job):
         kpis = tracking.download_artifact(uri, rid, "eval/kpis.csv", tmp / "a")
         if kpis is None or not kpis.read_text().strip():
             kpis = tmp / "kpis.csv"
-            kpis.write_text(_kpis_from_metrics(run["metrics"], [*KPI_COLUMNS, *DETECTION_KEYS, *ISOLATION_KEYS]))
+            kpis.write_text(
+                _kpis_from_metrics(run["metrics"], [*KPI_COLUMNS, *DETECTION_KEYS, *ISOLATION_KEYS])
+            )
         cfg = job_dir / ".hydra" / "config.yaml"
         if not _readable_yaml(cfg):
             cfg = tracking.download_artifact(uri, rid, "config/config.yaml", tmp / "c")

@@ -51,7 +51,7 @@ def test_the_privileged_critic_changes_nothing_the_actor_sees():
     steps = 120  # past the start of most attack windows and several load changes
     td_p, obs_p = _rollout_obs(_cfg("algo.critic=privileged"), steps)
     td_a, obs_a = _rollout_obs(_cfg("algo.critic=actor_obs"), steps)
-    assert PRIVILEGED_KEY in td_p["next"].keys() and PRIVILEGED_KEY not in td_a["next"].keys()
+    assert PRIVILEGED_KEY in td_p["next"].keys() and PRIVILEGED_KEY not in td_a["next"].keys()  # noqa: SIM118 (a TensorDict has no `in`)
     assert torch.equal(obs_p, obs_a)
     # the privileged entries did move (else the comparison would prove nothing)
     priv = td_p["next", PRIVILEGED_KEY]
