@@ -317,13 +317,15 @@ def run_command(cmd: str, cwd: Path) -> tuple[int, str]:
 def registries():
     """Components a page's code registers are unregistered afterwards."""
     from cps_bench.registry import REGISTRIES, load_all
+    from tests.registered import unregister
 
     load_all()
     before = {kind: set(reg.names()) for kind, reg in REGISTRIES.items()}
     yield
     for kind, reg in REGISTRIES.items():
         for name in set(reg.names()) - before[kind]:
-            reg.unregister(name)
+            unregister(reg, name)
+    assert {kind: set(reg.names()) for kind, reg in REGISTRIES.items()} == before
 
 
 RUN_PAGES = sorted({b.page for b in ALL_BLOCKS if b.marker == ("run", None)})
