@@ -172,7 +172,7 @@ def test_the_site_builds_strictly_without_a_warning(site):
     assert 'src="../dynamic_response.png"' in study or 'src="dynamic_response.png"' in study
     assert (out / "paper_sweep" / "paired.csv").is_file()
     readme = (out / "readme" / "index.html").read_text()
-    assert "Headline result" in readme and 'src="../paper_sweep/dynamic_response.png"' in readme
+    assert "Headline result" in readme and 'src="../paper_sweep/forest.png"' in readme
     assert 'href="../readme/"' in (out / "usage" / "index.html").read_text()  # ../README.md
 
 
