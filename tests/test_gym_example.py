@@ -44,6 +44,7 @@ def test_evaluate_agent_takes_the_wrapped_env():
         adapter(gymnasium.make("CartPole-v1"))
 
 
+@pytest.mark.slow  # an SB3 training and two evaluations in a subprocess: make test-slow
 def test_the_sb3_example_runs_at_a_tiny_budget(tmp_path):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "out"

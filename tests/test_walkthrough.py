@@ -7,6 +7,7 @@ import csv
 from pathlib import Path
 
 import nbformat  # the dev extra: nbformat, nbclient, ipykernel
+import pytest
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "examples" / "walkthrough.ipynb"
 
@@ -18,6 +19,7 @@ def test_committed_without_outputs():
     assert any("parameters" in c.metadata.get("tags", []) for c in code)
 
 
+@pytest.mark.slow  # three runs of the project (minutes on 2 cores): make test-slow
 def test_walkthrough_runs_at_a_tiny_budget(tmp_path, monkeypatch):
     from nbclient import NotebookClient
 
