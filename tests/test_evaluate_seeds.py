@@ -70,11 +70,11 @@ KOOPMAN = ["controller=koopman", "controller.id_steps=200", "controller.id_episo
     "overrides",
     [
         ["controller=pid"],
-        ["controller=pid", "controller.tuning=simc"],
+        pytest.param(["controller=pid", "controller.tuning=simc"], marks=pytest.mark.slow),
         ["controller=mpc"],
-        ["controller=mpc", "controller.oracle=true"],
-        ["controller=adaptive"],
-        KOOPMAN,
+        pytest.param(["controller=mpc", "controller.oracle=true"], marks=pytest.mark.slow),
+        pytest.param(["controller=adaptive"], marks=pytest.mark.slow),
+        pytest.param(KOOPMAN, marks=pytest.mark.slow),
     ],
     ids=["pid", "pid_simc", "mpc", "mpc_oracle", "adaptive", "koopman"],
 )

@@ -26,6 +26,16 @@ from tests.pins.make_pins import (
     train_pins,
 )
 
+# The fast suite (make test) pins one or two configurations of each kind; the others run in
+# make test-slow (a refactor runs both).
+FAST_BASELINES, FAST_LITERAL, FAST_TRAINED = ("pid", "mpc"), ("pid",), (("pid", "ppo"),)
+
+
+def _cases(values, fast):
+    return [v if v in fast else pytest.param(*(v if isinstance(v, tuple) else (v,)),
+                                             marks=pytest.mark.slow) for v in values]  # fmt: skip
+
+
 REL = ABS = 1e-12
 TRAIN_REL, TRAIN_ABS = 1e-4, 1e-8  # float32 kernels differ across CPUs (module docstring)
 PINNED = json.loads(PINS.read_text())
@@ -65,20 +75,20 @@ def _compare(got, want, path: str = "", rel: float = REL, abs_: float = ABS) -> 
     return [] if got == want else [f"{path}: {got!r} != {want!r}"]
 
 
-@pytest.mark.parametrize("controller", BASELINES)
+@pytest.mark.parametrize("controller", _cases(BASELINES, FAST_BASELINES))
 def test_baseline_kpis_are_pinned(controller):
     bad = _compare(baseline_pins(controller), PINNED[f"baseline/{controller}"])
     assert not bad, "\n".join(bad[:20])
 
 
-@pytest.mark.parametrize(("controller", "algo"), TRAINED)
+@pytest.mark.parametrize(("controller", "algo"), _cases(TRAINED, FAST_TRAINED))
 def test_smoke_training_is_pinned(controller, algo):
     got = train_pins(controller, algo)
     bad = _compare(got, PINNED[f"train/{controller}_{algo}"], rel=TRAIN_REL, abs_=TRAIN_ABS)
     assert not bad, "\n".join(bad[:20])
 
 
-@pytest.mark.parametrize("controller", BASELINES)
+@pytest.mark.parametrize("controller", _cases(BASELINES, FAST_LITERAL))
 def test_paper_literal_baselines_are_pinned(controller):
     bad = _compare(baseline_pins(controller, LITERAL), PINNED_LITERAL[f"baseline/{controller}"])
     assert not bad, "\n".join(bad[:20])

@@ -235,6 +235,7 @@ def _canary_rows(*extra: str) -> list[dict]:
     return canary_rows(configs, n_boot=1000)
 
 
+@pytest.mark.slow  # two small studies with their schedule searches: ~50 s each
 @pytest.mark.parametrize("task", ["literal", "default"])
 def test_the_clock_canary_flags_a_fixed_attack_time_and_not_the_default(task):
     from cps_bench.report_canary import leaking, verdict_line

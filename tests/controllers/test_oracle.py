@@ -49,7 +49,7 @@ def test_bad_oracle_weights_name_the_key():
         _oracle("controller.oracle_weights=best")
 
 
-@pytest.mark.parametrize("plant", ["second_order", "tank"])
+@pytest.mark.parametrize("plant", ["second_order", pytest.param("tank", marks=pytest.mark.slow)])
 def test_the_oracle_runs_on_every_plant_and_bounds_the_mpc(plant):
     """The plant's true model (two states; the tank's linearisation) behind the oracle."""
     suite = ["eval.scenarios=[none,fdi]", "eval.heldout=[]", f"plant={plant}"]

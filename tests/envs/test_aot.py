@@ -27,6 +27,7 @@ def _compiled(env):
     return env.__dict__.get("_compiled_core")
 
 
+@pytest.mark.slow  # compiling takes ~30 s; the backend is off by default
 def test_the_compiled_step_is_the_eager_one(tmp_path):
     """Training mix, lossy channel, default reward and observation; 75 steps with partial
     resets: one compile, the same digest."""
