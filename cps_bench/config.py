@@ -146,7 +146,8 @@ class AttackConfig:
     ``name`` selects the type a single run applies; the training mix (``train.attacks``)
     and the evaluation suite (``eval.scenarios``, ``eval.heldout``) use other types, each
     with its own parameters from the same node (``attack.rate``, ``attack.gain``, ...; the
-    class composed with those fields is :func:`attack_schema`).
+    class composed with those fields is :func:`attack_schema`). A type whose field names are
+    taken keeps its parameters in its own node, ``attack.<type>.<field>`` (:attr:`nested`).
 
     Timing: ``timing=random`` draws each episode's onset in ``[onset_min, onset_max]`` and
     duration in ``[duration_min, duration_max]`` (fractions of the episode);
@@ -154,6 +155,9 @@ class AttackConfig:
     types' nominal parameters; ``magnitudes=random`` (what training uses, see
     ``train.magnitudes``) draws them per episode from their ``*_range``.
     """
+
+    # the types whose parameters live in their own node attack.<type> (set by attack_schema)
+    nested: typing.ClassVar[frozenset[str]] = frozenset()
 
     name: str = "none"
     timing: str = "random"  # random | fixed
@@ -203,7 +207,10 @@ class AttackConfig:
             self.params(entry.name)  # runs each type's checks
 
     def params(self, name: str) -> AttackParams:
-        """The parameters of attack type ``name`` (its schema, checked)."""
+        """The parameters of attack type ``name`` (its schema, checked; a type in
+        :attr:`nested` keeps them in its own node ``attack.<name>``)."""
+        if name in self.nested:
+            return getattr(self, name)
         schema = ATTACKS[name].schema or AttackParams
         return schema(**{f.name: getattr(self, f.name) for f in fields(schema)})
 
@@ -225,6 +232,7 @@ class AttackConfig:
 
 
 _ATTACK_SCHEMA: dict[int, type] = {}
+_ATTACK_NODES: dict[str, type] = {}  # AttackNode_<type>: the node class of a namespaced type
 
 
 def __getattr__(name: str):
@@ -233,27 +241,88 @@ def __getattr__(name: str):
     if name == "RegisteredAttackConfig":
         load_all()
         return attack_schema()
+    if name.startswith("AttackNode_"):
+        load_all()
+        attack_schema()
+        if name in _ATTACK_NODES:
+            return _ATTACK_NODES[name]
     if name == "RegisteredDisturbanceConfig":
         load_all()
         return disturbance_schema()
     raise AttributeError(name)
 
 
+def _builtin(entry) -> bool:
+    module = getattr(entry.impl, "__module__", None) or ""
+    return module == ATTACKS.package or module.startswith(ATTACKS.package + ".")
+
+
+def _attack_node(name: str, schema: type) -> type:
+    """``schema`` as the node ``attack.<name>``: its checks name ``attack.<name>.<field>``.
+
+    A check of the schema names its key as if the field were flat (``attack.rate``); the
+    node's ``__post_init__`` re-raises it with the key inside the node, so a copy of a
+    built-in type works unchanged under another name.
+    """
+    own = {f.name for f in fields(schema)}
+    prefix = f"attack.{name}."
+    check_fields = getattr(schema, "__post_init__", None)
+
+    def __post_init__(self) -> None:
+        if check_fields is None:
+            return
+        try:
+            check_fields(self)
+        except ConfigError as exc:
+            key = exc.key
+            rest = key[len("attack.") :] if key.startswith("attack.") else ""
+            if rest.split(".")[0].split("[")[0] in own:
+                key = prefix + rest
+            raise ConfigError(key, exc.value, exc.allowed) from None
+
+    cls = make_dataclass(
+        f"AttackNode_{name}", [], bases=(schema,), namespace={"__post_init__": __post_init__}
+    )
+    cls.__module__ = __name__
+    cls.__doc__ = schema.__doc__
+    return cls
+
+
 def attack_schema() -> type:
-    """:class:`AttackConfig` with the fields of every registered attack type's schema."""
+    """:class:`AttackConfig` with the parameters of every registered attack type.
+
+    A type's parameters are keys of ``attack.`` (``attack.rate``), unless one of them is
+    already declared, by :class:`AttackConfig` or by another type (the package's own types
+    first, then the others in the order they registered): then all of that type's parameters
+    live in its own node, ``attack.<type>.<field>`` (:meth:`AttackConfig.params` reads them
+    there), so a copy of a built-in type under another name works with the same field names.
+    """
     cls = _ATTACK_SCHEMA.get(ATTACKS.version)
     if cls is None:
-        extra, owner = [], {}
-        for entry in ATTACKS.entries():
+        entries = ATTACKS.entries()
+        taken = dict.fromkeys(AttackConfig.__dataclass_fields__, "AttackConfig")
+        nested: list[str] = []
+        for entry in sorted(entries, key=lambda e: not _builtin(e)):  # stable: by order
+            names = [f.name for f in fields(entry.schema or AttackParams)]
+            if any(n in taken for n in names):
+                nested.append(entry.name)
+            else:
+                taken.update(dict.fromkeys(names, entry.name))
+        for name in nested:
+            if name in taken:
+                raise ValueError(
+                    f"attack {name!r}: its parameters need their own node attack.{name} (a "
+                    f"field name is taken), but {name!r} is a parameter of {taken[name]!r}"
+                )
+        extra, nodes = [], {}
+        for entry in entries:
             schema = entry.schema or AttackParams
+            if entry.name in nested:
+                node = nodes[f"AttackNode_{entry.name}"] = _attack_node(entry.name, schema)
+                extra.append((entry.name, node, field(default_factory=node)))
+                continue
             hints = typing.get_type_hints(schema)
             for f in fields(schema):
-                if f.name in owner or f.name in AttackConfig.__dataclass_fields__:
-                    raise ValueError(
-                        f"attack {entry.name!r}: parameter {f.name!r} is already declared "
-                        f"by {owner.get(f.name, 'AttackConfig')!r}"
-                    )
-                owner[f.name] = entry.name
                 default = (
                     field(default_factory=f.default_factory)
                     if f.default_factory is not NO_DEFAULT
@@ -263,8 +332,11 @@ def attack_schema() -> type:
         cls = make_dataclass("RegisteredAttackConfig", extra, bases=(AttackConfig,))
         cls.__module__ = __name__
         cls.__doc__ = AttackConfig.__doc__
+        cls.nested = frozenset(nested)
         _ATTACK_SCHEMA.clear()
         _ATTACK_SCHEMA[ATTACKS.version] = cls
+        _ATTACK_NODES.clear()
+        _ATTACK_NODES.update(nodes)
     return cls
 
 

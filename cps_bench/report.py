@@ -722,13 +722,14 @@ def build_report(
     res.leaking = report_canary.leaking(canary)
     res.files.append(report_paired.write_paired_csv(out / "paired.csv", paired))
     head = report_canary.verdict_line(canary)
-    res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot, head))
+    others = report_claims.other_rewards(configs)
+    res.files.append(report_claims.write_claims_md(out / "claims.md", claims, n_boot, head, others))
     res.claims = {c.number: c.verdict for c in claims}
     canary_files, canary_md = report_canary.write(out, configs, n_boot, seed)
     res.files += canary_files
     sections = heldout_md(stats) + canary_md + report_paired.paired_md(paired, n_boot)
     sections += rp.forest_md(res)
-    sections += report_claims.claims_md(claims, n_boot)
+    sections += report_claims.claims_md(claims, n_boot, others)
     det_files, det_md = report_detection.write(out, configs, n_boot, seed)
     res.files += det_files
     sections += det_md

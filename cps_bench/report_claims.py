@@ -14,6 +14,13 @@ Checks form the *parts* of a claim, combined either way:
 
 A claim holds when all its parts hold, does not hold when one fails, else is undecided.
 
+The claims are the paper's claims about its four rewards (:data:`PAPER_REWARDS`). A claim
+that names rewards is evaluated only when the sweep has them (claim 1: ``lya`` and another
+of the four; claim 2: ``exp`` and another; claim 3: all four), else its verdict is
+``not tested (rewards missing)``; claims 4-6 pool over the four that the sweep has (not
+tested without any). A reward outside the four (one registered by an extension) is never
+pooled into a claim, so it cannot alter a verdict; ``claims.md`` names it as left out.
+
 Resilience is the absolute ``rei`` of the ``all`` row (in-distribution scenarios) and, when
 the sweep has it, of the ``all_heldout`` row (both must agree). Pooled statistics average,
 per seed, the paired differences over the (controller, algo) groups (or (algo, reward)
@@ -54,7 +61,10 @@ RETURN_CURVE = "train/episode_return"
 CONVERGED_FRACTION = 0.9
 """Convergence: the first frame at which the return has covered 90 % of its way from the first
 point to its final level (mean of the last 10 % of the points)."""
-VERDICTS = ("holds", "does not hold", "undecided")
+NOT_TESTED = "not tested (rewards missing)"
+VERDICTS = ("holds", "does not hold", "undecided", NOT_TESTED)
+PAPER_REWARDS = ("exp", "pro", "lya", "lin")
+"""The rewards the paper's claims are about (claims 1-3 name them; 4-6 pool over them)."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +118,7 @@ class Claim:
     text: str
     statistic: str
     parts: tuple[Part, ...] = field(default_factory=tuple)
+    missing: tuple[str, ...] = ()  # rewards the claim needs and the sweep lacks: not tested
 
     @property
     def tests(self) -> tuple[Check, ...]:
@@ -115,7 +126,9 @@ class Claim:
 
     @property
     def verdict(self) -> str:
-        """``holds`` / ``does not hold`` / ``undecided``."""
+        """``holds`` / ``does not hold`` / ``undecided`` / :data:`NOT_TESTED`."""
+        if self.missing:
+            return NOT_TESTED
         out = combine([p.outcome for p in self.parts], "all")
         return "does not hold" if out == "fails" else out
 
@@ -187,11 +200,32 @@ def _pooled(
 
 
 def _pairs(configs: Sequence) -> tuple[list[str], list[str], list[str]]:
+    """Controllers, algorithms and the paper's rewards (:data:`PAPER_REWARDS`) of the
+    trained configurations, in the sweep's order."""
     trained = [c for c in configs if c.trained]
     ctrls = list(dict.fromkeys(c.controller for c in trained))
     algos = list(dict.fromkeys(c.algo for c in trained))
-    rewards = list(dict.fromkeys(c.reward for c in trained))
+    rewards = [r for r in dict.fromkeys(c.reward for c in trained) if r in PAPER_REWARDS]
     return ctrls, algos, rewards
+
+
+def other_rewards(configs: Sequence) -> list[str]:
+    """The trained rewards of the sweep outside :data:`PAPER_REWARDS` (no claim pools them)."""
+    trained = dict.fromkeys(c.reward for c in configs if c.trained)
+    return [r for r in trained if r not in PAPER_REWARDS]
+
+
+def _missing(
+    configs: Sequence, rewards: Sequence[str], need: Sequence[str], one_of: Sequence[str] = ()
+) -> tuple:
+    """The rewards a trained sweep lacks for a claim: each of ``need``, and one of ``one_of``
+    (then all of them are listed). A sweep of baselines only lacks none (it is undecided)."""
+    if not any(c.trained for c in configs):
+        return ()
+    out = [r for r in need if r not in rewards]
+    if one_of and not any(r in rewards for r in one_of):
+        out += list(one_of)
+    return tuple(out)
 
 
 def _resilience(configs: Sequence) -> list[tuple[str, Getter]]:
@@ -231,6 +265,7 @@ def claim_lya(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) ->
         "ReI of `lya` minus ReI of each other reward (same controller, algorithm and seed); "
         "every difference must be > 0",
         _single(tests),
+        _missing(configs, rewards, ["lya"], [r for r in PAPER_REWARDS if r != "lya"]),
     )
 
 
@@ -251,11 +286,12 @@ def claim_exp(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) ->
         "against each other reward, `exp` is better on all.mse (< 0) or on all.rei (> 0), same "
         "controller, algorithm and seed: not dominated by any reward",
         tuple(parts),
+        _missing(configs, rewards, ["exp"], [r for r in PAPER_REWARDS if r != "exp"]),
     )
 
 
 def claim_pro_lin(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> Claim:
-    ctrls, algos, _ = _pairs(configs)
+    ctrls, algos, rewards = _pairs(configs)
     groups = [
         ([(c, a, "pro"), (c, a, "lin")], [(c, a, "exp"), (c, a, "lya")])
         for c in ctrls
@@ -274,6 +310,7 @@ def claim_pro_lin(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_SEED
         f"of the frames until the training return covers {CONVERGED_FRACTION:.0%} of its rise "
         "(< 0) and of ReI (< 0)",
         _single(tests),
+        _missing(configs, rewards, ["pro", "lin", "exp", "lya"]),
     )
 
 
@@ -289,6 +326,7 @@ def claim_mpc_resilient(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOO
         "RL-MPC is more resilient than RL-PID",
         "ReI of RL-MPC minus ReI of RL-PID, same algorithm, reward and seed (> 0)",
         _single(tests),
+        _missing(configs, rewards, [], PAPER_REWARDS),
     )
 
 
@@ -306,6 +344,7 @@ def claim_pid_faster(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_S
         "cost per frame is measured side by side, interleaved, in `benchmarks/train_cost.py` "
         "(docs/benchmarks.md)",
         _single([test]),
+        _missing(configs, rewards, [], PAPER_REWARDS),
     )
 
 
@@ -343,6 +382,7 @@ def claim_ppo_stable(configs: Sequence, n_boot: int = N_BOOT, seed: int = BOOT_S
         "log of the std over seeds of PPO over that of DDPG, mean over controller, reward and "
         "KPI (all.mse, all.rei), < 0; CI by resampling the seeds",
         (Part((test,)),),
+        _missing(configs, rewards, [], PAPER_REWARDS),
     )
 
 
@@ -368,8 +408,14 @@ def _num(x: float) -> str:
     return sig3(x, sign=True)
 
 
-def claims_md(claims: Sequence[Claim], n_boot: int = N_BOOT) -> list[str]:
-    """The claims section: one line per claim, then the checks behind each verdict."""
+def claims_md(
+    claims: Sequence[Claim], n_boot: int = N_BOOT, others: Sequence[str] = ()
+) -> list[str]:
+    """The claims section: one line per claim, then the checks behind each verdict.
+
+    ``others``: the sweep's rewards outside :data:`PAPER_REWARDS` (:func:`other_rewards`),
+    named as left out of the claims.
+    """
     lines = [
         "## The paper's claims, tested",
         "",
@@ -383,10 +429,21 @@ def claims_md(claims: Sequence[Claim], n_boot: int = N_BOOT) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for c in claims:
+        if c.missing:
+            need = ", ".join(f"`{r}`" for r in c.missing)
+            lines.append(f"| {c.number} | {c.text} | **{c.verdict}** | needs {need} | | 0 |")
+            continue
         for i, t in enumerate(c.tests or (Check("no data", 0, math.nan, math.nan, math.nan, 0),)):
             head = [str(c.number), c.text, f"**{c.verdict}**"] if i == 0 else ["", "", ""]
             ci = f"{_num(t.mean)} [{_num(t.lo)}, {_num(t.hi)}]"
             lines.append(f"| {' | '.join(head)} | {t.name} ({t.outcome}) | {ci} | {t.n} |")
+    if others:
+        names = ", ".join(f"`{r}`" for r in others)
+        lines += [
+            "",
+            f"Rewards outside the paper's four ({', '.join(PAPER_REWARDS)}) are not part of "
+            f"these claims: {names} (their configurations are in the tables of the report).",
+        ]
     lines += ["", "How each claim is tested:", ""]
     lines += [f"{c.number}. {c.text}: {c.statistic}." for c in claims]
     lines.append("")
@@ -394,13 +451,20 @@ def claims_md(claims: Sequence[Claim], n_boot: int = N_BOOT) -> list[str]:
 
 
 def write_claims_md(
-    path: Path, claims: Sequence[Claim], n_boot: int = N_BOOT, canary: str = ""
+    path: Path,
+    claims: Sequence[Claim],
+    n_boot: int = N_BOOT,
+    canary: str = "",
+    others: Sequence[str] = (),
 ) -> Path:
-    """``claims.md`` of the report; ``canary``: the clock canary's verdict line, first."""
+    """``claims.md`` of the report; ``canary``: the clock canary's verdict line, first;
+    ``others``: the rewards left out of the claims (:func:`claims_md`)."""
     counts = {v: sum(c.verdict == v for c in claims) for v in VERDICTS}
+    if not counts[NOT_TESTED]:
+        del counts[NOT_TESTED]
     head = ["# The paper's claims on this sweep", ""]
     if canary:
         head += [canary, ""]
     head.append(", ".join(f"{n} {v}" for v, n in counts.items()) + ".")
-    atomic.write_text(path, "\n".join([*head, "", *claims_md(claims, n_boot)]))
+    atomic.write_text(path, "\n".join([*head, "", *claims_md(claims, n_boot, others)]))
     return path

@@ -60,7 +60,8 @@ def baseline_style(controller: str) -> dict:
 
 
 def _color(name: str, i: int) -> str:
-    return REWARDS[name].color if name in REWARDS else f"C{i % 10}"
+    default = f"C{i % 10}"  # a reward registered without a colour, or not registered
+    return REWARDS[name].meta.get("color", default) if name in REWARDS else default
 
 
 RADAR_LIMITS = (1.0, 2.0, 5.0, 10.0, 25.0, 50.0)

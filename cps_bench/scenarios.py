@@ -143,8 +143,11 @@ def scale_magnitude(attack, m: float):
     if key is None:
         raise ValueError(f"attack type {attack.name} has no magnitude to scale")
     m = float(m)
-    lo, hi = getattr(attack, f"{key}_range")
-    return replace(attack, **{key: getattr(attack, key) * m, f"{key}_range": [lo * m, hi * m]})
+    nested = attack.name in getattr(attack, "nested", ())  # its own node attack.<type>
+    node = getattr(attack, attack.name) if nested else attack
+    lo, hi = getattr(node, f"{key}_range")
+    node = replace(node, **{key: getattr(node, key) * m, f"{key}_range": [lo * m, hi * m]})
+    return replace(attack, **{attack.name: node}) if nested else node
 
 
 def ladder(cfg, names) -> tuple[list[str], list[str]]:
