@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import pickle
 import sys
 from pathlib import Path
 
@@ -293,6 +294,7 @@ def test_the_four_register_and_compose_from_their_yaml(ext):
     assert isinstance(cfg.attack.ramp, mods["ramp"].RampParams)
     cfg = load([path, "attack.ramp.rate=0.3", "attack.rate=0.2"])
     assert cfg.attack.params("ramp").rate == 0.3 and cfg.attack.params("drift").rate == 0.2
+    assert pickle.loads(pickle.dumps(cfg)) == cfg  # a sweep job's config goes to a worker
     # default training mix and evaluation suite read the registry
     assert "ramp" in cfg.train.attacks and "ramp" in cfg.eval.scenarios
 
