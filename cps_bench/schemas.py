@@ -120,7 +120,9 @@ class AttackParams:
 
     The parameters of every registered attack type sit side by side in the ``attack``
     node, because a training episode draws its type from a mix (``train.attacks``) and
-    each type needs its own magnitudes.
+    each type needs its own magnitudes. A type whose field names are already taken (a copy
+    of ``drift`` with its own ``rate``) keeps them in its own node ``attack.<type>``
+    (:func:`cps_bench.config.attack_schema`).
     """
 
 

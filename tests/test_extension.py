@@ -295,6 +295,10 @@ def test_the_four_register_and_compose_from_their_yaml(ext):
     cfg = load([path, "attack.ramp.rate=0.3", "attack.rate=0.2"])
     assert cfg.attack.params("ramp").rate == 0.3 and cfg.attack.params("drift").rate == 0.2
     assert pickle.loads(pickle.dumps(cfg)) == cfg  # a sweep job's config goes to a worker
+    # without the option files each still composes (the ConfigStore's option of its name);
+    # the disturbance's file is what mixes in the step loads
+    bare = load(["plant=leak", "reward=huber", "disturbance=gust", "attack=ramp"])
+    assert bare.disturbance.kinds == ["gust"] and bare.attack.name == "ramp"
     # default training mix and evaluation suite read the registry
     assert "ramp" in cfg.train.attacks and "ramp" in cfg.eval.scenarios
 
