@@ -409,7 +409,7 @@ def test_claims_leave_the_extra_reward_out_and_their_verdicts_unchanged(ext):
     assert "are not part of these claims: `huber`" in md
 
 
-def test_claims_that_name_missing_rewards_are_not_tested(ext):
+def test_claims_that_name_missing_rewards_are_not_tested(ext, tmp_path):
     configs = report.group_jobs(_sweep_jobs(keep={"lya"}))  # lya and huber only
     claims = {c.number: c for c in report_claims.evaluate_claims(configs, n_boot=100)}
     for n in (1, 2, 3):
@@ -419,6 +419,8 @@ def test_claims_that_name_missing_rewards_are_not_tested(ext):
     assert [t.mean for t in claims[4].tests] == pytest.approx([0.2, 0.2])
     md = "\n".join(report_claims.claims_md(list(claims.values()), 100))
     assert "| 3 | `pro` and `lin` converge faster but are less robust | **not tested" in md
+    path = report_claims.write_claims_md(tmp_path / "claims.md", list(claims.values()), 100)
+    assert "3 not tested (rewards missing)." in path.read_text()
 
 
 def test_the_report_lists_the_reward(ext, tmp_path):
