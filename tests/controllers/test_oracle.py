@@ -143,6 +143,7 @@ def test_oracle_is_no_worse_than_any_other_controller_in_any_scenario(oracle_mse
     _check_bound(oracle_mse, OTHERS)
 
 
+@pytest.mark.slow
 def test_rl_mpc_at_its_most_aggressive_is_bounded_too(oracle_mse):
     """An RL-MPC policy that holds w_du at its lowest reachable value (action -1)."""
     cfg = load(["controller=mpc", *SMALL, *SUITE])

@@ -17,7 +17,7 @@ from cps_bench.scenarios import training_config
 IDS = ["cps_bench/RLPID-v0", "cps_bench/RLMPC-v0"]
 
 
-@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("env_id", [IDS[0], pytest.param(IDS[1], marks=pytest.mark.slow)])
 def test_check_env(env_id: str) -> None:
     env = gymnasium.make(env_id, disable_env_checker=True)
     check_env(env.unwrapped)

@@ -283,7 +283,7 @@ def test_the_examples_in_the_docstrings_hold(module):
     assert res.attempted >= 1 and res.failed == 0
 
 
-@pytest.mark.parametrize("plant", ["second_order", "tank"])
+@pytest.mark.parametrize("plant", ["second_order", pytest.param("tank", marks=pytest.mark.slow)])
 def test_the_paper_study_runs_on_a_plant_with_one_override(plant):
     from tests.test_experiment_paper import sweeper_jobs
 
@@ -335,7 +335,9 @@ def test_an_unknown_plant_key_lists_the_selected_plants_keys():
     )
 
 
-@pytest.mark.parametrize("plant", ["lpv", "second_order", "tank"])
+@pytest.mark.parametrize(
+    "plant", ["lpv", "second_order", pytest.param("tank", marks=pytest.mark.slow)]
+)
 def test_a_constant_load_leaves_no_offset_with_integral_action_or_offset_free_mpc(plant):
     """A load of 0.3 (input units) from the start: the PID's integral and the offset-free MPC
     (the default on a loaded task) bring y back to r; the MPC without a disturbance model

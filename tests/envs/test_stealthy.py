@@ -44,8 +44,12 @@ def _chi2(z: list[float], window: int) -> list[float]:
     return [sum(x * x for x in z[max(0, k - window + 1) : k + 1]) for k in range(len(z))]
 
 
-@pytest.mark.parametrize("target", ["sensor", "actuator"])
-@pytest.mark.parametrize("kind", ["cusum", "chi2"])
+@pytest.mark.parametrize(
+    ("kind", "target"),
+    [("cusum", "sensor"), ("chi2", "actuator"),  # the other two pairs: make test-slow
+     pytest.param("cusum", "actuator", marks=pytest.mark.slow),
+     pytest.param("chi2", "sensor", marks=pytest.mark.slow)],
+)  # fmt: skip
 def test_the_statistic_stays_below_its_fraction_of_the_threshold(kind, target):
     """By hand: the statistic recomputed from the detector's residuals stays at most
     ``stealthy_fraction · h`` in every episode and step, no alarm, while the blind attacker
