@@ -35,6 +35,7 @@ from cps_bench.schemas import (
     ACTION_MODES,
     CRITICS,
     OBS_MODES,
+    TIMINGS,
     AlgoConfig,
     AttackParams,
     ConfigError,
@@ -47,7 +48,6 @@ from cps_bench.schemas import (
     one_of,
 )
 
-TIMINGS = ("random", "fixed")
 REFERENCES = ("paper", "random")  # episode.reference (cps_bench.envs.reference)
 MAGNITUDES = ("nominal", "random")
 DETECTORS = ("none", "chi2", "cusum")

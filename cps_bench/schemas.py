@@ -104,6 +104,7 @@ def box(prefix: str, init: list, lo: list, hi: list, n: int, names: str) -> None
 CRITICS = ("actor_obs", "privileged")
 ACTION_MODES = ("increment", "residual", "log_increment")
 OBS_MODES = ("paper", "extended")
+TIMINGS = ("random", "fixed")  # attack.timing (cps_bench.envs.timing)
 
 
 def attack_window(start: float, end: float, n_steps: int) -> tuple[int, int]:

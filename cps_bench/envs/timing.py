@@ -16,9 +16,7 @@ from torch import nn
 
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad
-from cps_bench.schemas import attack_window
-
-TIMINGS = ("random", "fixed")
+from cps_bench.schemas import TIMINGS, attack_window
 
 
 class AttackTiming(FreshOnLoad, nn.Module):
