@@ -118,6 +118,7 @@ nav:
       - The detectors:
           - resilient/index.md
           - resilient/kpis.md
+          - resilient/claims.md
   - Benchmarks:
       - benchmarks.md
       - history.md
