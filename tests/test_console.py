@@ -37,9 +37,9 @@ def test_every_command_help_exits_0(name, capsys):
     assert "usage:" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("args", [["-m", "cps_bench.console", "run", "--help"],
+@pytest.mark.parametrize("args", [pytest.param(["-m", "cps_bench.console", "run", "--help"], marks=pytest.mark.slow),
                                   ["-m", "cps_bench.evaluate", "--help"],
-                                  ["-m", "cps_bench.evaluate", "-h"]])  # fmt: skip
+                                  pytest.param(["-m", "cps_bench.evaluate", "-h"], marks=pytest.mark.slow)])  # fmt: skip
 def test_help_in_a_process_exits_0(args):
     out = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

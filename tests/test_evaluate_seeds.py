@@ -71,7 +71,7 @@ KOOPMAN = ["controller=koopman", "controller.id_steps=200", "controller.id_episo
     [
         ["controller=pid"],
         pytest.param(["controller=pid", "controller.tuning=simc"], marks=pytest.mark.slow),
-        ["controller=mpc"],
+        pytest.param(["controller=mpc"], marks=pytest.mark.slow),
         pytest.param(["controller=mpc", "controller.oracle=true"], marks=pytest.mark.slow),
         pytest.param(["controller=adaptive"], marks=pytest.mark.slow),
         pytest.param(KOOPMAN, marks=pytest.mark.slow),
@@ -110,7 +110,7 @@ def norm_state_of(cfg, seed: int) -> dict:
     return controller_of(env).norm.state_dict()
 
 
-@pytest.mark.parametrize("controller", ["pid", "mpc"])
+@pytest.mark.parametrize("controller", ["pid", pytest.param("mpc", marks=pytest.mark.slow)])
 def test_grouped_policies_equal_each_seeds_evaluate(controller):
     cfg = cheap(f"controller={controller}", "algo=ppo", "train.num_envs=2")
     seeds = SEEDS[:2]

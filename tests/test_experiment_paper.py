@@ -175,6 +175,7 @@ def test_reverse_without_grids_reverses_the_basic_sweep():
     assert batch == [["seed=2"], ["seed=1"], ["seed=0"]]
 
 
+@pytest.mark.slow
 def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
     """``python -m cps_bench.run -m ...`` composes every job before Hydra starts; the grids
     sweeper hands Hydra's own pre-launch composition only the jobs it has not seen."""

@@ -28,7 +28,7 @@ from tests.pins.make_pins import (
 
 # The fast suite (make test) pins one or two configurations of each kind; the others run in
 # make test-slow (a refactor runs both).
-FAST_BASELINES, FAST_LITERAL, FAST_TRAINED = ("pid", "mpc"), ("pid",), (("pid", "ppo"),)
+FAST_BASELINES, FAST_LITERAL, FAST_TRAINED = ("pid",), (), (("pid", "ppo"),)
 
 
 def _cases(values, fast):

@@ -52,7 +52,7 @@ def test_foreach_soft_update_is_soft_update(parts):
         assert moved > 1.0  # the targets lag the (nudged) sources: the update did something
 
 
-@pytest.mark.parametrize("kind", ["ou", "gaussian"])
+@pytest.mark.parametrize("kind", [pytest.param("ou", marks=pytest.mark.slow), "gaussian"])
 def test_anneal_noise_is_step(parts, kind):
     cfg, env, actor, _ = parts
     algo = load(["controller=pid", "algo=ddpg", f"algo.noise={kind}"]).algo

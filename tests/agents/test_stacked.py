@@ -139,7 +139,10 @@ def test_stacked_ppo_initial_parameters_are_the_single_seed_ones(ctrl):
     assert not torch.equal(stacked.actor[0][0], stacked.actor[0][1])
 
 
-@pytest.mark.parametrize("over", [[], ["algo.critic=actor_obs", "algo.anneal_lr=false"]])
+@pytest.mark.parametrize(
+    "over",
+    [[], pytest.param(["algo.critic=actor_obs", "algo.anneal_lr=false"], marks=pytest.mark.slow)],
+)
 def test_stacked_ppo_update_is_each_seeds_update(over):
     cfg = _cfg("ppo", "pid", *over)
     singles, data, stacked, rngs = _prepared(cfg, PPO, StackedPPO)

@@ -107,7 +107,7 @@ def test_determinism(smoke_runs, tmp_path, algo):
     assert any(not torch.equal(v, _params(other.policy)[k]) for k, v in p_ref.items())
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_resume_reaches_full_budget(tmp_path, algo):
     half = train(smoke_cfg("pid", algo, "train.total_frames=2400"), job_dir=tmp_path)
     assert half.frames == 2400
@@ -231,6 +231,7 @@ def test_checkpoint_clock(monkeypatch):
     assert got == [4, 8, 12]
 
 
+@pytest.mark.slow  # the clock test above holds the rule
 def test_checkpoints_written_by_the_clock(tmp_path, monkeypatch):
     """Smoke budget: 24 iterations of 200 frames, a checkpoint every 6th (interval 0) and at
     the end, or only at the end (an interval longer than the run); the two runs end the

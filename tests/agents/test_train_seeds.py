@@ -35,7 +35,8 @@ def _actor(policy) -> dict:
     return {k: v.detach().clone() for k, v in policy.module.state_dict().items()}
 
 
-@pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
+@pytest.mark.slow  # test_a_seed_set_is_its_single_seed_runs holds it for five seeds
+@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
 def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
     torch.set_num_threads(1)
     cfg = _cfg(algo, "seed=3")
@@ -128,7 +129,7 @@ def test_seed_set_curves_per_seed(seed_set):
     assert results[0].curves["train/lr"] == results[1].curves["train/lr"]
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_seed_set_resumes_bit_identical(tmp_path, monkeypatch, algo):
     torch.set_num_threads(1)
     cfg = _cfg(algo, "train.total_frames=2400")  # PPO: 2 batches, DDPG: 12 (6 after warm-up)

@@ -49,7 +49,8 @@ def test_bad_oracle_weights_name_the_key():
         _oracle("controller.oracle_weights=best")
 
 
-@pytest.mark.parametrize("plant", ["second_order", pytest.param("tank", marks=pytest.mark.slow)])
+@pytest.mark.slow  # test_oracle_is_no_worse_than_its_closest_competitors: the bound on lpv
+@pytest.mark.parametrize("plant", ["second_order", "tank"])
 def test_the_oracle_runs_on_every_plant_and_bounds_the_mpc(plant):
     """The plant's true model (two states; the tank's linearisation) behind the oracle."""
     suite = ["eval.scenarios=[none,fdi]", "eval.heldout=[]", f"plant={plant}"]

@@ -167,7 +167,10 @@ def test_v0_normaliser_adapts_per_instance() -> None:
 
 @pytest.mark.parametrize(
     "interface",
-    ["v1", pytest.param("v0", marks=pytest.mark.slow)],  # v0: the former adapter
+    [
+        pytest.param("v1", marks=pytest.mark.slow),
+        pytest.param("v0", marks=pytest.mark.slow),
+    ],  # v0: the former adapter; test_gym_example scores an agent through the adapter
 )
 def test_torchrl_policy_scores_the_agent_as_it_was_trained(interface: str) -> None:
     """The zero action through the adapter's policy is the fixed controller, bit for bit."""

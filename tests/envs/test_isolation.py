@@ -106,7 +106,10 @@ def test_bad_input_is_one_line_naming_the_key(args, key, message):
     assert err.startswith(f"{key}=") and message in err
 
 
-@pytest.mark.parametrize(("scenario", "truth"), [("fdi", SENSOR), ("fdi_act", ACTUATOR)])
+@pytest.mark.parametrize(
+    ("scenario", "truth"),
+    [("fdi", SENSOR), pytest.param("fdi_act", ACTUATOR, marks=pytest.mark.slow)],
+)
 def test_isolation_kpis_in_the_scenario_row(scenario, truth):
     """An evaluated scenario's row carries ``iso_decided``/``iso_acc`` of its own recorded
     hypotheses against the channel the scenario attacks; ``none`` and a run without the

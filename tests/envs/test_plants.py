@@ -233,7 +233,9 @@ def test_mpc_on_second_order_runs_the_kalman_filter_and_tracks():
     assert loaded.kf is not None and loaded.kf.model.n == 2  # offset-free: x and the load
 
 
-@pytest.mark.parametrize("plant", ["lpv", "second_order", "tank"])
+@pytest.mark.parametrize(
+    "plant", ["lpv", "second_order", pytest.param("tank", marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("controller", ["pid", "mpc", "adaptive"])
 def test_every_baseline_tracks_on_every_plant(plant, controller):
     over = [f"plant={plant}", f"controller={controller}", "channel=ideal", *QUIET]
@@ -336,7 +338,12 @@ def test_an_unknown_plant_key_lists_the_selected_plants_keys():
 
 
 @pytest.mark.parametrize(
-    "plant", ["lpv", "second_order", pytest.param("tank", marks=pytest.mark.slow)]
+    "plant",
+    [
+        "lpv",
+        pytest.param("second_order", marks=pytest.mark.slow),
+        pytest.param("tank", marks=pytest.mark.slow),
+    ],
 )
 def test_a_constant_load_leaves_no_offset_with_integral_action_or_offset_free_mpc(plant):
     """A load of 0.3 (input units) from the start: the PID's integral and the offset-free MPC

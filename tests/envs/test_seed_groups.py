@@ -117,9 +117,11 @@ def test_grouped_draws_refuse_what_is_not_the_whole_batch():
         ["controller=pid"],  # lpv, lossy channel, the training mix, random timing and magnitudes
         ["controller=mpc", "algo=ddpg"],
         ["controller=pid", "plant=second_order"],
-        ["controller=mpc", "plant=tank", "algo=ddpg"],
+        pytest.param(["controller=mpc", "plant=tank", "algo=ddpg"], marks=pytest.mark.slow),
         ["controller=pid", "controller.obs=extended", "attack.target=actuator"],
-        ["controller=mpc", "plant=second_order", "algo=ddpg"],  # the Kalman filter
+        pytest.param(
+            ["controller=mpc", "plant=second_order", "algo=ddpg"], marks=pytest.mark.slow
+        ),  # Kalman filter
     ],
     ids=lambda o: "-".join(x.split("=")[-1] for x in o),
 )

@@ -110,7 +110,9 @@ def test_without_a_detector_the_stealthy_attack_is_its_bias():
     torch.testing.assert_close(dev, want, atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("detector", [[], ["detector=cusum", *GIVEN]])
+@pytest.mark.parametrize(
+    "detector", [[], pytest.param(["detector=cusum", *GIVEN], marks=pytest.mark.slow)]
+)
 def test_the_covert_measurement_is_the_nominal_models_attack_free_prediction(detector):
     """On the nominal plant the covert attack's measurement inside the window equals the
     attack-free run's, which is the nominal model's prediction by hand; the true output
