@@ -11,7 +11,7 @@ from cps_bench.config import load
 from cps_bench.detection import CALIBRATION_FILE, calibrate, calibrate_run, measured_far
 
 
-@pytest.mark.parametrize("kind", ["chi2", "cusum"])
+@pytest.mark.parametrize("kind", [pytest.param("chi2", marks=pytest.mark.slow), "cusum"])
 def test_calibrated_far_holds_on_fresh_attack_free_episodes(kind):
     far = 0.005
     cfg = load([f"detector={kind}", f"detector.far={far}", "controller=pid"])

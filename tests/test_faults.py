@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.stores import fresh_store
 from tests.test_sweep import REPO, runs_by_status
 
 ENV = {"CI": "true", "PYTHONPATH": str(REPO)}
@@ -116,7 +117,7 @@ def _job_state(sweep_dir: Path, prefix: str) -> dict | None:
 @pytest.mark.slow
 def test_sigkill_mid_training_ends_run_killed(tmp_path):
     """A job killed by SIGKILL while it trains: after the sweep its run is KILLED, not RUNNING."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     sweep_dir = tmp_path / "sweep"
     proc = subprocess.Popen(
         [sys.executable, "-m", "cps_bench.run", "-m", "algo=ppo", "controller=pid,mpc",
@@ -356,7 +357,7 @@ def test_full_disk_mid_run_keeps_the_kpis_in_one_line(tmp_path, monkeypatch, cap
     from cps_bench import run
     from cps_bench.config import compose
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     job = tmp_path / "job"
     dcfg = compose([*SMALL, f"tracking.uri={uri}"])
     FullDisk(monkeypatch)
@@ -412,7 +413,7 @@ def test_full_disk_on_a_tmpfs_through_the_cli(tmp_path):
     if mounted.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
     try:
-        uri = f"sqlite:///{tmp_path}/mlflow.db"
+        uri = fresh_store(tmp_path)
         job = mnt / "job"
         proc = cli("algo=none", "debug=smoke", f"hydra.run.dir={job}", f"tracking.uri={uri}",
                    "+hydra.callbacks.fill._target_=tests.hooks.FillDisk", cwd=tmp_path,
@@ -477,7 +478,7 @@ def test_unreadable_checkpoints_stop_before_any_run(tmp_path, capsys):
     from cps_bench import jobs, run, tracking
     from cps_bench.config import compose
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     job = tmp_path / "job"
     job.mkdir()
     (job / "checkpoint.pt").write_bytes(b"\0" * 64)
@@ -506,7 +507,7 @@ def test_a_dead_process_running_job_is_ended_killed_and_continued(tmp_path):
     from cps_bench import jobs, tracking
     from cps_bench.faults import Fault
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     job = tmp_path / "job"
     rid = tracking.start_parent(uri, "cps_bench", "pid__ppo__lya__s0")
     dead = dead_process()
@@ -541,7 +542,7 @@ def test_resume_continues_the_same_run_and_its_metric_history(tmp_path):
 
     from cps_bench import tracking
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     with pytest.raises(KeyboardInterrupt), tracking.Tracker(uri, "e", "job",
                                                              params={"train": {"resume": False}}) as tr:  # fmt: skip
         tr.log_metric_series({"train/mse": [(100, 1.0), (200, 0.5)]})
@@ -569,7 +570,7 @@ def test_sigkill_then_resume_continues_the_same_run(tmp_path):
     its frame, training times add the segment before the kill."""
     import torch
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     job = tmp_path / "job"
     args = ["algo=ppo", "debug=smoke", "train.total_frames=24000", f"hydra.run.dir={job}",
             f"tracking.uri={uri}"]  # fmt: skip
@@ -616,7 +617,7 @@ def test_sigkill_then_resume_continues_the_same_run(tmp_path):
 def test_a_signal_ends_a_run_killed_in_one_line(tmp_path, sig):
     """SIGINT (Ctrl-C) or SIGTERM (a launcher's timeout) while a run trains: one line, exit
     2, no traceback; job.json and the MLflow run KILLED; the checkpoint kept."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     job = tmp_path / "job"
     proc = subprocess.Popen(
         [sys.executable, "-m", "cps_bench.run", "algo=ppo", "debug=smoke",
@@ -651,7 +652,7 @@ def test_sigint_to_a_sweep_ends_it_killed_in_one_line_then_resumes(tmp_path):
     """Ctrl-C (SIGINT to the process group) during job 1 of a three-job sweep: one line, exit
     2, no traceback; job 0 FINISHED, job 1 KILLED (job.json and run), job 2 not started, the
     parent KILLED, nothing RUNNING; ``sweep.resume=true`` then runs jobs 1 and 2 only."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     sweep_dir = tmp_path / "sweep"
     args = ["-m", "controller=pid,koopman,mpc", "algo=none", "eval.episodes=16",
             f"tracking.uri={uri}", f"hydra.sweep.dir={sweep_dir}"]  # fmt: skip
@@ -768,7 +769,7 @@ def test_report_rebuilds_a_finished_job_from_its_run(tmp_path, capsys, monkeypat
     tables are those of the intact sweep, the job listed as rebuilt, exit 0."""
     from cps_bench import jobs, report, report_rebuild, tracking
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     sweep = _finished_sweep(tmp_path / "sweep", uri)
     intact = report.build_report(sweep, tmp_path / "intact", n_boot=50)
     assert intact.n_jobs == 2 and not intact.missing
@@ -802,7 +803,7 @@ def test_report_names_the_missing_jobs_and_exits_non_zero(tmp_path, capsys):
     line and exits 2; ``--allow-missing`` accepts it (exit 0, the report of the others)."""
     from cps_bench import report
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     sweep = _finished_sweep(tmp_path / "sweep", uri, status="FAILED")
     (sweep / "1_mpc_none" / "eval" / "kpis.csv").write_bytes(b"\xff\xfe garbage")
     assert report.main([str(sweep), "--n-boot", "20"]) == 2

@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 from cps_bench import reevaluate, run
 from cps_bench.config import compose
 from cps_bench.jobs import read_state
+from tests.stores import fresh_store
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = ["eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]", "eval.timing_steps=10"]
@@ -37,7 +38,7 @@ def _job(root: Path, name: str, overrides: list[str]) -> Path:
 @pytest.fixture(scope="module")
 def jobs(tmp_path_factory):
     root = tmp_path_factory.mktemp("reeval")
-    uri = f"sqlite:///{root}/mlflow.db"
+    uri = fresh_store(root)
     common = [*SMALL, f"tracking.uri={uri}", "debug=smoke"]
     trained = _job(root, "mpc_ppo", ["controller=mpc", "algo=ppo", *common])
     fixed = _job(root, "pid_none", ["controller=pid", "algo=none", *common])

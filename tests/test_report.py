@@ -11,6 +11,7 @@ import pytest
 
 from cps_bench import report
 from cps_bench import report_plots as rp
+from tests.stores import fresh_store
 
 CONTROLLERS, ALGOS, REWARDS, SEEDS = (
     ("pid", "mpc"),
@@ -385,7 +386,7 @@ def test_logs_to_parent_run(tmp_path):
 
     from cps_bench import tracking
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     parent = tracking.start_parent(uri, "exp-report", "sweep")
     res = report.build_report(
         _baselines_only(tmp_path / "sweep"), tracking_uri=uri, parent_run_id=parent, n_boot=20

@@ -132,6 +132,7 @@ def test_rung_one_is_the_nominal_scenario_and_the_draws_are_paired(runs):
     assert rows["fdi@0.5x"]["mse"] < rows["fdi"]["mse"] < rows["fdi@2x"]["mse"]
 
 
+@pytest.mark.slow
 def test_seed_sets_give_each_seeds_ladder():
     cfg = load([*CHEAP, "eval.magnitudes=[0.5,2]", "eval.heldout=[fdi_act]"])
     got = evaluate_seeds(cfg, [0, 3])

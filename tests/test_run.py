@@ -14,6 +14,7 @@ import pytest
 from cps_bench import kpi, scenarios
 from cps_bench.cli import expand, precheck, split_args
 from cps_bench.evaluate import CSV_COLUMNS as KPI_COLUMNS
+from tests.stores import fresh_store
 
 REPO = Path(__file__).resolve().parents[1]
 IN_DIST = ["none", "drift", "noise", "dos", "fdi"]
@@ -41,7 +42,7 @@ def read_csv(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def pid_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pid_run")
-    uri = f"sqlite:///{tmp}/mlflow.db"
+    uri = fresh_store(tmp)
     proc = run_cli(
         "controller=pid",
         "algo=none",
@@ -162,7 +163,7 @@ BAD_CLI = [
 
 @pytest.mark.slow  # command-line runs in subprocesses
 def test_bad_config_one_line_no_traceback_no_run(tmp_path):
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     for overrides, key in BAD_CLI:
         proc = run_cli(
             *overrides, f"tracking.uri={uri}", f"hydra.run.dir={tmp_path}/job", cwd=tmp_path
@@ -202,7 +203,7 @@ def test_sigterm_marks_run_killed(tmp_path):
 
     from mlflow.tracking import MlflowClient
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     env = {**os.environ, "CI": "true"}
     proc = subprocess.Popen(
         [

@@ -15,6 +15,7 @@ from cps_bench.config import ConfigError, compose, to_object
 from cps_bench.registry import seed_label
 from cps_bench.report import find_job_dirs, load_job
 from cps_bench.sweep import job_dirs
+from tests.stores import fresh_store
 from tests.test_reevaluate import _differing, _kpis
 
 SMALL = ["eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]", "eval.timing_steps=10"]
@@ -39,7 +40,7 @@ def _job(root: Path, name: str, overrides: list[str]) -> Path:
 def pid_set(tmp_path_factory):
     """A fixed-PID seed set of seeds 3 and 1, and the single-seed jobs of both seeds."""
     root = tmp_path_factory.mktemp("seedset")
-    uri = f"sqlite:///{root}/mlflow.db"
+    uri = fresh_store(root)
     common = ["controller=pid", "algo=none", *SMALL, f"tracking.uri={uri}", "debug=smoke"]
     the_set = _job(root, "set", [*common, "seeds=[3,1]"])
     singles = {s: _job(root, f"single{s}", [*common, f"seed={s}"]) for s in (3, 1)}
@@ -159,7 +160,7 @@ def test_a_crashed_set_fails_its_seeds(tmp_path, monkeypatch):
 @pytest.fixture(scope="module")
 def ppo_set(tmp_path_factory):
     root = tmp_path_factory.mktemp("ppo_set")
-    uri = f"sqlite:///{root}/mlflow.db"
+    uri = fresh_store(root)
     common = ["controller=pid", "algo=ppo", *SMALL, f"tracking.uri={uri}", "debug=smoke"]
     return root, uri, _job(root, "set", [*common, "seeds=[0,2]"])
 

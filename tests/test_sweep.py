@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.stores import fresh_store
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -51,7 +53,7 @@ def runs_by_status(uri: str, experiment: str = "cps_bench"):
 @pytest.mark.ci
 def test_crashed_job_fails_alone_then_resume_reruns_only_it(tmp_path):
     """A crashed job fails alone; ``sweep.resume=true`` reruns it alone, under the same parent."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     args = ("controller=pid,mpc,adaptive", "algo=none", "eval.episodes=1", f"tracking.uri={uri}")
     proc = sweep(*args, *CRASH_JOB_1, cwd=tmp_path)
     assert proc.returncode == 1, proc.stderr[-2000:]
@@ -102,7 +104,7 @@ def test_crashed_job_fails_alone_then_resume_reruns_only_it(tmp_path):
 
 @pytest.mark.slow
 def test_joblib_two_jobs_in_parallel(tmp_path):
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     proc = sweep(
         "controller=pid,mpc",
         "algo=none",
@@ -123,7 +125,7 @@ def test_joblib_two_jobs_in_parallel(tmp_path):
 
 @pytest.mark.slow
 def test_submitit_local_two_jobs(tmp_path):
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     proc = sweep(
         "controller=pid,mpc",
         "algo=none",
@@ -207,7 +209,7 @@ def test_sweep_against_mlflow_server(tmp_path):
 @pytest.mark.slow
 def test_smoke_card_sweep(tmp_path):
     """The card's command at the smoke budget: 8 trained jobs under one parent, the report."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     proc = sweep(
         "algo=ppo,ddpg",
         "reward=exp,pro,lya,lin",
@@ -253,7 +255,7 @@ def test_seed_set_sweep(tmp_path):
     """Two seed-set jobs (``seeds=[0,1]``): four runs under one parent, the report per seed."""
     import csv
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     proc = sweep(
         "controller=pid",
         "algo=none,ppo",

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from cps_bench import ui
+from tests.stores import fresh_store
 from tests.test_faults import _stop, _wait_for
 from tests.test_sweep import _free_port, runs_by_status, sweep
 
@@ -45,7 +46,7 @@ def test_view_state_filters_the_sweep_and_orders_the_kpi_columns():
 def ui_sweep(tmp_path_factory):
     """A two-job baseline sweep into its own store: ``(tmp dir, uri)``."""
     tmp_path = tmp_path_factory.mktemp("ui")
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = fresh_store(tmp_path)
     proc = sweep("controller=pid,mpc", "algo=none", "eval.episodes=1", f"tracking.uri={uri}",
                  f"hydra.sweep.dir={tmp_path}/sweep", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -74,7 +74,7 @@ ALGO = {
 }
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+@pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_trained_policy_beats_the_fixed_controller(algo, tmp_path):
     torch.set_num_threads(1)
     cfg = load([*SMALL, *ALGO[algo]])

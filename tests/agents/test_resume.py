@@ -50,11 +50,23 @@ def _cfg(algo: str, *extra: str):
 EVAL = ("eval.scenarios=[none,dos]", "eval.heldout=[replay]")  # three scenarios suffice
 
 
+class _FullRuns(dict):
+    """The uninterrupted smoke run of each algorithm, trained when a test first asks for it."""
+
+    def __init__(self, factory):
+        super().__init__()
+        self.factory = factory
+
+    def __missing__(self, algo: str):
+        torch.set_num_threads(1)
+        self[algo] = train(_cfg(algo), job_dir=self.factory.mktemp(f"full_{algo}"))
+        return self[algo]
+
+
 @pytest.fixture(scope="module")
 def full_runs(tmp_path_factory) -> dict:
-    """The uninterrupted smoke run of each algorithm, shared by the tests here."""
-    torch.set_num_threads(1)
-    return {a: train(_cfg(a), job_dir=tmp_path_factory.mktemp(f"full_{a}")) for a in ALGOS}
+    """The uninterrupted smoke runs, shared by the tests here (each trained once, on demand)."""
+    return _FullRuns(tmp_path_factory)
 
 
 def _kpis(algo: str, policy_path) -> dict:
@@ -69,7 +81,9 @@ def _kpis(algo: str, policy_path) -> dict:
     }
 
 
-@pytest.mark.parametrize(("algo", "kill_at"), [("ppo", 1), ("ddpg", 5)])
+@pytest.mark.parametrize(
+    ("algo", "kill_at"), [("ppo", 1), pytest.param("ddpg", 5, marks=pytest.mark.slow)]
+)
 def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kill_at):
     cfg = _cfg(algo)
     full = full_runs[algo]

@@ -184,7 +184,7 @@ def test_training_never_draws_a_heldout_attack_type(tmp_path, monkeypatch):
     from cps_bench.agents.ppo import PPO
     from cps_bench.training import train
 
-    cfg = _cfg("train.total_frames=9600", "eval.heldout=[replay,dos_act]")
+    cfg = _cfg("train.total_frames=9600", "algo.epochs=1", "eval.heldout=[replay,dos_act]")
     seen: list[torch.Tensor] = []
     orig = PPO.update
 

@@ -22,15 +22,29 @@ def smoke_cfg(controller: str, algo: str, *extra: str):
     return load([f"controller={controller}", f"algo={algo}", "debug=smoke", *extra])
 
 
+# the fast suite trains two of the pairs; the other two run in make test-slow
+CASES = [p if p in (("pid", "ppo"), ("mpc", "ddpg")) else pytest.param(*p, marks=pytest.mark.slow)
+         for p in PAIRS]  # fmt: skip
+
+
+class _SmokeRuns(dict):
+    """One smoke training per (controller, algo), trained when a test first asks for it."""
+
+    def __init__(self, factory):
+        super().__init__()
+        self.factory = factory
+
+    def __missing__(self, pair: tuple[str, str]) -> TrainResult:
+        torch.set_num_threads(1)
+        job = self.factory.mktemp("_".join(pair))
+        self[pair] = train(smoke_cfg(*pair), job_dir=job)
+        return self[pair]
+
+
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory) -> dict[tuple[str, str], TrainResult]:
-    """One smoke training per (controller, algo), shared by the tests of this module."""
-    torch.set_num_threads(1)
-    out = {}
-    for ctrl, algo in PAIRS:
-        job = tmp_path_factory.mktemp(f"{ctrl}_{algo}")
-        out[ctrl, algo] = train(smoke_cfg(ctrl, algo), job_dir=job)
-    return out
+    """The smoke trainings, shared by the tests of this module (each trained once)."""
+    return _SmokeRuns(tmp_path_factory)
 
 
 def _params(module: torch.nn.Module) -> dict[str, torch.Tensor]:
@@ -41,7 +55,7 @@ def _curves(res: TrainResult) -> dict:
     return {k: v for k, v in res.curves.items() if k not in TIMING_CURVES}
 
 
-@pytest.mark.parametrize(("ctrl", "algo"), PAIRS)
+@pytest.mark.parametrize(("ctrl", "algo"), CASES)
 def test_smoke_policy_in_bounds_and_saved(smoke_runs, ctrl, algo):
     res = smoke_runs[ctrl, algo]
     cfg = smoke_cfg(ctrl, algo)
@@ -67,7 +81,7 @@ def test_smoke_policy_in_bounds_and_saved(smoke_runs, ctrl, algo):
     assert action.abs().max() > 0
 
 
-@pytest.mark.parametrize(("ctrl", "algo"), PAIRS)
+@pytest.mark.parametrize(("ctrl", "algo"), CASES)
 def test_smoke_curves(smoke_runs, ctrl, algo):
     curves = smoke_runs[ctrl, algo].curves
     loss = "train/loss_objective" if algo == "ppo" else "train/loss_value"

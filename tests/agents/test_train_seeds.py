@@ -56,11 +56,12 @@ def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
 
 @pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_a_seed_set_is_its_single_seed_runs(tmp_path, algo):
-    """Three seeds as a set against the three single-seed runs: the same runs to float32
+    """Two seeds as a set against the two single-seed runs: the same runs to float32
     rounding (the batched matmuls and per-seed reductions sum in another order, and those
-    differences are carried through the run); the curves agree to 1e-4."""
+    differences are carried through the run); the curves agree to 1e-4. Seeds 0 and 2: a
+    member indexed by its position instead of its seed would differ."""
     torch.set_num_threads(1)
-    cfg, seeds = _cfg(algo), [0, 1, 2]
+    cfg, seeds = _cfg(algo, "train.total_frames=2400"), [0, 2]
     results = train_seeds(cfg, seeds, [tmp_path / f"set{s}" for s in seeds])
     for s, got in zip(seeds, results):
         single = train(dataclasses.replace(cfg, seed=s), job_dir=tmp_path / f"single{s}")

@@ -134,6 +134,7 @@ def _check_bound(oracle: dict[str, float], others: list[list[str]]) -> list[floa
     return margins
 
 
+@pytest.mark.slow  # a small study: the oracle and its competitors on every scenario
 def test_oracle_is_no_worse_than_its_closest_competitors(oracle_mse):
     margins = _check_bound(oracle_mse, CLOSEST)
     assert min(margins) < 1.01  # the suite holds a close competitor: the bound is tight

@@ -353,6 +353,7 @@ def test_action_is_plant_input_and_saturates(B):
     assert torch.allclose(nxt["plant", "y"], torch.tensor(0.1 * 1.5 / 2.0 * 10.0))
 
 
+@pytest.mark.slow  # test_check_env_specs builds the same combinations (without the controller)
 def test_all_combinations_build():
     for ch, at, tg in itertools.product(["lossy", "ideal"], ATTACKS, ["sensor", "actuator"]):
         if at not in types_for(tg):

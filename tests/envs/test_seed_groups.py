@@ -116,7 +116,7 @@ def test_grouped_draws_refuse_what_is_not_the_whole_batch():
     [
         ["controller=pid"],  # lpv, lossy channel, the training mix, random timing and magnitudes
         ["controller=mpc", "algo=ddpg"],
-        ["controller=pid", "plant=second_order"],
+        pytest.param(["controller=pid", "plant=second_order"], marks=pytest.mark.slow),
         pytest.param(["controller=mpc", "plant=tank", "algo=ddpg"], marks=pytest.mark.slow),
         ["controller=pid", "controller.obs=extended", "attack.target=actuator"],
         pytest.param(
@@ -142,7 +142,10 @@ def test_training_env_groups_are_the_single_seed_envs(overrides):
             assert torch.equal(got[name], want[name]), name
 
 
-@pytest.mark.parametrize("controller", ["pid", "mpc", "adaptive", "koopman"])
+@pytest.mark.parametrize(
+    "controller",
+    ["pid", "mpc", *(pytest.param(c, marks=pytest.mark.slow) for c in ("adaptive", "koopman"))],
+)
 def test_evaluation_scenario_env_groups_are_the_single_seed_envs(controller):
     extra = (
         ["controller.id_steps=200", "controller.id_episodes=4"] if controller == "koopman" else []
