@@ -133,6 +133,7 @@ def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kil
     assert _kpis(algo, full.policy_path) == _kpis(algo, resumed.policy_path)
 
 
+@pytest.mark.slow  # the control of the bit-identity test above: it can fail
 def test_resume_with_another_env_state_differs(tmp_path, full_runs, kill_after):
     """The restored env state matters: another moment's env state gives another policy."""
     cfg = _cfg("ppo")
