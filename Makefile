@@ -72,7 +72,7 @@ bench-rl: $(VENV) ## PPO and DDPG against stable-baselines3 on the numpy env (~1
 
 MUTATE_JOBS ?= 1
 MUTANTS ?=
-mutate: $(VENV) ## mutation testing of the core with mutmut (hours; not in CI); MUTANTS='cps_bench.kpi.*' limits it
+mutate: $(VENV) ## mutation testing of the core with mutmut (hours; not in CI); MUTANTS='cps_bench.evaluation.kpi.*' limits it
 	$(BIN)/pip install -q 'mutmut>=3.8,<4'
 	$(BIN)/mutmut run --max-children $(MUTATE_JOBS) $(MUTANTS)
 	$(PYTHON) experiments/mutation_scores.py --out experiments/results/mutation.json
@@ -88,7 +88,7 @@ mutate-sample: $(VENV) ## mutation testing of a stratified sample (MUTATE_SAMPLE
 
 UI_PORT ?= 5000
 ui: $(VENV) ## the MLflow UI for mlruns/ (URI=<tracking uri>: another store; EXPERIMENT=paper: the study), at the latest sweep's runs
-	$(PYTHON) -m cps_bench.ui --port $(UI_PORT) $(if $(URI),--uri $(URI)) $(if $(EXPERIMENT),--experiment $(EXPERIMENT))
+	$(PYTHON) -m cps_bench.runner.ui --port $(UI_PORT) $(if $(URI),--uri $(URI)) $(if $(EXPERIMENT),--experiment $(EXPERIMENT))
 
 clean: ## remove caches and Hydra outputs (keeps mlruns/)
 	rm -rf outputs multirun site .pytest_cache .ruff_cache

@@ -55,8 +55,8 @@ VARIANTS = ("torchrl", "sb3_ddpg", "sb3_td3", "sb3_ddpg_vec")
 
 def run_torchrl(seed: int, total_frames: int) -> tuple[float, float]:
     """Wall and CPU time (s) of ``train`` with :data:`SETTINGS`."""
-    from cps_bench.config import load
-    from cps_bench.training import train
+    from cps_bench.agents.training import train
+    from cps_bench.config.schema import load
 
     s = SETTINGS
     cfg = load(
@@ -98,7 +98,7 @@ def run_sb3(seed: int, total_frames: int, kind: str) -> tuple[float, float]:
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from cps_bench.config import load
+    from cps_bench.config.schema import load
     from experiments.numpy_env import NumpyRLPIDEnv, make_vec_env
 
     s = SETTINGS

@@ -38,12 +38,12 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.registry import REWARDS
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.aot import compile_ahead
 from cps_bench.envs.rewards import terminal_reward
-from cps_bench.registry import REWARDS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402

@@ -56,8 +56,8 @@ VARIANTS = ("torchrl", "sb3_numpy", "sb3_numpy_vec", "sb3_adapter")
 
 def run_torchrl(seed: int, total_frames: int, compile: bool = False) -> tuple[float, float]:
     """Wall and CPU time (s) of ``train`` with :data:`SETTINGS`."""
-    from cps_bench.config import load
-    from cps_bench.training import train
+    from cps_bench.agents.training import train
+    from cps_bench.config.schema import load
 
     s = SETTINGS
     cfg = load(
@@ -99,7 +99,7 @@ def make_sb3_venv(kind: str, seed: int, n: int):
     """The SB3 side's vectorised env: ``numpy`` | ``numpy_vec`` | ``adapter`` (see the top)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from cps_bench.config import load
+    from cps_bench.config.schema import load
     from experiments.numpy_env import NumpyRLPIDEnv, make_vec_env
 
     cfg = load(["controller=pid", "reward=lya", f"seed={seed}", *PAPER_TASK])

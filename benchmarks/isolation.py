@@ -1,13 +1,13 @@
 """Does ``detector.response=isolate`` name the attacked channel, and does it pay?
 
 The fixed MPC (``controller=mpc algo=none``) with a calibrated residual detector (``chi2``
-or ``cusum``; threshold and σ calibrated once, :func:`cps_bench.detection.calibrate`: the
+or ``cusum``; threshold and σ calibrated once, :func:`cps_bench.evaluation.detection.calibrate`: the
 response plays no part in the calibration) on the nominal sensor attacks (``fdi``, ``drift``,
 ``noise``, ``dos``) and the same on the input (``*_act``), under the responses ``none``,
 ``model`` and ``isolate``, on the same evaluation episodes (one random stream per component).
 
 Reported per detector, scenario and response: ``det_rate``; with ``isolate`` the isolation
-KPIs (:func:`cps_bench.kpi_detection.isolation_kpis`: ``iso_decided``, ``iso_acc`` against the
+KPIs (:func:`cps_bench.evaluation.kpi_detection.isolation_kpis`: ``iso_decided``, ``iso_acc`` against the
 attacked channel); the MSE of the true tracking error relative to the same scenario without
 a response (``none``) with its 95 % bootstrap CI over episodes (paired). The benchmark's targets:
 ``isolate`` never worse than no response by more than 5 % MSE, isolation accuracy >= 90 %.
@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cps_bench.config import load
-from cps_bench.detection import calibrate
+from cps_bench.config.schema import load
 from cps_bench.envs.isolation import ACTUATOR, SENSOR
-from cps_bench.evaluate import run_scenario
-from cps_bench.kpi_detection import isolation_kpis
+from cps_bench.evaluation.detection import calibrate
+from cps_bench.evaluation.evaluate import run_scenario
+from cps_bench.evaluation.kpi_detection import isolation_kpis
 
 SCENARIOS = ("fdi", "drift", "noise", "dos", "fdi_act", "drift_act", "noise_act", "dos_act")
 RESPONSES = ("none", "model", "isolate")

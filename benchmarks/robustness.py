@@ -7,7 +7,7 @@ times each attack's nominal magnitude; docs/robustness.md): one :func:`evaluate_
 controller, the seeds side by side, every rung on the same evaluation draws as its nominal
 scenario.
 
-Reported, with the report's own code (:mod:`cps_bench.report_robustness`): per controller and
+Reported, with the report's own code (:mod:`cps_bench.report.robustness`): per controller and
 scenario the MSE and ReI at each rung (mean over seeds, 95 % bootstrap CI) and the magnitude
 at which the MSE doubles over the controller's attack-free (``none``) MSE, interpolated on the
 ladder ("beyond_ladder" when no rung doubles it).
@@ -25,10 +25,10 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.config import load
-from cps_bench.evaluate import evaluate_seeds
-from cps_bench.report_robustness import curve_rows, doubling_rows
-from cps_bench.report_types import Configuration, Job
+from cps_bench.config.schema import load
+from cps_bench.evaluation.evaluate import evaluate_seeds
+from cps_bench.report.robustness import curve_rows, doubling_rows
+from cps_bench.report.types import Configuration, Job
 
 BASELINES = {
     "mpc": ["controller=mpc"],

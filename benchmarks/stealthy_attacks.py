@@ -2,7 +2,7 @@
 
 The fixed MPC (``controller=mpc algo=none``) with a calibrated residual detector
 (``detector=cusum`` or ``chi2``, ``detector.response=model``, threshold and σ calibrated as a
-run does, :func:`cps_bench.detection.calibrate`) meets the held-out scenarios ``stealthy``
+run does, :func:`cps_bench.evaluation.detection.calibrate`) meets the held-out scenarios ``stealthy``
 (sensor), ``stealthy_act`` (input) and ``covert`` (input with the sensor correction), each
 beside its blind twin (the same bias without the knowledge: ``stealthy_knows=none``,
 ``covert_knows=none``) and the nominal FDI, on the evaluation episodes of ``seed``;
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cps_bench.config import load
-from cps_bench.detection import calibrate
-from cps_bench.evaluate import run_scenario
-from cps_bench.kpi_detection import onsets
+from cps_bench.config.schema import load
+from cps_bench.evaluation.detection import calibrate
+from cps_bench.evaluation.evaluate import run_scenario
+from cps_bench.evaluation.kpi_detection import onsets
 
 # (row, scenario, attack fields replaced): the attacks that know the defender, their blind twins
 ROWS = (

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cps_bench.config import load
-from cps_bench.evaluate import run_scenario
+from cps_bench.config.schema import load
+from cps_bench.evaluation.evaluate import run_scenario
 
 TASKS = {
     "default": [],

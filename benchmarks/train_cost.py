@@ -27,8 +27,8 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.config import load
-from cps_bench.training import train
+from cps_bench.agents.training import train
+from cps_bench.config.schema import load
 
 CONTROLLERS = ("pid", "mpc")
 

@@ -14,13 +14,13 @@ defaults:
   - optional debug/algo@algo: ${debug}_${algo}  # algorithm part of a debug budget
   - experiment: null
 
-# Every value's default is in its schema (cps_bench/config.py and the registered modules);
+# Every value's default is in its schema (cps_bench/config/schema.py and the registered modules);
 # `python -m cps_bench.run --cfg job` prints the composed config.
 
 hydra:
   callbacks:
     sweep:   # parent MLflow run, store creation before jobs start, report at the end
-      _target_: cps_bench.sweep.SweepCallback
+      _target_: cps_bench.runner.sweep.SweepCallback
   job:
     chdir: false
   run:

@@ -28,10 +28,11 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from cps_bench import atomic, faults, jobs, seedset
-from cps_bench.config import CONF_DIR, Config, ConfigError, to_object
+from cps_bench.config.schema import CONF_DIR, Config, ConfigError, register_configs, to_object
 from cps_bench.envs.draws import seed_everything
-from cps_bench.job_steps import (
+from cps_bench.records import atomic, faults, jobs
+from cps_bench.runner import seedset
+from cps_bench.runner.job_steps import (
     Trained,
     check_storage,
     finish_state,
@@ -49,8 +50,8 @@ def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
     """Train the agent of ``cfg.algo`` (no-op for ``algo=none``); log policy and curves."""
     if cfg.algo.name == "none":
         return Trained()
-    from cps_bench.monitor import CPUMonitor
-    from cps_bench.training import train
+    from cps_bench.agents.training import train
+    from cps_bench.records.monitor import CPUMonitor
 
     say(f"[cps_bench] training {cfg.algo.name} for {cfg.train.total_frames} frames")
     with CPUMonitor(interval=1.0) as mon:
@@ -65,8 +66,8 @@ def train_phase(cfg: Config, job_dir: Path, tr) -> Trained:
 
 def evaluate_phase(cfg: Config, trained: Trained):
     """The evaluation suite on the trained (or configured) controller."""
-    from cps_bench.evaluate import evaluate
-    from cps_bench.monitor import CPUMonitor
+    from cps_bench.evaluation.evaluate import evaluate
+    from cps_bench.records.monitor import CPUMonitor
 
     say(
         f"[cps_bench] evaluating on {', '.join(cfg.eval.scenarios)} "
@@ -104,7 +105,7 @@ def check_resume(cfg: Config, job_dir: Path) -> None:
 
 def start_job(cfg: Config, job_dir: Path, key: str) -> str | None:
     """What a job checks before its work: storage, a RUNNING state of a dead process (ended
-    KILLED, :func:`cps_bench.jobs.take_over`), the checkpoint to resume from. Returns the
+    KILLED, :func:`cps_bench.records.jobs.take_over`), the checkpoint to resume from. Returns the
     MLflow run to continue (``train.resume=true`` after a kill), or None."""
     check_storage(cfg, job_dir, key)
     uri = tracking_uri(cfg)
@@ -120,12 +121,12 @@ def execute(
 
     ``<job_dir>/job.json`` follows the job (RUNNING, then FINISHED with its numbers);
     a job whose tracking store went away finishes all the same and lists in it what was
-    not logged (``python -m cps_bench.sync`` logs it later). Before any work it checks
+    not logged (``cps-bench sync`` logs it later). Before any work it checks
     :func:`start_job` (``key``: the setting naming the job's folder, for its errors;
     default ``hydra.run.dir=<job_dir>``).
     """
-    from cps_bench import tracking
-    from cps_bench.detection import calibrate_run
+    from cps_bench.evaluation.detection import calibrate_run
+    from cps_bench.records import tracking
 
     cfg = to_object(dcfg)
     resume_run = start_job(cfg, job_dir, key or f"hydra.run.dir={job_dir}")
@@ -182,7 +183,7 @@ def execute(
 
 def sigterm_as_exit():
     """SIGINT and SIGTERM (a launcher's timeout, ``kill``, Ctrl-C) raise
-    :class:`~cps_bench.faults.Interrupted` while a job runs: its tracker ends the MLflow run
+    :class:`~cps_bench.records.faults.Interrupted` while a job runs: its tracker ends the MLflow run
     KILLED, the job's state becomes KILLED (:func:`stop_job`)."""
     return faults.signals_raise()
 
@@ -234,7 +235,7 @@ def stop_job(
 def sweep_job(dcfg: DictConfig, job_dir: Path, job_num: int, sweep_dir: Path) -> float:
     """One job of a multirun: skipped when it already FINISHED, never fatal to the sweep but
     for a signal, which stops the sweep (the job KILLED, :func:`cli` says the rest)."""
-    from cps_bench.sweep import parent_run_id
+    from cps_bench.runner.sweep import parent_run_id
 
     parent = parent_run_id(sweep_dir)
     if seedset.is_set(dcfg):
@@ -337,13 +338,14 @@ def main(dcfg: DictConfig) -> float:
 def cli() -> None:
     """Check the command line (one-line errors), then hand over to Hydra.
 
-    A multirun's exit status is set by its callback (:class:`cps_bench.sweep.SweepCallback`):
+    A multirun's exit status is set by its callback (:class:`cps_bench.runner.sweep.SweepCallback`):
     non-zero when a job failed or the report could not be built, 2 for a fault. SIGINT and
-    SIGTERM end the command in one line, exit status 2 (:func:`cps_bench.sweep.interrupted`
+    SIGTERM end the command in one line, exit status 2 (:func:`cps_bench.runner.sweep.interrupted`
     ends a sweep's runs).
     """
-    from cps_bench.cli import prepare
+    from cps_bench.runner.cli import prepare
 
+    register_configs()  # the registered components' options, before Hydra composes
     with faults.signals_raise():
         try:
             argv, err = prepare(sys.argv[1:])
@@ -357,7 +359,7 @@ def cli() -> None:
         except BaseException as exc:
             if not faults.is_interrupt(exc):
                 raise
-            from cps_bench.sweep import interrupted
+            from cps_bench.runner.sweep import interrupted
 
             print(f"error: {interrupted(exc)}", file=sys.stderr, flush=True)
             sys.exit(faults.EXIT_FAULT)

@@ -98,9 +98,9 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from cps_bench.config import load
+    from cps_bench.config.schema import load
     from cps_bench.envs.gym import evaluate_agent
-    from cps_bench.evaluate import evaluate, format_table, write_kpis
+    from cps_bench.evaluation.evaluate import evaluate, format_table, write_kpis
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()

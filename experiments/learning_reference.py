@@ -23,7 +23,7 @@ import json
 import math
 from pathlib import Path
 
-from cps_bench.report_paired import paired_diff, verdict
+from cps_bench.report.paired import paired_diff, verdict
 
 METRICS = ("all.mse", "all_heldout.mse")
 

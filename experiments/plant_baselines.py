@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cps_bench.config import load
-from cps_bench.evaluate import evaluate
-from cps_bench.registry import PLANTS
+from cps_bench.config.registry import PLANTS
+from cps_bench.config.schema import load
+from cps_bench.evaluation.evaluate import evaluate
 
 BASELINES = {
     "pid": ["controller=pid"],

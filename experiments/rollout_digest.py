@@ -28,8 +28,8 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 
 B, STEPS = 6, 75
 CASES = {
@@ -135,7 +135,7 @@ def envs():
     )
 
     def train_env(critic):
-        from cps_bench.training import make_train_env
+        from cps_bench.agents.training import make_train_env
 
         return make_train_env(
             load(

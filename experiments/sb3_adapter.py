@@ -4,7 +4,7 @@
 What a new user would try: SB3 PPO with 8 envs (``DummyVecEnv`` of ``gymnasium.make`` of the
 registered id, env ``i`` seeded ``seed + i``), 2x64 tanh MLPs for actor and critic, 96,000
 frames, otherwise SB3's defaults. The trained policy is then evaluated by
-:func:`cps_bench.evaluate.evaluate` (in-distribution and held-out scenarios, 16 episodes
+:func:`cps_bench.evaluation.evaluate.evaluate` (in-distribution and held-out scenarios, 16 episodes
 each, evaluation seed ``seed + eval.seed_offset``) through the adapter's own
 :meth:`~cps_bench.envs.gym.CPSGymEnv.torchrl_policy` (the observation and action maps the
 agent trained with; the observation normaliser of env 0, frozen; and, as a user who
@@ -124,8 +124,8 @@ def kpis(ev) -> dict:
 
 
 def run_one(controller: str, seed: int, interface: str, overrides: list[str], frames: int):
-    from cps_bench.config import load
-    from cps_bench.evaluate import evaluate
+    from cps_bench.config.schema import load
+    from cps_bench.evaluation.evaluate import evaluate
 
     cfg = load([f"controller={controller}", f"seed={seed}", *overrides])
     fixed = kpis(evaluate(cfg))

@@ -1,10 +1,10 @@
 """Two processes opening a fresh sqlite tracking store at the same moment, ``--rounds`` times.
 
 Each round starts ``--procs`` processes on a new ``sqlite:///<tmp>/mlflow.db``; they wait for
-a common start time, then each opens a :class:`cps_bench.tracking.Tracker` (MLflow creates
+a common start time, then each opens a :class:`cps_bench.records.tracking.Tracker` (MLflow creates
 and migrates the store in whichever process comes first) and logs one metric. A round
 succeeds when every process exits 0 and the store holds one FINISHED run per process.
-``--no-lock`` replaces :func:`cps_bench.tracking.store_lock` by a no-op (the race as it was)::
+``--no-lock`` replaces :func:`cps_bench.records.tracking.store_lock` by a no-op (the race as it was)::
 
     python experiments/store_race.py --rounds 10            # 10/10 with the lock
     python experiments/store_race.py --rounds 10 --no-lock  # how often the race crashes
@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 CHILD = """
 import contextlib, sys, time
-from cps_bench import tracking
+from cps_bench.records import tracking
 if sys.argv[3] == "no-lock":
     tracking.store_lock = lambda db: contextlib.nullcontext()
 start = float(sys.argv[2])

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 
 LEVELS = (0.5, 1.0, 1.5, 2.0, 3.0)
 H_OPS = (1.0, 1.5, 2.0)

@@ -21,7 +21,7 @@ class CrashJob(Callback):
         self._original = None
 
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
-        import cps_bench.evaluate as evaluate
+        import cps_bench.evaluation.evaluate as evaluate
 
         if int(config.hydra.job.num) != self.job:
             return
@@ -33,7 +33,7 @@ class CrashJob(Callback):
         evaluate.evaluate = crash
 
     def on_job_end(self, config: DictConfig, job_return: Any, **kwargs: Any) -> None:
-        import cps_bench.evaluate as evaluate
+        import cps_bench.evaluation.evaluate as evaluate
 
         if self._original is not None:
             evaluate.evaluate, self._original = self._original, None
@@ -51,7 +51,7 @@ class FillDisk(Callback):
         import shutil
         from pathlib import Path
 
-        import cps_bench.evaluate as evaluate
+        import cps_bench.evaluation.evaluate as evaluate
 
         original = evaluate.write_trajectories
         ballast = Path(str(config.hydra.runtime.output_dir)).parent / "ballast.bin"

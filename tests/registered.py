@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cps_bench.registry import Registry
+from cps_bench.config.registry import Registry
 
 
 def unregister(registry: Registry, name: str) -> None:

@@ -16,7 +16,7 @@ def fresh_store(folder: Path, name: str = "mlflow.db") -> str:
     import tempfile
 
     if not _TEMPLATE:
-        from cps_bench import tracking
+        from cps_bench.records import tracking
 
         path = Path(tempfile.mkdtemp(prefix="cps_bench_store_")) / "mlflow.db"
         tracking.init_store(f"sqlite:///{path}")

@@ -4,7 +4,7 @@ import pickle
 
 import pytest
 
-from cps_bench.config import ConfigError, load
+from cps_bench.config.schema import ConfigError, load
 
 BAD = [
     (["plant.Ts=0"], "plant.Ts"),
@@ -83,7 +83,7 @@ def test_unknown_key_and_option_fail_at_compose():
 
 def test_a_config_survives_pickling():
     """A sweep's launcher pickles each job's config: the attack and disturbance schemas
-    built from the registries are found again by name (``cps_bench.config.__getattr__``)."""
+    built from the registries are found again by name (``cps_bench.config.schema.__getattr__``)."""
     cfg = load(["attack.rate=0.3"])
     back = pickle.loads(pickle.dumps(cfg))
     assert type(back.attack).__name__ == "RegisteredAttackConfig"

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from cps_bench.console import COMMANDS, main
+from cps_bench.runner.console import COMMANDS, main
 
 
 def test_top_level_help_lists_every_command(capsys):
@@ -37,9 +37,10 @@ def test_every_command_help_exits_0(name, capsys):
     assert "usage:" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("args", [pytest.param(["-m", "cps_bench.console", "run", "--help"], marks=pytest.mark.slow),
-                                  ["-m", "cps_bench.evaluate", "--help"],
-                                  pytest.param(["-m", "cps_bench.evaluate", "-h"], marks=pytest.mark.slow)])  # fmt: skip
+@pytest.mark.parametrize("args", [pytest.param(["-m", "cps_bench.runner.console", "run", "--help"], marks=pytest.mark.slow),
+                                  ["-m", "cps_bench.runner.reevaluate", "--help"],
+                                  ["-m", "cps_bench.report", "--help"],  # the package's __main__
+                                  pytest.param(["-m", "cps_bench.runner.reevaluate", "-h"], marks=pytest.mark.slow)])  # fmt: skip
 def test_help_in_a_process_exits_0(args):
     out = subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from cps_bench.cli import precheck
-from cps_bench.config import load
-from cps_bench.detection import CALIBRATION_FILE, calibrate, calibrate_run, measured_far
+from cps_bench.config.schema import load
+from cps_bench.evaluation.detection import CALIBRATION_FILE, calibrate, calibrate_run, measured_far
+from cps_bench.runner.cli import precheck
 
 
 @pytest.mark.parametrize("kind", [pytest.param("chi2", marks=pytest.mark.slow), "cusum"])

@@ -34,11 +34,10 @@ FENCE = re.compile(r"^(\s*)(```+|~~~+)\s*([\w+-]*)")
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 MODULE_COMMANDS = {
     "cps_bench.run": "run",
-    "cps_bench.evaluate": "evaluate",
-    "cps_bench.reevaluate": "evaluate",
+    "cps_bench.runner.reevaluate": "evaluate",
     "cps_bench.report": "report",
-    "cps_bench.sync": "sync",
-    "cps_bench.ui": "ui",
+    "cps_bench.runner.sync": "sync",
+    "cps_bench.runner.ui": "ui",
 }
 
 
@@ -165,7 +164,7 @@ def test_the_site_builds_strictly_without_a_warning(site):
     assert rc == 0 and not warnings, "mkdocs build --strict:\n" + log
     # the API reference is rendered from the docstrings
     api = (out / "api" / "config" / "index.html").read_text()
-    assert "cps_bench.registry.Registry" in api and "Add <code>name</code>" in api
+    assert "cps_bench.config.registry.Registry" in api and "Add <code>name</code>" in api
     assert ":func:<code>" not in api and ":class:<code>" not in api  # roles shown as code
     # a study folder gets its index with its figures; README.md is a page
     study = (out / "paper_sweep" / "index.html").read_text()
@@ -291,7 +290,7 @@ def run_command(cmd: str, cwd: Path) -> tuple[int, str]:
     if argv[:2] == ["python", "-m"] and argv[2] in MODULE_COMMANDS:
         argv = ["cps-bench", MODULE_COMMANDS[argv[2]], *argv[3:]]
     if argv and argv[0] == "cps-bench":
-        from cps_bench.console import main
+        from cps_bench.runner.console import main
 
         buf = io.StringIO()
         old = os.getcwd()
@@ -316,7 +315,7 @@ def run_command(cmd: str, cwd: Path) -> tuple[int, str]:
 @pytest.fixture
 def registries():
     """Components a page's code registers are unregistered afterwards."""
-    from cps_bench.registry import REGISTRIES, load_all
+    from cps_bench.config.registry import REGISTRIES, load_all
     from tests.registered import unregister
 
     load_all()

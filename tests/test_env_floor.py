@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from experiments.env_floor import floor_env, floor_transformed_env
 from experiments.numpy_env import PAPER_TASK
 

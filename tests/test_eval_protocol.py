@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.config import load
+from cps_bench.agents.training import train
+from cps_bench.config.schema import load
 from cps_bench.controllers.base import RunningNorm
 from cps_bench.envs.draws import Draws
-from cps_bench.evaluate import evaluate
-from cps_bench.training import train
+from cps_bench.evaluation.evaluate import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = {
@@ -158,9 +158,9 @@ def test_evaluation_normalises_with_the_frozen_training_statistics(trained):
 _CHILD = """
 import json, sys, torch
 torch.set_num_threads(1)
-from cps_bench.training import load_policy
-from cps_bench.config import load
-from cps_bench.evaluate import evaluate
+from cps_bench.agents.training import load_policy
+from cps_bench.config.schema import load
+from cps_bench.evaluation.evaluate import evaluate
 cfg = load(json.loads(sys.argv[1]))
 policy, norm_state = load_policy(sys.argv[2], cfg)
 rows = evaluate(cfg, policy=policy, norm_state=norm_state).rows

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.scenarios import scenario_config
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
-from cps_bench.evaluate import TRAJ_FIELDS, run_scenario
-from cps_bench.scenarios import scenario_config
+from cps_bench.evaluation.evaluate import TRAJ_FIELDS, run_scenario
 
 SEED = 7
 DETECTOR = [

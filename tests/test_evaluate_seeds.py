@@ -17,10 +17,10 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from cps_bench.config import load
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.schema import load
 from cps_bench.controllers.base import controller_of
-from cps_bench.evaluate import GroupedPolicy, evaluate, evaluate_seeds
-from cps_bench.training import make_train_env
+from cps_bench.evaluation.evaluate import GroupedPolicy, evaluate, evaluate_seeds
 
 TIMING = {"step_time_max_ms", "step_time_mean_ms", "step_time_p99_ms"}
 SEEDS = [0, 2, 7]

@@ -10,9 +10,9 @@ import pytest
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import instantiate
 
-from cps_bench.config import ConfigError, compose, load
-from cps_bench.registry import REWARDS
-from cps_bench.schemas import RewardConfig
+from cps_bench.config.base import RewardConfig
+from cps_bench.config.registry import REWARDS
+from cps_bench.config.schema import ConfigError, compose, load
 from hydra_plugins.cps_bench_sweeper.grids import GridsSweeper, expand_grids
 from tests.registered import unregister
 
@@ -133,7 +133,7 @@ def test_grid_values_resolve_through_the_registry():
 
 
 def test_a_bad_grid_on_the_command_line_gets_the_one_line_error():
-    from cps_bench.cli import precheck
+    from cps_bench.runner.cli import precheck
 
     base = ["-m", "hydra/sweeper=grids", "tracking.enabled=false"]
     bad_choice = "hydra.sweeper.grids=[{controller: nosuch, algo: none}]"
@@ -149,7 +149,7 @@ def test_a_bad_grid_on_the_command_line_gets_the_one_line_error():
 
 
 def sorted_controllers() -> list[str]:
-    from cps_bench.registry import CONTROLLERS
+    from cps_bench.config.registry import CONTROLLERS
 
     return sorted(CONTROLLERS.names())
 
@@ -181,7 +181,8 @@ def test_jobs_the_precheck_composed_are_not_composed_again(monkeypatch):
     sweeper hands Hydra's own pre-launch composition only the jobs it has not seen."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
-    from cps_bench import cli, config
+    from cps_bench.config import schema as config
+    from cps_bench.runner import cli
 
     monkeypatch.setattr(config, "PRECHECKED", set())
     composed = []

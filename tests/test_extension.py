@@ -24,11 +24,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from cps_bench import report, report_claims
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
-from cps_bench.evaluate import evaluate
-from cps_bench.registry import ATTACKS, DISTURBANCES, PLANTS, REWARDS
+from cps_bench.config.registry import ATTACKS, DISTURBANCES, PLANTS, REWARDS
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
+from cps_bench.evaluation.evaluate import evaluate
+from cps_bench.report import build as report
+from cps_bench.report import claims as report_claims
 from tests.registered import unregister
 
 # the option files sit outside conf/, so each option is in the ConfigStore too (Hydra's notice)
@@ -46,8 +47,8 @@ from dataclasses import dataclass, field
 import torch
 
 from cps_bench.envs.attacks import AttackEffect
-from cps_bench.registry import ATTACKS
-from cps_bench.schemas import AttackParams, finite, value_range
+from cps_bench.config.registry import ATTACKS
+from cps_bench.config.base import AttackParams, finite, value_range
 
 
 @dataclass
@@ -93,8 +94,8 @@ from dataclasses import dataclass
 import torch
 
 from cps_bench.envs.disturbances import DisturbanceKind
-from cps_bench.registry import DISTURBANCES
-from cps_bench.schemas import check, finite
+from cps_bench.config.registry import DISTURBANCES
+from cps_bench.config.base import check, finite
 
 
 @dataclass
@@ -128,8 +129,8 @@ from dataclasses import dataclass
 
 import torch
 
-from cps_bench.registry import REWARDS
-from cps_bench.schemas import RewardConfig, check
+from cps_bench.config.registry import REWARDS
+from cps_bench.config.base import RewardConfig, check
 
 
 @dataclass
@@ -162,8 +163,8 @@ import torch
 
 from cps_bench.envs.plants import LinearModel, Plant, SIMCModel
 from cps_bench.envs.state import register_state
-from cps_bench.registry import PLANTS
-from cps_bench.schemas import PlantParams, check
+from cps_bench.config.registry import PLANTS
+from cps_bench.config.base import PlantParams, check
 
 
 @dataclass
@@ -360,8 +361,8 @@ def test_evaluation_runs_the_attack_as_a_scenario_with_the_disturbance(ext):
 
 @pytest.mark.slow  # a smoke training run (a few seconds more)
 def test_smoke_training_with_the_reward(ext, tmp_path):
+    from cps_bench.agents.training import train
     from cps_bench.envs.draws import seed_everything
-    from cps_bench.training import train
 
     _, path = ext
     over = [*TOYS, path, "controller=pid", "algo=ppo", "debug=smoke", "train.attacks=[none,ramp]"]

@@ -47,7 +47,7 @@ def one_error_line(proc: subprocess.CompletedProcess) -> str:
 
 
 def test_bad_tracking_stores_named_in_one_line(tmp_path):
-    from cps_bench.cli import prepare
+    from cps_bench.runner.cli import prepare
 
     (tmp_path / "afile").write_text("not a folder")
     cases = [
@@ -66,7 +66,7 @@ def test_bad_tracking_stores_named_in_one_line(tmp_path):
 
 
 def test_unknown_keys_and_launchers_named_in_one_line():
-    from cps_bench.cli import prepare
+    from cps_bench.runner.cli import prepare
 
     err = prepare(["+unknown_key=1"])[1]
     assert err.startswith("unknown_key=1 is not allowed: not a configuration key"), err
@@ -156,7 +156,7 @@ def _mlflow_server(tmp_path: Path, port: int) -> subprocess.Popen:
         cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         start_new_session=True,  # its own process group: stop it and its workers together
     )  # fmt: skip
-    from cps_bench.tracking import check_uri
+    from cps_bench.records.tracking import check_uri
 
     _wait_for(lambda: check_uri(f"http://127.0.0.1:{port}") is None, 120, "mlflow server")
     return server
@@ -195,7 +195,7 @@ def test_server_outage_during_sweep_then_sync(tmp_path):
         out, _ = proc.communicate(timeout=600)
         assert proc.returncode == 1, out[-3000:]
         assert "Traceback" not in out, out[-3000:]
-        assert "not logged:" in out and "python -m cps_bench.sync" in out, out[-3000:]
+        assert "not logged:" in out and "cps-bench sync" in out, out[-3000:]
         for prefix in ("0", "1"):
             state = _job_state(sweep_dir, prefix)
             assert state["status"] == "FINISHED" and state["not_logged"], state
@@ -203,7 +203,7 @@ def test_server_outage_during_sweep_then_sync(tmp_path):
         server = _mlflow_server(tmp_path, port)
         for attempt in range(2):  # idempotent
             sync = subprocess.run(
-                [sys.executable, "-m", "cps_bench.sync", str(sweep_dir)],
+                [sys.executable, "-m", "cps_bench.runner.sync", str(sweep_dir)],
                 cwd=tmp_path, env={**os.environ, **ENV}, capture_output=True, text=True,
                 timeout=300,
             )  # fmt: skip
@@ -268,7 +268,7 @@ def dead_process() -> dict[str, str]:
 def test_unwritable_output_folder_is_one_line_naming_the_key(tmp_path):
     """``hydra.run.dir`` / ``hydra.sweep.dir`` that cannot be created or written: one line
     naming the key before Hydra starts; a good folder is probed and left as it was."""
-    from cps_bench.cli import prepare
+    from cps_bench.runner.cli import prepare
 
     (tmp_path / "afile").write_text("a file, not a folder")
     _, err = prepare(["algo=none", "hydra.run.dir=/proc/forbidden"])
@@ -292,9 +292,9 @@ def test_unwritable_output_folder_is_one_line_naming_the_key(tmp_path):
 def test_outputs_larger_than_the_free_space_stop_before_work(tmp_path, monkeypatch, capsys):
     """The free-space estimate (trajectories grow with episodes x scenarios x steps): more than
     the free space stops the command, more than half of it warns."""
-    from cps_bench import storage
-    from cps_bench.cli import prepare
-    from cps_bench.config import load
+    from cps_bench.config.schema import load
+    from cps_bench.records import storage
+    from cps_bench.runner.cli import prepare
 
     need = storage.job_bytes(load(["algo=none", "eval.episodes=16"]))
     assert need > storage.job_bytes(load(["algo=none", "eval.episodes=2"]))
@@ -355,7 +355,7 @@ def test_full_disk_mid_run_keeps_the_kpis_in_one_line(tmp_path, monkeypatch, cap
     was kept, where), exit 2; eval/kpis.csv kept, no file cut mid-row, no temporary file;
     job.json FAILED; the MLflow run FAILED with every KPI and kpis.csv."""
     from cps_bench import run
-    from cps_bench.config import compose
+    from cps_bench.config.schema import compose
 
     uri = fresh_store(tmp_path)
     job = tmp_path / "job"
@@ -387,7 +387,7 @@ def test_full_disk_mid_run_keeps_the_kpis_in_one_line(tmp_path, monkeypatch, cap
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     """Atomic writes: a write that fails keeps the file as it was and removes its temporary
     (the space it took is free again); a full disk's error names the file."""
-    from cps_bench import atomic
+    from cps_bench.records import atomic
 
     path = tmp_path / "kpis.csv"
     atomic.write_text(path, "old\n")
@@ -442,13 +442,13 @@ BROKEN = {
 
 @pytest.mark.parametrize("kind", list(BROKEN))
 def test_unreadable_policy_is_one_line_without_weights_only(tmp_path, capsys, kind):
-    """``cps_bench.evaluate`` of a job whose policy.pt is damaged: one line naming the file,
+    """``cps_bench.evaluation.evaluate`` of a job whose policy.pt is damaged: one line naming the file,
     exit 2, no run created; never torch's advice to load with ``weights_only=False``."""
     import torch
     from omegaconf import OmegaConf
 
-    from cps_bench import reevaluate
-    from cps_bench.config import compose
+    from cps_bench.config.schema import compose
+    from cps_bench.runner import reevaluate
 
     job = tmp_path / "job"
     (job / ".hydra").mkdir(parents=True)
@@ -475,8 +475,9 @@ def test_unreadable_policy_is_one_line_without_weights_only(tmp_path, capsys, ki
 def test_unreadable_checkpoints_stop_before_any_run(tmp_path, capsys):
     """``train.resume=true`` with both checkpoints unreadable: one line before a run or a
     RUNNING state is written; the state a killed process left RUNNING is ended KILLED."""
-    from cps_bench import jobs, run, tracking
-    from cps_bench.config import compose
+    from cps_bench import run
+    from cps_bench.config.schema import compose
+    from cps_bench.records import jobs, tracking
 
     uri = fresh_store(tmp_path)
     job = tmp_path / "job"
@@ -504,8 +505,8 @@ def test_unreadable_checkpoints_stop_before_any_run(tmp_path, capsys):
 def test_a_dead_process_running_job_is_ended_killed_and_continued(tmp_path):
     """A job dir found RUNNING by a process that is gone: its run ended KILLED (reason tag),
     the state KILLED, the run offered for ``train.resume``; a live process's is refused."""
-    from cps_bench import jobs, tracking
-    from cps_bench.faults import Fault
+    from cps_bench.records import jobs, tracking
+    from cps_bench.records.faults import Fault
 
     uri = fresh_store(tmp_path)
     job = tmp_path / "job"
@@ -540,7 +541,7 @@ def test_resume_continues_the_same_run_and_its_metric_history(tmp_path):
     history continued, then FINISHED."""
     from mlflow.tracking import MlflowClient
 
-    from cps_bench import tracking
+    from cps_bench.records import tracking
 
     uri = fresh_store(tmp_path)
     with pytest.raises(KeyboardInterrupt), tracking.Tracker(uri, "e", "job",
@@ -699,7 +700,7 @@ def test_a_fresh_store_is_created_under_the_file_lock(tmp_path):
     store waits for it; the store then works (concurrent first use: store_race.py)."""
     import fcntl
 
-    from cps_bench import tracking
+    from cps_bench.records import tracking
 
     db = tmp_path / "mlflow.db"
     uri = f"sqlite:///{db}"
@@ -738,7 +739,7 @@ def test_two_processes_on_a_fresh_store_ten_times(tmp_path):
 def _finished_sweep(root: Path, uri: str, status: str = "FINISHED") -> Path:
     """Two finished jobs as a sweep leaves them: files, job.json and an MLflow run each
     (the KPIs as metrics and kpis.csv as an artifact); the second run ends ``status``."""
-    from cps_bench import jobs, tracking
+    from cps_bench.records import jobs, tracking
     from tests.test_report import _write_job
 
     for i, c in enumerate(("pid", "mpc")):
@@ -767,7 +768,9 @@ def _finished_sweep(root: Path, uri: str, status: str = "FINISHED") -> Path:
 def test_report_rebuilds_a_finished_job_from_its_run(tmp_path, capsys, monkeypatch):
     """A job whose kpis.csv is damaged is rebuilt from its FINISHED MLflow run: the report's
     tables are those of the intact sweep, the job listed as rebuilt, exit 0."""
-    from cps_bench import jobs, report, report_rebuild, tracking
+    from cps_bench.records import jobs, tracking
+    from cps_bench.report import build as report
+    from cps_bench.report import rebuild as report_rebuild
 
     uri = fresh_store(tmp_path)
     sweep = _finished_sweep(tmp_path / "sweep", uri)
@@ -801,7 +804,7 @@ def test_report_rebuilds_a_finished_job_from_its_run(tmp_path, capsys, monkeypat
 def test_report_names_the_missing_jobs_and_exits_non_zero(tmp_path, capsys):
     """A damaged job whose run is not FINISHED cannot be rebuilt: the report names it in one
     line and exits 2; ``--allow-missing`` accepts it (exit 0, the report of the others)."""
-    from cps_bench import report
+    from cps_bench.report import build as report
 
     uri = fresh_store(tmp_path)
     sweep = _finished_sweep(tmp_path / "sweep", uri, status="FAILED")

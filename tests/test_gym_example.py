@@ -14,9 +14,9 @@ import gymnasium
 import numpy as np
 import pytest
 
-from cps_bench.config import load
+from cps_bench.config.schema import load
 from cps_bench.envs.gym import CPSGymEnv, adapter, evaluate_agent
-from cps_bench.evaluate import evaluate
+from cps_bench.evaluation.evaluate import evaluate
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = ["eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]", "eval.timing_steps=10"]

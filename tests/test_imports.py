@@ -4,8 +4,9 @@ the configuration.
 The graph is read from the sources (``ast``): an edge for every ``import`` of a cps_bench
 module, at module level or inside a function (so no function-level import is needed to
 break a cycle), plus the package ``__init__`` modules an import runs, plus, for the cycle
-check, the registry's discovery: :mod:`cps_bench.config` imports every module of the
-registered packages when it is imported. ``TYPE_CHECKING`` blocks are left out (they never
+check. The registries' discovery imports the registered packages' modules when a registry
+is first asked for its names, not when :mod:`cps_bench.config.schema` is imported, so it
+adds no import-time edge. ``TYPE_CHECKING`` blocks are left out (they never
 run), and so are ``if __name__ == "__main__":`` blocks (they run only in the program's own
 ``__main__`` module, never in the module others import).
 
@@ -25,31 +26,29 @@ from pathlib import Path
 import pytest
 
 import cps_bench
-from cps_bench.registry import REGISTRIES
 
 ROOT = Path(cps_bench.__file__).parent
 
 # layer name -> the top-level modules and packages of cps_bench in it, lowest layer first
 # ("": the package's own __init__)
 LAYERS = {
-    "files": {"", "atomic", "csv_table", "storage", "faults", "monitor", "jobs", "tracking"},
-    "config": {"config", "registry", "schemas", "scenarios"},
+    "records": {"", "records"},
+    "config": {"config"},
     "envs": {"envs"},
-    "controllers": {"controllers", "assembly"},
-    "agents": {"agents", "training"},
-    "evaluation": {"evaluate", "kpi", "kpi_detection", "detection", "traj_summary", "plots"},
-    "report": {"report", "report_*"},
-    "runner": {"run", "sweep", "cli", "ui", "sync", "console", "progress", "seedset",
-               "reevaluate", "job_steps"},
-}  # fmt: skip
+    "controllers": {"controllers"},
+    "agents": {"agents"},
+    "evaluation": {"evaluation"},
+    "report": {"report"},
+    "runner": {"runner", "run"},
+}
 # modules whose layer is not their folder's
 PLACED = {"cps_bench.envs.gym": "evaluation"}  # the gymnasium adapter: make_env, zero_policy
 # the imports against the layers that remain, each with its reason; when one goes away the
 # test fails until it is struck here
 KNOWN_BREAKS = {
     # Config._check_oracle asks the registered plant class for a true model
-    ("cps_bench.config", "cps_bench.controllers"),
-    ("cps_bench.config", "cps_bench.controllers.oracle"),
+    ("cps_bench.config.schema", "cps_bench.controllers"),
+    ("cps_bench.config.schema", "cps_bench.controllers.oracle"),
 }
 
 
@@ -113,14 +112,11 @@ def _static_graph() -> dict[str, set[str]]:
 
 
 def _graph() -> dict[str, set[str]]:
-    graph = _static_graph()
-    for reg in REGISTRIES.values():  # config.py discovers the registered packages
-        graph["cps_bench.config"] |= {m for m in MODULES if m.startswith(reg.package + ".")}
-    return graph
+    return _static_graph()
 
 
 def layer_of(module: str) -> int:
-    """The index in :data:`LAYERS` of ``module`` (``cps_bench.report_stats`` -> report)."""
+    """The index in :data:`LAYERS` of ``module`` (``cps_bench.report.stats`` -> report)."""
     if module in PLACED:
         return list(LAYERS).index(PLACED[module])
     top = module.removeprefix("cps_bench").lstrip(".").split(".")[0]
@@ -160,8 +156,25 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_import_graph_has_no_cycle():
     graph = _graph()
     assert len(graph) > 40  # the walk found the package
-    assert "cps_bench.envs.attacks.drift" in graph["cps_bench.config"]
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+
+
+def test_the_config_discovers_the_components_when_asked_not_when_imported():
+    """Importing the configuration imports no component (so a component, the env assembly
+    or the training entry can import the configuration without a cycle); the registries
+    import their packages' modules the first time they are asked for their names."""
+    code = (
+        "import sys, cps_bench.config.schema as c\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('cps_bench.envs', "
+        "'cps_bench.controllers', 'cps_bench.agents'))))\n"
+        "print(len(c.ATTACKS.names()), 'cps_bench.envs.attacks.drift' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, after = out.stdout.splitlines()
+    assert before == "[]"
+    assert after.split()[1] == "True" and int(after.split()[0]) >= 6
 
 
 def test_every_module_has_a_layer():
@@ -183,11 +196,11 @@ def test_the_imports_point_down_the_layers():
 def test_the_layer_check_finds_an_upward_import():
     graph = _static_graph()
     graph["cps_bench.envs.channel"] |= {"cps_bench.agents.ppo"}
-    graph["cps_bench.kpi"] |= {"cps_bench.report_stats"}
-    graph["cps_bench.report"] |= {"cps_bench.evaluate"}  # downward: allowed
+    graph["cps_bench.evaluation.kpi"] |= {"cps_bench.report.stats"}
+    graph["cps_bench.report.build"] |= {"cps_bench.evaluation.evaluate"}  # downward: allowed
     assert layer_breaks(graph) - KNOWN_BREAKS == {
         ("cps_bench.envs.channel", "cps_bench.agents.ppo"),
-        ("cps_bench.kpi", "cps_bench.report_stats"),
+        ("cps_bench.evaluation.kpi", "cps_bench.report.stats"),
     }
 
 
@@ -195,17 +208,22 @@ def test_main_blocks_and_type_checking_imports_are_not_edges(tmp_path):
     src = tmp_path / "m.py"
     src.write_text(
         "from typing import TYPE_CHECKING\n"
-        "import cps_bench.kpi\n"
-        "if TYPE_CHECKING:\n    import cps_bench.report\n"
-        "def f():\n    from cps_bench import evaluate\n"
+        "import cps_bench.evaluation.kpi\n"
+        "if TYPE_CHECKING:\n    import cps_bench.report.build\n"
+        "def f():\n    from cps_bench.evaluation import evaluate\n"
         'if __name__ == "__main__":\n    from cps_bench.run import cli\n'
     )
-    assert _imports("cps_bench.m", src) == {"cps_bench", "cps_bench.kpi", "cps_bench.evaluate"}
+    assert _imports("cps_bench.m", src) == {
+        "cps_bench.evaluation",  # a package's __init__ runs on the import of its module
+        "cps_bench.evaluation.kpi",
+        "cps_bench.evaluation.evaluate",
+    }
 
 
 def test_the_cycle_check_finds_a_cycle():
     graph = _graph()
-    graph["cps_bench.schemas"] = {"cps_bench.assembly"}  # assembly -> config -> schemas
+    # assembly -> config.schema -> config.base, and back
+    graph["cps_bench.config.base"] = {"cps_bench.controllers.assembly"}
     cycle = _cycle(graph)
     assert cycle is not None and cycle[0] == cycle[-1]
 
@@ -213,14 +231,14 @@ def test_the_cycle_check_finds_a_cycle():
 @pytest.mark.slow  # three fresh interpreters importing torch
 @pytest.mark.parametrize(
     "module",
-    ["cps_bench.envs.attacks.drift", "cps_bench.agents.ppo", "cps_bench.report_plots"],
+    ["cps_bench.envs.attacks.drift", "cps_bench.agents.ppo", "cps_bench.report.plots"],
 )
 def test_a_component_imports_first_in_a_fresh_interpreter(module):
     out = subprocess.run(
         [
             sys.executable,
             "-c",
-            f"import {module}; import cps_bench.config as c; print(len(c.ATTACKS.names()))",
+            f"import {module}; import cps_bench.config.schema as c; print(len(c.ATTACKS.names()))",
         ],
         capture_output=True,
         text=True,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from cps_bench import kpi
-from cps_bench.kpi import Windows
+from cps_bench.evaluation import kpi
+from cps_bench.evaluation.kpi import Windows
 
 # Layout A: N=20, Ts=0.5, attack 0.4..0.6, pre 2 s, post delay 1 s
 #   k_a=8, k_b=12, pre=[4, 8), post=[14, 20)

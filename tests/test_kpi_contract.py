@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cps_bench import kpi
+from cps_bench.evaluation import kpi
 
 
 def _msg(fn, *args, **kwargs) -> str:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cps_bench.kpi_detection import detection_kpis, mean_rows, no_detector, onsets
+from cps_bench.evaluation.kpi_detection import detection_kpis, mean_rows, no_detector, onsets
 
 
 def _b(rows):

@@ -7,7 +7,7 @@ import time
 import psutil
 import pytest
 
-from cps_bench.monitor import CPUMonitor
+from cps_bench.records.monitor import CPUMonitor
 
 NCORES = psutil.cpu_count() or 1
 

@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from cps_bench.assembly import open_loop_env
-from cps_bench.config import ConfigError, load
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import open_loop_env
 from cps_bench.controllers.koopman_wrapper import collect_id_data
 
 # (overrides, key, the value as the user gave it, a phrase of what is allowed)

@@ -8,10 +8,10 @@ import csv
 import numpy as np
 import pytest
 
-from cps_bench import kpi, kpi_detection
-from cps_bench.config import load
-from cps_bench.detection import ROC_COLUMNS
-from cps_bench.evaluate import (
+from cps_bench.config.schema import load
+from cps_bench.evaluation import kpi, kpi_detection
+from cps_bench.evaluation.detection import ROC_COLUMNS
+from cps_bench.evaluation.evaluate import (
     CSV_COLUMNS,
     EvalResult,
     ScenarioResult,

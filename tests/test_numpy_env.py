@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from experiments.numpy_env import PAPER_TASK, CPSKernel, NumpyRLPIDEnv, make_vec_env
 from tests.oracle import ScriptedDraws, make_streams
 

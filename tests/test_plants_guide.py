@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
+from cps_bench.agents.training import train
+from cps_bench.config.registry import PLANTS
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
-from cps_bench.evaluate import evaluate
-from cps_bench.registry import PLANTS
-from cps_bench.training import train
+from cps_bench.evaluation.evaluate import evaluate
 from tests.registered import unregister
 
 # the yaml sits outside conf/, so the option is in the ConfigStore too (Hydra's notice of it)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from cps_bench import plots
-from cps_bench.config import compose, to_object
-from cps_bench.evaluate import evaluate
+from cps_bench.config.schema import compose, to_object
+from cps_bench.evaluation import plots
+from cps_bench.evaluation.evaluate import evaluate
 
 
 @pytest.fixture(scope="module")

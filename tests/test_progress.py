@@ -9,7 +9,8 @@ import time
 
 import pytest
 
-from cps_bench import jobs, progress, tracking
+from cps_bench.records import jobs, tracking
+from cps_bench.runner import progress
 
 
 def _job(sweep, name, **state):

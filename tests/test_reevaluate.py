@@ -1,4 +1,4 @@
-"""Evaluate-only runs (``python -m cps_bench.evaluate <job dir> [overrides]``)."""
+"""Evaluate-only runs (``cps-bench evaluate <job dir> [overrides]``)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,10 @@ import pytest
 import yaml
 from omegaconf import OmegaConf
 
-from cps_bench import reevaluate, run
-from cps_bench.config import compose
-from cps_bench.jobs import read_state
+from cps_bench import run
+from cps_bench.config.schema import compose
+from cps_bench.records.jobs import read_state
+from cps_bench.runner import reevaluate
 from tests.stores import fresh_store
 
 REPO = Path(__file__).resolve().parents[1]
@@ -145,7 +146,7 @@ def test_bad_input_is_one_line(jobs, tmp_path, capsys):
 def test_module_entry_point(tmp_path):
     env = {**os.environ, "CI": "true"}
     proc = subprocess.run(
-        [sys.executable, "-m", "cps_bench.evaluate", str(tmp_path)],
+        [sys.executable, "-m", "cps_bench.runner.reevaluate", str(tmp_path)],
         cwd=tmp_path,
         env=env,
         capture_output=True,

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench import report
-from cps_bench import report_plots as rp
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
+from cps_bench.config.base import AttackParams, RewardConfig, check
+from cps_bench.config.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, choices
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.attacks import AttackEffect
-from cps_bench.evaluate import evaluate, write_csvs
-from cps_bench.registry import ALGOS, ATTACKS, CONTROLLERS, REWARDS, choices
-from cps_bench.schemas import AttackParams, RewardConfig, check
+from cps_bench.evaluation.evaluate import evaluate, write_csvs
+from cps_bench.report import build as report
+from cps_bench.report import plots as rp
 from tests.registered import unregister
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import report
-from cps_bench import report_plots as rp
+from cps_bench.report import build as report
+from cps_bench.report import plots as rp
 from tests.stores import fresh_store
 
 CONTROLLERS, ALGOS, REWARDS, SEEDS = (
@@ -384,7 +384,7 @@ def test_cli(tmp_path, capsys):
 def test_logs_to_parent_run(tmp_path):
     from mlflow.tracking import MlflowClient
 
-    from cps_bench import tracking
+    from cps_bench.records import tracking
 
     uri = fresh_store(tmp_path)
     parent = tracking.start_parent(uri, "exp-report", "sweep")
@@ -401,8 +401,11 @@ def test_logs_to_parent_run(tmp_path):
 
 
 def test_tables_round_to_three_significant_digits():
-    from cps_bench import report, report_claims, report_detection, report_paired
-    from cps_bench.report_stats import sig3
+    from cps_bench.report import build as report
+    from cps_bench.report import claims as report_claims
+    from cps_bench.report import detection as report_detection
+    from cps_bench.report import paired as report_paired
+    from cps_bench.report.stats import sig3
 
     assert [sig3(0.04051234), sig3(0.005061), sig3(12345.0), sig3(-0.5, sign=True)] == [
         "0.0405",

@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import report, report_claims, report_paired
+from cps_bench.report import build as report
+from cps_bench.report import claims as report_claims
+from cps_bench.report import paired as report_paired
 
 SEEDS = (0, 1, 2, 3, 4)
 PATTERN = np.array([1.0, -1.0, 0.5, -0.5, 0.0])  # zero-mean seed effect

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from cps_bench import report, report_detection
-from cps_bench.detection import ROC_COLUMNS, ROC_FACTORS
+from cps_bench.evaluation.detection import ROC_COLUMNS, ROC_FACTORS
+from cps_bench.report import build as report
+from cps_bench.report import detection as report_detection
 
 SCEN = ("none", "drift", "fdi")
 # MSE per (controller, detector) and seed; the detector run is paired with its twin

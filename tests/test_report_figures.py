@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import report
-from cps_bench import report_plots as rp
-from cps_bench.report_stats import relative_to
+from cps_bench.report import build as report
+from cps_bench.report import plots as rp
+from cps_bench.report.stats import relative_to
 
 SEEDS = (0, 1, 2)
 IN_DIST = ("none", "dos", "fdi")

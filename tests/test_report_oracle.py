@@ -1,4 +1,4 @@
-"""The report's gap to the oracle: paired per seed, per scenario (cps_bench/report_oracle.py)."""
+"""The report's gap to the oracle: paired per seed, per scenario (cps_bench/report/oracle.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from cps_bench import report, report_oracle
+from cps_bench.report import build as report
+from cps_bench.report import oracle as report_oracle
 
 SCEN = ("none", "fdi", "all")
 SEEDS = (0, 1, 2)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import report
+from cps_bench.report import build as report
 
 HEADER = "scenario,episode,k,t,r,y,y_meas,u,tau,attack,k_a,k_b,kp,ki,kd,w_y,w_du,alarm,det_stat"
 

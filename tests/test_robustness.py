@@ -12,11 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import report, report_robustness, scenarios
-from cps_bench.cli import precheck
-from cps_bench.config import ConfigError, load
-from cps_bench.evaluate import evaluate, evaluate_seeds, run_scenario, write_kpis
-from cps_bench.report_robustness import doubling_magnitude
+from cps_bench.config import scenarios
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.evaluation.evaluate import evaluate, evaluate_seeds, run_scenario, write_kpis
+from cps_bench.report import build as report
+from cps_bench.report import robustness as report_robustness
+from cps_bench.report.robustness import doubling_magnitude
+from cps_bench.runner.cli import precheck
 
 TIMING = {"step_time_max_ms", "step_time_mean_ms", "step_time_p99_ms", "cpu_pct"}
 CHEAP = [

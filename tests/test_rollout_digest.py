@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from experiments.rollout_digest import compare, digest
 
 

@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cps_bench import kpi, scenarios
-from cps_bench.cli import expand, precheck, split_args
-from cps_bench.evaluate import CSV_COLUMNS as KPI_COLUMNS
+from cps_bench.config import scenarios
+from cps_bench.evaluation import kpi
+from cps_bench.evaluation.evaluate import CSV_COLUMNS as KPI_COLUMNS
+from cps_bench.runner.cli import expand, precheck, split_args
 from tests.stores import fresh_store
 
 REPO = Path(__file__).resolve().parents[1]

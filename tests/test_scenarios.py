@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench import kpi, scenarios
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load, trained_attacks
+from cps_bench.agents.training import make_train_env
+from cps_bench.config import scenarios
+from cps_bench.config.schema import ConfigError, load, trained_attacks
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.attacks import Attack
-from cps_bench.evaluate import evaluate, run_scenario, write_csvs
-from cps_bench.training import make_train_env
+from cps_bench.evaluation import kpi
+from cps_bench.evaluation.evaluate import evaluate, run_scenario, write_csvs
 
 
 def _attack(env) -> Attack:

@@ -10,11 +10,13 @@ import pytest
 import yaml
 from omegaconf import OmegaConf
 
-from cps_bench import jobs, run, seedset
-from cps_bench.config import ConfigError, compose, to_object
-from cps_bench.registry import seed_label
-from cps_bench.report import find_job_dirs, load_job
-from cps_bench.sweep import job_dirs
+from cps_bench import run
+from cps_bench.config.registry import seed_label
+from cps_bench.config.schema import ConfigError, compose, to_object
+from cps_bench.records import jobs
+from cps_bench.report.build import find_job_dirs, load_job
+from cps_bench.runner import seedset
+from cps_bench.runner.sweep import job_dirs
 from tests.stores import fresh_store
 from tests.test_reevaluate import _differing, _kpis
 
@@ -167,7 +169,7 @@ def ppo_set(tmp_path_factory):
 
 def test_a_trained_seed_evaluates_again_from_its_policy_pt(ppo_set):
     """Each seed's ``policy.pt`` and norm, evaluated anew, give its KPIs bit for bit."""
-    from cps_bench import reevaluate
+    from cps_bench.runner import reevaluate
 
     root, uri, the_set = ppo_set
     for s in (0, 2):

@@ -241,7 +241,7 @@ def test_smoke_card_sweep(tmp_path):
         "kpis.md",
     ):
         assert (report / name).is_file(), name
-    from cps_bench.report import build_report
+    from cps_bench.report.build import build_report
 
     result = build_report(tmp_path / "sweep", tmp_path / "report_again")
     assert {k: v.n_polygons for k, v in result.radars.items()} == {"pid_ppo": 4, "pid_ddpg": 4}

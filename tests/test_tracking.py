@@ -9,8 +9,9 @@ import omegaconf
 import pytest
 from mlflow.tracking import MlflowClient
 
-from cps_bench import tracking
-from cps_bench.tracking import Tracker
+import cps_bench
+from cps_bench.records import tracking
+from cps_bench.records.tracking import Tracker
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_limits_match_mlflow():
 
 def test_default_uri():
     uri = tracking.default_uri()
-    root = Path(tracking.__file__).resolve().parents[1]
+    root = Path(cps_bench.__file__).resolve().parents[1]  # the checkout holding the package
     assert uri == f"sqlite:///{root}/mlruns/mlflow.db"
     assert uri.startswith("sqlite:////")  # absolute path
     assert (root / "mlruns").is_dir()
@@ -128,7 +129,7 @@ def test_exception_marks_failed_and_reraises(store):
     """MLflow's lifecycle: an exception FAILED, a signal (Ctrl-C, SIGTERM) KILLED."""
     from mlflow.tracking import MlflowClient
 
-    from cps_bench.faults import Interrupted
+    from cps_bench.records.faults import Interrupted
 
     uri, _ = store
     with pytest.raises(RuntimeError, match="boom"), Tracker(uri, "exp-a", "bad") as tr:
@@ -230,7 +231,7 @@ def test_log_to_run(store, tmp_path):
 
 def test_end_orphans(store):
     uri, _ = store
-    from cps_bench import jobs
+    from cps_bench.records import jobs
 
     me = jobs.process_identity()
     dead = {**me, "pid": "999999", "pid_started": "1.0"}

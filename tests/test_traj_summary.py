@@ -8,8 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from cps_bench import report, sync, traj_summary
-from cps_bench.evaluate import EvalResult, ScenarioResult, write_csvs
+from cps_bench.evaluation import traj_summary
+from cps_bench.evaluation.evaluate import EvalResult, ScenarioResult, write_csvs
+from cps_bench.report import build as report
+from cps_bench.runner import sync
 
 E, N, TS = 3, 40, 0.1
 

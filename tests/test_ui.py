@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cps_bench import ui
+from cps_bench.runner import ui
 from tests.stores import fresh_store
 from tests.test_faults import _stop, _wait_for
 from tests.test_sweep import _free_port, runs_by_status, sweep
@@ -91,7 +91,7 @@ def test_browser_shows_job_runs_and_kpi_columns_in_order(ui_sweep):
     tmp_path, uri = ui_sweep
     port = _free_port()
     out = subprocess.run(
-        [sys.executable, "-m", "cps_bench.ui", "--uri", uri, "--port", str(port), "--no-serve"],
+        [sys.executable, "-m", "cps_bench.runner.ui", "--uri", uri, "--port", str(port), "--no-serve"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
@@ -108,7 +108,7 @@ def test_browser_shows_job_runs_and_kpi_columns_in_order(ui_sweep):
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     try:
-        from cps_bench.tracking import check_uri
+        from cps_bench.records.tracking import check_uri
 
         _wait_for(lambda: check_uri(f"http://127.0.0.1:{port}") is None, 120, "mlflow ui")
         page = subprocess.run(

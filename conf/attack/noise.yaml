@@ -1,5 +1,5 @@
 # attack=noise: the attack type of a single run (cps_bench/envs/attacks/noise.py; parameters and
-# defaults in the schemas there and in cps_bench/config.py AttackConfig, model in docs/model.md).
+# defaults in the schemas there and in cps_bench/config/schema.py AttackConfig, model in docs/model.md).
 defaults:
   - attack_schema
   - _self_

@@ -20,11 +20,11 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
 
-from cps_bench import atomic
-from cps_bench.schemas import ConfigError
+from cps_bench.config.base import ConfigError
+from cps_bench.records import atomic
 
 if TYPE_CHECKING:
-    from cps_bench.config import Config
+    from cps_bench.config.schema import Config
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -45,12 +45,12 @@ class TrainResult:
         curves: ``"train/<name>" -> [(frames, value)]``.
         policy_path: where ``policy.pt`` was written.
         train_cpu_s: CPU seconds of the training phase, set by
-            :func:`cps_bench.training.train_seeds` (the set's divided by the number of
-            seeds); None from :func:`cps_bench.training.train` (the caller measures it).
-        batched_policy: from :func:`cps_bench.training.train_seeds`, the deterministic
+            :func:`cps_bench.agents.training.train_seeds` (the set's divided by the number of
+            seeds); None from :func:`cps_bench.agents.training.train` (the caller measures it).
+        batched_policy: from :func:`cps_bench.agents.training.train_seeds`, the deterministic
             policy of every seed of the set at once (the same module on each result): reads
             a group-major ``"observation"`` ``[S*E, d]`` (group ``k`` = seed ``k``),
-            writes ``"action"``; None from :func:`cps_bench.training.train`.
+            writes ``"action"``; None from :func:`cps_bench.agents.training.train`.
         resumed_from: the frame a resumed run continued from (None: not resumed).
         prior_cpu_s: CPU seconds of the segments before the checkpoint resumed from (a
             caller measuring ``train_cpu_s`` itself adds them).
@@ -279,7 +279,7 @@ class Curves:
     """``"train/<name>" -> [(frames, value)]``, pushed to a tracker in batches.
 
     Args:
-        tracker: a :class:`cps_bench.tracking.Tracker` or None.
+        tracker: a :class:`cps_bench.records.tracking.Tracker` or None.
         curves: points to start from (a resumed run).
     """
 

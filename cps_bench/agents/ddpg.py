@@ -43,8 +43,7 @@ from cps_bench.agents.privileged import (
     critic_in_keys,
     time_limit_terminal,
 )
-from cps_bench.registry import ALGOS
-from cps_bench.schemas import (
+from cps_bench.config.base import (
     CRITICS,
     CollectorAlgoConfig,
     check,
@@ -53,9 +52,10 @@ from cps_bench.schemas import (
     positive,
     unit,
 )
+from cps_bench.config.registry import ALGOS
 
 if TYPE_CHECKING:
-    from cps_bench.config import Config
+    from cps_bench.config.schema import Config
 
 
 @dataclass

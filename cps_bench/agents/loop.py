@@ -62,10 +62,10 @@ from cps_bench.agents.common import (
 from cps_bench.agents.stacked import STACKED, build_single, group_norm_states
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.draws import seed_everything
-from cps_bench.monitor import CPUMonitor
+from cps_bench.records.monitor import CPUMonitor
 
 if TYPE_CHECKING:
-    from cps_bench.config import Config
+    from cps_bench.config.schema import Config
 
 CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_FORMAT = 2  # 1: no env / collector / RNG state (resume was not bit-identical)
@@ -311,7 +311,7 @@ def train_loop(
         algorithm: the registered :class:`Algorithm` subclass of ``cfg.algo``.
         job_dir: output folder.
         make_env: ``make_env()`` builds the training env.
-        tracker: optional :class:`cps_bench.tracking.Tracker` for the ``train/*`` curves
+        tracker: optional :class:`cps_bench.records.tracking.Tracker` for the ``train/*`` curves
             (logged at each checkpoint and at the end).
     """
     job_dir = Path(job_dir)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from cps_bench.registry import ALGOS
-from cps_bench.schemas import AlgoConfig
+from cps_bench.config.base import AlgoConfig
+from cps_bench.config.registry import ALGOS
 
 
 @dataclass

@@ -39,8 +39,7 @@ from torchrl.objectives.value import GAE
 from cps_bench.agents.common import BoxMap, deterministic_policy, end_at_time_limit, make_mlp
 from cps_bench.agents.loop import Algorithm
 from cps_bench.agents.privileged import critic_in_dim, critic_in_keys, time_limit_terminal
-from cps_bench.registry import ALGOS
-from cps_bench.schemas import (
+from cps_bench.config.base import (
     CRITICS,
     CollectorAlgoConfig,
     check,
@@ -49,9 +48,10 @@ from cps_bench.schemas import (
     positive,
     unit,
 )
+from cps_bench.config.registry import ALGOS
 
 if TYPE_CHECKING:
-    from cps_bench.config import Config
+    from cps_bench.config.schema import Config
 
 
 @dataclass

@@ -36,7 +36,7 @@ from cps_bench.envs.draws import seed_everything
 
 if TYPE_CHECKING:
     from cps_bench.agents.loop import Algorithm
-    from cps_bench.config import Config
+    from cps_bench.config.schema import Config
 
 STACKED: dict[str, type[StackedAlgorithm]] = {}
 

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDictBase
 
+from cps_bench.config.base import ControllerConfig, check, warn_once
+from cps_bench.config.registry import CONTROLLERS
 from cps_bench.controllers.adaptive import BatchedRLS, pole_placement_pi
 from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.state import register_state
-from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, check, warn_once
 
 
 @dataclass
@@ -110,8 +110,8 @@ class AdaptiveWrapper(ControllerWrapper):
         dtype: floating dtype.
 
     Examples:
-        >>> from cps_bench.config import load
-        >>> from cps_bench.assembly import make_env
+        >>> from cps_bench.config.schema import load
+        >>> from cps_bench.controllers.assembly import make_env
         >>> env = make_env(load(["controller=adaptive", "channel=ideal"]), 2)
         >>> env.rollout(50)["next", "controller", "params"].shape
         torch.Size([2, 50, 3])

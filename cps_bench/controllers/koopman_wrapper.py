@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from cps_bench.config.base import ControllerConfig, check, warn_once
+from cps_bench.config.registry import CONTROLLERS
 from cps_bench.controllers.base import BuildContext, ControllerWrapper
 from cps_bench.controllers.koopman import (
     Y_RANGE,
@@ -28,8 +30,6 @@ from cps_bench.controllers.mpc import MPCControllerConfig, solve_mpc
 from cps_bench.controllers.mpc_qp import MPCQP
 from cps_bench.envs.plants import nominal_gain
 from cps_bench.envs.state import register_state
-from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, check, warn_once
 
 
 @dataclass
@@ -187,8 +187,8 @@ class KoopmanWrapper(ControllerWrapper):
         dtype: floating dtype.
 
     Examples:
-        >>> from cps_bench.config import load
-        >>> from cps_bench.assembly import make_env
+        >>> from cps_bench.config.schema import load
+        >>> from cps_bench.controllers.assembly import make_env
         >>> env = make_env(load(["controller=koopman", "controller.id_steps=400"]), 2)
         >>> env.rollout(20)["next", "controller", "u"].shape
         torch.Size([2, 20])

@@ -8,13 +8,13 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from cps_bench.config.base import ControllerConfig, box, check, one_of
+from cps_bench.config.registry import CONTROLLERS
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
 from cps_bench.controllers.estimator import KalmanFilter
 from cps_bench.controllers.mpc_qp import MPCQP
 from cps_bench.envs.plants import LinearModel
 from cps_bench.envs.state import register_state
-from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, box, check, one_of
 
 
 @dataclass

@@ -7,11 +7,11 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDictBase
 
+from cps_bench.config.base import ControllerConfig, box, check
+from cps_bench.config.registry import CONTROLLERS
 from cps_bench.controllers.base import ControllerWrapper, tunable_from_config
 from cps_bench.envs.plants import LinearModel, SIMCModel, simc_model
 from cps_bench.envs.state import register_state
-from cps_bench.registry import CONTROLLERS
-from cps_bench.schemas import ControllerConfig, box, check
 
 
 def pid_law(

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cps_bench.scenarios import training_config
+from cps_bench.config.scenarios import training_config
 
 TUNINGS_SEARCHED = ("tuned", "clock")
 

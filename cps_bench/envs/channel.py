@@ -7,7 +7,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from cps_bench.config import ChannelConfig
+from cps_bench.config.schema import ChannelConfig
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad, partial_reset, register_state
 

@@ -46,7 +46,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
-from cps_bench.config import DetectorConfig
+from cps_bench.config.schema import DetectorConfig
 from cps_bench.envs.isolation import ACTUATOR, isolate_step, isolation_state
 from cps_bench.envs.plants.lpv import PlantConfig
 from cps_bench.envs.state import FreshOnLoad, reset_mask
@@ -100,7 +100,7 @@ def alarm_step(
     on, a step with ``|z| < clear`` is consistent; ``hold`` consistent steps in a row
     clear it, and the statistic restarts from 0. ``st`` (from :func:`stat_state`) is
     updated (its tensors replaced). Shared by the transform and the offline threshold
-    sweeps (:mod:`cps_bench.detection`), where tensors carry a leading threshold axis.
+    sweeps (:mod:`cps_bench.evaluation.detection`), where tensors carry a leading threshold axis.
     """
     if kind == "cusum":
         g_pos = (st["g_pos"] + z - drift).clamp(min=0.0)
@@ -235,7 +235,7 @@ class Detector(FreshOnLoad, Transform):
         if not (h > 0 and sig > 0):
             raise ValueError(
                 f"detector.threshold={h} / detector.sigma={sig} must be > 0: "
-                "calibrate them first (cps_bench.detection.calibrate)"
+                "calibrate them first (cps_bench.evaluation.detection.calibrate)"
             )
         if cfg.name not in ("chi2", "cusum"):
             raise ValueError(f"detector.name={cfg.name!r} is not allowed: one of chi2, cusum")

@@ -23,13 +23,13 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from cps_bench.assembly import make_env
-from cps_bench.config import Config, load
+from cps_bench.config.scenarios import training_config
+from cps_bench.config.schema import Config, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
-from cps_bench.scenarios import training_config
 
 if TYPE_CHECKING:
-    from cps_bench.evaluate import EvalResult
+    from cps_bench.evaluation.evaluate import EvalResult
 
 ENV_IDS = {"cps_bench/RLPID-v0": "pid", "cps_bench/RLMPC-v0": "mpc"}
 INTERFACES = ("v1", "v0")
@@ -44,7 +44,7 @@ def fixed_norm_state(cfg: Config, attacks: list[str]) -> dict[str, torch.Tensor]
     :data:`CALIB_EPISODES` episodes of ``training_config(cfg)`` (the training attack mix and
     magnitudes) at the zero action, generator seeded :data:`CALIB_SEED`; cached per config.
     """
-    from cps_bench.evaluate import zero_policy
+    from cps_bench.evaluation.evaluate import zero_policy
 
     key = repr((replace(cfg, seed=0), sorted(attacks)))
     if key not in _NORM_CACHE:
@@ -72,7 +72,7 @@ class CPSGymEnv(gymnasium.Env):
       :data:`CALIB_EPISODES` episodes of the fixed controller (zero action) of the training
       distribution with the generator seeded :data:`CALIB_SEED`, then frozen, so every
       instance of a config, in training and in evaluation, maps a state to the same
-      observation (:meth:`norm_state` is what :func:`cps_bench.evaluate.evaluate` needs).
+      observation (:meth:`norm_state` is what :func:`cps_bench.evaluation.evaluate.evaluate` needs).
       With ``controller.obs_clock=true`` the episode **terminates** after ``episode.steps``
       steps: the observation holds the time ``s_k = k/N``, so the horizon is part of the
       task (the last step does not bootstrap). Without the clock (the default) the agent
@@ -91,7 +91,7 @@ class CPSGymEnv(gymnasium.Env):
         interface: ``v1`` | ``v0``.
 
     Example:
-        >>> from cps_bench.config import load
+        >>> from cps_bench.config.schema import load
         >>> env = CPSGymEnv(load(["controller=pid", "controller.obs=paper"]))
         >>> obs, info = env.reset(seed=0)
         >>> obs.shape, env.action_space.shape
@@ -170,7 +170,7 @@ class CPSGymEnv(gymnasium.Env):
         return {k: v.clone() for k, v in self.wrapper.norm.state_dict().items()}
 
     def torchrl_policy(self, predict: Callable[[np.ndarray], np.ndarray]):
-        """A policy for :func:`cps_bench.evaluate.evaluate` from ``predict(obs) -> action``.
+        """A policy for :func:`cps_bench.evaluation.evaluate.evaluate` from ``predict(obs) -> action``.
 
         On an env from ``gymnasium.make``: ``env.unwrapped.torchrl_policy(predict)`` (or
         :func:`evaluate_agent`, which does it all).
@@ -249,7 +249,7 @@ def evaluate_agent(
     episodes: int | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> EvalResult:
-    """Score an agent trained on ``env`` with :func:`cps_bench.evaluate.evaluate`.
+    """Score an agent trained on ``env`` with :func:`cps_bench.evaluation.evaluate.evaluate`.
 
     The evaluation suite (``eval.scenarios`` and ``eval.heldout``, the evaluation seeds, the
     same draws as every controller of the project) on ``predict`` through the adapter's
@@ -268,7 +268,7 @@ def evaluate_agent(
         episodes: ``eval.episodes`` instead of the config's.
         progress: a callable for one line per scenario (default: silent).
     """
-    from cps_bench.evaluate import evaluate
+    from cps_bench.evaluation.evaluate import evaluate
 
     base = adapter(env)
     cfg = base.cfg if cfg is None else cfg

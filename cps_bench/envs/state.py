@@ -2,7 +2,7 @@
 
 Every component (plant, channel, attack, detector, controller wrapper, reward) keeps the
 state that lives across steps in registered buffers, so ``env.state_dict()`` holds the
-whole state of an environment built by :func:`cps_bench.assembly.make_env` (including its
+whole state of an environment built by :func:`cps_bench.controllers.assembly.make_env` (including its
 random generator) and ``env.load_state_dict()`` puts it back: a second environment loaded
 with the state of the first continues with identical tensordicts.
 
@@ -115,7 +115,7 @@ class CPSEnv(TransformedEnv):
     """
 
     # (channel, attack, controller wrapper, reward) when the chain is the standard one and
-    # the step may skip TorchRL's transform machinery (set by ``cps_bench.assembly``)
+    # the step may skip TorchRL's transform machinery (set by ``cps_bench.controllers.assembly``)
     fast_chain: tuple | None = None
     # False turns every shortcut off (on an env, or on the class for every env): the fast
     # step, FastStepMDP and the kept batch_size and device; TorchRL's own step, e.g. to

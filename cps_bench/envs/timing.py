@@ -14,9 +14,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from cps_bench.config.base import TIMINGS, attack_window
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad
-from cps_bench.schemas import TIMINGS, attack_window
 
 
 class AttackTiming(FreshOnLoad, nn.Module):

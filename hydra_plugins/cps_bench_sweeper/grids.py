@@ -11,7 +11,7 @@ A grid value may name the registry's options instead of listing them:
 ``reward: ${cps_bench.choices:reward}`` is every registered reward,
 ``controller: ${cps_bench.choices:controller,tunable}`` every controller with learnable
 parameters, ``algo: ${cps_bench.choices:algo,trains}`` every training algorithm
-(:func:`cps_bench.registry.choices`). Loading this plugin registers that resolver, so
+(:func:`cps_bench.config.registry.choices`). Loading this plugin registers that resolver, so
 Hydra resolves the values when it instantiates the sweeper whatever the task function;
 :func:`expand_grids` resolves what is still unresolved (plain dicts, nodes composed
 elsewhere) before it expands a grid, so a component registered at run time joins the sweep.
@@ -32,8 +32,8 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
-from cps_bench import registry  # noqa: F401  (registers the cps_bench.choices resolver)
-from cps_bench.schemas import ConfigError
+from cps_bench.config import registry  # noqa: F401  (registers the cps_bench.choices resolver)
+from cps_bench.config.base import ConfigError
 
 
 @dataclass
@@ -128,11 +128,11 @@ class GridsSweeper(BasicSweeper):
     def validate_batch_is_legal(self, batch) -> None:
         """Hydra composes every job of a batch before launching it; the jobs that
         ``python -m cps_bench.run`` composed and checked already in this process
-        (:data:`cps_bench.config.PRECHECKED`) are not composed again (0.23 s a job: 5 s of
-        the paper study's start-up). The set is read from :mod:`cps_bench.config`, not from
+        (:data:`cps_bench.config.schema.PRECHECKED`) are not composed again (0.23 s a job: 5 s of
+        the paper study's start-up). The set is read from :mod:`cps_bench.config.schema`, not from
         this module: Hydra runs its plugin modules outside ``sys.modules``, so the sweeper
         Hydra launches is not this module's copy."""
-        from cps_bench.config import PRECHECKED
+        from cps_bench.config.schema import PRECHECKED
 
         rest = [job for job in batch if tuple(job) not in PRECHECKED]
         self.validated = len(rest)  # what this batch composed (tests)

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from cps_bench.config import load
+from cps_bench.agents.training import train
+from cps_bench.config.schema import load
 from cps_bench.envs.draws import seed_everything
-from cps_bench.training import train
 
 
 def _train(compile_: bool):

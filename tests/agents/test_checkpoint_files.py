@@ -17,7 +17,7 @@ from cps_bench.agents.common import (
     load_checkpoint,
     previous_checkpoint,
 )
-from cps_bench.config import load
+from cps_bench.config.schema import load
 
 REPO = Path(__file__).resolve().parents[2]
 

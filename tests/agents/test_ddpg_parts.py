@@ -11,8 +11,8 @@ from torchrl.objectives import SoftUpdate
 
 from cps_bench.agents import ddpg as D
 from cps_bench.agents.privileged import N_PRIVILEGED
-from cps_bench.config import load
-from cps_bench.training import make_train_env
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.schema import load
 
 
 @pytest.fixture(scope="module")

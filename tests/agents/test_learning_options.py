@@ -8,10 +8,10 @@ import torch
 from cps_bench.agents.ddpg import buffer_keys, make_ddpg_models, make_replay_buffer, sample_batch
 from cps_bench.agents.ppo import make_ppo_models
 from cps_bench.agents.privileged import PRIVILEGED_KEY
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
-from cps_bench.training import make_train_env
 
 
 def _cfg(algo: str, *extra: str):
@@ -110,7 +110,7 @@ def test_ddpg_stored_keeps_the_collected_observation():
 def test_ddpg_frozen_norm_stops_after_warmup_and_policy_pt_has_no_critic_path(tmp_path):
     from tensordict import TensorDict
 
-    from cps_bench.training import load_policy, train
+    from cps_bench.agents.training import load_policy, train
 
     cfg = _cfg("ddpg", "algo.obs_norm=frozen", "algo.warmup_frames=960", "algo.critic=privileged")
     res = train(cfg, job_dir=tmp_path)

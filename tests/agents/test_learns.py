@@ -7,7 +7,7 @@ observation and reward, a critic on the actor's observation): with the project's
 defaults (residual gains, extended observation, tracking-cost reward, privileged critic)
 this budget gives only 0.90-0.93 of the fixed MSE for PPO (seeds 0-3), too close to any
 margin. The trained deterministic policy and the zero action (= the fixed PID it
-starts from) are scored by :func:`cps_bench.evaluate.evaluate` on the same 16 evaluation
+starts from) are scored by :func:`cps_bench.evaluation.evaluate.evaluate` on the same 16 evaluation
 episodes (evaluation seeds); the test asks for at least 10 % lower MSE of the true error.
 
 Why 10 % is a safe margin: with this budget, seeds 0-5 gave trained/fixed MSE ratios of
@@ -25,9 +25,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.config import load
-from cps_bench.evaluate import evaluate
-from cps_bench.training import load_policy, train
+from cps_bench.agents.training import load_policy, train
+from cps_bench.config.schema import load
+from cps_bench.evaluation.evaluate import evaluate
 
 MARGIN = 0.9  # trained MSE must be below MARGIN x the fixed controller's MSE
 

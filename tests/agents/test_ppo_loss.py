@@ -13,8 +13,8 @@ from torchrl.modules import TanhNormal
 from torchrl.objectives import ClipPPOLoss
 
 from cps_bench.agents.ppo import LATENT_KEY, make_loss, make_policy, make_ppo_models
-from cps_bench.config import load
-from cps_bench.training import make_train_env
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.schema import load
 
 
 @pytest.fixture(scope="module")

@@ -11,9 +11,9 @@ import torch
 
 from cps_bench.agents import loop
 from cps_bench.agents.common import CheckpointError, atomic_save
-from cps_bench.config import load
-from cps_bench.evaluate import evaluate
-from cps_bench.training import load_policy, train
+from cps_bench.agents.training import load_policy, train
+from cps_bench.config.schema import load
+from cps_bench.evaluation.evaluate import evaluate
 from tests.pins.make_pins import WALL_CLOCK
 from tests.trees import tree_diff
 

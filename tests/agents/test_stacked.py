@@ -28,10 +28,10 @@ from cps_bench.agents.stacked import (
     linear_layers,
     normalise_groups,
 )
-from cps_bench.config import load
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.schema import load
 from cps_bench.controllers.base import RunningNorm, controller_of
 from cps_bench.envs.draws import seed_everything
-from cps_bench.training import make_train_env
 
 SEEDS = [0, 1, 2]
 TOL = dict(rtol=1e-5, atol=1e-6)

@@ -19,9 +19,9 @@ from tensordict.nn import TensorDictModule
 from cps_bench.agents.common import end_at_time_limit
 from cps_bench.agents.ppo import make_loss, make_ppo_models
 from cps_bench.agents.privileged import PRIVILEGED_KEY
-from cps_bench.config import load, trained_attacks
-from cps_bench.registry import ATTACKS
-from cps_bench.training import make_train_env
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.registry import ATTACKS
+from cps_bench.config.schema import load, trained_attacks
 
 
 def _cfg(*extra: str):
@@ -182,7 +182,7 @@ def test_stacked_ppo_gae_by_hand_with_lambda_half(terminal_last):
 
 def test_training_never_draws_a_heldout_attack_type(tmp_path, monkeypatch):
     from cps_bench.agents.ppo import PPO
-    from cps_bench.training import train
+    from cps_bench.agents.training import train
 
     cfg = _cfg("train.total_frames=9600", "algo.epochs=1", "eval.heldout=[replay,dos_act]")
     seen: list[torch.Tensor] = []
@@ -215,9 +215,9 @@ def _canary_rows(*extra: str) -> list[dict]:
     """The canary and the tuned constant of a tiny study: 3 seeds, 3-point grids, 4 episodes."""
     from pathlib import Path
 
-    from cps_bench.evaluate import evaluate_seeds
-    from cps_bench.report_canary import canary_rows
-    from cps_bench.report_types import Configuration, Job
+    from cps_bench.evaluation.evaluate import evaluate_seeds
+    from cps_bench.report.canary import canary_rows
+    from cps_bench.report.types import Configuration, Job
 
     configs = []
     for tuning in ("tuned", "clock"):
@@ -238,7 +238,7 @@ def _canary_rows(*extra: str) -> list[dict]:
 @pytest.mark.slow  # two small studies with their schedule searches: ~50 s each
 @pytest.mark.parametrize("task", ["literal", "default"])
 def test_the_clock_canary_flags_a_fixed_attack_time_and_not_the_default(task):
-    from cps_bench.report_canary import leaking, verdict_line
+    from cps_bench.report.canary import leaking, verdict_line
 
     rows = _canary_rows(*(LITERAL if task == "literal" else ()))
     assert [r["scenario"] for r in rows] == ["all", "all_heldout"]

@@ -10,9 +10,9 @@ from cps_bench.agents import loop
 from cps_bench.agents.common import Curves, progress_enabled
 from cps_bench.agents.loop import CheckpointClock
 from cps_bench.agents.ppo import make_policy, make_ppo_models
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
-from cps_bench.training import TrainResult, load_policy, make_train_env, train
+from cps_bench.agents.training import TrainResult, load_policy, make_train_env, train
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
 
 PAIRS = [("pid", "ppo"), ("pid", "ddpg"), ("mpc", "ppo"), ("mpc", "ddpg")]
 TIMING_CURVES = {"train/frames_per_s"}  # wall-clock dependent

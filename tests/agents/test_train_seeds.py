@@ -17,8 +17,8 @@ from tensordict import TensorDict
 
 from cps_bench.agents import loop
 from cps_bench.agents.common import atomic_save
-from cps_bench.config import load
-from cps_bench.training import load_policy, make_train_env, train, train_seeds
+from cps_bench.agents.training import load_policy, make_train_env, train, train_seeds
+from cps_bench.config.schema import load
 
 TIMING = ("per_s",)
 

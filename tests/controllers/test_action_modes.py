@@ -7,11 +7,11 @@ import math
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
+from cps_bench.config.schema import ConfigError, load
 from cps_bench.controllers.action_modes import ActionMap
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
-from cps_bench.evaluate import run_scenario
+from cps_bench.evaluation.evaluate import run_scenario
 
 PAPER = ["controller.action_mode=increment", "controller.obs=paper"]
 

@@ -7,10 +7,10 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.assembly import make_env, open_loop_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
 from cps_bench.controllers.adaptive import pole_placement_pi
 from cps_bench.controllers.adaptive_wrapper import AdaptiveWrapper
+from cps_bench.controllers.assembly import make_env, open_loop_env
 from cps_bench.controllers.koopman_wrapper import KoopmanWrapper, collect_id_data, identify
 from tests.controllers.koopman_ref import predict_one, spectral_radius
 from tests.tasks import PAPER_TASK

@@ -3,8 +3,8 @@ from __future__ import annotations
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.mpc import solve_mpc
 from tests.controllers.qp_faults import corrupt_all
 from tests.tasks import PAPER_TASK

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
 from cps_bench.controllers.adaptive import BatchedRLS
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
 from cps_bench.controllers.koopman import excitation_inputs, fit_edmdc, lift
 from cps_bench.controllers.mpc_qp import MPCQP

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench.config import ConfigError, load
+from cps_bench.config.schema import ConfigError, load
 from cps_bench.controllers.mpc import OracleMPCWrapper
-from cps_bench.evaluate import evaluate, run_scenario
+from cps_bench.evaluation.evaluate import evaluate, run_scenario
 
 SMALL = ["eval.episodes=4", "eval.timing_steps=20", "seed=3"]
 
@@ -80,7 +80,7 @@ def test_nothing_of_the_attack_reaches_the_oracle_but_its_window():
 
 def test_oracle_weights_bound_is_the_smallest_move_penalty():
     cfg = _oracle()
-    from cps_bench.assembly import make_env
+    from cps_bench.controllers.assembly import make_env
     from cps_bench.controllers.base import controller_of
 
     w = controller_of(make_env(cfg, 2))

@@ -4,8 +4,8 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.pid import pid_law, simc_gains
 
 KW = dict(Ts=0.1, alpha_d=0.2, i_max=10.0, u_min=0.0, u_max=10.0)

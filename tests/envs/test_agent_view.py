@@ -16,12 +16,12 @@ import math
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.registry import REWARDS
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import RunningNorm, controller_of
 from cps_bench.envs.attacks import types_for
 from cps_bench.envs.rewards import effort_cost, terminal_reward
-from cps_bench.registry import REWARDS
 
 ATTACKED_LOSSY = [
     "channel=lossy",

@@ -12,8 +12,8 @@ import warnings
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.aot import Refused, compile_ahead, uncompile
 from experiments.rollout_digest import digest
 

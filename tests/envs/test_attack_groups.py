@@ -11,11 +11,11 @@ from dataclasses import replace
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.scenarios import scenario_config
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.attacks import TARGETS, types_for
-from cps_bench.evaluate import scenario_batches
-from cps_bench.scenarios import scenario_config
+from cps_bench.evaluation.evaluate import scenario_batches
 
 
 def test_the_paper_suite_runs_in_two_envs():

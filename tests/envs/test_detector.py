@@ -9,10 +9,10 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
-from cps_bench.detection import offline_alarms, record
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.detector import Detector, model_error_bound
+from cps_bench.evaluation.detection import offline_alarms, record
 
 NOMINAL = [
     "channel=ideal",

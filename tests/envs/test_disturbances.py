@@ -7,10 +7,10 @@ import math
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
+from cps_bench.config.registry import PLANTS
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.plants import nominal_gain
-from cps_bench.registry import PLANTS
 from tests.oracle import ScriptedDraws, make_streams
 
 N, B = 300, 6

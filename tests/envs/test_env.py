@@ -6,10 +6,10 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.registry import ATTACKS
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.attacks import types_for
-from cps_bench.registry import ATTACKS
 from tests.oracle import ORACLE_TYPES, ScriptedDraws, make_streams, oracle_episode
 
 T = 120  # steps simulated in the oracle comparisons

@@ -6,8 +6,8 @@ import pytest
 import torch
 from torchrl.envs import Compose
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.state import CPSEnv
 
 

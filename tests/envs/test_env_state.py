@@ -9,8 +9,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.state import BufferState, reset_mask
 
 B = 4

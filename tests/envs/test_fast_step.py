@@ -14,8 +14,8 @@ import pytest
 import torch
 from torchrl.envs import Transform
 
-from cps_bench.assembly import fast_chain, make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import fast_chain, make_env
 from cps_bench.controllers.base import ControllerWrapper, controller_of
 from tests.trees import tree_diff
 
@@ -130,7 +130,7 @@ def test_fast_step_with_a_seed_set_and_scenario_groups():
 @pytest.mark.parametrize("critic", ["actor_obs", "privileged"])
 def test_fast_step_of_the_training_env(critic):
     """``make_train_env`` appends ``RewardSum`` (and ``PrivilegedInfo``): run after the fast step."""
-    from cps_bench.training import make_train_env
+    from cps_bench.agents.training import make_train_env
 
     cfg = load(
         [

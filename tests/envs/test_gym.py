@@ -9,10 +9,10 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import cps_bench.envs.gym  # noqa: F401  (registers the ids)
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.scenarios import training_config
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.gym import CPSGymEnv
-from cps_bench.scenarios import training_config
 
 IDS = ["cps_bench/RLPID-v0", "cps_bench/RLMPC-v0"]
 
@@ -174,7 +174,7 @@ def test_v0_normaliser_adapts_per_instance() -> None:
 )
 def test_torchrl_policy_scores_the_agent_as_it_was_trained(interface: str) -> None:
     """The zero action through the adapter's policy is the fixed controller, bit for bit."""
-    from cps_bench.evaluate import evaluate
+    from cps_bench.evaluation.evaluate import evaluate
 
     cfg = load(["controller=mpc", "eval.episodes=2", "eval.heldout=[]", "eval.timing_steps=5"])
     env = CPSGymEnv(cfg, interface=interface)

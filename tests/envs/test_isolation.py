@@ -10,11 +10,11 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from cps_bench.assembly import make_env
-from cps_bench.cli import precheck
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.isolation import ACTUATOR, SENSOR, UNDECIDED, isolate_step, isolation_state
-from cps_bench.kpi_detection import isolation_kpis
+from cps_bench.evaluation.kpi_detection import isolation_kpis
+from cps_bench.runner.cli import precheck
 from tests.envs.test_stealthy import GIVEN, NOMINAL, _rollout
 
 STEPS, LEVEL = 10, 0.8
@@ -114,9 +114,9 @@ def test_isolation_kpis_in_the_scenario_row(scenario, truth):
     """An evaluated scenario's row carries ``iso_decided``/``iso_acc`` of its own recorded
     hypotheses against the channel the scenario attacks; ``none`` and a run without the
     isolating response carry NaN."""
-    from cps_bench.evaluate import CSV_COLUMNS, attacked_channel, run_scenario
-    from cps_bench.kpi_detection import ISOLATION_KEYS
-    from cps_bench.scenarios import scenario_config
+    from cps_bench.config.scenarios import scenario_config
+    from cps_bench.evaluation.evaluate import CSV_COLUMNS, attacked_channel, run_scenario
+    from cps_bench.evaluation.kpi_detection import ISOLATION_KEYS
 
     over = [*NOMINAL, *GIVEN, "detector=cusum", "detector.response=isolate", "eval.episodes=4"]
     cfg = load(over)

@@ -21,8 +21,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
 from cps_bench.envs.attacks import types_for
 from cps_bench.envs.draws import Draws

@@ -10,12 +10,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.base import ConfigError
+from cps_bench.config.registry import REWARDS
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.detector import make_detector
 from cps_bench.envs.rewards import Reward
-from cps_bench.registry import REWARDS
-from cps_bench.schemas import ConfigError
 
 SIGMA = 0.01
 

@@ -15,12 +15,12 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, load
+from cps_bench.config.registry import ATTACKS
+from cps_bench.config.schema import ConfigError, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.reference import reference_table
 from cps_bench.envs.timing import AttackTiming
-from cps_bench.registry import ATTACKS
 
 N = 40  # episode steps; attack.timing=fixed puts the window at [20, 28)
 

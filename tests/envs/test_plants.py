@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from cps_bench import schemas
-from cps_bench.assembly import make_env
-from cps_bench.config import ConfigError, EpisodeConfig, load
+from cps_bench.config import base as schemas
+from cps_bench.config.registry import PLANTS
+from cps_bench.config.schema import ConfigError, EpisodeConfig, load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import controller_of
 from cps_bench.controllers.estimator import KalmanFilter, kalman_gain
 from cps_bench.controllers.pid import simc_gains
@@ -19,7 +20,6 @@ from cps_bench.envs.plants import LinearModel, nominal_model, simc_model
 from cps_bench.envs.plants.lpv import LPVPlant, PlantConfig
 from cps_bench.envs.plants.second_order import SecondOrderConfig, SecondOrderPlant
 from cps_bench.envs.plants.tank import TankConfig, TankPlant, tank_step
-from cps_bench.registry import PLANTS
 
 
 def rk4(f, x: np.ndarray, T: float, n: int) -> np.ndarray:
@@ -324,7 +324,7 @@ def test_the_env_state_of_a_plant_round_trips(plant):
 
 
 def test_an_unknown_plant_key_lists_the_selected_plants_keys():
-    from cps_bench.cli import precheck
+    from cps_bench.runner.cli import precheck
 
     msg = precheck(["plant=tank", "plant.K=2"], store=False)
     assert msg == (

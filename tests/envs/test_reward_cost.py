@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.registry import REWARDS
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.rewards import effort_cost, terminal_reward
-from cps_bench.registry import REWARDS
 
 E = torch.tensor([0.5, -0.2])
 E_PREV = torch.tensor([0.3, 0.4])

@@ -14,12 +14,12 @@ from dataclasses import replace
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.agents.training import make_train_env
+from cps_bench.config.scenarios import scenario_config
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import GroupedRunningNorm, RunningNorm, controller_of
 from cps_bench.envs.draws import Draws, GroupedDraws
-from cps_bench.scenarios import scenario_config
-from cps_bench.training import make_train_env
 
 STEPS = 40  # episode length of the cheap configs; the runs below cross two resets
 SEEDS = [0, 3, 11]

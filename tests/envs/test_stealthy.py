@@ -8,11 +8,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.cli import precheck
-from cps_bench.config import load, trained_attacks
+from cps_bench.config.scenarios import DEFAULT_HELDOUT, HELDOUT
+from cps_bench.config.schema import load, trained_attacks
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.plants import nominal_model
-from cps_bench.scenarios import DEFAULT_HELDOUT, HELDOUT
+from cps_bench.runner.cli import precheck
 from tests.envs.test_streams import MIX, SHORT, _draws, _same
 
 # the nominal plant without noise, loss or load: the one-step forecasts of the attacks are

@@ -8,13 +8,13 @@ from dataclasses import dataclass, field
 import pytest
 import torch
 
-from cps_bench.assembly import make_env
-from cps_bench.config import load
+from cps_bench.config.base import AttackParams
+from cps_bench.config.registry import ATTACKS, DISTURBANCES
+from cps_bench.config.schema import load
+from cps_bench.controllers.assembly import make_env
 from cps_bench.envs.attacks import AttackEffect
 from cps_bench.envs.disturbances import DisturbanceKind
 from cps_bench.envs.draws import Draws, stream_of
-from cps_bench.registry import ATTACKS, DISTURBANCES
-from cps_bench.schemas import AttackParams
 from tests.registered import unregister
 
 

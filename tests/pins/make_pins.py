@@ -64,9 +64,9 @@ def literal_algo(algo: str) -> list[str]:
 
 
 def baseline_pins(controller: str, extra: tuple[str, ...] = ()) -> dict:
-    from cps_bench.config import load
+    from cps_bench.config.schema import load
     from cps_bench.envs.draws import seed_everything
-    from cps_bench.evaluate import evaluate
+    from cps_bench.evaluation.evaluate import evaluate
 
     cfg = load([f"controller={controller}", "algo=none", "eval.episodes=2", *extra])
     seed_everything(cfg.seed)
@@ -74,10 +74,10 @@ def baseline_pins(controller: str, extra: tuple[str, ...] = ()) -> dict:
 
 
 def train_pins(controller: str, algo: str, extra: tuple[str, ...] = ()) -> dict:
-    from cps_bench.config import load
+    from cps_bench.agents.training import train
+    from cps_bench.config.schema import load
     from cps_bench.envs.draws import seed_everything
-    from cps_bench.evaluate import evaluate
-    from cps_bench.training import train
+    from cps_bench.evaluation.evaluate import evaluate
 
     over = [f"controller={controller}", f"algo={algo}", "debug=smoke", "eval.episodes=2"]
     if "experiment=paper_literal" in extra:

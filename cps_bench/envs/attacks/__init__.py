@@ -1,7 +1,7 @@
 """Cyber-attacks as a TorchRL transform, on the sensor or the actuator path.
 
 Each attack type is one module of this package that registers itself in
-:data:`cps_bench.registry.ATTACKS` with its parameter schema (the fields it adds under
+:data:`cps_bench.config.registry.ATTACKS` with its parameter schema (the fields it adds under
 ``attack.``) and an :class:`AttackEffect` subclass; :class:`Attack` applies the effect of
 each episode's type inside the window. The model is in docs/model.md (Attacks).
 """
@@ -17,11 +17,11 @@ from torch import nn
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import Transform
 
+from cps_bench.config.base import AttackParams
+from cps_bench.config.registry import ATTACKS
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad, partial_reset
 from cps_bench.envs.timing import AttackTiming
-from cps_bench.registry import ATTACKS
-from cps_bench.schemas import AttackParams
 
 if TYPE_CHECKING:
     from cps_bench.envs.detector import ResidualModel

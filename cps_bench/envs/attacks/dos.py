@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from cps_bench.config.registry import ATTACKS
 from cps_bench.envs.attacks import AttackEffect
-from cps_bench.registry import ATTACKS
 
 
 class DoS(AttackEffect):

@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import torch
 
+from cps_bench.config.base import AttackParams, finite, value_range
+from cps_bench.config.registry import ATTACKS
 from cps_bench.envs.attacks import AttackEffect
-from cps_bench.registry import ATTACKS
-from cps_bench.schemas import AttackParams, finite, value_range
 
 
 @dataclass

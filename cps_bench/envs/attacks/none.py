@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from cps_bench.config.registry import ATTACKS
 from cps_bench.envs.attacks import AttackEffect
-from cps_bench.registry import ATTACKS
 
 
 class NoAttack(AttackEffect):

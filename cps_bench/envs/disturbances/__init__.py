@@ -20,9 +20,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from cps_bench.config.registry import DISTURBANCES
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad
-from cps_bench.registry import DISTURBANCES
 
 
 class DisturbanceKind(nn.Module):
@@ -74,7 +74,7 @@ class Disturbance(FreshOnLoad, nn.Module):
         dtype: floating dtype of the table.
 
     Examples:
-        >>> from cps_bench.config import load
+        >>> from cps_bench.config.schema import load
         >>> cfg = load(["disturbance=step"])
         >>> d = Disturbance(cfg.disturbance, n_steps=300, Ts=0.1, gain=1.5, num_envs=4,
         ...                 draws=Draws(0))

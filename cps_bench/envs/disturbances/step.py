@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import torch
 
+from cps_bench.config.base import check, finite
+from cps_bench.config.registry import DISTURBANCES
 from cps_bench.envs.disturbances import DisturbanceKind
-from cps_bench.registry import DISTURBANCES
-from cps_bench.schemas import check, finite
 
 
 @dataclass

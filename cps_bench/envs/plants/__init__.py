@@ -26,11 +26,11 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from cps_bench.config.registry import PLANTS
 from cps_bench.envs.disturbances import Disturbance
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.reference import Reference, normalised_time
 from cps_bench.envs.state import FreshOnLoad, reset_mask
-from cps_bench.registry import PLANTS
 
 
 @dataclass(frozen=True)

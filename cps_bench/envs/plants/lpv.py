@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import torch
 
+from cps_bench.config.base import PlantParams, check, finite, one_of
+from cps_bench.config.registry import PLANTS
 from cps_bench.envs.plants import LinearModel, Plant, SIMCModel
 from cps_bench.envs.state import register_state
-from cps_bench.registry import PLANTS
-from cps_bench.schemas import PlantParams, check, finite, one_of
 
 
 @dataclass
@@ -63,7 +63,7 @@ class LPVPlant(Plant):
     The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
     Examples:
-        >>> from cps_bench.config import EpisodeConfig
+        >>> from cps_bench.config.schema import EpisodeConfig
         >>> env = LPVPlant(PlantConfig(), EpisodeConfig(), num_envs=4)
         >>> env.rollout(3)["next", "plant", "y"].shape
         torch.Size([4, 3])

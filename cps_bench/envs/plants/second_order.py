@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from cps_bench.config.base import PlantParams, check
+from cps_bench.config.registry import PLANTS
 from cps_bench.envs.plants import LinearModel, Plant, SIMCModel
 from cps_bench.envs.state import register_state
-from cps_bench.registry import PLANTS
-from cps_bench.schemas import PlantParams, check
 
 
 @dataclass
@@ -71,7 +71,7 @@ class SecondOrderPlant(Plant):
     The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
     Examples:
-        >>> from cps_bench.config import EpisodeConfig
+        >>> from cps_bench.config.schema import EpisodeConfig
         >>> env = SecondOrderPlant(SecondOrderConfig(), EpisodeConfig(), num_envs=2)
         >>> env.rollout(3)["next", "plant", "y"].shape
         torch.Size([2, 3])

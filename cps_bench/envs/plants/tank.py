@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import torch
 
+from cps_bench.config.base import PlantParams, check
+from cps_bench.config.registry import PLANTS
 from cps_bench.envs.plants import LinearModel, Plant, SIMCModel
 from cps_bench.envs.state import register_state
-from cps_bench.registry import PLANTS
-from cps_bench.schemas import PlantParams, check
 
 H_MIN = 1e-3  # level below which the local model is taken at H_MIN (√h has no slope at 0)
 
@@ -98,7 +98,7 @@ class TankPlant(Plant):
     The arguments are :class:`~cps_bench.envs.plants.Plant`'s.
 
     Examples:
-        >>> from cps_bench.config import EpisodeConfig
+        >>> from cps_bench.config.schema import EpisodeConfig
         >>> env = TankPlant(TankConfig(), EpisodeConfig(), num_envs=2)
         >>> env.rollout(3)["next", "plant", "y"].shape
         torch.Size([2, 3])

@@ -1,7 +1,7 @@
 """The reward transform: a registered shape ``r_perf``, effort regularisers, terminal reward.
 
 Each reward shape is one module of this package that registers itself in
-:data:`cps_bench.registry.REWARDS` with its schema (a :class:`RewardConfig` subclass with
+:data:`cps_bench.config.registry.REWARDS` with its schema (a :class:`RewardConfig` subclass with
 the shape's own parameters) and ``r_perf`` as a function::
 
     r_perf(e, e_prev, integ, integ_prev, cfg) -> tensor
@@ -15,9 +15,9 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
+from cps_bench.config.base import RewardConfig
+from cps_bench.config.registry import REWARDS
 from cps_bench.envs.state import FreshOnLoad, partial_reset, register_state
-from cps_bench.registry import REWARDS
-from cps_bench.schemas import RewardConfig
 
 
 def effort_cost(du: torch.Tensor, u: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:

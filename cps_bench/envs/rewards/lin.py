@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
-from cps_bench.registry import REWARDS
-from cps_bench.schemas import RewardConfig, finite
+from cps_bench.config.base import RewardConfig, finite
+from cps_bench.config.registry import REWARDS
 
 
 @dataclass
