@@ -13,9 +13,8 @@ the same process and interleaved:
 * ``transforms``: the same environment with ``CPSEnv``'s shortcuts off (TorchRL's transform
   step, ``_StepMDP``, ``batch_size`` and ``device``; ``full`` has them on), the step before
   them;
-* ``raw``: one torch function calling the very same component computations
-  (``CPSChannel.measure``, ``Attack.corrupt``, ``pid_law``, the reward shape, the running
-  normaliser) on plain tensors, without TensorDicts or TorchRL's step machinery.
+* ``raw``: the same components' computations on plain tensors, the fast step's core
+  (``CPSEnv._fast_core``), without TensorDicts or TorchRL's step machinery.
 
 The table gives the median over timing blocks, the full env's speed over the numpy
 kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw step's; the
@@ -38,12 +37,9 @@ from pathlib import Path
 
 import torch
 
-from cps_bench.config.registry import REWARDS
 from cps_bench.config.schema import load
 from cps_bench.controllers.assembly import make_env
-from cps_bench.controllers.pid import pid_law
 from cps_bench.envs.aot import compile_ahead
-from cps_bench.envs.rewards import terminal_reward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402
@@ -53,60 +49,22 @@ _AOT_DIR = tempfile.TemporaryDirectory(prefix="cps_bench_bench_env_")
 
 
 def make_raw_step(env):
-    """One raw torch function that performs the same step as ``env`` on the same objects."""
-    plant = env.base_env
-    channel, attack, ctrl, reward = list(env.transform)
-    pc, rc, cc = plant.cfg, reward.cfg, ctrl.cfg
-    N = plant.n_steps
-    Ts, K = pc.Ts, pc.K
+    """The components' computations of ``env``'s step on plain tensors: the fast step's core
+    (``CPSEnv._fast_core``: the wrapper's command, an actuator attack, the plant, channel,
+    sensor attack, observation and reward), without TensorDicts, TorchRL's step machinery
+    or the assembly of the output; the episodes, all of one length, reset together."""
+    core = env._fast_core
 
-    def step(action: torch.Tensor, y_meas: torch.Tensor):
-        # controller (inverse path): gains, PID law on the measurement
-        cs = ctrl.st  # the wrapper's state buffers
-        k = plant.st.k
-        r = plant.r_table.index_select(0, k)
-        e = r - y_meas
-        cs.params = torch.clamp(cs.params + action, ctrl.param_low, ctrl.param_high)
-        u, cs.integ, cs.deriv = pid_law(
-            e,
-            cs.e_prev,
-            cs.integ,
-            cs.deriv,
-            cs.params,
-            Ts=Ts,
-            alpha_d=cc.alpha_d,
-            i_max=cc.i_max,
-            u_min=pc.u_min,
-            u_max=pc.u_max,
-        )
-        cs.e_prev = e
-        cs.u_prev, cs.u = cs.u, u
-        # plant
-        tau = plant.tau_at(k)
-        u_sat = u.clamp(pc.u_min, pc.u_max)
-        plant.st.x = (1.0 - Ts / tau) * plant.st.x + (Ts * K / tau) * u_sat
-        plant.st.k = k = k + 1
-        done = k >= N
-        # channel and attack (measurement path)
-        y_next = channel.measure(k, plant.st.x)
-        y_next, active = attack.corrupt(k, y_next)
-        # observation
-        kk = k.clamp(max=N)
-        r_next = plant.r_table.index_select(0, kk)
-        obs = ctrl.observation(y_next, r_next, plant.s_table.index_select(0, kk))
-        # reward
-        e_next = r_next - y_next
-        integ = (reward.st.integ + e_next * Ts).clamp(-rc.i_max, rc.i_max)
-        rew = REWARDS[rc.name].impl(e_next, e, integ, reward.st.integ, rc)
-        rew = rew - rc.beta_du * (u - reward.st.u_prev).abs() - rc.gamma_u * u * u
-        if bool(done.any()):
-            rew = torch.where(done, rew + terminal_reward(e_next, rc), rew)
-        reward.st.integ, reward.st.u_prev = integ, u
-        if bool(done.any()):  # all episodes have the same length: reset together
-            plant.st.k = torch.zeros_like(plant.st.k)
-            plant.st.x = torch.zeros_like(plant.st.x)
-        return obs, rew, y_next
+    def carry(td):
+        return td.get("y_meas"), td.get(("ref", "r")), td.get(("plant", "k"))
 
+    def step(action: torch.Tensor, state: tuple):
+        _, values, ref, truncated, y, _, obs, r = core(*state, action)
+        if bool(truncated.any()):
+            return obs, r, carry(env.reset())
+        return obs, r, (y, ref["r"], values["k"])
+
+    step.carry = carry
     return step
 
 
@@ -149,12 +107,11 @@ def variants(num_envs: int, cfg) -> dict:
     out["transforms"] = stepper(generic, actions)
 
     raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
-    raw_env.reset()
     raw = make_raw_step(raw_env)
-    state = {"y": raw_env.transform[0].st.last_val.clone(), "j": 0}
+    state = {"carry": raw.carry(raw_env.reset()), "j": 0}
 
     def raw_fn():
-        _, _, state["y"] = raw(actions[state["j"] & 7], state["y"])
+        _, _, state["carry"] = raw(actions[state["j"] & 7], state["carry"])
         state["j"] += 1
 
     out["raw"] = raw_fn

@@ -8,7 +8,9 @@ revision imports the old modules). The numbers are the benchmarks' own JSON fiel
 table gives their median per revision and after/before (> 1 is faster for a rate, slower
 for a time):
 
-* ``env``: ``benchmarks/bench_env.py`` at 16 and 4,096 episodes, the full env's steps/s;
+* ``env``: the training env of the default task (``make_env``, RL-PID, lya, the attack mix)
+  stepped with ``step_and_maybe_reset`` at 16 and 4,096 episodes, steps/s (median of
+  ``--env-blocks`` blocks of 200 steps);
 * ``ppo``: ``benchmarks/bench_ppo.py``, our PPO's steps/s and SB3's (the ``sb3_numpy``
   variant) in the same process, so their ratio is also compared;
 * ``ddpg``: ``benchmarks/bench_ddpg.py``, ours and SB3's DDPG likewise;
@@ -16,7 +18,10 @@ for a time):
   temporary sweep folder without tracking; its wall time.
 
     python benchmarks/revisions.py --before /path/to/old/checkout --after . \\
-        --what env,ppo,ddpg --rounds 3 --out benchmarks/results/revisions.json
+        --what env,ppo,ddpg,sweep --rounds 3 --keep /tmp/sweeps
+
+The sweep (about 15 min per run on 2 cores) runs in the first ``--sweep-rounds`` rounds
+only (default 1); ``--keep`` keeps each sweep's report, for ``experiments/compare_kpis.py``.
 
 A git revision is made into a checkout with ``git worktree add <dir> <rev> --detach``.
 """
@@ -35,6 +40,39 @@ from pathlib import Path
 
 WHAT = ("env", "ppo", "ddpg", "sweep")
 
+# the env step, written against both layouts of the package (a revision of either imports)
+ENV_STEP = """
+import json, statistics, sys, time, torch
+try:
+    from cps_bench.config.schema import load
+    from cps_bench.controllers.assembly import make_env
+except ImportError:  # the flat layout of the package, before its packages by responsibility
+    from cps_bench.config import load
+    from cps_bench.assembly import make_env
+out, blocks = sys.argv[1], int(sys.argv[2])
+cfg = load(["controller=pid", "reward=lya", "channel=lossy"])
+res = {}
+for n in (16, 4096):
+    torch.manual_seed(0)
+    env = make_env(cfg, n, attacks=cfg.train.attacks)
+    actions = [env.action_spec.rand() for _ in range(8)]
+    state = {"td": env.reset(), "i": 0}
+    def step():
+        td = state["td"].set("action", actions[state["i"] & 7])
+        state["i"] += 1
+        _, state["td"] = env.step_and_maybe_reset(td)
+    for _ in range(100):
+        step()
+    times = []
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            step()
+        times.append((time.perf_counter() - t0) / 200)
+    res[f"env{n}_steps_per_s"] = n / statistics.median(times)
+open(out, "w").write(json.dumps(res))
+"""
+
 
 def _run(checkout: Path, argv: list[str], cwd: Path) -> float:
     env = {**os.environ, "PYTHONPATH": str(checkout), "CI": "true", "PYTHONHASHSEED": "0"}
@@ -51,15 +89,13 @@ def measure(what: str, checkout: Path, tmp: Path, args) -> dict[str, float]:
     out = tmp / f"{what}.json"
     py = sys.executable
     if what == "env":
-        _run(checkout, [py, str(checkout / "benchmarks/bench_env.py"), "--sizes", "16,4096",
-                        "--min-time", str(args.env_min_time), "--rounds", "3",
-                        "--out", str(out)], checkout)  # fmt: skip
-        rows = json.loads(out.read_text())["rows"]
-        return {f"env{r['num_envs']}_steps_per_s": r["full_steps_per_s"] for r in rows}
+        _run(checkout, [py, "-c", ENV_STEP, str(out), str(args.env_blocks)], checkout)
+        return json.loads(out.read_text())
     if what in ("ppo", "ddpg"):
         sb3 = "sb3_numpy" if what == "ppo" else "sb3_ddpg"
         _run(checkout, [py, str(checkout / f"benchmarks/bench_{what}.py"), "--repeats", "1",
-                        "--frames", str(args.frames), "--variants", f"torchrl,{sb3}",
+                        "--frames", str(args.frames if what == "ppo" else args.ddpg_frames),
+                        "--variants", f"torchrl,{sb3}",
                         "--out", str(out)], checkout)  # fmt: skip
         d = json.loads(out.read_text())
         ours, theirs = d["torchrl_steps_per_s"], d[f"{sb3}_steps_per_s"]
@@ -86,8 +122,10 @@ def main() -> None:
     ap.add_argument("--after", type=Path, default=Path("."), help="checkout of the new one")
     ap.add_argument("--what", default="env,ppo,ddpg", help=f"comma-separated subset of {WHAT}")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--frames", type=int, default=16_384, help="PPO/DDPG frames per run")
-    ap.add_argument("--env-min-time", type=float, default=0.5, help="bench_env's --min-time")
+    ap.add_argument("--frames", type=int, default=16_384, help="PPO frames (2,048 a batch)")
+    ap.add_argument("--ddpg-frames", type=int, default=16_000, help="DDPG frames (320 a batch)")
+    ap.add_argument("--env-blocks", type=int, default=15, help="timed blocks of 200 env steps")
+    ap.add_argument("--sweep-rounds", type=int, default=1, help="rounds that run the sweep")
     ap.add_argument("--keep", type=Path, help="copy each sweep's report folder under this one")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/revisions.json"))
     args = ap.parse_args()
@@ -103,6 +141,8 @@ def main() -> None:
     for rnd in range(args.rounds):
         order = ("before", "after") if rnd % 2 == 0 else ("after", "before")
         for w in what:
+            if w == "sweep" and rnd >= args.sweep_rounds:
+                continue
             for rev in order:
                 with tempfile.TemporaryDirectory() as tmp:
                     got = measure(w, revs[rev], Path(tmp), args)
@@ -121,7 +161,7 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         "before": str(revs["before"]), "after": str(revs["after"]), "rounds": args.rounds,
-        "frames": args.frames, "what": what, "rows": rows,
+        "frames": args.frames, "ddpg_frames": args.ddpg_frames, "what": what, "rows": rows,
         "note": "medians over rounds; the order of the revisions alternates by round",
     }, indent=2) + "\n")  # fmt: skip
     print(f"wrote {args.out}")

@@ -38,7 +38,7 @@ def test_every_command_help_exits_0(name, capsys):
 
 
 @pytest.mark.parametrize("args", [pytest.param(["-m", "cps_bench.runner.console", "run", "--help"], marks=pytest.mark.slow),
-                                  ["-m", "cps_bench.runner.reevaluate", "--help"],
+                                  pytest.param(["-m", "cps_bench.runner.reevaluate", "--help"], marks=pytest.mark.slow),
                                   ["-m", "cps_bench.report", "--help"],  # the package's __main__
                                   pytest.param(["-m", "cps_bench.runner.reevaluate", "-h"], marks=pytest.mark.slow)])  # fmt: skip
 def test_help_in_a_process_exits_0(args):

@@ -48,6 +48,7 @@ def pid_run(tmp_path_factory):
         "controller=pid",
         "algo=none",
         "eval.episodes=2",
+        "eval.timing_steps=10",  # the timing episode's length: not what these tests check
         f"tracking.uri={uri}",
         f"hydra.run.dir={tmp}/job",
         cwd=tmp,
