@@ -14,6 +14,7 @@ from cps_bench.agents.common import CheckpointError, atomic_save
 from cps_bench.agents.training import load_policy, train
 from cps_bench.config.schema import load
 from cps_bench.evaluation.evaluate import evaluate
+from tests.on_demand import OnDemand
 from tests.pins.make_pins import WALL_CLOCK
 from tests.trees import tree_diff
 
@@ -50,23 +51,15 @@ def _cfg(algo: str, *extra: str):
 EVAL = ("eval.scenarios=[none,dos]", "eval.heldout=[replay]")  # three scenarios suffice
 
 
-class _FullRuns(dict):
-    """The uninterrupted smoke run of each algorithm, trained when a test first asks for it."""
-
-    def __init__(self, factory):
-        super().__init__()
-        self.factory = factory
-
-    def __missing__(self, algo: str):
-        torch.set_num_threads(1)
-        self[algo] = train(_cfg(algo), job_dir=self.factory.mktemp(f"full_{algo}"))
-        return self[algo]
-
-
 @pytest.fixture(scope="module")
 def full_runs(tmp_path_factory) -> dict:
     """The uninterrupted smoke runs, shared by the tests here (each trained once, on demand)."""
-    return _FullRuns(tmp_path_factory)
+
+    def make(algo: str):
+        torch.set_num_threads(1)
+        return train(_cfg(algo), job_dir=tmp_path_factory.mktemp(f"full_{algo}"))
+
+    return OnDemand(make)
 
 
 def _kpis(algo: str, policy_path) -> dict:

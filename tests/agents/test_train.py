@@ -13,6 +13,7 @@ from cps_bench.agents.ppo import make_policy, make_ppo_models
 from cps_bench.agents.training import TrainResult, load_policy, make_train_env, train
 from cps_bench.config.schema import ConfigError, load
 from cps_bench.controllers.assembly import make_env
+from tests.on_demand import OnDemand
 
 PAIRS = [("pid", "ppo"), ("pid", "ddpg"), ("mpc", "ppo"), ("mpc", "ddpg")]
 TIMING_CURVES = {"train/frames_per_s"}  # wall-clock dependent
@@ -27,24 +28,15 @@ CASES = [p if p in (("pid", "ppo"), ("mpc", "ddpg")) else pytest.param(*p, marks
          for p in PAIRS]  # fmt: skip
 
 
-class _SmokeRuns(dict):
-    """One smoke training per (controller, algo), trained when a test first asks for it."""
-
-    def __init__(self, factory):
-        super().__init__()
-        self.factory = factory
-
-    def __missing__(self, pair: tuple[str, str]) -> TrainResult:
-        torch.set_num_threads(1)
-        job = self.factory.mktemp("_".join(pair))
-        self[pair] = train(smoke_cfg(*pair), job_dir=job)
-        return self[pair]
-
-
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory) -> dict[tuple[str, str], TrainResult]:
     """The smoke trainings, shared by the tests of this module (each trained once)."""
-    return _SmokeRuns(tmp_path_factory)
+
+    def make(pair: tuple[str, str]) -> TrainResult:
+        torch.set_num_threads(1)
+        return train(smoke_cfg(*pair), job_dir=tmp_path_factory.mktemp("_".join(pair)))
+
+    return OnDemand(make)
 
 
 def _params(module: torch.nn.Module) -> dict[str, torch.Tensor]:
