@@ -1,4 +1,4 @@
-"""Env-steps/s of ``make_env``'s environment against a plain numpy kernel and a raw torch step.
+"""Env-steps/s of ``make_env``'s environment against a plain numpy kernel and TorchRL's own step.
 
 The full environment (LPV plant → lossy channel → attack mix → RL-PID wrapper → lya
 reward) is stepped with random actions through ``step_and_maybe_reset``. Beside it, in
@@ -7,17 +7,14 @@ the same process and interleaved:
 * ``numpy``: ``experiments/numpy_env.py``'s ``CPSKernel``, the same arithmetic written as
   plain numpy (float64, draws per step), what a user without TorchRL would write; the
   comparison the environment is measured against;
-* ``aot``: the same environment with its step compiled ahead of time
-  (``cps_bench.envs.aot.compile_ahead``: the components' own code exported and compiled by
-  AOTInductor, bit for bit the eager step); the compile time is ``aot_compile_s``;
-* ``transforms``: the same environment with ``CPSEnv``'s shortcuts off (TorchRL's transform
-  step, ``_StepMDP``, ``batch_size`` and ``device``; ``full`` has them on), the step before
-  them;
-* ``raw``: the same components' computations on plain tensors, the fast step's core
-  (``CPSEnv._fast_core``), without TensorDicts or TorchRL's step machinery.
+* ``transforms``: the same environment stepped by TorchRL's transform machinery
+  (``TransformedEnv``'s step, ``_StepMDP``, ``batch_size`` and ``device`` over the same
+  transforms: ``experiments.rollout_digest.torchrl_step``), bit for bit the same numbers;
+* ``floor`` / ``floor_base``: ``experiments/env_floor.py``'s envs of the same specs that
+  compute nothing, with and without a transform (TorchRL's cost per step alone).
 
-The table gives the median over timing blocks, the full env's speed over the numpy
-kernel's (``full/numpy``, ≥ 1 is faster) and its time per step over the raw step's; the
+The table gives the median over timing blocks and the full env's speed over the numpy
+kernel's (``full/numpy``, ≥ 1 is faster) and over TorchRL's step (``full/transforms``); the
 JSON also has the CPU time per step (``time.process_time``), which a loaded machine
 inflates less than the wall time (with one torch thread the two agree on an idle one).
 
@@ -31,7 +28,6 @@ import json
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -39,33 +35,11 @@ import torch
 
 from cps_bench.config.schema import load
 from cps_bench.controllers.assembly import make_env
-from cps_bench.envs.aot import compile_ahead
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.env_floor import floor_env, floor_transformed_env  # noqa: E402
 from experiments.numpy_env import PAPER_TASK, CPSKernel  # noqa: E402
-
-_AOT_DIR = tempfile.TemporaryDirectory(prefix="cps_bench_bench_env_")
-
-
-def make_raw_step(env):
-    """The components' computations of ``env``'s step on plain tensors: the fast step's core
-    (``CPSEnv._fast_core``: the wrapper's command, an actuator attack, the plant, channel,
-    sensor attack, observation and reward), without TensorDicts, TorchRL's step machinery
-    or the assembly of the output; the episodes, all of one length, reset together."""
-    core = env._fast_core
-
-    def carry(td):
-        return td.get("y_meas"), td.get(("ref", "r")), td.get(("plant", "k"))
-
-    def step(action: torch.Tensor, state: tuple):
-        _, values, ref, truncated, y, _, obs, r = core(*state, action)
-        if bool(truncated.any()):
-            return obs, r, carry(env.reset())
-        return obs, r, (y, ref["r"], values["k"])
-
-    step.carry = carry
-    return step
+from experiments.rollout_digest import torchrl_step  # noqa: E402
 
 
 def time_blocks(fn, n_steps: int, blocks: int) -> list[tuple[float, float]]:
@@ -98,23 +72,8 @@ def variants(num_envs: int, cfg) -> dict:
     env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     actions = [env.action_spec.rand() for _ in range(8)]
     out = {"full": stepper(env, actions)}
-    # the same env with its step compiled ahead of time (cps_bench.envs.aot; the first step
-    # traces and compiles, in the warm-up)
-    aot_env = compile_ahead(make_env(cfg, num_envs, attacks=cfg.train.attacks), _AOT_DIR.name)
-    out["aot"] = stepper(aot_env, actions)
-    generic = make_env(cfg, num_envs, attacks=cfg.train.attacks)
-    generic.shortcuts = False  # TorchRL's step, _StepMDP, batch_size and device: no shortcut
+    generic = torchrl_step(make_env(cfg, num_envs, attacks=cfg.train.attacks))
     out["transforms"] = stepper(generic, actions)
-
-    raw_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
-    raw = make_raw_step(raw_env)
-    state = {"carry": raw.carry(raw_env.reset()), "j": 0}
-
-    def raw_fn():
-        _, _, state["carry"] = raw(actions[state["j"] & 7], state["carry"])
-        state["j"] += 1
-
-    out["raw"] = raw_fn
     n = cfg.episode.steps
     spec_env = make_env(cfg, num_envs, attacks=cfg.train.attacks)
     out["floor"] = stepper(floor_transformed_env(spec_env, n), actions)
@@ -146,9 +105,6 @@ NUMPY = "numpy_float64"  # the reference kernel (float64, as the numpy env is wr
 def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
     """Median wall and CPU ms per step of every variant, interleaved over ``rounds``."""
     fns = variants(num_envs, cfg)
-    t0 = time.perf_counter()
-    fns["aot"]()  # traces and compiles
-    compile_s = time.perf_counter() - t0
     for f in fns.values():  # warm-up
         for _ in range(20):
             f()
@@ -161,7 +117,6 @@ def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
         for name, f in fns.items():
             times[name] += time_blocks(f, n_steps, 1)
     row: dict = {"num_envs": num_envs, "steps_per_block": n_steps, "rounds": rounds}
-    row["aot_compile_s"] = compile_s
     for name, t in times.items():
         wall = statistics.median(w for w, _ in t)
         cpu = statistics.median(c for _, c in t)
@@ -184,7 +139,7 @@ def bench(num_envs: int, min_time: float, cfg, rounds: int = 5) -> dict:
             row[f"{name}_over_numpy_speed_paired"] = statistics.median(per_round)
             row[f"{name}_over_numpy_speed_paired_range"] = [per_round[0], per_round[-1]]
     row["full_over_numpy32_speed"] = row["numpy_float32_ms_per_step"] / row["full_ms_per_step"]
-    row["overhead_ratio"] = row["full_ms_per_step"] / row["raw_ms_per_step"]
+    row["full_over_transforms_speed"] = row["transforms_ms_per_step"] / row["full_ms_per_step"]
     return row
 
 
@@ -200,21 +155,20 @@ def main() -> None:
     cfg = load(["controller=pid", "reward=lya", "channel=lossy", *PAPER_TASK])
     rows = []
     names = (
-        "full", "aot", "transforms", "raw", "floor", "floor_base", "numpy_float64",
-        "numpy_float32",
+        "full", "transforms", "floor", "floor_base", "numpy_float64", "numpy_float32",
     )  # fmt: skip
     print(
         f"{'num_envs':>9} "
         + " ".join(f"{n + ' ms':>18}" for n in names)
-        + "  full/numpy64 full/numpy32 aot/numpy64 aot/numpy64 paired"
+        + "  full/numpy64 full/numpy32 full/numpy64 paired full/transforms"
     )
     for n in [int(s) for s in args.sizes.split(",")]:
         row = bench(n, args.min_time, cfg, args.rounds)
         rows.append(row)
         cells = " ".join(f"{row[f'{m}_ms_per_step']:>18.3f}" for m in names)
         ratios = f"{row['full_over_numpy_speed']:>12.2f} {row['full_over_numpy32_speed']:>11.2f}"
-        ratios += f" {row['aot_over_numpy_speed']:>11.2f}"
-        ratios += f" {row['aot_over_numpy_speed_paired']:>18.2f}"
+        ratios += f" {row['full_over_numpy_speed_paired']:>19.2f}"
+        ratios += f" {row['full_over_transforms_speed']:>15.2f}"
         print(f"{n:>9} {cells}  {ratios}", flush=True)
     result = {
         "env": "lpv + lossy channel + attack mix + RL-PID + lya reward, random actions",

@@ -4,18 +4,18 @@ that a change which should not alter results does not alter a single bit.
 For each configuration, ``make_env``'s environment (6 episodes, 30-step episodes, fixed
 seed) is stepped 75 times with actions from a fixed generator through
 ``step_and_maybe_reset``, with a partial reset of some episodes every 11 steps (as
-``tests/envs/test_fast_step.py`` does), and with the shortcuts of ``CPSEnv`` on and off. The
-digest (SHA-256) covers the key, dtype, shape and bytes of every entry of every output, in
-order, and the state dict at the end. Run it on two revisions and compare::
+``tests/envs/test_step_driver.py`` does), once with the env's own step and once with
+TorchRL's (``TransformedEnv``'s step and ``_StepMDP`` over the same transforms,
+:func:`torchrl_step`). The digest (SHA-256) covers the key, dtype, shape and bytes of every
+entry of every output, in order, and the state dict at the end. Run it on two revisions and
+compare::
 
     python experiments/rollout_digest.py --out /tmp/before.json      # on the old revision
     python experiments/rollout_digest.py --against /tmp/before.json  # on the new one
 
-``--against`` prints the configurations whose digest moved and exits 1 if any did.
-``--aot`` digests each configuration's env with its step compiled ahead of time
-(``cps_bench.envs.aot.compile_ahead``, shortcuts on) beside the eager one: each digest must
-equal the eager one's (exit 1 otherwise); a configuration the compiled step refuses is
-listed with the reason.
+``--against`` prints the configurations whose digest moved and exits 1 if any did (a file
+written before the env had one step driver names the two steps ``[shortcuts on]`` and
+``[shortcuts off]``: they are read as ``[step]`` and ``[torchrl step]``).
 """
 
 from __future__ import annotations
@@ -27,9 +27,11 @@ import sys
 from pathlib import Path
 
 import torch
+from torchrl.envs import TransformedEnv
 
 from cps_bench.config.schema import load
 from cps_bench.controllers.assembly import make_env
+from cps_bench.envs.step import CPSEnv
 
 B, STEPS = 6, 75
 CASES = {
@@ -67,6 +69,23 @@ CASES = {
 }
 # beyond the training mix: each attack type of the evaluation on its own
 SINGLE = ["drift", "noise", "dos", "fdi"]
+
+
+class TorchRLStep(CPSEnv):
+    """TorchRL's own step over a ``CPSEnv``'s transforms: ``TransformedEnv``'s ``_step``,
+    ``_StepMDP``, ``batch_size`` and ``device`` (the reference the env's step is checked
+    against)."""
+
+    _step = TransformedEnv._step
+    _step_mdp = TransformedEnv._step_mdp
+    batch_size = TransformedEnv.batch_size
+    device = TransformedEnv.device
+
+
+def torchrl_step(env: CPSEnv) -> CPSEnv:
+    """``env``, now stepped by TorchRL's transform machinery (:class:`TorchRLStep`)."""
+    env.__class__ = TorchRLStep
+    return env
 
 
 def _feed(h, td) -> None:
@@ -115,7 +134,7 @@ def _feed_tree(h, key: str, value) -> None:
 
 
 def envs():
-    """``(name, env factory)`` of every case, shortcuts on and off."""
+    """``(name, env factory)`` of every case."""
     for name, ov in CASES.items():
         cfg = load(["episode.steps=30", *ov])
         kw = {"detector": {"threshold": 1.0, "sigma": 1.0}} if "detector=cusum" in ov else {}
@@ -153,29 +172,33 @@ def envs():
         yield f"training env {critic}", (lambda c=critic: train_env(c))
 
 
+OLD_NAMES = {" [shortcuts on]": " [step]", " [shortcuts off]": " [torchrl step]"}
+
+
 def compare(new: dict, old: dict) -> tuple[list[str], list[str]]:
     """``(moved, missing)``: the cases whose digest differs from (or is not in) ``old``, and
-    the cases of ``old`` that ``new`` lacks."""
-    return [k for k in new if old.get(k) != new[k]], [k for k in old if k not in new]
+    the cases of ``old`` that ``new`` lacks (``old``'s names of :data:`OLD_NAMES` read as
+    the new ones)."""
+    renamed = {}
+    for k, v in old.items():
+        for a, b in OLD_NAMES.items():
+            if k.endswith(a):
+                k = k[: -len(a)] + b
+        renamed[k] = v
+    return [k for k in new if renamed.get(k) != new[k]], [k for k in renamed if k not in new]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="write the digests (JSON)")
     ap.add_argument("--against", type=Path, default=None, help="compare with a saved run")
-    ap.add_argument(
-        "--aot", action="store_true", help="the step compiled ahead of time against eager"
-    )
     args = ap.parse_args()
     torch.set_num_threads(1)
-    if args.aot:
-        sys.exit(aot_main(args.out))
     result = {}
     for name, make in envs():
-        for shortcuts in (True, False):
-            env = make()
-            env.shortcuts = shortcuts
-            key = f"{name} [shortcuts {'on' if shortcuts else 'off'}]"
+        for step, wrap in (("step", None), ("torchrl step", torchrl_step)):
+            env = make() if wrap is None else wrap(make())
+            key = f"{name} [{step}]"
             result[key] = digest(env)
             print(f"{result[key][:16]}  {key}", flush=True)
     if args.out is not None:
@@ -191,42 +214,6 @@ def main() -> None:
         print(f"{len(result) - len(moved)}/{len(result)} digests unchanged against {args.against}")
         if moved or missing:
             sys.exit(1)
-
-
-def aot_main(out: Path | None) -> int:
-    """:func:`digest` of each case eager and compiled ahead of time (shortcuts on); 1 if a
-    compiled digest differs from the eager one."""
-    import tempfile
-    import time
-
-    from cps_bench.envs.aot import compile_ahead
-
-    result, bad = {}, []
-    with tempfile.TemporaryDirectory(prefix="cps_bench_aot_") as directory:
-        for name, make in envs():
-            eager = digest(make())
-            env = make()
-            t0 = time.perf_counter()
-            try:
-                compiled = digest(compile_ahead(env, Path(directory) / str(len(result))))
-            except (ValueError, RuntimeError) as e:
-                result[name] = {"eager": eager, "refused": str(e).splitlines()[0]}
-                print(f"refused    {name}: {result[name]['refused'][:160]}", flush=True)
-                continue
-            core = env.__dict__["_compiled_core"]
-            same = compiled == eager
-            result[name] = {"eager": eager, "compiled": compiled, "same": same}
-            result[name].update(compiles=core.compiles, seconds=time.perf_counter() - t0)
-            bad += [] if same else [name]
-            print(f"{'same' if same else 'DIFFERENT':10s} {name} ({core.compiles} compiles, "
-                  f"{result[name]['seconds']:.0f} s)", flush=True)  # fmt: skip
-    n = sum("compiled" in r for r in result.values())
-    print(f"{n - len(bad)}/{n} compiled digests equal the eager ones; {len(result) - n} refused")
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {out}")
-    return 1 if bad else 0
 
 
 if __name__ == "__main__":

@@ -4,20 +4,19 @@ from __future__ import annotations
 
 from cps_bench.config.schema import load
 from cps_bench.controllers.assembly import make_env
-from experiments.rollout_digest import compare, digest
+from experiments.rollout_digest import compare, digest, torchrl_step
 
 
-def _env(*overrides, shortcuts=True):
+def _env(*overrides, torchrl=False):
     cfg = load(["episode.steps=30", "channel=lossy", *overrides])
     env = make_env(cfg, 4, attacks=list(cfg.train.attacks))
-    env.shortcuts = shortcuts
-    return env
+    return torchrl_step(env) if torchrl else env
 
 
 def test_digest_repeats_and_the_two_steps_agree():
     a = digest(_env())
     assert a == digest(_env())
-    assert a == digest(_env(shortcuts=False))  # the fast and TorchRL's step, bit for bit
+    assert a == digest(_env(torchrl=True))  # the env's and TorchRL's step, bit for bit
 
 
 def test_digest_moves_with_a_parameter_the_seed_or_an_action():
@@ -31,3 +30,7 @@ def test_compare_names_moved_and_missing_cases():
     old = {"a": "1", "b": "2", "c": "3"}
     assert compare({"a": "1", "b": "9", "d": "4"}, old) == (["b", "d"], ["c"])
     assert compare(dict(old), old) == ([], [])
+    # a file of the two steps' former names
+    before = {"x [shortcuts on]": "1", "x [shortcuts off]": "2"}
+    assert compare({"x [step]": "1", "x [torchrl step]": "2"}, before) == ([], [])
+    assert compare({"x [step]": "1", "x [torchrl step]": "3"}, before) == (["x [torchrl step]"], [])

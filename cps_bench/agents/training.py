@@ -54,7 +54,7 @@ from cps_bench.config.registry import ALGOS
 from cps_bench.config.scenarios import training_config
 from cps_bench.config.schema import Config, to_object
 from cps_bench.controllers.assembly import make_env
-from cps_bench.envs.state import CPSEnv
+from cps_bench.envs.step import CPSEnv
 
 __all__ = ["TrainResult", "load_policy", "make_train_env", "train", "train_seeds"]
 
@@ -79,10 +79,6 @@ def make_train_env(cfg: Config, seeds: Sequence[int] | None = None) -> CPSEnv:
     if is_privileged(cfg.algo):
         env.append_transform(PrivilegedInfo(env.batch_size[0]))
     env.append_transform(RewardSum())
-    if cfg.train.compile_env:
-        from cps_bench.envs.aot import compile_ahead
-
-        compile_ahead(env)
     return env
 
 

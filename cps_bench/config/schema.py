@@ -449,9 +449,6 @@ class TrainConfig:
     # checkpoint_every-th iteration); the last iteration always writes one
     checkpoint_interval_s: float = 60.0
     progress: bool = True
-    # the training env's step compiled ahead of time (cps_bench.envs.aot): the eager step's
-    # results bit for bit, faster per step, 10-15 s to compile at the first step
-    compile_env: bool = False
 
     def __post_init__(self) -> None:
         check(self.num_envs >= 1, "train.num_envs", self.num_envs, "must be >= 1")

@@ -34,9 +34,9 @@ from cps_bench.envs.attacks import Attack
 from cps_bench.envs.channel import CPSChannel
 from cps_bench.envs.detector import make_detector
 from cps_bench.envs.draws import Draws, GroupedDraws
-from cps_bench.envs.plants import Plant, nominal_model, plant_class
+from cps_bench.envs.plants import nominal_model, plant_class
 from cps_bench.envs.rewards import Reward
-from cps_bench.envs.state import CPSEnv
+from cps_bench.envs.step import CPSEnv
 
 
 def make_env(
@@ -57,7 +57,7 @@ def make_env(
     """Build plant (``cfg.plant``, a registered one, with its reference and load disturbance) →
     channel → attack → (detector) → controller wrapper → reward for ``cfg``.
 
-    The result is a ``TransformedEnv`` (:class:`~cps_bench.envs.state.CPSEnv`) whose
+    The result is a ``TransformedEnv`` (:class:`~cps_bench.envs.step.CPSEnv`) whose
     ``state_dict`` holds the whole state of the environment: every component's buffers and
     the random generator; ``load_state_dict`` restores it.
 
@@ -137,43 +137,7 @@ def make_env(
         transforms.append(Reward(cfg.reward, Ts=cfg.plant.Ts, num_envs=num_envs, dtype=dtype))
     env = CPSEnv(plant, Compose(*transforms))
     env.draws = draws
-    env.fast_chain = fast_chain(plant, transforms)
     return env
-
-
-# what the fast step (CPSEnv._step) calls instead of each component's transform methods
-_FAST_METHODS = {
-    Plant: ("_step", "advance_step", "output_values"),
-    CPSChannel: ("_call", "_step", "_inv_call", "measure"),
-    Attack: ("_call", "_step", "_inv_call", "observed", "commanded"),
-    ControllerWrapper: (
-        "_call",
-        "_step",
-        "_inv_call",
-        "_observe",
-        "measurement",
-        "command",
-        "observed",
-    ),
-    Reward: ("_call", "_step", "_inv_call", "reward"),
-}
-
-
-def fast_chain(plant, transforms) -> tuple | None:
-    """``(channel, attack, wrapper, reward)`` if :class:`~cps_bench.envs.state.CPSEnv`'s fast
-    step computes exactly what the transforms do: the chain is channel → attack → controller
-    wrapper → reward, and no class in it (nor the plant's) overrides a method the fast step
-    replaces or calls. Anything else (a detector, the oracle's measurement, an added
-    transform) keeps ``TransformedEnv``'s step."""
-    if len(transforms) != 4:
-        return None
-    parts = [plant, *transforms]
-    for part, base in zip(parts, (Plant, CPSChannel, Attack, ControllerWrapper, Reward)):
-        if not isinstance(part, base):
-            return None
-        if any(getattr(type(part), m) is not getattr(base, m) for m in _FAST_METHODS[base]):
-            return None
-    return tuple(transforms)
 
 
 def _attack_groups(attack_groups, seeds) -> list | None:

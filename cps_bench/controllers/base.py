@@ -26,7 +26,8 @@ from cps_bench.controllers.action_modes import ActionMap
 from cps_bench.controllers.features import N_FEATURES, InnovationFeatures, make_features
 from cps_bench.controllers.search import apply_tuning
 from cps_bench.envs.plants import LinearModel, plant_class
-from cps_bench.envs.state import FreshOnLoad, RunningStatistics, register_state, reset_mask
+from cps_bench.envs.state import FreshOnLoad, register_state, reset_mask
+from cps_bench.envs.step import Component
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,7 @@ def controller_of(env) -> ControllerWrapper:
     raise ValueError("the environment has no controller wrapper")
 
 
-class RunningNorm(_PlainState, RunningStatistics, nn.Module):
+class RunningNorm(_PlainState, nn.Module):
     """Running mean/variance of a feature vector, frozen on demand.
 
     Keeps the count and the float64 sums of ``x`` and ``x²`` (two reductions per update,
@@ -163,7 +164,7 @@ class RunningNorm(_PlainState, RunningStatistics, nn.Module):
 
     def sync_count(self) -> None:
         """The python copy of the count from the buffer, the loc/scale cache dropped (after
-        the buffers changed outside :meth:`update`: a loaded state, a compiled step)."""
+        the buffers changed outside :meth:`update`: a loaded state)."""
         self._n = float(self.count)
         self._loc = None
 
@@ -179,8 +180,7 @@ class RunningNorm(_PlainState, RunningStatistics, nn.Module):
             return x
         if self._loc is None or self._loc.dtype != x.dtype:
             # mean and std as the properties compute them, with the count as a python float
-            # (traced for a compiled step: the count buffer, the same number)
-            n = self.count.clamp(min=1.0) if torch.compiler.is_exporting() else max(self._n, 1.0)
+            n = max(self._n, 1.0)
             mean = self.sum / n
             var = (self.sum_sq / n - mean.square()).clamp(min=0.0)
             self._loc = mean.to(x.dtype).unsqueeze(-1)
@@ -345,7 +345,7 @@ class GroupedRunningNorm(RunningNorm):
         return norm
 
 
-class ControllerWrapper(FreshOnLoad, _PlainState, Transform):
+class ControllerWrapper(Component, FreshOnLoad, _PlainState, Transform):
     """Base class: parameters nudged by the action, a control law, the observation.
 
     Subclasses set ``param_names``, ``param_low``, ``param_high`` and the state buffer

@@ -10,9 +10,10 @@ from torchrl.envs import Transform
 from cps_bench.config.schema import ChannelConfig
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad, partial_reset, register_state
+from cps_bench.envs.step import Component
 
 
-class CPSChannel(FreshOnLoad, Transform):
+class CPSChannel(Component, FreshOnLoad, Transform):
     """Noise → dropout → random delay (FIFO) → quasi-static drift, every step.
 
     Each packet ``ỹ_k = y_k + N(0, σ_n²)`` is lost with probability ``p_drop`` or
@@ -31,6 +32,8 @@ class CPSChannel(FreshOnLoad, Transform):
         num_envs: batch size.
         draws: source of randomness (shared with the environment).
     """
+
+    has_inverse = False  # the measurement path only
 
     def __init__(self, cfg: ChannelConfig, *, n_steps: int, num_envs: int, draws: Draws):
         super().__init__(in_keys=[("plant", "y")], out_keys=["y_meas"])

@@ -50,6 +50,7 @@ from cps_bench.config.schema import DetectorConfig
 from cps_bench.envs.isolation import ACTUATOR, isolate_step, isolation_state
 from cps_bench.envs.plants.lpv import PlantConfig
 from cps_bench.envs.state import FreshOnLoad, reset_mask
+from cps_bench.envs.step import Component
 
 
 def model_error_bound(plant: PlantConfig, max_delay: int = 0) -> float:
@@ -200,7 +201,7 @@ class ResidualModel:
         return lo, hi
 
 
-class Detector(FreshOnLoad, Transform):
+class Detector(Component, FreshOnLoad, Transform):
     """A ``chi2`` or ``cusum`` residual detector; optionally replaces ``y_meas`` on alarm.
 
     Sits after the attack and before the controller wrapper. See the module docstring

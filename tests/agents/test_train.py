@@ -263,18 +263,3 @@ def test_checkpoints_written_by_the_clock(tmp_path, monkeypatch):
     pa, pb = _params(a.policy), _params(b.policy)
     assert pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa)
     assert _curves(a) == _curves(b)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
-def test_a_compiled_training_env_trains_the_same_policy(smoke_runs, tmp_path, algo):
-    """train.compile_env=true: the step compiled ahead of time (cps_bench.envs.aot) gives the
-    policy and curves of the eager env exactly."""
-    cfg = smoke_cfg("pid", algo, "train.compile_env=true")
-    assert make_train_env(cfg).__dict__.get("_compiled_core") is not None
-    compiled = train(cfg, job_dir=tmp_path)
-    ref = smoke_runs["pid", algo]
-    p_ref, p_new = _params(ref.policy), _params(compiled.policy)
-    for k in p_ref:
-        torch.testing.assert_close(p_new[k], p_ref[k], rtol=0, atol=0)
-    assert _curves(compiled) == _curves(ref)

@@ -8,7 +8,7 @@ from torchrl.envs import Compose
 
 from cps_bench.config.schema import load
 from cps_bench.controllers.assembly import make_env
-from cps_bench.envs.state import CPSEnv
+from cps_bench.envs.step import CPSEnv
 
 
 def test_compile_is_refused_and_the_env_still_steps():

@@ -21,6 +21,7 @@ from cps_bench.config.base import AttackParams
 from cps_bench.config.registry import ATTACKS
 from cps_bench.envs.draws import Draws
 from cps_bench.envs.state import FreshOnLoad, partial_reset
+from cps_bench.envs.step import Component
 from cps_bench.envs.timing import AttackTiming
 
 if TYPE_CHECKING:
@@ -142,7 +143,7 @@ class AttackEffect(FreshOnLoad, nn.Module):
         return out
 
 
-class Attack(FreshOnLoad, Transform):
+class Attack(Component, FreshOnLoad, Transform):
     """Corrupts the measurement (or the input) inside the window ``[k_a, k_b)``.
 
     Each episode carries one attack type: fixed (``types`` of length one) or drawn

@@ -309,15 +309,24 @@ class Plant(FreshOnLoad, EnvBase):
         st.k = st.k + 1
         return u, d, (st.k >= self.n_steps).unsqueeze(-1)
 
+    def step_entries(self, action: torch.Tensor) -> dict:
+        """One step with the commanded input ``action`` ([B, 1]): the output's entries as
+        nested plain dicts (``"plant"``, ``"ref"``, a zero ``"reward"`` and the done flags);
+        what :meth:`_step` and the env's step (:class:`~cps_bench.envs.step.CPSEnv`) give."""
+        u, d, truncated = self.advance_step(action)
+        plant, ref = self.output_values(u, self.time_constant(), d)
+        return {
+            "plant": plant,
+            "ref": ref,
+            "reward": torch.zeros((self.num_envs, 1), dtype=self.dtype),
+            "done": truncated,
+            "terminated": torch.zeros_like(truncated),
+            "truncated": truncated.clone(),
+        }
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        u, d, truncated = self.advance_step(tensordict.get("action"))
-        out = self._output(u, self.time_constant(), d)
-        out.update(
-            reward=torch.zeros((self.num_envs, 1), dtype=self.dtype),
-            done=truncated,
-            terminated=torch.zeros_like(truncated),
-            truncated=truncated.clone(),
-        )
+        out = self.step_entries(tensordict.get("action"))
+        out["plant"], out["ref"] = self._td(out["plant"]), self._td(out["ref"])
         return self._td(out)
 
     def get_extra_state(self) -> dict:

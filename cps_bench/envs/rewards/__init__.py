@@ -18,6 +18,7 @@ from torchrl.envs import Transform
 from cps_bench.config.base import RewardConfig
 from cps_bench.config.registry import REWARDS
 from cps_bench.envs.state import FreshOnLoad, partial_reset, register_state
+from cps_bench.envs.step import Component
 
 
 def effort_cost(du: torch.Tensor, u: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
@@ -32,7 +33,7 @@ def terminal_reward(e_T: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
     return cfg.r_fail + (cfg.r_win - cfg.r_fail) * p_obs
 
 
-class Reward(FreshOnLoad, Transform):
+class Reward(Component, FreshOnLoad, Transform):
     """``r_k = r_perf - effort - cost e_{k+1}²`` (+ ``R_T`` at the last step).
 
     ``effort`` is :func:`effort_cost` (``β_Δu |Δu|`` or ``β_Δu Δu²``, plus ``γ_u u_k²``);
@@ -51,6 +52,8 @@ class Reward(FreshOnLoad, Transform):
         num_envs: batch size.
         dtype: floating dtype.
     """
+
+    has_inverse = False  # the measurement path only
 
     def __init__(self, cfg: RewardConfig, *, Ts: float, num_envs: int, dtype=torch.float32):
         super().__init__(in_keys=["y_meas"], out_keys=["reward"])
@@ -87,7 +90,7 @@ class Reward(FreshOnLoad, Transform):
         r = r - effort_cost(u - st.u_prev, u, cfg)
         if cfg.cost:
             r = r - cfg.cost * e * e
-        if torch.compiler.is_exporting() or bool(last.any()):  # traced: no branch on data
+        if bool(last.any()):
             r = torch.where(last, r + terminal_reward(e, cfg), r)
         st.integ = integ
         st.u_prev = u

@@ -1,11 +1,14 @@
-"""The environment's fast step gives what TorchRL's transform step gives.
+"""The environment's step (one driver over the components) gives what TorchRL's step gives.
 
-For a range of configurations, two environments of the same seed are stepped with the same
-actions over episodes with partial resets: one with the fast step (``CPSEnv.fast_chain``)
-and the fast move to the next root (``FastStepMDP``), one with ``TransformedEnv``'s step and
-TorchRL's ``_StepMDP`` (``shortcuts = False``). Every entry of every step's output, the
-keys and their order, the state dict after the run and the controller's compute counters
-must be the same; configurations the fast step does not cover must keep the generic step.
+For every configuration, two environments of the same seed are stepped with the same
+actions over episodes with partial resets: one with the env's own step (the driver over
+the components' ``_inv_call`` / ``_step`` on light containers, and ``FastStepMDP``), one
+with ``TransformedEnv``'s step and TorchRL's ``_StepMDP`` over the same transforms
+(``experiments.rollout_digest.torchrl_step``). Every entry of every step's output, the keys
+and their order, the state dict after the run and the controller's compute counters must
+be the same: with a detector, the oracle, no controller wrapper, a seed set, scenario
+groups, the training env's appended transforms, a transform that is not a component
+anywhere in the chain, and a component whose methods a subclass overrides.
 """
 
 from __future__ import annotations
@@ -15,8 +18,9 @@ import torch
 from torchrl.envs import Transform
 
 from cps_bench.config.schema import load
-from cps_bench.controllers.assembly import fast_chain, make_env
+from cps_bench.controllers.assembly import make_env
 from cps_bench.controllers.base import ControllerWrapper, controller_of
+from experiments.rollout_digest import torchrl_step
 from tests.trees import tree_diff
 
 B = 6
@@ -50,15 +54,20 @@ CASES = {
     "lpv sinusoid": ["plant.tau_schedule=sinusoid", "channel=lossy"],
     "raw observations (DDPG sample norm)": ["algo=ddpg", "algo.obs_norm=sample"],
     "koopman": ["controller=koopman", "controller.id_steps=200"],
+    "detector cusum, model response": ["detector=cusum", "channel=lossy"],
+    "detector chi2, isolate response": ["detector=chi2", "detector.response=isolate"],
+    "mpc oracle": ["controller=mpc", "controller.oracle=true"],
 }
+DETECTOR = {"detector": {"threshold": 1.0, "sigma": 1.0}}
 
 
 def _pair(overrides, **kwargs):
     cfg = load(["episode.steps=30", *overrides])
     attacks = kwargs.pop("attacks", list(cfg.train.attacks))
+    if any(o.startswith("detector=") for o in overrides):
+        kwargs = {**DETECTOR, **kwargs}
     fast = make_env(cfg, B, attacks=attacks, **kwargs)
-    slow = make_env(cfg, B, attacks=attacks, **kwargs)
-    slow.shortcuts = False
+    slow = torchrl_step(make_env(cfg, B, attacks=attacks, **kwargs))
     return cfg, fast, slow
 
 
@@ -108,29 +117,44 @@ def _run(cfg, fast, slow, steps: int) -> None:
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_fast_step_equals_the_transform_step(name):
+def test_the_step_equals_torchrls_step(name):
     cfg, fast, slow = _pair(CASES[name])
-    assert fast.fast_chain is not None, f"{name}: expected the fast step"
     _run(cfg, fast, slow, 75)
 
 
-def test_fast_step_with_a_seed_set_and_scenario_groups():
-    cfg = load(["episode.steps=30", "channel=lossy"])
-    fast = make_env(cfg, 3, seeds=[0, 1], attacks=list(cfg.train.attacks))
-    slow = make_env(cfg, 3, seeds=[0, 1], attacks=list(cfg.train.attacks))
-    slow.shortcuts = False
+def test_the_step_without_a_controller_wrapper():
+    cfg, fast, slow = _pair(["channel=lossy"], controller=False)
+    _run(cfg, fast, slow, 40)
+
+
+def _seed_set_run(cfg, fast, slow, steps):
     global B
     B, old = 6, B
     try:
-        _run(cfg, fast, slow, 70)
+        _run(cfg, fast, slow, steps)
     finally:
         B = old
 
 
+def test_the_step_with_a_seed_set():
+    cfg = load(["episode.steps=30", "channel=lossy"])
+    kw = dict(seeds=[0, 1], attacks=list(cfg.train.attacks))
+    _seed_set_run(cfg, make_env(cfg, 3, **kw), torchrl_step(make_env(cfg, 3, **kw)), 70)
+
+
+def test_the_step_with_scenario_groups():
+    cfg = load(["episode.steps=30", "channel=lossy"])
+    groups = [load([f"attack={a}"]).attack for a in ("noise", "dos")]
+    kw = dict(seeds=[3, 4], attacks=None, attack_groups=groups)
+    _seed_set_run(cfg, make_env(cfg, 3, **kw), torchrl_step(make_env(cfg, 3, **kw)), 70)
+
+
 @pytest.mark.parametrize("critic", ["actor_obs", "privileged"])
-def test_fast_step_of_the_training_env(critic):
-    """``make_train_env`` appends ``RewardSum`` (and ``PrivilegedInfo``): run after the fast step."""
+def test_the_step_of_the_training_env(critic):
+    """``make_train_env`` appends ``RewardSum`` (and ``PrivilegedInfo``): not components,
+    they run on TensorDicts after the components."""
     from cps_bench.agents.training import make_train_env
+    from cps_bench.envs.step import Component
 
     cfg = load(
         [
@@ -141,65 +165,76 @@ def test_fast_step_of_the_training_env(critic):
             f"algo.critic={critic}",
         ]
     )
-    fast, slow = make_train_env(cfg), make_train_env(cfg)
-    slow.shortcuts = False
-    assert fast._fast_plan() is not None and len(fast._fast_plan()[1]) == 1 + (
-        critic != "actor_obs"
-    )
+    fast, slow = make_train_env(cfg), torchrl_step(make_train_env(cfg))
+    others = [t for t in fast.transform if not isinstance(t, Component)]
+    assert len(others) == 1 + (critic != "actor_obs")
     _run(cfg, fast, slow, 70)
-
-
-def test_fast_step_with_scenario_groups():
-    cfg = load(["episode.steps=30", "channel=lossy"])
-    groups = [load([f"attack={a}"]).attack for a in ("noise", "dos")]
-    kw = dict(seeds=[3, 4], attacks=None, attack_groups=groups)
-    fast, slow = make_env(cfg, 3, **kw), make_env(cfg, 3, **kw)
-    slow.shortcuts = False
-    assert fast.fast_chain is not None
-    _run(cfg, fast, slow, 70)
-
-
-@pytest.mark.parametrize(
-    "overrides, kwargs",
-    [
-        (["detector=cusum"], {"detector": {"threshold": 1.0, "sigma": 1.0}}),
-        (["controller=mpc", "controller.oracle=true"], {}),
-        ([], {"controller": False}),
-    ],
-    ids=["detector", "oracle", "no controller"],
-)
-def test_fast_step_mdp_on_the_transform_step(overrides, kwargs):
-    """Chains without the fast step still move to the next root through FastStepMDP."""
-    cfg, fast, slow = _pair(overrides, **kwargs)
-    assert fast.fast_chain is None and fast.fast_step_mdp
-    _run(cfg, fast, slow, 40)
-
-
-def test_chains_the_fast_step_does_not_cover_keep_the_transform_step():
-    cfg = load(["episode.steps=30", "detector=cusum"])
-    env = make_env(cfg, 2, detector={"threshold": 1.0, "sigma": 1.0})
-    assert env.fast_chain is None  # a detector in the chain
-    oracle = make_env(load(["controller=mpc", "controller.oracle=true"]), 2)
-    assert oracle.fast_chain is None  # the oracle reads the true output
-    bare = make_env(load([]), 2, controller=False)
-    assert bare.fast_chain is None
-    env = make_env(load([]), 2)
-    assert fast_chain(env.base_env, list(env.transform)) is not None
-
-    class Custom(type(env.transform[2])):
-        def _call(self, next_tensordict):
-            return super()._call(next_tensordict)
-
-    env.transform[2].__class__ = Custom
-    assert fast_chain(env.base_env, list(env.transform)) is None
-    env = make_env(load([]), 2)
-    env.append_transform(Inverse(in_keys_inv=["action"], out_keys_inv=["action"]))
-    assert env.fast_chain is not None and env._fast_plan() is None  # an inverse path after it
 
 
 class Inverse(Transform):
+    """Not a component, with an inverse path: it halves the action on its way to the plant."""
+
     def _inv_apply_transform(self, action):
-        return action
+        return action * 0.5
+
+
+class Watch(Transform):
+    """Not a component, on the measurement path: writes ``y + 1`` (the true output) under
+    ``"seen"``."""
+
+    def _call(self, next_tensordict):
+        return next_tensordict.set("seen", next_tensordict.get(("plant", "y")) + 1.0)
+
+    def transform_observation_spec(self, observation_spec):
+        from torchrl.data import Unbounded
+
+        observation_spec["seen"] = Unbounded(observation_spec.shape)
+        return observation_spec
+
+
+@pytest.mark.parametrize("where", ["appended", "after the attack", "first"])
+def test_transforms_that_are_not_components_anywhere_in_the_chain(where):
+    cfg = load(["episode.steps=30", "channel=lossy"])
+    envs = []
+    for wrap in (lambda e: e, torchrl_step):
+        env = make_env(cfg, B, attacks=list(cfg.train.attacks))
+        at = {"appended": len(env.transform), "after the attack": 2, "first": 0}[where]
+        env.insert_transform(at, Inverse(in_keys_inv=["action"], out_keys_inv=["action"]))
+        env.insert_transform(at + 1, Watch())
+        envs.append(wrap(env))
+    fast, slow = envs
+    _run(cfg, fast, slow, 40)
+    td = fast.reset()
+    out = fast.step(td.set("action", torch.full((B, 1), 0.2)))["next"]
+    assert torch.equal(out["seen"], out["plant", "y"] + 1.0)  # Watch ran on the step
+
+
+def test_a_subclass_that_overrides_a_components_method_is_what_the_step_runs():
+    """No override check: the step calls the transforms' own methods, so a component's
+    subclass changes the env's step exactly as it changes TorchRL's."""
+    cfg = load(["episode.steps=30", "channel=lossy"])
+
+    def doubled(env):
+        wrapper = controller_of(env)
+
+        class Doubled(type(wrapper)):
+            def _inv_call(self, tensordict):
+                super()._inv_call(tensordict)
+                return tensordict.set("action", tensordict.get("action") * 2.0)
+
+        wrapper.__class__ = Doubled
+        return env
+
+    def build():
+        return make_env(cfg, B, attacks=list(cfg.train.attacks))
+
+    probe, plain = doubled(build()), build()
+    td_a, td_p = probe.reset(), plain.reset()
+    a = probe.action_spec.rand()
+    u_a = probe.step(td_a.set("action", a))["next", "plant", "u"]
+    u_p = plain.step(td_p.set("action", a.clone()))["next", "plant", "u"]
+    assert not torch.equal(u_a, u_p)  # the override acts
+    _run(cfg, doubled(build()), torchrl_step(doubled(build())), 40)
 
 
 def test_an_input_with_next_takes_the_transform_step():
@@ -220,7 +255,7 @@ def test_fast_step_mdp_on_crafted_roots():
     of the old root's."""
     from tensordict import TensorDict
 
-    from cps_bench.envs.state import FastStepMDP
+    from cps_bench.envs.step import FastStepMDP
 
     env = make_env(load(["episode.steps=30"]), 3)
     td = env.reset()
