@@ -10,8 +10,8 @@ _TEMPLATE: list[Path] = []
 def fresh_store(folder: Path, name: str = "mlflow.db") -> str:
     """The URI of a new, empty tracking store ``folder/name``, migrated: a copy of one store
     created (with MLflow's migrations, about 2 s) once per test process. For the tests whose
-    subject is not the store's creation; tests/test_tracking.py and the file-lock test of
-    tests/test_faults.py create theirs."""
+    subject is not the store's creation; tests/records/test_tracking.py and the file-lock test of
+    tests/records/test_faults.py create theirs."""
     import shutil
     import tempfile
 

@@ -379,10 +379,10 @@ def test_smoke_training_with_the_reward(ext, tmp_path):
 
 
 def _sweep_jobs(extra: str = "huber", keep=None) -> list[report.Job]:
-    """tests/test_report_claims.py's synthetic sweep plus the reward ``extra``: it dominates
+    """tests/report/test_report_claims.py's synthetic sweep plus the reward ``extra``: it dominates
     every reward on ReI and reverses RL-MPC's advantage, so pooling it would change claims 1,
     2 and 4."""
-    from tests.test_report_claims import _curve, _jobs
+    from tests.report.test_report_claims import _curve, _jobs
 
     jobs = [j for j in _jobs() if keep is None or j.algo == "none" or j.reward in keep]
     for j in [j for j in _jobs() if j.reward == "exp"]:
@@ -397,7 +397,7 @@ def _sweep_jobs(extra: str = "huber", keep=None) -> list[report.Job]:
 
 
 def test_claims_leave_the_extra_reward_out_and_their_verdicts_unchanged(ext):
-    from tests.test_report_claims import _jobs
+    from tests.report.test_report_claims import _jobs
 
     base = report_claims.evaluate_claims(report.group_jobs(_jobs()), n_boot=200)
     configs = report.group_jobs(_sweep_jobs())
@@ -425,7 +425,7 @@ def test_claims_that_name_missing_rewards_are_not_tested(ext, tmp_path):
 
 
 def test_the_report_lists_the_reward(ext, tmp_path):
-    from tests.test_report_claims import _write
+    from tests.report.test_report_claims import _write
 
     for n, job in enumerate(_sweep_jobs()):
         _write(tmp_path / "sweep" / f"{n}_{job.path}", job)

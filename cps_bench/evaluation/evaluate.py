@@ -117,7 +117,7 @@ def run_scenario(
     """Roll out ``cfg.eval.episodes`` episodes of ``scenario``; trajectories and KPIs.
 
     An explicit step loop, not ``env.rollout(N, policy, break_when_any_done=False)``: it
-    records the same fields bit for bit (``tests/test_evaluate_rollout.py``), but the
+    records the same fields bit for bit (``tests/evaluation/test_evaluate_rollout.py``), but the
     rollout's ``step_mdp`` on every step and its stack of every key cost 9-18 % more CPU per
     scenario, about 5 % of a baseline run (docs/history.md). Each step records
     the state it starts from (``r, y, y_meas, tau, attack``, the detector's outputs) and

@@ -80,7 +80,7 @@ class ResponseFigure:
         """Draw the figure: the static part (figure and axes backgrounds, x axes, the same
         for every scenario of an episode length) from a copy made once per x limits, then
         the rest, artist by artist, in the order a full draw takes; the pixels of a full
-        draw (``tests/test_plots.py``), in three quarters of its time."""
+        draw (``tests/evaluation/test_plots.py``), in three quarters of its time."""
         canvas = self.fig.canvas
         key = tuple(ax.get_xlim() for ax in self.axes)
         for ax in self.axes:

@@ -7,7 +7,7 @@ of the report's time. A job therefore writes those numbers, computed from the ve
 it wrote as text, into ``eval/trajectories.summary.npz``, together with a digest of the
 CSV's bytes; :func:`read` returns them only while the CSV still has those bytes (an edited,
 re-written or truncated file is parsed again), so the report's numbers are the same with or
-without the summary (``tests/test_traj_summary.py``).
+without the summary (``tests/evaluation/test_traj_summary.py``).
 
 The file is a cache for the report: it is not logged to MLflow (``cps_bench.runner.sync`` leaves
 it out too) and a job directory without it is read as before.

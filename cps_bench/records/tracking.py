@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 REPO_ROOT = Path(__file__).resolve().parents[2]
 """Project root: the parent folder of the ``cps_bench`` package."""
 
-# Limits of mlflow.utils.validation (checked against MLflow in tests/test_tracking.py).
+# Limits of mlflow.utils.validation (checked against MLflow in tests/records/test_tracking.py).
 MAX_PARAM_VAL_LENGTH = 6000
 MAX_TAG_VAL_LENGTH = 8000
 MAX_KEY_LENGTH = 250

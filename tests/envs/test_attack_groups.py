@@ -1,7 +1,8 @@
 """Several scenarios in one env: the partition of the suite and what an attack group refuses.
 
 That each group of such an env is exactly its scenario's own env is held by
-``tests/test_evaluate_seeds.py`` (every KPI and trajectory, bit for bit, for every controller).
+``tests/evaluation/test_evaluate_seeds.py`` (every KPI and trajectory, bit for bit, for every
+controller).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from cps_bench.controllers.base import RunningNorm
 from cps_bench.envs.draws import Draws
 from cps_bench.evaluation.evaluate import evaluate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TIMING = {
     "step_time_max_ms",
     "step_time_mean_ms",
@@ -168,7 +168,8 @@ print(json.dumps(rows))
 """
 
 
-@pytest.mark.slow  # in one process: tests/test_seedset.py, tests/test_reevaluate.py (fast)
+# in one process: tests/runner/test_seedset.py, tests/runner/test_reevaluate.py (fast)
+@pytest.mark.slow
 def test_policy_pt_in_a_new_process_reproduces_the_kpis_exactly(trained):
     cfg, res = trained
     here = evaluate(cfg, policy=res.policy, norm_state=res.norm_state).rows

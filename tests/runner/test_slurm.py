@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from tests.runner.test_sweep import runs_by_status, sweep
 from tests.slurm_cluster import missing, start_cluster
-from tests.test_sweep import runs_by_status, sweep
 
 pytestmark = pytest.mark.slow
 

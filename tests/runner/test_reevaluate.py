@@ -20,7 +20,7 @@ from cps_bench.records.jobs import read_state
 from cps_bench.runner import reevaluate
 from tests.stores import fresh_store
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SMALL = ["eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]", "eval.timing_steps=10"]
 MEASURED = {"step_time_max_ms", "step_time_mean_ms", "step_time_p99_ms"}  # wall-clock times
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from cps_bench.runner import ui
+from tests.records.test_faults import _stop, _wait_for
+from tests.runner.test_sweep import _free_port, runs_by_status, sweep
 from tests.stores import fresh_store
-from tests.test_faults import _stop, _wait_for
-from tests.test_sweep import _free_port, runs_by_status, sweep
 
 FIRST = [
     "metrics.`kpi/all/mse`",

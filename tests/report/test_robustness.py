@@ -180,7 +180,7 @@ def test_bad_ladder_on_the_command_line_exits_2(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "cps_bench.run", "eval.magnitudes=[0.5,-2]",
          f"hydra.run.dir={tmp_path}/job", f"tracking.uri=sqlite:///{tmp_path}/m.db"],
-        capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1], timeout=300,
+        capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2], timeout=300,
     )  # fmt: skip
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

@@ -17,7 +17,7 @@ import pytest
 
 from tests.stores import fresh_store
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 CRASH_JOB_1 = (

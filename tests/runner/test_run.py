@@ -17,7 +17,7 @@ from cps_bench.evaluation.evaluate import CSV_COLUMNS as KPI_COLUMNS
 from cps_bench.runner.cli import expand, precheck, split_args
 from tests.stores import fresh_store
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 IN_DIST = ["none", "drift", "noise", "dos", "fdi"]
 HELDOUT = list(scenarios.DEFAULT_HELDOUT)
 SCENARIOS = IN_DIST + HELDOUT

@@ -17,8 +17,8 @@ from cps_bench.records import jobs
 from cps_bench.report.build import find_job_dirs, load_job
 from cps_bench.runner import seedset
 from cps_bench.runner.sweep import job_dirs
+from tests.runner.test_reevaluate import _differing, _kpis
 from tests.stores import fresh_store
-from tests.test_reevaluate import _differing, _kpis
 
 SMALL = ["eval.scenarios=[none,fdi]", "eval.heldout=[fdi_act]", "eval.timing_steps=10"]
 MEASURED = {"step_time_max_ms", "step_time_mean_ms", "step_time_p99_ms", "cpu_pct"}

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.runner.test_sweep import REPO, runs_by_status
 from tests.stores import fresh_store
-from tests.test_sweep import REPO, runs_by_status
 
 ENV = {"CI": "true", "PYTHONPATH": str(REPO)}
 
@@ -177,7 +177,7 @@ def _stop(server: subprocess.Popen) -> None:
 @pytest.mark.slow
 def test_server_outage_during_sweep_then_sync(tmp_path):
     """The server stops during a two-job sweep: jobs finish, files stay; sync logs them once."""
-    from tests.test_sweep import _free_port
+    from tests.runner.test_sweep import _free_port
 
     port = _free_port()
     uri = f"http://127.0.0.1:{port}"
@@ -740,7 +740,7 @@ def _finished_sweep(root: Path, uri: str, status: str = "FINISHED") -> Path:
     """Two finished jobs as a sweep leaves them: files, job.json and an MLflow run each
     (the KPIs as metrics and kpis.csv as an artifact); the second run ends ``status``."""
     from cps_bench.records import jobs, tracking
-    from tests.test_report import _write_job
+    from tests.report.test_report import _write_job
 
     for i, c in enumerate(("pid", "mpc")):
         d = root / f"{i}_{c}_none"
