@@ -219,6 +219,28 @@ def test_the_link_check_finds_a_broken_link_and_a_broken_anchor(tmp_path):
     assert targets == ["#a-b-c", "#nope", "missing.md"]
 
 
+# the records of past runs name the test files where they were then (mutation.md says where
+# they are now); every other page, the sources and the tools' configuration name them as they are
+RECORDED = ("docs/history.md", "docs/mutation.md", "docs/paper_", "docs/resilient", "docs/plant_")
+TEST_FILE = re.compile(r"\btests/[\w/]+\.py\b")
+
+
+def test_every_test_file_named_exists():
+    """A test file that README.md, docs/, a source's docstring, setup.cfg (mutmut's test
+    selection) or the Makefile names is there (docs/testing.md, "Where a test lives")."""
+    sources = [p for p in PAGES if not rel(p).startswith(RECORDED)]
+    for folder in ("cps_bench", "tests", "experiments", "benchmarks", "hydra_plugins"):
+        sources += sorted((ROOT / folder).rglob("*.py"))
+    sources += [ROOT / "setup.cfg", ROOT / "pyproject.toml", ROOT / "Makefile"]
+    missing = [
+        f"{rel(p)}: {name}"
+        for p in sources
+        for name in TEST_FILE.findall(p.read_text())
+        if not (ROOT / name).is_file()
+    ]
+    assert not missing, f"test files that do not exist: {missing}"
+
+
 def test_the_api_reference_covers_every_module():
     listed = set()
     for page in (DOCS / "api").glob("*.md"):
