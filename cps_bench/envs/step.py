@@ -285,7 +285,7 @@ class FastStepMDP:
     The root keeps every entry of step ``t``'s root but ``"next"``, the done, reset and
     reward keys (nested entries shallow-copied), then takes the observation and done
     entries of ``"next"``: a nested entry is the root's one updated with them. Key order,
-    values and batch sizes are those ``_StepMDP`` gives (tests/envs/test_fast_step.py).
+    values and batch sizes are those ``_StepMDP`` gives (tests/envs/test_step_driver.py).
 
     Args:
         generic: the environment's ``_StepMDP`` (keep other entries, drop the reward, keep
