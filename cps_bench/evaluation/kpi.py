@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cps_bench.config.base import attack_window
+
 EPS = 1e-8
 """Guard against division by zero in ratio KPIs."""
 
@@ -151,7 +153,7 @@ def windows(
     if int(n_steps) != n_steps or n_steps <= 0:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
     n = int(n_steps)
-    k_a, k_b = round(start * n), round(end * n)
+    k_a, k_b = attack_window(start, end, n)
     if not k_a < k_b:
         raise ValueError(
             f"empty attack window [k_a={k_a}, k_b={k_b}) for N={n}, start={start}, end={end}"
