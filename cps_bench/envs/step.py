@@ -58,18 +58,22 @@ class Root:
     """Step ``t``'s input while the inverse path runs: the input TensorDict, unchanged, and
     the entries the components set (what ``TransformedEnv``'s shallow clone would hold)."""
 
-    __slots__ = ("td", "new")
+    __slots__ = ("td", "new", "read")
 
     def __init__(self, td: TensorDictBase):
         self.td = td
-        self.new: dict = {}
+        self.new: dict = {}  # the entries set
+        self.read: dict = {}  # the input's entries read so far (a read costs about 1 µs)
 
     def get(self, key, default=_MISSING):
         value = self.new.get(key, _MISSING)
         if value is not _MISSING:
             return value
+        value = self.read.get(key, _MISSING)
+        if value is not _MISSING:
+            return value
         if default is _MISSING:
-            value = self.td.get(key)
+            value = self.read[key] = self.td.get(key)
         else:
             value = self.td.get(key, default)
         return value
@@ -102,6 +106,8 @@ class Entries:
         try:
             if type(key) is str:
                 return self.d[key]
+            if len(key) == 2:
+                return self.d[key[0]][key[1]]
             value = self.d
             for k in key:
                 value = value[k]
@@ -116,6 +122,12 @@ class Entries:
             self.d[key] = value
             return self
         d = self.d
+        if len(key) == 2:
+            sub = d.get(key[0])
+            if sub is None:
+                sub = d[key[0]] = {}
+            sub[key[1]] = value
+            return self
         for k in key[:-1]:
             sub = d.get(k)
             if sub is None:
@@ -131,10 +143,12 @@ class Entries:
 
 
 def _nest(d: dict, batch_size, device) -> TensorDict:
-    out = {k: _nest(v, batch_size, device) if type(v) is dict else v for k, v in d.items()}
+    for k, v in d.items():
+        if type(v) is dict:
+            d[k] = _nest(v, batch_size, device)  # the dicts are the step's own: nested in place
     # tensors and TensorDicts only: nested=False skips the check for dicts to nest (about
     # half of _new_unsafe's time per entry)
-    return TensorDict._new_unsafe(out, batch_size=batch_size, device=device, nested=False)
+    return TensorDict._new_unsafe(d, batch_size=batch_size, device=device, nested=False)
 
 
 def _has_inverse(t: Transform) -> bool:
@@ -161,31 +175,36 @@ class CPSEnv(TransformedEnv):
             or "_step" in tensordict._tensordict
         ):
             return super()._step(tensordict)
-        ts, inverse, light, bs, dev = self._plan()
+        ts, inverse, forward, light, bs, dev = self._plan()
         root: Root | TensorDictBase = Root(tensordict)
-        for i in inverse:  # the inverse path: the last transform first
-            t = ts[i]
+        for i, inv in inverse:  # the inverse path: the last transform first
             if light[i] and type(root) is Root:
-                t._inv_call(root)
+                inv(root)
             else:  # a transform that is not a component: a real TensorDict from here on
                 if type(root) is Root:
                     root = root.tensordict().clone(False)
-                root = t._inv_call(root)
+                root = inv(root)
         out: Entries | TensorDictBase = Entries(self.base_env.step_entries(root.get("action")))
-        seen = root.tensordict() if type(root) is Root else root
-        for i, t in enumerate(ts):  # the measurement path
+        seen = None  # the input as a TensorDict, for the transforms that are not components
+        for i, (t, call) in enumerate(forward):  # the measurement path
             if light[i] and type(out) is Entries:
-                t._step(root, out)
+                if call is None:
+                    t._step(root, out)
+                else:  # Transform._step is _call
+                    call(out)
             else:
                 if type(out) is Entries:
                     out = out.tensordict(bs, dev)
+                if seen is None:
+                    seen = root.tensordict() if type(root) is Root else root
                 out = t._step(seen, out)
         if type(out) is Entries:
             out = out.tensordict(bs, dev)
         return out
 
     def _plan(self) -> tuple:
-        """``(transforms, inverse order, component flags, batch_size, device)``, recomputed
+        """``(transforms, inverse path, measurement path, component flags, batch_size,
+        device)``, recomputed
         when the transforms change (``TransformedEnv``'s ``batch_size`` and ``device`` cost
         about 9 µs a read)."""
         key = self._chain_key()
@@ -193,9 +212,15 @@ class CPSEnv(TransformedEnv):
         if cached is not None and cached[0] == key:
             return cached[1]
         ts = tuple(self.transform)
-        inverse = tuple(i for i in reversed(range(len(ts))) if _has_inverse(ts[i]))
+        inverse = tuple(
+            (i, ts[i]._inv_call) for i in reversed(range(len(ts))) if _has_inverse(ts[i])
+        )
+        # TorchRL's Transform._step calls _call: a transform that keeps it is called there
+        forward = tuple(
+            (t, t._call if type(t)._step is Transform._step else None) for t in ts
+        )  # fmt: skip
         light = tuple(isinstance(t, Component) for t in ts)
-        plan = (ts, inverse, light, self.batch_size, self.device)
+        plan = (ts, inverse, forward, light, self.batch_size, self.device)
         self.__dict__["_plan_cache"] = (key, plan)
         return plan
 

@@ -72,12 +72,6 @@ class Reward(Component, FreshOnLoad, Transform):
     def _error(td: TensorDictBase) -> torch.Tensor:
         return td.get(("ref", "r")) - td.get("y_meas")
 
-    def _command(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
-        u = next_tensordict.get(("controller", "u"), None)
-        if u is None:
-            u = tensordict.get("action").reshape(self.num_envs)
-        return u
-
     def reward(
         self, e_prev: torch.Tensor, e: torch.Tensor, u: torch.Tensor, last: torch.Tensor
     ) -> torch.Tensor:
@@ -97,9 +91,11 @@ class Reward(Component, FreshOnLoad, Transform):
         return r
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        e_prev = self._error(tensordict)
-        e = self._error(next_tensordict)
-        u = self._command(tensordict, next_tensordict)
+        e_prev = tensordict.get(("ref", "r")) - tensordict.get("y_meas")  # _error, inlined
+        e = next_tensordict.get(("ref", "r")) - next_tensordict.get("y_meas")
+        u = next_tensordict.get(("controller", "u"), None)  # _command, inlined
+        if u is None:
+            u = tensordict.get("action").reshape(self.num_envs)
         last = next_tensordict.get("truncated").reshape(self.num_envs)
         next_tensordict.set("reward", self.reward(e_prev, e, u, last).unsqueeze(-1))
         return next_tensordict
