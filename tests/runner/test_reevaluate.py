@@ -41,7 +41,7 @@ def jobs(tmp_path_factory):
     root = tmp_path_factory.mktemp("reeval")
     uri = fresh_store(root)
     common = [*SMALL, f"tracking.uri={uri}", "debug=smoke"]
-    trained = _job(root, "mpc_ppo", ["controller=mpc", "algo=ppo", *common])
+    trained = _job(root, "pid_ppo", ["controller=pid", "algo=ppo", *common])
     fixed = _job(root, "pid_none", ["controller=pid", "algo=none", *common])
     return root, uri, trained, fixed
 
@@ -80,7 +80,7 @@ def test_an_override_changes_the_numbers_and_the_run_is_tagged(jobs):
     tags = client.get_run(state["run_id"]).data.tags
     assert tags["source_run_id"] == src and tags["source_job_dir"] == str(trained.resolve())
     assert tags["reeval_overrides"] == "attack.bias=1.0"
-    assert tags["mlflow.runName"] == "mpc__ppo__lya__s0__reeval"
+    assert tags["mlflow.runName"] == "pid__ppo__lya__s0__reeval"
     cfg = yaml.safe_load((out / ".hydra" / "config.yaml").read_text())
     assert cfg["attack"]["bias"] == 1.0 and cfg["algo"]["name"] == "ppo"
 
@@ -178,7 +178,7 @@ def test_a_detector_keeps_its_calibration(jobs):
         ("attack.name=fdi", "attack.name=fdi", "eval.heldout=[...]"),
         ("+attack.name=fdi", "attack.name=fdi", "eval.scenarios=[...]"),
         ("algo.lr=0.1", "algo.lr=0.1", "cps-bench run"),
-        ("controller=pid", "controller=pid", "cps-bench run"),
+        ("controller=mpc", "controller=mpc", "cps-bench run"),
         ("seed=3", "seed=3", "eval.seed_offset="),
         ("train.total_frames=10", "train.total_frames=10", "does not train"),
         ("reward=exp", "reward=exp", "does not train"),
