@@ -50,6 +50,8 @@ except ImportError:  # the flat layout of the package, before its packages by re
     from cps_bench.config import load
     from cps_bench.assembly import make_env
 out, blocks = sys.argv[1], int(sys.argv[2])
+if int(sys.argv[3]) > 0:
+    torch.set_num_threads(int(sys.argv[3]))
 cfg = load(["controller=pid", "reward=lya", "channel=lossy"])
 res = {}
 for n in (16, 4096):
@@ -89,7 +91,8 @@ def measure(what: str, checkout: Path, tmp: Path, args) -> dict[str, float]:
     out = tmp / f"{what}.json"
     py = sys.executable
     if what == "env":
-        _run(checkout, [py, "-c", ENV_STEP, str(out), str(args.env_blocks)], checkout)
+        argv = [py, "-c", ENV_STEP, str(out), str(args.env_blocks), str(args.threads)]
+        _run(checkout, argv, checkout)
         return json.loads(out.read_text())
     if what in ("ppo", "ddpg"):
         sb3 = "sb3_numpy" if what == "ppo" else "sb3_ddpg"
@@ -125,6 +128,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=16_384, help="PPO frames (2,048 a batch)")
     ap.add_argument("--ddpg-frames", type=int, default=16_000, help="DDPG frames (320 a batch)")
     ap.add_argument("--env-blocks", type=int, default=15, help="timed blocks of 200 env steps")
+    ap.add_argument(
+        "--threads", type=int, default=0, help="torch threads of the env step (0: torch's default)"
+    )
     ap.add_argument("--sweep-rounds", type=int, default=1, help="rounds that run the sweep")
     ap.add_argument("--keep", type=Path, help="copy each sweep's report folder under this one")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/revisions.json"))
