@@ -94,13 +94,9 @@ def check_resume(cfg: Config, job_dir: Path) -> None:
     an unreadable one stops the job with one line (:class:`CheckpointError`)."""
     if not cfg.train.resume or cfg.algo.name == "none":
         return
-    from cps_bench.agents.common import load_checkpoint
-    from cps_bench.agents.loop import CHECKPOINT, check_format
+    from cps_bench.agents.loop import CHECKPOINT, read_checkpoint
 
-    path = job_dir / CHECKPOINT
-    ckpt = load_checkpoint(path, cfg, warn=False)
-    if ckpt is not None:
-        check_format(ckpt, path)
+    read_checkpoint(job_dir / CHECKPOINT, cfg, [cfg.seed], warn=False)  # a set of one seed
 
 
 def start_job(cfg: Config, job_dir: Path, key: str) -> str | None:

@@ -44,16 +44,14 @@ class TrainResult:
         cpu_pct: mean process CPU % over the training phase (100 % = all cores).
         curves: ``"train/<name>" -> [(frames, value)]``.
         policy_path: where ``policy.pt`` was written.
-        train_cpu_s: CPU seconds of the training phase, set by
-            :func:`cps_bench.agents.training.train_seeds` (the set's divided by the number of
-            seeds); None from :func:`cps_bench.agents.training.train` (the caller measures it).
-        batched_policy: from :func:`cps_bench.agents.training.train_seeds`, the deterministic
-            policy of every seed of the set at once (the same module on each result): reads
-            a group-major ``"observation"`` ``[S*E, d]`` (group ``k`` = seed ``k``),
-            writes ``"action"``; None from :func:`cps_bench.agents.training.train`.
+        train_cpu_s: CPU seconds of the training loop, over every segment of a resumed run
+            (a set's divided by the number of its seeds).
+        batched_policy: the deterministic policy of every seed of the run at once (the same
+            module on each result of a set): reads a group-major ``"observation"``
+            ``[S*E, d]`` (group ``k`` = seed ``k``), writes ``"action"``.
         resumed_from: the frame a resumed run continued from (None: not resumed).
         prior_cpu_s: CPU seconds of the segments before the checkpoint resumed from (a
-            caller measuring ``train_cpu_s`` itself adds them).
+            caller measuring the CPU seconds itself adds them; a set's divided by its seeds).
     """
 
     policy: nn.Module

@@ -1,26 +1,30 @@
 """The training loop of every algorithm: collect → update → log → checkpoint → resume → policy.
 
-In the spirit of BenchMARL's ``Experiment``: the loop owns the collector, the counters,
-the curves, the checkpoints and the final ``policy.pt``; an :class:`Algorithm` (PPO, DDPG)
-owns its models, loss modules, optimisers and whatever else it must carry between batches
-(DDPG: replay buffer, target networks, exploration noise), and says how one collected
-batch updates them.
+One loop for S seeds of one configuration; a single seed is a set of one (``S = 1``). In
+the spirit of BenchMARL's ``Experiment``: the loop owns the collector, the counters, the
+curves, the checkpoints and each seed's ``policy.pt``; an :class:`Algorithm` (PPO, DDPG)
+owns its models, loss, optimisers and whatever else it must carry between batches (DDPG:
+replay buffer, target networks, exploration noise), and says how one collected batch
+updates every seed. The env holds ``S * train.num_envs`` episodes, group ``k`` (rows
+``k * num_envs .. (k + 1) * num_envs - 1``) seed ``k``'s: its statistics, curves and
+``policy.pt`` are its own (:mod:`cps_bench.agents.stacked`).
 
-Checkpoints (``job_dir/checkpoint.pt``, at the end and at the iterations that are multiples
-of ``train.checkpoint_every`` once ``train.checkpoint_interval_s`` seconds have passed since
-the last one or the start: :class:`CheckpointClock`; the one before is kept as
-``checkpoint.prev.pt``) hold everything the next
-iteration depends on, so a run resumed with ``train.resume=true`` continues the very same
-stream and ends bit-identical to the uninterrupted run:
+Checkpoints (``checkpoint.pt`` in the run's folder, at the end and at the iterations that
+are multiples of ``train.checkpoint_every`` once ``train.checkpoint_interval_s`` seconds
+have passed since the last one or the start: :class:`CheckpointClock`; the one before is
+kept as ``checkpoint.prev.pt``) hold everything the next iteration depends on, so a run
+resumed with ``train.resume=true`` continues the very same stream and ends bit-identical to
+the uninterrupted run:
 
-* the algorithm's state (:meth:`Algorithm.state_dict`);
+* the seeds and the algorithm's state (:meth:`Algorithm.state_dict`: every seed's
+  parameters, optimiser moments and random generator);
 * the environment's state (``env.state_dict()``: every component's per-episode state, the
   observation-norm statistics and the env's random generator, :mod:`cps_bench.envs.state`);
 * the collector's carried tensordict (the observation the next step starts from, with the
   episode return so far and the noise state the policy keeps there) and its trajectory
   counter;
-* the global RNGs (python, numpy, torch), the counters, the curves and the episode
-  statistics accumulated since the last logged point;
+* the global RNGs (python, numpy, torch), and per seed (``"loops"``) the counters, the
+  curves and the episode statistics accumulated since the last logged point;
 * the training time and CPU seconds spent up to it (``"spent"``, over every segment of a
   resumed run), so a resumed run's ``train_time_s`` and ``train_cpu_s`` count the segments
   before a kill too (not part of what the next iteration depends on).
@@ -56,54 +60,73 @@ from cps_bench.agents.common import (
     Rate,
     TrainResult,
     atomic_save,
+    deterministic_policy,
     load_checkpoint,
+    make_mlp,
     save_policy,
 )
-from cps_bench.agents.stacked import STACKED, build_single, group_norm_states
+from cps_bench.agents.stacked import (
+    action_bounds,
+    group_norm_states,
+    stacked_policy,
+    unstack_mlp,
+)
 from cps_bench.controllers.base import controller_of
-from cps_bench.envs.draws import seed_everything
 from cps_bench.records.monitor import CPUMonitor
 
 if TYPE_CHECKING:
     from cps_bench.config.schema import Config
 
 CHECKPOINT = "checkpoint.pt"
-CHECKPOINT_FORMAT = 2  # 1: no env / collector / RNG state (resume was not bit-identical)
+# 1: no env / collector / RNG state (resume was not bit-identical); 2: a single seed's run
+# kept the state of a learner of its own (the seed sets' state was that of format 3)
+CHECKPOINT_FORMAT = 3
 
 
 class Algorithm:
-    """The algorithm-specific part of a training run; subclasses read top to bottom.
+    """The algorithm-specific part of a training run of the seeds ``seeds``; subclasses read
+    top to bottom.
 
-    The constructor builds everything from the training env (it may append transforms
-    to it first, e.g. DDPG's ``InitTracker``) and sets :attr:`policy`, the collection
-    policy. The loop then calls :meth:`update` once per collected batch.
+    The constructor builds everything from the training env (it may append transforms to
+    it first, e.g. DDPG's ``InitTracker``): each seed's networks as that seed's run builds
+    them, stacked ``[S, ...]`` (:func:`~cps_bench.agents.stacked.build_seeds`), and
+    :attr:`policy`, the collection policy of every seed on the group-major batch. The loop
+    then calls :meth:`update` once per collected batch.
 
     Args:
-        cfg: validated config (``cfg.algo`` is the algorithm's schema).
-        env: the training env.
+        cfg: validated config (``cfg.algo`` is the algorithm's schema; its ``seed`` is not
+            used, the seeds are ``seeds``).
+        env: the training env (``len(seeds) * train.num_envs`` episodes, group ``k`` seed
+            ``seeds[k]``'s).
+        seeds: the seeds, in the env's group order.
     """
 
     name: ClassVar[str]
     activation: ClassVar[str]  # of the actor's MLP, stored in policy.pt
     policy: nn.Module  # what the collector runs
 
-    def __init__(self, cfg: Config, env):
-        self.cfg = cfg
-        self.algo = cfg.algo
-        self.env = env
+    def __init__(self, cfg: Config, env, seeds: list[int]):
+        self.cfg, self.algo, self.env = cfg, cfg.algo, env
         self.wrapper = controller_of(env)
+        self.seeds = [int(s) for s in seeds]
+        self.S = len(self.seeds)
+        self.low, self.high = action_bounds(env)
 
-    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
-        """Learn from one collected batch; return the losses to log (``name -> tensor``)."""
+    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> list[dict]:
+        """Learn from one collected batch; return each seed's losses to log (``name -> tensor``)."""
         raise NotImplementedError
 
-    def ready_to_log(self, stats: EpisodeStats) -> bool:
+    def ready_to_log(self, stats: list[EpisodeStats]) -> bool:
         """Whether this iteration adds a point to the curves (default: every iteration)."""
         return True
 
     def metrics(self) -> dict[str, float]:
         """Algorithm-specific values logged with each point (learning rate, noise level)."""
         return {}
+
+    def actor_params(self) -> list[torch.Tensor]:
+        """The stacked parameters of the actor's MLP (the deterministic policy's)."""
+        raise NotImplementedError
 
     def state_dict(self) -> dict[str, Any]:
         """Everything of the algorithm the next iteration depends on (checkpoints)."""
@@ -113,8 +136,16 @@ class Algorithm:
         raise NotImplementedError
 
     def deterministic_policy(self) -> TensorDictModule:
-        """The evaluated policy (:func:`~cps_bench.agents.common.deterministic_policy`)."""
-        raise NotImplementedError
+        """The S deterministic actors on a group-major ``"observation"`` ``[S*E, d]``."""
+        act = {"tanh": torch.tanh, "relu": torch.relu}[self.activation]
+        return stacked_policy(self.actor_params(), act, self.low, self.high)
+
+    def seed_policy(self, k: int) -> TensorDictModule:
+        """Seed ``k``'s deterministic actor, a ``BoundedMLP`` module (what ``policy.pt`` stores)."""
+        p = self.actor_params()
+        hidden = [int(w.shape[1]) for w in p[0:-2:2]]
+        mlp = make_mlp(int(p[0].shape[2]), int(p[-2].shape[1]), hidden, self.activation)
+        return deterministic_policy(unstack_mlp(p, k, mlp), self.low, self.high).eval()
 
 
 @dataclass
@@ -266,17 +297,25 @@ class CheckpointClock:
 
 
 def save_checkpoint(
-    path: Path, algo: Algorithm, state: LoopState, env, collector, spent: Spent | None = None
-) -> None:
-    """Write the checkpoint of the run as it is now (see the module docstring)."""
+    path: Path, seeds, algo: Algorithm, loops: list[LoopState], env, collector,
+    spent: Spent | None = None,
+) -> None:  # fmt: skip
+    """Write the checkpoint of the run as it is now (see the module docstring): every seed's
+    counters, curves and statistics (``"loops"``) and the seeds; ``"spent"`` is the run's."""
     ckpt = {
         "spent": spent.now() if spent is not None else {},
         "format": CHECKPOINT_FORMAT,
         "algo": algo.name,
-        "iteration": state.iteration,
-        "frames": state.frames,
-        "curves": state.curves.as_dict(),
-        "stats": state.stats.state_dict(),
+        "seeds": list(seeds),
+        "loops": [
+            {
+                "iteration": st.iteration,
+                "frames": st.frames,
+                "curves": st.curves.as_dict(),
+                "stats": st.stats.state_dict(),
+            }
+            for st in loops
+        ],
         "rng": rng_state(),
         "env": env.state_dict(),
         "collector": collector_state(collector) if collector is not None else None,
@@ -298,123 +337,39 @@ def resume(ckpt: dict, algo: Algorithm, env, collector) -> None:
     set_rng_state(ckpt["rng"])
 
 
-# --------------------------------------------------------------------------- the loop
-
-
-def train_loop(
-    cfg: Config, algorithm: type[Algorithm], *, job_dir: Path, make_env, tracker=None
-) -> TrainResult:
-    """Train ``cfg.controller`` with ``algorithm``; write ``policy.pt`` and ``checkpoint.pt``.
-
-    Args:
-        cfg: validated config.
-        algorithm: the registered :class:`Algorithm` subclass of ``cfg.algo``.
-        job_dir: output folder.
-        make_env: ``make_env()`` builds the training env.
-        tracker: optional :class:`cps_bench.records.tracking.Tracker` for the ``train/*`` curves
-            (logged at each checkpoint and at the end).
-    """
-    job_dir = Path(job_dir)
-    path = job_dir / CHECKPOINT
-    ckpt = load_checkpoint(path, cfg)
+def read_checkpoint(path: Path, cfg: Config, seeds: list[int], *, warn: bool = True):
+    """The checkpoint a run of ``seeds`` resumes from (``train.resume=true``), or None; one
+    of another format or of other seeds stops the run with one line."""
+    ckpt = load_checkpoint(path, cfg, warn=warn)
     if ckpt is not None:
         check_format(ckpt, path)
-    seed_everything(cfg.seed)
-    env = make_env()
-    algo = algorithm(cfg, env)
-    state = LoopState.restore(ckpt, tracker)
-    remaining = cfg.train.total_frames - state.frames  # <= 0: a finished run was resumed
-    collector = None
-    if remaining > 0:
-        collector = make_collector(env, algo.policy, cfg.algo.frames_per_batch, remaining)
-    if ckpt is not None:
-        resume(ckpt, algo, env, collector)
-        say_resumed(path, state.frames, cfg.train.total_frames, state.iteration)
-    bar = Progress(cfg, initial=state.frames, desc=f"{algo.name}/{cfg.controller.name}")
-    state.rate = Rate()
-    spent = Spent(ckpt)
-    clock = CheckpointClock(cfg.train.checkpoint_every, cfg.train.checkpoint_interval_s)
-    try:
-        with CPUMonitor() as mon:
-            for data in collector if collector is not None else ():
-                iterate(algo, state, data, bar)
-                if clock.due(state.iteration):
-                    save_checkpoint(path, algo, state, env, collector, spent)
-                    state.curves.flush()
-        train_time = spent.now()["train_time_s"]
-        if collector is not None or ckpt is None:  # (a finished run resumed keeps its own)
-            save_checkpoint(path, algo, state, env, collector, spent)
-    finally:
-        if collector is not None:
-            collector.shutdown()
-        bar.close()
-    state.curves.flush()
-    result = finish(cfg, algo, state, job_dir, train_time, mon.mean_pct)
-    if ckpt is not None:
-        result.resumed_from, result.prior_cpu_s = int(ckpt["frames"]), spent.prior_cpu_s
-    return result
+        if ckpt.get("seeds") != list(seeds):
+            raise CheckpointError(path, f"it holds seeds {ckpt.get('seeds')}, not {list(seeds)}")
+    return ckpt
 
 
-def iterate(algo: Algorithm, state: LoopState, data: TensorDictBase, bar) -> None:
-    """One iteration on a collected batch: statistics, the update, a point of the curves."""
-    n = data.numel()
-    state.frames += n
-    state.stats.add_batch(data)
-    state.rate.add(n)
-    losses = algo.update(data, iteration=state.iteration, frames=state.frames)
-    if losses:
-        state.stats.add_losses(losses)
-    state.iteration += 1
-    ret = None
-    if algo.ready_to_log(state.stats):
-        metrics = state.stats.pop()
-        metrics.update(frames_per_s=state.rate.tick(), **algo.metrics())
-        state.curves.add(state.frames, metrics)
-        ret = state.curves.last("episode_return")
-    bar.update(n, ret)
+# --------------------------------------------------------------------------- the loop
 
-
-def finish(cfg, algo: Algorithm, state: LoopState, job_dir: Path, train_time, cpu_pct):
-    """The deterministic policy, ``policy.pt`` and the :class:`TrainResult`."""
-    policy = algo.deterministic_policy()
-    norm_state = {k: v.clone() for k, v in algo.wrapper.norm.state_dict().items()}
-    policy_path = job_dir / "policy.pt"
-    save_policy(
-        policy_path,
-        policy,
-        cfg=cfg,
-        norm_state=norm_state,
-        hidden=cfg.algo.hidden,
-        activation=algo.activation,
-    )
-    curves = state.curves.as_dict()
-    return TrainResult(policy, norm_state, state.frames, train_time, cpu_pct, curves, policy_path)
-
-
-# --------------------------------------------------------------------------- seed sets
-
-SEEDSET_DIR = "seedset"  # next to the job dirs: the set's checkpoint
+SEEDSET_DIR = "seedset"  # next to the job dirs of a set of several seeds: its checkpoint
 
 
 @dataclass
 class SeedSet:
-    """What :func:`train_seed_set` needs beside the config.
+    """What :func:`train_loop` needs beside the config and the algorithm.
 
     Args:
-        seeds: the seeds, in the grouped env's group order.
+        seeds: the seeds, in the training env's group order (one seed: a single run).
         job_dirs: one output folder per seed (``policy.pt`` of seed ``k`` in ``job_dirs[k]``).
-        make_env: ``make_env()`` builds the grouped training env (``S * train.num_envs``
-            episodes, group ``k`` drawing what seed ``seeds[k]``'s own env draws).
-        make_seed_env: ``make_seed_env(cfg_k)`` builds the single-seed training env of
-            ``cfg_k`` (seed ``k``'s learner is built on it, as its own run builds it).
+        make_env: ``make_env()`` builds the training env (``S * train.num_envs`` episodes,
+            group ``k`` drawing what the training env of seed ``seeds[k]`` alone draws).
         trackers: one tracker (or None) per seed for its ``train/*`` curves.
-        set_dir: the set's checkpoint folder; default ``job_dirs[0].parent / "seedset"``.
+        set_dir: the run's checkpoint folder; default ``job_dirs[0]`` for one seed,
+            ``job_dirs[0].parent / "seedset"`` for several.
     """
 
     seeds: list[int]
     job_dirs: list[Path]
     make_env: Any
-    make_seed_env: Any
     trackers: list | None = None
     set_dir: Path | None = None
 
@@ -423,35 +378,30 @@ class SeedSet:
         self.job_dirs = [Path(d) for d in self.job_dirs]
         self.trackers = list(self.trackers) if self.trackers else [None] * len(self.seeds)
         if self.set_dir is None:
-            self.set_dir = self.job_dirs[0].parent / SEEDSET_DIR
+            one = len(self.seeds) == 1
+            self.set_dir = self.job_dirs[0] if one else self.job_dirs[0].parent / SEEDSET_DIR
         self.set_dir = Path(self.set_dir)
 
 
-def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> list[TrainResult]:
-    """Train the seeds ``run.seeds`` of ``cfg`` as one stacked learner on the grouped env.
+def train_loop(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> list[TrainResult]:
+    """Train the seeds ``run.seeds`` of ``cfg`` with ``algorithm``; write each seed's
+    ``policy.pt`` and the run's ``checkpoint.pt``.
 
-    The loop of :func:`train_loop` for a set: one collector over the grouped env with the
-    stacked collection policy, one update of every seed per batch, per-seed statistics and
-    curves (the batch split by group), one checkpoint of the whole set
-    (``run.set_dir / "checkpoint.pt"``, when :class:`CheckpointClock` says and at the end;
-    ``train.resume=true`` continues from it), and per seed a ``policy.pt`` in the
-    single-seed format with its group's norm state.
+    One collector over the training env with the algorithm's collection policy, one update
+    of every seed per batch, per-seed statistics and curves (the batch split by group), one
+    checkpoint of the whole run (``run.set_dir / "checkpoint.pt"``, when
+    :class:`CheckpointClock` says and at the end; ``train.resume=true`` continues from it),
+    and per seed a ``policy.pt`` with its group's norm state.
 
     Returns:
-        One :class:`TrainResult` per seed; see :func:`finish_set` for the shared costs.
+        One :class:`TrainResult` per seed; see :func:`finish` for the shared costs.
     """
     S, path = len(run.seeds), run.set_dir / CHECKPOINT
-    ckpt = load_checkpoint(path, cfg)
-    if ckpt is not None:
-        check_format(ckpt, path)
-        if ckpt.get("seeds") != run.seeds:
-            raise CheckpointError(path, f"it holds seeds {ckpt.get('seeds')}, not {run.seeds}")
-    singles = [build_single(cfg, s, algorithm, run.make_seed_env) for s in run.seeds]
+    ckpt = read_checkpoint(path, cfg, run.seeds)
     env = run.make_env()
-    algo = STACKED[algorithm.name](cfg, env, singles)
-    del singles
+    algo = algorithm(cfg, env, run.seeds)
     loops = [LoopState.restore(ckpt and ckpt["loops"][k], t) for k, t in enumerate(run.trackers)]
-    remaining = cfg.train.total_frames - loops[0].frames
+    remaining = cfg.train.total_frames - loops[0].frames  # <= 0: a finished run was resumed
     collector = None
     if remaining > 0:
         fpb = cfg.algo.frames_per_batch
@@ -459,7 +409,7 @@ def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> lis
     if ckpt is not None:
         resume(ckpt, algo, env, collector)
         say_resumed(path, loops[0].frames, cfg.train.total_frames, loops[0].iteration)
-    desc = f"{algo.name}/{cfg.controller.name} x{S} seeds"
+    desc = f"{algo.name}/{cfg.controller.name}" + (f" x{S} seeds" if S > 1 else "")
     bar = Progress(cfg, initial=loops[0].frames, desc=desc)
     for st in loops:
         st.rate = Rate()
@@ -468,29 +418,29 @@ def train_seed_set(cfg: Config, algorithm: type[Algorithm], run: SeedSet) -> lis
     try:
         with CPUMonitor() as mon:
             for data in collector if collector is not None else ():
-                iterate_set(algo, loops, data, bar)
+                iterate(algo, loops, data, bar)
                 if clock.due(loops[0].iteration):
-                    save_set_checkpoint(path, run.seeds, algo, loops, env, collector, spent)
+                    save_checkpoint(path, run.seeds, algo, loops, env, collector, spent)
                     for st in loops:
                         st.curves.flush()
         train_time = spent.now()["train_time_s"]
-        if collector is not None or ckpt is None:
-            save_set_checkpoint(path, run.seeds, algo, loops, env, collector, spent)
+        if collector is not None or ckpt is None:  # (a finished run resumed keeps its own)
+            save_checkpoint(path, run.seeds, algo, loops, env, collector, spent)
     finally:
         if collector is not None:
             collector.shutdown()
         bar.close()
     for st in loops:
         st.curves.flush()
-    results = finish_set(cfg, algo, loops, run, train_time, mon, spent.prior_cpu_s)
+    results = finish(cfg, algo, loops, run, train_time, mon, spent.prior_cpu_s)
     for r in results if ckpt is not None else ():
         r.resumed_from = int(ckpt["loops"][0]["frames"])
     return results
 
 
-def iterate_set(algo, loops: list[LoopState], data: TensorDictBase, bar) -> None:
-    """One iteration of a set: per-seed statistics (group ``k`` = seed ``k``), the update of
-    every seed, a point of each seed's curves."""
+def iterate(algo: Algorithm, loops: list[LoopState], data: TensorDictBase, bar) -> None:
+    """One iteration on a collected batch: per-seed statistics (group ``k`` = seed ``k``),
+    the update of every seed, a point of each seed's curves."""
     S = len(loops)
     n = data.numel() // S
     per_seed = data.reshape(S, data.shape[0] // S, *data.shape[1:])
@@ -514,41 +464,16 @@ def iterate_set(algo, loops: list[LoopState], data: TensorDictBase, bar) -> None
     bar.update(n, ret)
 
 
-def save_set_checkpoint(
-    path: Path, seeds, algo, loops: list[LoopState], env, collector, spent: Spent | None = None
-) -> None:
-    """The set's checkpoint: as :func:`save_checkpoint`, with every seed's counters, curves
-    and statistics (``"loops"``) and the seeds; ``"spent"`` is the set's."""
-    ckpt = {
-        "spent": spent.now() if spent is not None else {},
-        "format": CHECKPOINT_FORMAT,
-        "algo": algo.name,
-        "seeds": list(seeds),
-        "loops": [
-            {
-                "iteration": st.iteration,
-                "frames": st.frames,
-                "curves": st.curves.as_dict(),
-                "stats": st.stats.state_dict(),
-            }
-            for st in loops
-        ],
-        "rng": rng_state(),
-        "env": env.state_dict(),
-        "collector": collector_state(collector) if collector is not None else None,
-        "algo_state": algo.state_dict(),
-    }
-    atomic_save(ckpt, path, keep_previous=True)
-
-
-def finish_set(cfg, algo, loops: list[LoopState], run: SeedSet, train_time, mon, prior_cpu_s=0.0):
+def finish(cfg, algo: Algorithm, loops: list[LoopState], run: SeedSet, train_time, mon,
+           prior_cpu_s: float = 0.0) -> list[TrainResult]:  # fmt: skip
     """Per seed: its deterministic actor, ``policy.pt`` and :class:`TrainResult`.
 
-    ``train_time_s`` and ``train_cpu_s`` are the set's divided by S (each seed's share of
-    the one process; ``prior_cpu_s``: the set's CPU seconds before the checkpoint resumed
-    from); ``cpu_pct`` is the set's (a utilisation, the same for every share).
-    ``batched_policy`` (the same module on every result) is the stacked deterministic
-    policy: it reads a group-major ``"observation"`` ``[S*E, d]`` and writes ``"action"``.
+    ``train_time_s`` and ``train_cpu_s`` are the run's divided by S (each seed's share of
+    the one process; ``prior_cpu_s``: the run's CPU seconds before the checkpoint resumed
+    from, of which each result's ``prior_cpu_s`` is the share); ``cpu_pct`` is the run's (a
+    utilisation, the same for every share). ``batched_policy`` (the same module on every
+    result) is the stacked deterministic policy: it reads a group-major ``"observation"``
+    ``[S*E, d]`` and writes ``"action"``.
     """
     S = len(run.seeds)
     batched = algo.deterministic_policy()
@@ -565,7 +490,7 @@ def finish_set(cfg, algo, loops: list[LoopState], run: SeedSet, train_time, mon,
         res = TrainResult(
             policy, norms[k], loops[k].frames, train_time / S, mon.mean_pct,
             loops[k].curves.as_dict(), path, train_cpu_s=(mon.cpu_s + prior_cpu_s) / S,
-            batched_policy=batched,
+            batched_policy=batched, prior_cpu_s=prior_cpu_s / S,
         )  # fmt: skip
         out.append(res)
     return out

@@ -1,23 +1,35 @@
 """PPO on the batched CPS env, in the style of TorchRL's ``sota-implementations/ppo``.
 
-A batch is ``algo.frames_per_batch`` frames over ``train.num_envs`` lockstep episodes
-(default: one whole episode per env). GAE is computed once per batch; then ``algo.epochs``
-passes over it in minibatches of ``algo.minibatch_size``. The minibatches of an epoch are
-cut from the batch with one permutation and one ``split`` (no per-minibatch sampling from
-a replay buffer), which is where TorchRL loops otherwise lose most of their time on small
-minibatches.
+A batch is ``algo.frames_per_batch`` frames over ``train.num_envs`` lockstep episodes per
+seed (default: one whole episode per env). GAE is computed once per batch; then
+``algo.epochs`` passes over it in minibatches of ``algo.minibatch_size``. The minibatches of
+an epoch are cut from the batch with one permutation (no per-minibatch sampling from a
+replay buffer, which is where TorchRL loops otherwise lose most of their time on small
+minibatches).
 
 The policy is a tanh-squashed Gaussian on the action bounds (``env.action_spec_unbatched``):
-the ``ProbabilisticActor`` samples the pre-tanh Gaussian ``z ~ N(loc, scale)`` (key
-``"action_latent"``, an ``IndependentNormal``: analytic log-prob and entropy) and a fixed
-map writes ``"action" = center + half_range * tanh(z)``. ``ClipPPOLoss`` works on ``z``: the
-tanh's Jacobian depends on the stored sample only, so the probability ratio (and the
-clipped objective) is the one of the ``TanhNormal`` on the action, without building the
-transformed distribution every minibatch; the entropy bonus is the Gaussian's analytic
-entropy (the ``TanhNormal`` has none, its Monte-Carlo estimate cost a sample and a
-log-prob per minibatch). The deterministic policy is :class:`BoundedMLP` on the same mean
+the actor (TorchRL's ``ProbabilisticActor``, :func:`make_ppo_models`) samples the pre-tanh
+Gaussian ``z ~ N(loc, scale)`` (key ``"action_latent"``, an ``IndependentNormal``: analytic
+log-prob and entropy) and a fixed map writes ``"action" = center + half_range * tanh(z)``.
+The loss is ``ClipPPOLoss``'s on ``z``: the tanh's Jacobian depends on the stored sample
+only, so the probability ratio (and the clipped objective) is the one of the
+``TanhNormal`` on the action, without building the transformed distribution every
+minibatch; the entropy bonus is the Gaussian's analytic entropy (the ``TanhNormal`` has
+none, its Monte-Carlo estimate cost a sample and a log-prob per minibatch). The
+deterministic policy is :class:`~cps_bench.agents.common.BoundedMLP` on the same mean
 network (``center + half_range * tanh(loc)``), i.e. what the policy returns under
 ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
+
+The learner (:class:`PPO`) trains the seeds of a run at once, seed by seed the same
+algorithm (:mod:`cps_bench.agents.stacked`): the collection policy samples with each
+seed's own generator; per batch, the learning rate of the linear schedule, GAE once
+(TorchRL's ``GAE`` on the values of the stacked critic, row by row), then ``algo.epochs``
+passes, each over one permutation per seed (drawn from that seed's generator), in
+minibatches of ``algo.minibatch_size`` per seed. The loss is ``ClipPPOLoss.forward`` written
+on ``[S, minibatch, ...]`` (the tests hold it to TorchRL's): advantages standardised per
+seed and minibatch, each seed's loss its minibatch mean, the seeds' losses summed (each
+seed's gradient is its own), the gradient norm clipped per seed, one fused Adam over the
+stacked parameters.
 """
 
 from __future__ import annotations
@@ -27,8 +39,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from tensordict.nn.utils import mappings
 from torch import nn
 from torchrl.envs import ExplorationType
 from torchrl.envs.utils import exploration_type
@@ -36,9 +49,17 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from cps_bench.agents.common import BoxMap, deterministic_policy, end_at_time_limit, make_mlp
+from cps_bench.agents.common import BoxMap, end_at_time_limit, make_mlp
 from cps_bench.agents.loop import Algorithm
 from cps_bench.agents.privileged import critic_in_dim, critic_in_keys, time_limit_terminal
+from cps_bench.agents.stacked import (
+    build_seeds,
+    clip_grad_norm_per_seed,
+    groups,
+    stack_mlps,
+    stacked_mlp,
+    take,
+)
 from cps_bench.config.base import (
     CRITICS,
     CollectorAlgoConfig,
@@ -108,50 +129,16 @@ class PPOConfig(CollectorAlgoConfig):
 
 ACTIVATION = "tanh"
 LATENT_KEY = "action_latent"  # the pre-tanh Gaussian sample
+LOG_PROB_KEY = f"{LATENT_KEY}_log_prob"
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-class TanhGaussianSampler(nn.Module):
-    """Collection: ``z ~ N(loc, scale)``, its log-prob, and ``center + half_range * tanh(z)``.
-
-    What the ``ProbabilisticActor`` with its ``IndependentNormal`` samples and logs, written
-    out on tensors (no distribution object per step). Under
-    ``set_exploration_type(DETERMINISTIC)`` (or ``MODE``/``MEAN``) ``z`` is the mean.
-
-    Args:
-        loc_scale: maps the observation to ``(loc, scale)`` (the actor's first module).
-        low, high: action bounds.
-    """
-
-    def __init__(self, loc_scale: nn.Module, low: torch.Tensor, high: torch.Tensor):
-        super().__init__()
-        self.loc_scale = loc_scale
-        self.to_box = BoxMap(low, high)
-
-    def forward(self, obs: torch.Tensor):
-        loc, scale = self.loc_scale(obs)
-        if exploration_type() in (ExplorationType.RANDOM, None):
-            noise = torch.randn_like(loc)
-            z = loc + scale * noise
-        else:
-            noise = torch.zeros_like(loc)
-            z = loc
-        log_prob = (-0.5 * noise * noise - scale.log() - _HALF_LOG_2PI).sum(-1)
-        return z, log_prob, self.to_box(torch.tanh(z))
-
-
-def make_policy(env, actor: ProbabilisticActor) -> TensorDictModule:
-    """The collection policy on ``actor``'s networks: writes ``z``, its log-prob, ``"action"``."""
-    low, high = _bounds(env)
-    sampler = TanhGaussianSampler(actor.module[0].module, low, high)
-    keys = [LATENT_KEY, f"{LATENT_KEY}_log_prob", "action"]
-    return TensorDictModule(sampler, in_keys=["observation"], out_keys=keys)
+LOSS_NAMES = ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")
 
 
 def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOperator, nn.Module]:
     """Actor (Gaussian on the pre-tanh action ``z``), critic, and the actor's mean network.
 
-    :func:`make_policy` puts the actor on the action bounds for collection.
+    :class:`PPO` stacks these networks of each seed; the TorchRL modules are what its
+    loss and collection policy compute (``tests/agents/test_ppo_loss.py``).
 
     Args:
         env: the training env (for the observation and action specs).
@@ -186,57 +173,12 @@ def make_ppo_models(env, algo: PPOConfig) -> tuple[ProbabilisticActor, ValueOper
     return actor, critic, loc_net
 
 
-class GaussianClipPPOLoss(ClipPPOLoss):
-    """``ClipPPOLoss`` with a tensor-level forward for a Gaussian actor and a value critic.
-
-    The objective, keys, parameters and state dict are ``ClipPPOLoss``'s (advantages
-    standardised by its own helper, the clipped surrogate on ``log π(z) - log π_old(z)``,
-    ``-entropy_coeff`` times the analytic entropy, ``critic_coeff`` times the squared error
-    of the value); only the path is shorter: the actor's and the critic's networks are
-    called on the observation tensor, and the Gaussian's log-prob and entropy are written
-    out, instead of building the distribution and the intermediate TensorDicts per
-    minibatch. It needs an actor whose first module maps ``"observation"`` to
-    ``(loc, scale)`` with an ``IndependentNormal`` on top, a critic reading
-    ``"observation"`` (and ``"privileged"``, :mod:`cps_bench.agents.privileged`) and ``loss_critic_type="l2"`` (``make_loss`` builds exactly that; the
-    tests hold it to the parent's forward). Outputs: ``loss_objective``, ``loss_critic``,
-    ``loss_entropy``, ``entropy``, ``clip_fraction``.
-    """
-
-    @property
-    def _critic_keys(self) -> list:
-        return list(self.critic_network.in_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        keys = self.tensor_keys
-        obs = tensordict.get("observation")
-        z = tensordict.get(keys.action)
-        adv = tensordict.get(keys.advantage)
-        adv = self._maybe_normalize_advantage(adv, tensordict, update_norm=False)
-        loc, scale = self.actor_network.module[0].module(obs)
-        log_scale = scale.log()
-        dz = (z - loc) / scale
-        log_prob = (-0.5 * dz * dz - log_scale - _HALF_LOG_2PI).sum(-1)
-        log_weight = (log_prob - tensordict.get(keys.sample_log_prob)).unsqueeze(-1)
-        low, high = self._clip_bounds
-        log_weight_clip = log_weight.clamp(low, high)
-        gain = torch.minimum(log_weight.exp() * adv, log_weight_clip.exp() * adv)
-        entropy = (log_scale + (0.5 + _HALF_LOG_2PI)).sum(-1)
-        # the critic's inputs: "observation" (+ "privileged" with algo.critic=privileged)
-        value = self.critic_network.module(*(tensordict.get(k) for k in self._critic_keys))
-        err = tensordict.get(keys.value_target) - value
-        return TensorDict(
-            loss_objective=-gain.mean(),
-            loss_critic=self.critic_coeff * (err * err).mean(),
-            loss_entropy=-self.entropy_coeff * entropy.mean(),
-            entropy=entropy.detach().mean(),
-            clip_fraction=(log_weight_clip != log_weight).float().mean(),
-        )
-
-
 def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
-    """The PPO loss (normalised advantages, entropy bonus) and its ``GAE`` estimator."""
+    """TorchRL's PPO loss (normalised advantages, entropy bonus) and its ``GAE`` estimator on
+    one seed's networks: what :class:`PPO` computes (its clip bounds and coefficients are
+    this loss's)."""
     adv = GAE(gamma=algo.gamma, lmbda=algo.gae_lambda, value_network=critic, average_gae=False)
-    loss = GaussianClipPPOLoss(
+    loss = ClipPPOLoss(
         actor_network=actor,
         critic_network=critic,
         clip_epsilon=algo.clip_epsilon,
@@ -250,56 +192,104 @@ def make_loss(actor, critic, algo: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
     return loss, adv
 
 
-def ppo_update(
-    loss_module: ClipPPOLoss,
-    optimizer: torch.optim.Optimizer,
-    minibatch: TensorDictBase,
-    max_grad_norm: float,
-) -> torch.Tensor:
-    """One gradient step on ``minibatch``; returns ``[objective, critic, entropy, grad norm]``."""
-    loss = loss_module(minibatch)
-    total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
-    total.backward()
-    gn = nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], max_grad_norm)
-    optimizer.step()
-    optimizer.zero_grad(set_to_none=True)
-    return torch.stack(
-        (loss["loss_objective"], loss["loss_critic"], loss["loss_entropy"], gn)
-    ).detach()
+class GaussianSampler(nn.Module):
+    """Collection on ``[S*N, d]``: per seed ``z ~ N(loc, scale)`` (its own generator), its
+    log-prob, and ``center + half_range * tanh(z)``.
 
+    What the ``ProbabilisticActor`` with its ``IndependentNormal`` samples and logs, written
+    out on tensors (no distribution object per step). Under
+    ``set_exploration_type(DETERMINISTIC)`` (or ``MODE``/``MEAN``) ``z`` is the mean.
+    """
 
-LOSS_NAMES = ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")
+    def __init__(self, learner: PPO):
+        super().__init__()
+        self.learner = [learner]  # not a submodule: the learner owns the parameters
+        self.to_box = BoxMap(learner.low, learner.high)
+
+    def forward(self, obs: torch.Tensor):
+        lr = self.learner[0]
+        with torch.no_grad():
+            loc, scale = lr.loc_scale(groups(obs, lr.S))
+            if exploration_type() in (ExplorationType.RANDOM, None):
+                noise = lr.gens.randn(*loc.shape[1:])
+                z = loc + scale * noise
+            else:
+                noise = torch.zeros_like(loc)
+                z = loc
+            log_prob = (-0.5 * noise * noise - scale.log() - _HALF_LOG_2PI).sum(-1)
+            action = self.to_box(torch.tanh(z))
+        n = obs.shape[0]
+        return z.reshape(n, -1), log_prob.reshape(n), action.reshape(n, -1)
 
 
 class PPO(Algorithm):
     """PPO's part of the training loop (:func:`cps_bench.agents.loop.train_loop`).
 
-    Built from the training env: actor (Gaussian on the pre-tanh action), critic, the clipped
-    loss with its GAE estimator and one Adam over both networks. Per batch: the learning
-    rate of the linear schedule, advantages once, then ``algo.epochs`` passes over one
-    permutation each. Its checkpoint state is the loss module (both networks) and the
-    optimiser.
+    Built from the training env: each seed's actor (Gaussian on the pre-tanh action) and
+    critic (:func:`make_ppo_models`), stacked; the clipped loss with its GAE estimator and
+    one fused Adam over every seed's parameters. Per batch: the learning rate of the linear
+    schedule, advantages once, then ``algo.epochs`` passes over one permutation per seed
+    each. Its checkpoint state: the parameters, the optimiser and the seeds' generators.
     """
 
     name = "ppo"
     activation = ACTIVATION
 
-    def __init__(self, cfg: Config, env):
-        super().__init__(cfg, env)
+    def __init__(self, cfg: Config, env, seeds: list[int]):
+        super().__init__(cfg, env, seeds)
         algo: PPOConfig = self.algo
-        self.actor, critic, self.loc_net = make_ppo_models(env, algo)
-        self.loss_module, self.adv_module = make_loss(self.actor, critic, algo)
-        params = self.loss_module.parameters()
-        self.optimizer = torch.optim.Adam(params, lr=algo.lr, eps=1e-5, fused=True)
+        # Create the models: each seed's, as its run builds them, stacked
+        models, self.gens = build_seeds(self.seeds, lambda: make_ppo_models(env, algo))
+        actors, critics, loc_nets = zip(*models)
+        scales = [a.module[0].module[1] for a in actors]
+        self.actor = stack_mlps(loc_nets)
+        self.log_std = torch.stack([m.state_independent_scale.detach() for m in scales])
+        self.log_std = self.log_std.clone().requires_grad_(True)
+        self.scale_fn = scales[0]  # its mapping (exp) and floor; the parameter is ours
+        self.critic = stack_mlps([c.module for c in critics])
+        self.critic_keys = list(critics[0].in_keys)
+        # Create the loss: ClipPPOLoss's clip bounds and coefficients, TorchRL's GAE
+        ref, _ = make_loss(actors[0], critics[0], algo)
+        self.clip = tuple(b.clone() for b in ref._clip_bounds)  # float32 log1p of the range
+        self.coef = (ref.critic_coeff.clone(), ref.entropy_coeff.clone())
+        self.gae = GAE(
+            gamma=algo.gamma, lmbda=algo.gae_lambda, value_network=None, average_gae=False
+        )
+        # Create the optimiser
+        self.params = [*self.actor, self.log_std, *self.critic]
+        self.optimizer = torch.optim.Adam(self.params, lr=algo.lr, eps=1e-5, fused=True)
         self.n_mb = algo.frames_per_batch // algo.minibatch_size
         total_iters = math.ceil(cfg.train.total_frames / algo.frames_per_batch)
         self.total_updates = total_iters * algo.epochs * self.n_mb
-        self.policy = make_policy(env, self.actor)
-        self.step = torch.compile(ppo_update) if algo.compile else ppo_update
         self.lr = algo.lr
+        # Create the collection policy
+        keys = [LATENT_KEY, LOG_PROB_KEY, "action"]
+        self.policy = TensorDictModule(GaussianSampler(self), ["observation"], keys)
+        self.step = torch.compile(self.gradient_step) if algo.compile else self.gradient_step
 
-    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> dict:
-        algo = self.algo
+    def loc_scale(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``obs`` ``[S, B, d]`` -> ``(loc, scale)`` ``[S, B, act]`` as the actor's first module."""
+        loc = stacked_mlp(obs, self.actor, torch.tanh)
+        scale = self.log_std.unsqueeze(1).expand_as(loc)
+        fn = self.scale_fn
+        return loc, mappings(fn.scale_mapping)(scale).clamp_min(fn.scale_lb)
+
+    def value(self, td: TensorDictBase) -> torch.Tensor:
+        """The stacked critic on ``td`` ``[S*N, ...]`` (its critic inputs), ``[S*N, ..., 1]``."""
+        x = torch.cat([td.get(k) for k in self.critic_keys], -1)
+        lead = x.shape[:-1]
+        v = stacked_mlp(x.reshape(self.S, -1, x.shape[-1]), self.critic, torch.tanh)
+        return v.reshape(*lead, 1)
+
+    def advantages(self, data: TensorDictBase) -> TensorDictBase:
+        """GAE of the batch: the stacked critic's values, then TorchRL's ``GAE`` row by row."""
+        with torch.no_grad():
+            data.set("state_value", self.value(data))
+            data.set(("next", "state_value"), self.value(data.get("next")))
+            return self.gae(data)
+
+    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> list[dict]:
+        algo, S = self.algo, self.S
         # the learning rate of this iteration, then advantages once per batch
         alpha = 1.0 - (iteration * algo.epochs * self.n_mb) / self.total_updates
         self.lr = algo.lr * max(alpha, 0.0) if algo.anneal_lr else algo.lr
@@ -307,42 +297,78 @@ class PPO(Algorithm):
             group["lr"] = self.lr
         if time_limit_terminal(self.cfg):
             data = end_at_time_limit(data)
-        with torch.no_grad():
-            data = self.adv_module(data)
-        # epochs over one permutation each
-        flat = data.reshape(-1).select(*_loss_keys(self.loss_module), strict=False)
-        losses = []
+        data = self.advantages(data)
+        # epochs over one permutation per seed each
+        keys = [*self.critic_keys, LATENT_KEY, LOG_PROB_KEY, "advantage", "value_target"]
+        flat = {k: data.get(k).reshape(S, -1, *data.get(k).shape[2:]) for k in keys}
+        n = next(iter(flat.values())).shape[1]
+        losses, mb = [], algo.minibatch_size
         for _ in range(algo.epochs):
-            for mb in flat[torch.randperm(flat.shape[0])].split(algo.minibatch_size):
-                losses.append(self.step(self.loss_module, self.optimizer, mb, algo.max_grad_norm))
-        return dict(zip(LOSS_NAMES, torch.stack(losses).mean(0)))
+            perm = self.gens.randperm(n)  # [S, n]: each seed's own
+            shuffled = {k: take(v, perm) for k, v in flat.items()}
+            for i in range(0, n, mb):  # (contiguous: a set's minibatch is [S, mb, ...] rows)
+                batch = {k: v[:, i : i + mb].contiguous() for k, v in shuffled.items()}
+                losses.append(self.step(batch))
+        mean = torch.stack(losses).mean(0)  # [S, 4]
+        return [dict(zip(LOSS_NAMES, row)) for row in mean]
+
+    def loss(self, mb: dict) -> dict[str, torch.Tensor]:
+        """``ClipPPOLoss.forward`` per seed on ``mb`` (``key -> [S, B, ...]``): each output ``[S]``."""
+        critic_coef, entropy_coef = self.coef
+        adv = mb["advantage"]
+        mean = adv.mean(dim=(1, 2), keepdim=True)
+        std = adv.std(dim=(1, 2), keepdim=True).clamp_min(torch.finfo(torch.float).resolution)
+        adv = (adv - mean) / std
+        loc, scale = self.loc_scale(mb["observation"])
+        log_scale = scale.log()
+        dz = (mb[LATENT_KEY] - loc) / scale
+        log_prob = (-0.5 * dz * dz - log_scale - _HALF_LOG_2PI).sum(-1)
+        log_weight = (log_prob - mb[LOG_PROB_KEY]).unsqueeze(-1)
+        log_weight_clip = log_weight.clamp(*self.clip)
+        gain = torch.minimum(log_weight.exp() * adv, log_weight_clip.exp() * adv)
+        entropy = (log_scale + (0.5 + _HALF_LOG_2PI)).sum(-1)
+        # the critic's inputs: "observation" (+ "privileged" with algo.critic=privileged)
+        x = torch.cat([mb[k] for k in self.critic_keys], -1)
+        err = mb["value_target"] - stacked_mlp(x, self.critic, torch.tanh)
+        return {
+            "loss_objective": -gain.mean(dim=(1, 2)),
+            "loss_critic": critic_coef * (err * err).mean(dim=(1, 2)),
+            "loss_entropy": -entropy_coef * entropy.mean(1),
+            "clip_fraction": (log_weight_clip != log_weight).float().mean(dim=(1, 2)),
+        }
+
+    def gradient_step(self, mb: dict) -> torch.Tensor:
+        """One gradient step of every seed; returns ``[S, 4]`` (objective, critic, entropy, grad norm)."""
+        loss = self.loss(mb)
+        total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
+        total.sum().backward()
+        gn = clip_grad_norm_per_seed(self.params, self.algo.max_grad_norm)
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        out = (loss["loss_objective"], loss["loss_critic"], loss["loss_entropy"], gn)
+        return torch.stack(out, -1).detach()
 
     def metrics(self) -> dict[str, float]:
         return {"lr": self.lr}
 
+    def actor_params(self) -> list[torch.Tensor]:
+        return self.actor
+
     def state_dict(self) -> dict:
         return {
-            "loss_module": self.loss_module.state_dict(),
+            "params": [p.detach().clone() for p in self.params],
             "optimizer": self.optimizer.state_dict(),
+            "generators": self.gens.state_dict(),
+            "lr": self.lr,
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.loss_module.load_state_dict(state["loss_module"])
+        with torch.no_grad():
+            for p, v in zip(self.params, state["params"]):
+                p.copy_(v)
         self.optimizer.load_state_dict(state["optimizer"])
-
-    def deterministic_policy(self) -> TensorDictModule:
-        return deterministic_policy(self.loc_net, *_bounds(self.env))
-
-
-def _bounds(env) -> tuple[torch.Tensor, torch.Tensor]:
-    spec = env.action_spec_unbatched
-    return spec.space.low.clone(), spec.space.high.clone()
-
-
-def _loss_keys(loss_module: ClipPPOLoss) -> list:
-    keys = list(loss_module.in_keys)
-    vk = loss_module.tensor_keys
-    return keys + [vk.advantage, vk.value_target, vk.value, vk.sample_log_prob]
+        self.gens.load_state_dict(state["generators"])
+        self.lr = state["lr"]
 
 
 ALGOS.register("ppo", schema=PPOConfig, impl=PPO, order=10, trains=True)

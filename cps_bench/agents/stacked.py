@@ -1,55 +1,38 @@
-"""Several seeds of one configuration as a batch dimension: the parts the stacked learners share.
+"""Seeds as a batch dimension: the parts the learners share (:mod:`cps_bench.agents.loop`).
 
-A seed set trains the S seeds of one configuration in one process, on one env of
-``S * train.num_envs`` episodes laid out group-major (group ``k`` = rows ``k*N .. k*N+N-1``
-draws what the single-seed env of ``seeds[k]`` draws). Every network parameter is stacked
-``[S, ...]`` and the MLPs run as batched matmuls (``torch.baddbmm``) on ``[S, N, d]``; each
-seed's loss is its own batch mean and the seeds' losses are summed, so each seed's gradient
-is its single-seed gradient; gradient-norm clipping is computed per seed, and one Adam over
-the stacked parameters is per seed exact (Adam is elementwise).
+A training run trains the S seeds of one configuration in one process (a single seed: S =
+1), on one env of ``S * train.num_envs`` episodes laid out group-major (group ``k`` = rows
+``k*N .. k*N+N-1`` draws what the training env of ``seeds[k]`` alone draws). Every network
+parameter is stacked ``[S, ...]`` and the MLPs run as batched matmuls (``torch.baddbmm``)
+on ``[S, N, d]``; each seed's loss is its own batch mean and the seeds' losses are summed,
+so each seed's gradient is its own; gradient-norm clipping is computed per seed, and one
+Adam over the stacked parameters is per seed exact (Adam is elementwise). One seed runs
+``nn.Linear``'s kernels (:func:`stacked_mlp`): its run is bit for bit the run of TorchRL's
+modules on that seed alone.
 
 Randomness: each seed keeps its own ``torch.Generator``, started from the global torch RNG
-state its single-seed run has after building its models (:func:`build_single`). Every
-random number the single-seed run draws from the global generator after that point
-(exploration noise, minibatch permutations, replay indices) seed ``k`` draws from its own
-generator, with the same calls on the same shapes in the same order, so the set draws
-exactly what the S single-seed runs draw.
-
-:data:`STACKED` maps an algorithm's name to its stacked learner
-(:mod:`cps_bench.agents.ppo_stacked`, :mod:`cps_bench.agents.ddpg_stacked`).
+state its networks leave after ``seed_everything(seed)`` (:func:`build_seeds`). Every
+random number the seed's training draws after that point (exploration noise, minibatch
+permutations, replay indices) comes from its own generator, with the same calls on the
+same shapes in the same order whatever the other seeds of the run, so a seed's draws do
+not depend on the set it is trained in.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any
 
 import torch
-from tensordict import TensorDictBase
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from cps_bench.agents.common import BoxMap, deterministic_policy, make_mlp
-from cps_bench.controllers.base import controller_of
+from cps_bench.agents.common import BoxMap
 from cps_bench.envs.draws import seed_everything
 
 if TYPE_CHECKING:
-    from cps_bench.agents.loop import Algorithm
-    from cps_bench.config.schema import Config
-
-STACKED: dict[str, type[StackedAlgorithm]] = {}
-
-
-def register_stacked(name: str):
-    """Class decorator: the stacked learner of the registered algorithm ``name``."""
-
-    def deco(cls):
-        STACKED[name] = cls
-        return cls
-
-    return deco
-
+    pass
 
 # --------------------------------------------------------------------------- layout, MLPs
 
@@ -77,6 +60,16 @@ def stack_mlps(mlps: list[nn.Module], *, grad: bool = True) -> list[torch.Tensor
 def stacked_mlp(x: torch.Tensor, params: list[torch.Tensor], activation) -> torch.Tensor:
     """``x`` ``[S, B, in]`` through S MLPs (Linear, act, ..., Linear) with stacked parameters."""
     n = len(params) // 2
+    # One seed: nn.Linear's kernels. A batched matmul of one seed gives the same forward,
+    # but its weight gradient sums in another order for inputs of 4 to 11 features, and a
+    # single seed's run is then not TorchRL's MLP's run bit for bit.
+    if x.shape[0] == 1:  # (squeeze: a view whose backward is a view, unlike [0]'s)
+        y = x.squeeze(0)
+        for i in range(n):
+            y = F.linear(y, params[2 * i].squeeze(0), params[2 * i + 1].squeeze(0))
+            if i < n - 1:
+                y = activation(y)
+        return y.unsqueeze(0)
     for i in range(n):
         w, b = params[2 * i], params[2 * i + 1]
         x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
@@ -96,6 +89,8 @@ def unstack_mlp(params: list[torch.Tensor], k: int, mlp: nn.Module) -> nn.Module
 
 def clip_grad_norm_per_seed(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
     """``nn.utils.clip_grad_norm_`` of each seed's own slice (dim 0); returns the norms ``[S]``."""
+    if params[0].shape[0] == 1:  # one seed: the whole tensors, torch's own (its foreach kernels)
+        return nn.utils.clip_grad_norm_(params, max_norm).reshape(1)
     norms = torch.stack([p.grad.flatten(1).norm(dim=1) for p in params])  # [n_params, S]
     total = norms.norm(dim=0)
     coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
@@ -107,9 +102,10 @@ def clip_grad_norm_per_seed(params: list[torch.Tensor], max_norm: float) -> torc
 class StackedBoundedMLP(BoxMap):
     """``center + half_range * tanh(mlp_k(obs))`` for S seeds on a group-major batch.
 
-    The deterministic policy of a seed set: reads ``[S*E, d]`` (group ``k`` = rows
+    The deterministic policy of a training run: reads ``[S*E, d]`` (group ``k`` = rows
     ``k*E .. k*E+E-1``) and returns each group's action under its own seed's actor, what
-    :class:`~cps_bench.agents.common.BoundedMLP` of that seed returns (to float32 rounding).
+    :class:`~cps_bench.agents.common.BoundedMLP` of that seed returns (to float32 rounding;
+    exactly for one seed).
 
     Args:
         params: the stacked actor MLP parameters (copied, no gradient).
@@ -188,92 +184,30 @@ def take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 # --------------------------------------------------------------------------- building
 
 
-@dataclasses.dataclass
-class Single:
-    """A seed's single-seed learner, built as its run builds it, and its RNG state then."""
+def build_seeds(seeds: list[int], build: Callable[[], Any]) -> tuple[list[Any], SeedGenerators]:
+    """``build()`` once per seed, after ``seed_everything(seed)``: each seed's networks as
+    that seed's run builds them (a single seed's run too).
 
-    seed: int
-    cfg: Any
-    algo: Any
-    rng: torch.Tensor
-
-
-def build_single(cfg: Config, seed: int, algorithm: type[Algorithm], make_env) -> Single:
-    """Seed ``seed``'s learner exactly as :func:`~cps_bench.agents.loop.train_loop` builds it.
-
-    ``seed_everything(seed)``, the single-seed training env ``make_env(cfg_k)`` (it may draw
-    from the global generators), then ``algorithm(cfg_k, env)``; the global torch RNG state
-    after that is where the seed's own generator starts.
+    Returns:
+        The S results and the seeds' :class:`SeedGenerators`, seed ``k``'s started from the
+        global torch RNG state right after its build.
     """
-    cfg_k = dataclasses.replace(cfg, seed=int(seed))
-    seed_everything(cfg_k.seed)
-    env = make_env(cfg_k)
-    algo = algorithm(cfg_k, env)
-    return Single(int(seed), cfg_k, algo, torch.get_rng_state())
+    out, states = [], []
+    for seed in seeds:
+        seed_everything(int(seed))
+        out.append(build())
+        states.append(torch.get_rng_state())
+    return out, SeedGenerators(states)
+
+
+def linear_params(mlp: nn.Module) -> list[torch.Tensor]:
+    """``[W_1, b_1, W_2, b_2, ...]`` of ``mlp``'s linear layers (what :func:`stack_mlps` stacks)."""
+    return [t for layer in linear_layers(mlp) for t in (layer.weight, layer.bias)]
 
 
 def action_bounds(env) -> tuple[torch.Tensor, torch.Tensor]:
     spec = env.action_spec_unbatched
     return spec.space.low.clone(), spec.space.high.clone()
-
-
-class StackedAlgorithm:
-    """The seed-set counterpart of :class:`~cps_bench.agents.loop.Algorithm`.
-
-    Built from the grouped env and the S single-seed learners (:func:`build_single`), whose
-    initial networks it stacks. :meth:`update` learns from one collected batch of the
-    grouped env and returns one loss dict per seed; :meth:`seed_policy` is seed ``k``'s
-    deterministic actor in the single-seed form (what ``policy.pt`` stores).
-
-    Args:
-        cfg: the set's config (its ``seed`` is not used).
-        env: the grouped training env (``S * train.num_envs`` episodes).
-        singles: the seeds' learners, in the env's group order.
-    """
-
-    name: ClassVar[str]
-    activation: ClassVar[str]
-    act_fn: ClassVar[Callable]
-    policy: nn.Module
-
-    def __init__(self, cfg: Config, env, singles: list[Single]):
-        self.cfg, self.algo, self.env = cfg, cfg.algo, env
-        self.wrapper = controller_of(env)
-        self.S = len(singles)
-        self.seeds = [s.seed for s in singles]
-        self.gens = SeedGenerators([s.rng for s in singles])
-        self.low, self.high = action_bounds(singles[0].algo.env)
-
-    def update(self, data: TensorDictBase, *, iteration: int, frames: int) -> list[dict]:
-        raise NotImplementedError
-
-    def ready_to_log(self, stats: list) -> bool:
-        return True
-
-    def metrics(self) -> dict[str, float]:
-        return {}
-
-    def actor_params(self) -> list[torch.Tensor]:
-        """The stacked parameters of the actor's MLP (the deterministic policy's)."""
-        raise NotImplementedError
-
-    def state_dict(self) -> dict:
-        raise NotImplementedError
-
-    def load_state_dict(self, state: dict) -> None:
-        raise NotImplementedError
-
-    def deterministic_policy(self) -> TensorDictModule:
-        """The S deterministic actors on a group-major ``"observation"`` ``[S*E, d]``."""
-        act = {"tanh": torch.tanh, "relu": torch.relu}[self.activation]
-        return stacked_policy(self.actor_params(), act, self.low, self.high)
-
-    def seed_policy(self, k: int) -> TensorDictModule:
-        """Seed ``k``'s deterministic actor, a single-seed ``BoundedMLP`` module."""
-        p = self.actor_params()
-        hidden = [int(w.shape[1]) for w in p[0:-2:2]]
-        mlp = make_mlp(int(p[0].shape[2]), int(p[-2].shape[1]), hidden, self.activation)
-        return deterministic_policy(unstack_mlp(p, k, mlp), self.low, self.high).eval()
 
 
 # --------------------------------------------------------------------------- group norms

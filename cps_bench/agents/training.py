@@ -9,24 +9,27 @@ or, for the seeds of one configuration at once (a seed set, :func:`train_seeds`)
 
     results = train_seeds(cfg, seeds, job_dirs, trackers)   # one policy.pt per job dir
 
-The policy is deterministic (PPO: the tanh of the Gaussian mean on the action bounds, the
-``ExplorationType.DETERMINISTIC`` action of the trained actor; DDPG: the actor without
-noise). It reads ``"observation"`` and writes ``"action"``; call it under
-``torch.no_grad()``, no exploration context is needed. Before evaluating, load
+Both are one run of the one training loop (:mod:`cps_bench.agents.loop`) with the one
+learner of ``cfg.algo`` (:mod:`cps_bench.agents.ppo`, :mod:`cps_bench.agents.ddpg`): a
+single seed is a set of one. The policy is deterministic (PPO: the tanh of the Gaussian
+mean on the action bounds, the ``ExplorationType.DETERMINISTIC`` action of the trained
+actor; DDPG: the actor without noise). It reads ``"observation"`` and writes ``"action"``;
+call it under ``torch.no_grad()``, no exploration context is needed. Before evaluating, load
 ``norm_state`` into the evaluation env's controller wrapper and freeze it::
 
     wrapper.norm.load_state_dict(norm_state)
     wrapper.freeze_norm(True)
 
-Checkpoints (``job_dir/checkpoint.pt``, every ``train.checkpoint_every`` iterations and at
-the end) hold everything the next iteration depends on: the algorithm's networks,
-optimisers and extra state (DDPG: target networks, noise, the replay buffer with
-``algo.checkpoint_buffer``), the environment's state (``env.state_dict()``: per-episode
-state, observation-norm statistics, its random generator), the collector's carried
-observation, the global RNGs, the counters, the curves and the episode statistics.
-``train.resume=true`` continues from it up to ``train.total_frames``, and ends with the same
-policy, ``policy.pt``, curves and evaluation KPIs as the uninterrupted run (bit for bit;
-``tests/agents/test_resume.py``). The loop is :mod:`cps_bench.agents.loop`.
+Checkpoints (``job_dir/checkpoint.pt`` of a single run, ``<set dir>/checkpoint.pt`` of a
+set; every ``train.checkpoint_every`` iterations and at the end) hold everything the next
+iteration depends on: the algorithm's networks, optimisers, the seeds' generators and extra
+state (DDPG: target networks, noise, the replay storage with ``algo.checkpoint_buffer``),
+the environment's state (``env.state_dict()``: per-episode state, observation-norm
+statistics, its random generator), the collector's carried observation, the global RNGs,
+the counters, the curves and the episode statistics of every seed. ``train.resume=true``
+continues from it up to ``train.total_frames``, and ends with the same policy,
+``policy.pt``, curves and evaluation KPIs as the uninterrupted run (bit for bit;
+``tests/agents/test_resume.py``).
 
 Budget: ``train.total_frames`` defaults to 96 000 frames (conf/config.yaml), 16 envs; one
 default run takes about 15-30 s on one core (RL-PID/PPO ~15 s, RL-MPC/DDPG ~25 s). Both
@@ -45,10 +48,9 @@ import torch
 from omegaconf import DictConfig
 from torchrl.envs import RewardSum
 
-from cps_bench.agents import ddpg_stacked, ppo_stacked  # noqa: F401  (register STACKED)
 from cps_bench.agents.common import TrainResult
 from cps_bench.agents.common import load_policy as _load_policy
-from cps_bench.agents.loop import SeedSet, train_loop, train_seed_set
+from cps_bench.agents.loop import SeedSet, train_loop
 from cps_bench.agents.privileged import PrivilegedInfo, is_privileged
 from cps_bench.config.registry import ALGOS
 from cps_bench.config.scenarios import training_config
@@ -87,7 +89,9 @@ def make_train_env(cfg: Config, seeds: Sequence[int] | None = None) -> CPSEnv:
 
 
 def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None) -> TrainResult:
-    """Train ``cfg.controller`` with the registered ``cfg.algo``; write ``job_dir/policy.pt``.
+    """Train ``cfg.controller`` with the registered ``cfg.algo`` on seed ``cfg.seed``; write
+    ``job_dir/policy.pt``: :func:`train_seeds` of the set of one, ``[cfg.seed]``, on the
+    training env of ``cfg`` (checkpoint in ``job_dir``).
 
     Args:
         cfg: the config (validated here if it is a ``DictConfig``); ``algo`` is a registered
@@ -102,11 +106,9 @@ def train(cfg: Config | DictConfig, *, job_dir: Path, tracker=None) -> TrainResu
     """
     cfg = to_object(cfg)
     job_dir = Path(job_dir)
-    job_dir.mkdir(parents=True, exist_ok=True)
-    entry = _trained_entry(cfg)
-    return train_loop(
-        cfg, entry.impl, job_dir=job_dir, make_env=lambda: make_train_env(cfg), tracker=tracker
-    )
+    (result,) = train_seeds(cfg, [cfg.seed], [job_dir], [tracker], set_dir=job_dir,
+                            make_env=lambda: make_train_env(cfg))  # fmt: skip
+    return result
 
 
 def _trained_entry(cfg: Config):
@@ -127,33 +129,33 @@ def train_seeds(
     make_env=None,
 ) -> list[TrainResult]:
     """Train the seeds ``seeds`` of one configuration at once, in this process; one
-    ``policy.pt`` per seed (``job_dirs[k]``, the single-seed format).
+    ``policy.pt`` per seed (``job_dirs[k]``).
 
     The seeds are a batch dimension: one env of ``len(seeds) * train.num_envs`` episodes
     (group ``k`` draws what seed ``seeds[k]``'s own training env draws, with its own
-    observation norm) and one stacked learner
-    (:mod:`cps_bench.agents.stacked`): every network parameter stacked per seed, seed
-    ``k`` starting from the networks its single-seed run starts from and drawing its
-    exploration noise, minibatch permutations and replay indices from a generator of its
-    own. Seed ``k`` follows the updates of :func:`train` with ``seed=seeds[k]`` (equal to
-    float32 rounding, the batched matmuls sum in another order; over a run the rounding
-    differences grow, as any reordering of float sums does).
+    observation norm) and the algorithm's learner with every network parameter stacked
+    per seed (:mod:`cps_bench.agents.stacked`), seed ``k`` starting from the networks
+    ``seed_everything(seeds[k])`` gives and drawing its exploration noise, minibatch
+    permutations and replay indices from a generator of its own. Seed ``k`` follows the
+    updates of :func:`train` with ``seed=seeds[k]`` (equal to float32 rounding, the batched
+    matmuls of several seeds sum in another order; over a run the rounding differences
+    grow, as any reordering of float sums does).
 
     Args:
         cfg: the configuration (its ``seed`` is not used); ``algo`` trains.
         seeds: distinct non-negative seeds.
         job_dirs: one output folder per seed (created if needed).
         trackers: None or one tracker (or None) per seed for its ``train/*`` curves.
-        set_dir: the set's checkpoint folder (``checkpoint.pt``); default
-            ``job_dirs[0].parent / "seedset"``.
-        make_env: ``make_env()`` builds the grouped training env; default
+        set_dir: the run's checkpoint folder (``checkpoint.pt``); default ``job_dirs[0]``
+            for one seed, ``job_dirs[0].parent / "seedset"`` for several.
+        make_env: ``make_env()`` builds the training env; default
             ``make_train_env(cfg, seeds=seeds)``.
 
     Returns:
         One :class:`TrainResult` per seed, in the order of ``seeds``:
         ``load_policy(result.policy_path, cfg with seed=seeds[k])`` gives seed ``k``'s
         deterministic actor and norm state. ``train_time_s`` and ``train_cpu_s`` are the
-        set's divided by the number of seeds, ``cpu_pct`` the set's; every result's
+        run's divided by the number of seeds, ``cpu_pct`` the run's; every result's
         ``batched_policy`` is the stacked deterministic policy (group-major
         ``"observation"`` ``[S*E, d]`` -> ``"action"``).
     """
@@ -169,8 +171,7 @@ def train_seeds(
     entry = _trained_entry(cfg)
     if make_env is None:
         make_env = lambda: make_train_env(cfg, seeds=seeds)  # noqa: E731
-    run = SeedSet(seeds, job_dirs, make_env, make_train_env, trackers, set_dir)
-    return train_seed_set(cfg, entry.impl, run)
+    return train_loop(cfg, entry.impl, SeedSet(seeds, job_dirs, make_env, trackers, set_dir))
 
 
 def load_policy(path: Path, cfg: Config) -> tuple[torch.nn.Module, dict]:

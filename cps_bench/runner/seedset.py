@@ -166,8 +166,7 @@ def check_start(members: list[Member], set_dir: Path, key: str) -> dict[int, str
     """What a set checks before its work (:func:`cps_bench.run.start_job` for a set): the
     set's storage, each seed's folder left RUNNING by a dead process, the set's checkpoint.
     Returns the MLflow run each seed continues (``train.resume=true``), or None."""
-    from cps_bench.agents.common import CheckpointError, load_checkpoint
-    from cps_bench.agents.loop import CHECKPOINT, check_format
+    from cps_bench.agents.loop import CHECKPOINT, read_checkpoint
     from cps_bench.runner.job_steps import check_storage, say, tracking_uri
 
     cfg, seeds = members[0].cfg, [m.seed for m in members]
@@ -175,12 +174,7 @@ def check_start(members: list[Member], set_dir: Path, key: str) -> dict[int, str
     uri = tracking_uri(cfg) if cfg.tracking.enabled else None
     runs = {m.seed: jobs.take_over(m.job_dir, uri, key, say) for m in members}
     if cfg.train.resume and cfg.algo.name != "none":
-        path = set_dir / "train" / CHECKPOINT
-        ckpt = load_checkpoint(path, cfg, warn=False)
-        if ckpt is not None:
-            check_format(ckpt, path)
-            if ckpt.get("seeds") != seeds:
-                raise CheckpointError(path, f"it holds seeds {ckpt.get('seeds')}, not {seeds}")
+        read_checkpoint(set_dir / "train" / CHECKPOINT, cfg, seeds, warn=False)
     return runs if cfg.train.resume and cfg.tracking.enabled else {}
 
 

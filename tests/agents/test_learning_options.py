@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cps_bench.agents.ddpg import buffer_keys, make_ddpg_models, make_replay_buffer, sample_batch
+from cps_bench.agents.ddpg import DDPG, buffer_keys, make_ddpg_models
 from cps_bench.agents.ppo import make_ppo_models
 from cps_bench.agents.privileged import PRIVILEGED_KEY
 from cps_bench.agents.training import make_train_env
@@ -67,22 +67,29 @@ def test_evaluation_env_has_no_privileged_inputs():
 
 
 def _filled_buffer(algo_extra: tuple[str, ...]):
+    """The replay storage of a DDPG learner of one seed, filled with 40 steps of its env."""
     cfg = _cfg("ddpg", *algo_extra, "algo.batch_size=64")
     env = make_train_env(cfg)
+    learner = DDPG(cfg, env, [cfg.seed])
     wrapper = controller_of(env)
     td = env.rollout(40, break_when_any_done=False)
     td.set("action_unit", torch.zeros_like(td["action"]))
-    buffer = make_replay_buffer(cfg.algo)
-    buffer.extend(td.reshape(-1).select(*buffer_keys(cfg.algo)))
-    return cfg, wrapper, td, buffer
+    rows = td.reshape(-1)
+    learner.buffer.extend({k: rows.get(k).unsqueeze(0) for k in buffer_keys(cfg.algo)})
+    return cfg, wrapper, td, learner
+
+
+def _sample(learner, n: int) -> dict:
+    """``n`` samples of the learner's one seed (``[n, ...]`` per key)."""
+    return {k: v[0] for k, v in learner.sample(n).items()}
 
 
 def test_ddpg_samples_are_normalised_with_the_statistics_at_sampling_time():
-    cfg, wrapper, td, buffer = _filled_buffer(("algo.obs_norm=sample",))
+    cfg, wrapper, td, learner = _filled_buffer(("algo.obs_norm=sample",))
     assert "observation_raw" in buffer_keys(cfg.algo) and "observation" not in buffer_keys(cfg.algo)
     # the statistics move after the transitions were stored
     wrapper.norm.update(torch.randn(wrapper.norm.sum.numel(), 500) * 3.0 + 2.0)
-    batch = sample_batch(buffer, cfg.algo, wrapper, cfg.algo.batch_size)
+    batch = _sample(learner, cfg.algo.batch_size)
     n = wrapper.norm.sum.numel()
     raw = batch["observation_raw"]
     want = ((raw[:, :n].double() - wrapper.norm.mean) / wrapper.norm.std).clamp(-10, 10)
@@ -98,8 +105,8 @@ def test_ddpg_samples_are_normalised_with_the_statistics_at_sampling_time():
 
 
 def test_ddpg_stored_keeps_the_collected_observation():
-    cfg, wrapper, td, buffer = _filled_buffer(("algo.obs_norm=stored",))
-    batch = sample_batch(buffer, cfg.algo, wrapper, cfg.algo.batch_size)
+    cfg, wrapper, td, learner = _filled_buffer(("algo.obs_norm=stored",))
+    batch = _sample(learner, cfg.algo.batch_size)
     assert "observation_raw" not in batch
     stored = td["observation"].reshape(-1, td["observation"].shape[-1])
     # every sampled observation is one of the collected ones, unchanged

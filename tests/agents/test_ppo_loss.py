@@ -1,4 +1,5 @@
-"""The PPO loss's tensor-level forward computes what ClipPPOLoss.forward computes."""
+"""PPO's loss and collection policy compute what TorchRL's ``ClipPPOLoss`` and
+``ProbabilisticActor`` compute, on the networks of one seed (:func:`make_ppo_models`)."""
 
 from __future__ import annotations
 
@@ -10,53 +11,64 @@ from tensordict import TensorDict
 from torchrl.envs import ExplorationType
 from torchrl.envs.utils import set_exploration_type
 from torchrl.modules import TanhNormal
-from torchrl.objectives import ClipPPOLoss
 
-from cps_bench.agents.ppo import LATENT_KEY, make_loss, make_policy, make_ppo_models
+from cps_bench.agents.ppo import LATENT_KEY, PPO, make_loss, make_ppo_models
+from cps_bench.agents.stacked import linear_params
 from cps_bench.agents.training import make_train_env
 from cps_bench.config.schema import load
+from cps_bench.envs.draws import seed_everything
 
 
 @pytest.fixture(scope="module")
 def setup():
-    torch.manual_seed(0)
+    """A learner of one seed and TorchRL's modules on the same networks (seed 0's)."""
     cfg = load(["controller=pid", "algo=ppo", "algo.critic=actor_obs", "train.num_envs=2"])
     env = make_train_env(cfg)
-    dim = env.observation_spec["observation"].shape[-1]
+    learner = PPO(cfg, env, [0])
+    seed_everything(0)
     actor, critic, loc_net = make_ppo_models(env, cfg.algo)
-    torch.nn.init.normal_(loc_net[-1].weight, std=0.5)
     loss, _ = make_loss(actor, critic, cfg.algo)
+    with torch.no_grad():  # a trained actor: off its near-zero start, the same in both
+        loc_net[-1].weight.normal_(std=0.5, generator=torch.Generator().manual_seed(1))
+        learner.actor[-2][0].copy_(loc_net[-1].weight)
+    dim = env.observation_spec["observation"].shape[-1]
     td = TensorDict({"observation": torch.randn(256, dim)}, [256])
-    with torch.no_grad():
-        make_policy(env, actor)(td)
-        critic(td)
-        for p in loc_net.parameters():  # the policy moved since collection: ratios != 1
-            p.add_(0.01 * torch.randn_like(p))
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        learner.policy(td)
+        for p, q in zip(linear_params(loc_net), learner.actor, strict=True):
+            p.add_(0.01 * torch.randn_like(p))  # the policy moved since collection: ratios != 1
+            q[0].copy_(p)
     td["advantage"] = torch.randn(256, 1) * 3 + 1
     td["value_target"] = torch.randn(256, 1)
-    return env, actor, loss, td
+    return env, actor, loss, learner, td
 
 
-def _grads(loss, out):
-    loss.zero_grad()
-    (out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]).backward()
-    return [p.grad.clone() for p in loss.parameters()]
+def _grads(module_params, out):
+    for p in module_params:
+        p.grad = None
+    (out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]).sum().backward()
+    return [p.grad.clone() for p in module_params]
 
 
-def test_forward_matches_clip_ppo_loss(setup):
-    _, _, loss, td = setup
-    ours = loss(td)
-    ref = ClipPPOLoss.forward(loss, td)
+def test_loss_is_clip_ppo_loss(setup):
+    """The learner's loss of one seed's minibatch is ClipPPOLoss.forward's, with its gradients."""
+    _, actor, loss, learner, td = setup
+    ref = loss(td)
     assert 0.05 < float(ref["clip_fraction"]) < 0.95  # both branches of the clip are exercised
-    for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction"):
-        torch.testing.assert_close(ours[k], ref[k], rtol=1e-5, atol=1e-7)
-    for g_ours, g_ref in zip(_grads(loss, ours), _grads(loss, ref), strict=True):
-        torch.testing.assert_close(g_ours, g_ref, rtol=1e-4, atol=1e-7)
+    mb = {k: td.get(k).unsqueeze(0) for k in (*learner.critic_keys, LATENT_KEY,
+          f"{LATENT_KEY}_log_prob", "advantage", "value_target")}  # fmt: skip
+    ours = learner.loss(mb)
+    for k in ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction"):
+        torch.testing.assert_close(ours[k][0], ref[k], rtol=1e-5, atol=1e-7)
+    scale = actor.module[0].module[1].state_independent_scale
+    theirs = [*linear_params(actor.module[0].module[0]), scale, *linear_params(loss.critic_network.module)]  # fmt: skip
+    for g_ours, g_ref in zip(_grads(learner.params, ours), _grads(theirs, ref), strict=True):
+        torch.testing.assert_close(g_ours[0], g_ref, rtol=1e-4, atol=1e-7)
 
 
 def test_latent_ratio_is_the_tanh_normal_ratio(setup):
     """log π(a) - log π'(a) of the TanhNormal on the action = the Gaussian's on z."""
-    env, actor, _, td = setup
+    env, actor, _, _, td = setup
     spec = env.action_spec_unbatched
     low, high = spec.space.low, spec.space.high
     with torch.no_grad():
@@ -79,11 +91,11 @@ def test_latent_ratio_is_the_tanh_normal_ratio(setup):
 
 
 def test_collection_policy_samples_the_actor_distribution(setup):
-    """make_policy's sample and log-prob are those of the ProbabilisticActor's distribution."""
-    env, actor, _, td = setup
+    """The learner's sample and log-prob are those of the ProbabilisticActor's distribution."""
+    _, actor, _, learner, td = setup
     obs = td["observation"][:4].repeat_interleave(2000, 0)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        out = make_policy(env, actor)(TensorDict({"observation": obs}, [obs.shape[0]]))
+        out = learner.policy(TensorDict({"observation": obs}, [obs.shape[0]]))
         dist = actor.get_dist(out.clone())
     z = out[LATENT_KEY]
     torch.testing.assert_close(
@@ -93,3 +105,8 @@ def test_collection_policy_samples_the_actor_distribution(setup):
     std = z.reshape(4, 2000, -1).std(1)
     torch.testing.assert_close(mean, dist.mean.reshape(4, 2000, -1)[:, 0], rtol=0, atol=0.05)
     torch.testing.assert_close(std, dist.stddev.reshape(4, 2000, -1)[:, 0], rtol=0.1, atol=0)
+    # deterministic: z is the actor's mean
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        det = learner.policy(TensorDict({"observation": obs[:8]}, [8]))
+        loc, _ = actor.module[0].module(obs[:8])
+    torch.testing.assert_close(det[LATENT_KEY], loc, rtol=0, atol=0)

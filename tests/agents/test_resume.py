@@ -86,10 +86,12 @@ def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kil
         train(cfg, job_dir=tmp_path / "cut")
     ckpt = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
     every = cfg.train.checkpoint_every
-    assert ckpt["iteration"] == kill_at * every
-    assert 0 < ckpt["frames"] < cfg.train.total_frames
+    (loop_state,) = ckpt["loops"]  # a set of one seed
+    assert ckpt["seeds"] == [cfg.seed]
+    assert loop_state["iteration"] == kill_at * every
+    assert 0 < loop_state["frames"] < cfg.train.total_frames
     if algo == "ddpg":  # mid-episode, after the warm-up: buffer, noise and updates in use
-        assert ckpt["frames"] % (cfg.episode.steps * cfg.train.num_envs) != 0
+        assert loop_state["frames"] % (cfg.episode.steps * cfg.train.num_envs) != 0
         assert ckpt["algo_state"]["updates"] > 0
 
     resumed = train(_cfg(algo, "train.resume=true"), job_dir=tmp_path / "cut")
@@ -114,13 +116,14 @@ def test_resumed_run_is_bit_identical(tmp_path, full_runs, kill_after, algo, kil
             end_full["algo_state"].pop("buffer"),
             end_res["algo_state"].pop("buffer"),
         )
-        n = buf_full["_storage"]["_len"]
-        assert n == buf_res["_storage"]["_len"] == cfg.train.total_frames
-        filled = [
-            {k: v[:n] for k, v in b["_storage"]["_storage"].items()} for b in (buf_full, buf_res)
-        ]
-        assert tree_diff(*filled) == [] and tree_diff(buf_full["_writer"], buf_res["_writer"]) == []
-    for part in ("algo_state", "env", "collector", "rng", "stats"):
+        n = buf_full["size"]
+        assert n == buf_res["size"] == cfg.train.total_frames
+        assert buf_full["cursor"] == buf_res["cursor"]
+        filled = [{k: v[:, :n] for k, v in b["data"].items()} for b in (buf_full, buf_res)]
+        assert tree_diff(*filled) == []
+    for ckpt_end in (end_full, end_res):  # counters and statistics (the curves: above)
+        ckpt_end["loops"] = [{k: v for k, v in st.items() if k != "curves"} for st in ckpt_end["loops"]]  # fmt: skip
+    for part in ("algo_state", "env", "collector", "rng", "loops"):
         assert tree_diff(end_full[part], end_res[part], part) == [], part
     # and so do the evaluation KPIs of policy.pt
     assert _kpis(algo, full.policy_path) == _kpis(algo, resumed.policy_path)
@@ -152,7 +155,18 @@ def test_older_checkpoint_format_is_one_clear_error(tmp_path):
     msg = str(err.value)
     assert "\n" not in msg
     assert msg.startswith("train.resume=True is not allowed: ")
-    assert "checkpoint format 1, this version resumes format 2 only" in msg
+    assert "checkpoint format 1, this version resumes format 3 only" in msg
+
+
+def test_a_single_seed_checkpoint_of_the_learner_before_the_set_of_one_is_refused(tmp_path):
+    """Format 2: a single seed's run kept the state of a learner of its own; that state does
+    not load into the one learner (a set of one), so it is refused in one line."""
+    job = tmp_path / "job"
+    atomic_save({"format": 2, "algo": "ppo", "iteration": 2, "frames": 2400}, job / "checkpoint.pt")
+    with pytest.raises(
+        CheckpointError, match="checkpoint format 2, this version resumes format 3 only"
+    ):
+        train(_cfg("ppo", "train.resume=true"), job_dir=job)
 
 
 def test_resumed_run_counts_the_time_before_the_kill(tmp_path, kill_after, capsys):
@@ -169,10 +183,11 @@ def test_resumed_run_counts_the_time_before_the_kill(tmp_path, kill_after, capsy
     assert spent["train_time_s"] > 0 and spent["train_cpu_s"] >= 0
     capsys.readouterr()
     resumed = train(_cfg("ppo", "train.resume=true"), job_dir=tmp_path / "cut")
+    frames = ckpt["loops"][0]["frames"]
     assert capsys.readouterr().out.startswith(
-        f"[cps_bench] resuming from {path} at frame {ckpt['frames']} of {cfg.train.total_frames}"
+        f"[cps_bench] resuming from {path} at frame {frames} of {cfg.train.total_frames}"
     )
-    assert resumed.resumed_from == ckpt["frames"]
+    assert resumed.resumed_from == frames
     assert resumed.prior_cpu_s == spent["train_cpu_s"]
     assert resumed.train_time_s > spent["train_time_s"]
     end = torch.load(path, weights_only=True)["spent"]  # the final checkpoint: the whole run

@@ -1,9 +1,10 @@
-"""Stacked learners (seeds as a batch dimension) against the single-seed learners, seed by seed.
+"""A learner of several seeds (seeds as a batch dimension) against each seed's learner of
+its own (a set of one), seed by seed.
 
-Each single-seed learner collects one batch in its own env; the stacked learner gets the
-batches side by side (group-major) and the seeds' RNG states; one update of each must give
+Each seed's learner collects one batch in its own env; the learner of the set gets the
+batches side by side (group-major) and the seeds' generators; one update of each must give
 the same parameters, losses, optimiser state and target networks (to float32 rounding: a
-batched matmul sums in another order).
+batched matmul of several seeds sums in another order).
 """
 
 from __future__ import annotations
@@ -13,20 +14,19 @@ import dataclasses
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from cps_bench.agents.common import deterministic_policy
-from cps_bench.agents.ddpg import DDPG
-from cps_bench.agents.ddpg_stacked import StackedDDPG, StackedReplay
+from cps_bench.agents.ddpg import DDPG, ReplayBuffer, make_ddpg_models
 from cps_bench.agents.loop import make_collector
-from cps_bench.agents.ppo import PPO
-from cps_bench.agents.ppo_stacked import StackedPPO
+from cps_bench.agents.ppo import PPO, make_ppo_models
 from cps_bench.agents.stacked import (
     SeedGenerators,
-    build_single,
     clip_grad_norm_per_seed,
     group_norm_states,
-    linear_layers,
+    linear_params,
     normalise_groups,
+    stacked_mlp,
 )
 from cps_bench.agents.training import make_train_env
 from cps_bench.config.schema import load
@@ -42,24 +42,23 @@ def _cfg(algo: str, ctrl: str = "pid", *extra: str):
 
 
 def _grouped(cfg, S: int = len(SEEDS)):
-    """The grouped training env of ``SEEDS[:S]`` (the stacked learner reads its specs)."""
+    """The grouped training env of ``SEEDS[:S]``."""
     return make_train_env(cfg, seeds=SEEDS[:S])
 
 
-def _singles(cfg, algorithm):
-    return [build_single(cfg, s, algorithm, make_train_env) for s in SEEDS]
+def _ones(cfg, algorithm):
+    """Each seed's learner of its own (a set of one) on its own training env."""
+    out = []
+    for s in SEEDS:
+        cfg_s = dataclasses.replace(cfg, seed=s)
+        out.append(algorithm(cfg_s, make_train_env(cfg_s), [s]))
+    return out
 
 
-def _collect(single) -> TensorDict:
-    """One batch of the single-seed learner in its own env, with its own policy."""
-    torch.set_rng_state(single.rng)
-    algo = single.algo
-    collector = make_collector(
-        algo.env,
-        algo.policy,
-        single.cfg.algo.frames_per_batch,
-        100 * single.cfg.algo.frames_per_batch,
-    )
+def _collect(learner) -> TensorDict:
+    """One batch of a seed's learner in its own env, with its own policy."""
+    fpb = learner.algo.frames_per_batch
+    collector = make_collector(learner.env, learner.policy, fpb, 100 * fpb)
     data = next(iter(collector)).clone()
     collector.shutdown()
     return data
@@ -83,29 +82,25 @@ class _Wrapper:
         pass
 
 
-def _prepared(cfg, algorithm, stacked_cls):
-    singles = _singles(cfg, algorithm)
-    data = [_collect(s) for s in singles]
-    stacked = stacked_cls(cfg, _grouped(cfg), singles)
-    stacked.wrapper = _Wrapper(_GroupNorm([controller_norm(s.algo) for s in singles]))
-    rngs = [torch.get_rng_state() for _ in SEEDS]
-    for k in range(len(SEEDS)):  # a different stream per seed, from here on
-        torch.manual_seed(100 + k)
-        rngs[k] = torch.get_rng_state()
+def _prepared(cfg, algorithm):
+    ones = _ones(cfg, algorithm)
+    data = [_collect(one) for one in ones]
+    stacked = algorithm(cfg, _grouped(cfg), SEEDS)
+    stacked.wrapper = _Wrapper(_GroupNorm([one.wrapper.norm for one in ones]))
+    # a different stream per seed from here on, the same in the set and in the seed's own
+    rngs = [torch.Generator().manual_seed(100 + k).get_state() for k in range(len(SEEDS))]
     stacked.gens.load_state_dict(rngs)
-    return singles, data, stacked, rngs
+    for one, rng in zip(ones, rngs):
+        one.gens.load_state_dict([rng])
+    return ones, data, stacked
 
 
-def controller_norm(algo) -> RunningNorm:
-    return algo.wrapper.norm
-
-
-def _adam_state(opt, params, k=None):
+def _adam_state(opt, params, k=0):
     out = []
     for p in params:
         st = opt.state[p]
         for name in ("exp_avg", "exp_avg_sq"):
-            out.append(st[name] if k is None else st[name][k])
+            out.append(st[name][k])
     return out
 
 
@@ -118,23 +113,19 @@ def _close(a: list, b: list) -> None:
 # --------------------------------------------------------------------------- PPO
 
 
-def _ppo_single_params(algo: PPO) -> list[torch.Tensor]:
-    lin = [t for m in linear_layers(algo.loc_net) for t in (m.weight, m.bias)]
-    scale = algo.actor.module[0].module[1].state_independent_scale
-    crit = [t for m in linear_layers(algo.loss_module.critic_network.module) for t in (m.weight, m.bias)]  # fmt: skip
-    return [*lin, scale, *crit]
-
-
 @pytest.mark.parametrize("ctrl", ["pid", "mpc"])
-def test_stacked_ppo_initial_parameters_are_the_single_seed_ones(ctrl):
+def test_ppo_initial_parameters_are_each_seeds_networks(ctrl):
+    """Seed k starts from the TorchRL networks ``seed_everything(k)`` gives, in a set and alone."""
     cfg = _cfg("ppo", ctrl)
-    stacked = StackedPPO(cfg, _grouped(cfg), _singles(cfg, PPO))
-    for k, seed in enumerate(SEEDS):
-        seed_everything(seed)  # the single-seed run's own construction (train_loop)
-        cfg_k = load([f"controller={ctrl}", "algo=ppo", "debug=smoke", f"seed={seed}"])
-        single = PPO(cfg_k, make_train_env(cfg_k))
-        for p, q in zip(stacked.params, _ppo_single_params(single), strict=True):
-            assert torch.equal(p[k], q)
+    env = _grouped(cfg)
+    stacked = PPO(cfg, env, SEEDS)
+    for k, (seed, one) in enumerate(zip(SEEDS, _ones(cfg, PPO))):
+        seed_everything(seed)
+        actor, critic, loc_net = make_ppo_models(env, cfg.algo)
+        scale = actor.module[0].module[1].state_independent_scale
+        want = [*linear_params(loc_net), scale, *linear_params(critic.module)]
+        for p, q, r in zip(stacked.params, one.params, want, strict=True):
+            assert torch.equal(p[k], r) and torch.equal(q[0], r)
     # and different seeds start from different networks
     assert not torch.equal(stacked.actor[0][0], stacked.actor[0][1])
 
@@ -145,37 +136,29 @@ def test_stacked_ppo_initial_parameters_are_the_single_seed_ones(ctrl):
 )
 def test_stacked_ppo_update_is_each_seeds_update(over):
     cfg = _cfg("ppo", "pid", *over)
-    singles, data, stacked, rngs = _prepared(cfg, PPO, StackedPPO)
-    expect = []
-    for s, d, rng in zip(singles, data, rngs):
-        torch.set_rng_state(rng)  # the permutations of seed k
-        expect.append(s.algo.update(d.clone(), iteration=1, frames=2400))
+    ones, data, stacked = _prepared(cfg, PPO)
+    expect = [one.update(d.clone(), iteration=1, frames=2400)[0] for one, d in zip(ones, data)]
     got = stacked.update(torch.cat([d.clone() for d in data]), iteration=1, frames=2400)
-    assert stacked.lr == singles[0].algo.lr
+    assert stacked.lr == ones[0].lr
     assert (stacked.lr < cfg.algo.lr) == cfg.algo.anneal_lr
-    for k, s in enumerate(singles):
+    for k, one in enumerate(ones):
         assert set(got[k]) == set(expect[k])
         for name in expect[k]:
             torch.testing.assert_close(got[k][name], expect[k][name], rtol=1e-4, atol=1e-6)
-        single = _ppo_single_params(s.algo)
-        _close([p[k] for p in stacked.params], single)
-        _close(_adam_state(stacked.optimizer, stacked.params, k), _adam_state(s.algo.optimizer, single))  # fmt: skip
-    # each seed's generator is where the global one was after that seed's update
-    for k in range(len(SEEDS)):
-        torch.set_rng_state(rngs[k])
-        s_after = [torch.randperm(cfg.algo.frames_per_batch) for _ in range(cfg.algo.epochs)]
-        assert s_after and torch.equal(stacked.gens.state_dict()[k], torch.get_rng_state())
+        _close([p[k] for p in stacked.params], [p[0] for p in one.params])
+        _close(_adam_state(stacked.optimizer, stacked.params, k), _adam_state(one.optimizer, one.params))  # fmt: skip
+        # each seed's generator drew what the seed's own drew (the permutations)
+        assert torch.equal(stacked.gens.state_dict()[k], one.gens.state_dict()[0])
 
 
 def test_stacked_ppo_collection_policy_is_each_seeds_policy():
     cfg = _cfg("ppo")
-    singles, data, stacked, rngs = _prepared(cfg, PPO, StackedPPO)
+    ones, data, stacked = _prepared(cfg, PPO)
     obs = torch.cat([d["observation"][:, 0] for d in data])  # [S*N, d]
     got = stacked.policy(TensorDict(observation=obs, batch_size=[obs.shape[0]]))
     N = cfg.train.num_envs
-    for k, s in enumerate(singles):
-        torch.set_rng_state(rngs[k])
-        want = s.algo.policy(TensorDict(observation=obs[k * N : (k + 1) * N], batch_size=[N]))
+    for k, one in enumerate(ones):
+        want = one.policy(TensorDict(observation=obs[k * N : (k + 1) * N], batch_size=[N]))
         for key in ("action_latent", "action_latent_log_prob", "action"):
             torch.testing.assert_close(got[key][k * N : (k + 1) * N], want[key], **TOL)
 
@@ -183,9 +166,8 @@ def test_stacked_ppo_collection_policy_is_each_seeds_policy():
 @pytest.mark.parametrize("algo", ["ppo", "ddpg"])
 def test_stacked_deterministic_policy_is_each_seeds_policy(algo):
     cfg = _cfg(algo)
-    cls, stk = (PPO, StackedPPO) if algo == "ppo" else (DDPG, StackedDDPG)
-    singles = _singles(cfg, cls)
-    stacked = stk(cfg, _grouped(cfg), singles)
+    cls = PPO if algo == "ppo" else DDPG
+    stacked = cls(cfg, _grouped(cfg), SEEDS)
     with torch.no_grad():  # some training so the actors are not near zero
         for p in stacked.actor_params():
             p.add_(0.3 * torch.randn_like(p))
@@ -198,22 +180,52 @@ def test_stacked_deterministic_policy_is_each_seeds_policy(algo):
             td = TensorDict(observation=obs[k * E : (k + 1) * E], batch_size=[E])
             want = stacked.seed_policy(k)(td)["action"]
             torch.testing.assert_close(got[k * E : (k + 1) * E], want, **TOL)
-    # seed_policy(k) is the single-seed form of policy.pt
-    single = singles[0].algo.deterministic_policy()
-    assert set(stacked.seed_policy(0).module.state_dict()) == set(single.module.state_dict())
-    # an untrained stack: seed k's policy is exactly the single-seed one
-    fresh = stk(cfg, _grouped(cfg), _singles(cfg, cls))
-    for k, s in enumerate(_singles(cfg, cls)):
-        a, b = fresh.seed_policy(k).module.state_dict(), s.algo.deterministic_policy().module.state_dict()  # fmt: skip
-        assert all(torch.equal(a[n], b[n]) for n in b)
+    # an untrained set: seed k's policy is exactly the one of the seed's own learner
+    fresh = cls(cfg, _grouped(cfg), SEEDS)
+    for k, one in enumerate(_ones(cfg, cls)):
+        a, b = fresh.seed_policy(k).module.state_dict(), one.seed_policy(0).module.state_dict()
+        assert set(a) == set(b) and all(torch.equal(a[n], b[n]) for n in b)
     assert isinstance(stacked.seed_policy(0), type(deterministic_policy(torch.nn.Identity(), stacked.low, stacked.high)))  # fmt: skip
+
+
+def test_one_seed_runs_the_linear_layers_kernels():
+    """A set of one computes what TorchRL's MLP computes bit for bit, forward and backward:
+    the batched matmul of one seed sums the first layer's weight gradient in another order
+    (seen for inputs of 4 to 11 features), which a run carries into every later update."""
+    from cps_bench.agents.common import make_mlp
+    from cps_bench.agents.stacked import stack_mlps
+
+    g = torch.Generator().manual_seed(0)
+    for dim in (5, 11, 16):
+        mlp = make_mlp(dim, 1, [64, 64], "tanh")
+        params = stack_mlps([mlp])
+        x = torch.randn(300, dim, generator=g)
+        ref = mlp(x)
+        ours = stacked_mlp(x.unsqueeze(0), params, torch.tanh)[0]
+        assert torch.equal(ours, ref)
+        ref.square().mean().backward()
+        ours.square().mean().backward()
+        for p, q in zip(params, linear_params(mlp), strict=True):
+            assert torch.equal(p.grad[0], q.grad), dim
 
 
 # --------------------------------------------------------------------------- DDPG
 
 
-def _ddpg_nets(step):
-    return [step.actor, step.critic, step.target_actor, step.target_critic]
+def _ddpg_nets(learner):
+    return [learner.actor, learner.critic, learner.target_actor, learner.target_critic]
+
+
+def test_ddpg_initial_parameters_are_each_seeds_networks():
+    cfg = _cfg("ddpg")
+    env = _grouped(cfg)
+    stacked = DDPG(cfg, env, SEEDS)
+    for k, seed in enumerate(SEEDS):
+        seed_everything(seed)
+        _, critic, mlp = make_ddpg_models(env, cfg.algo)
+        for mine, want in ((stacked.actor, mlp), (stacked.target_actor, mlp),
+                           (stacked.critic, critic.module), (stacked.target_critic, critic.module)):  # fmt: skip
+            assert all(torch.equal(p[k], q) for p, q in zip(mine, linear_params(want), strict=True))
 
 
 @pytest.mark.parametrize(
@@ -226,32 +238,26 @@ def _ddpg_nets(step):
 )
 def test_stacked_ddpg_update_is_each_seeds_update(over):
     cfg = _cfg("ddpg", "pid", *over)
-    singles, data, stacked, rngs = _prepared(cfg, DDPG, StackedDDPG)
+    ones, data, stacked = _prepared(cfg, DDPG)
     warm = cfg.algo.warmup_frames
-    expect = []
-    for s, d, rng in zip(singles, data, rngs):
-        torch.set_rng_state(rng)  # the replay indices of seed k
-        expect.append(s.algo.update(d.clone(), iteration=5, frames=warm))
+    expect = [one.update(d.clone(), iteration=5, frames=warm)[0] for one, d in zip(ones, data)]
     got = stacked.update(torch.cat([d.clone() for d in data]), iteration=5, frames=warm)
     assert float(stacked.noise.eps if hasattr(stacked.noise, "eps") else stacked.noise.sigma) < 1
-    for k, s in enumerate(singles):
+    for k, one in enumerate(ones):
         assert set(got[k]) == set(expect[k])
         for name in expect[k]:
             torch.testing.assert_close(got[k][name], expect[k][name], rtol=1e-4, atol=1e-6)
-        for mine, theirs in zip(
-            [stacked.actor, stacked.critic, stacked.target_actor, stacked.target_critic],
-            _ddpg_nets(s.algo.step),
-        ):
-            _close([p[k] for p in mine], theirs)
-        _close(_adam_state(stacked.optim_actor, stacked.actor, k), _adam_state(s.algo.optim_actor, s.algo.step.actor))  # fmt: skip
-        _close(_adam_state(stacked.optim_critic, stacked.critic, k), _adam_state(s.algo.optim_critic, s.algo.step.critic))  # fmt: skip
-    assert stacked.n_updates == singles[0].algo.n_updates == cfg.algo.updates_per_batch
+        for mine, theirs in zip(_ddpg_nets(stacked), _ddpg_nets(one)):
+            _close([p[k] for p in mine], [p[0] for p in theirs])
+        _close(_adam_state(stacked.optim_actor, stacked.actor, k), _adam_state(one.optim_actor, one.actor))  # fmt: skip
+        _close(_adam_state(stacked.optim_critic, stacked.critic, k), _adam_state(one.optim_critic, one.critic))  # fmt: skip
+    assert stacked.n_updates == ones[0].n_updates == cfg.algo.updates_per_batch
 
 
 def test_stacked_ddpg_collection_policy_is_each_seeds_policy():
     """Two steps of the exploration policy (the OU state carried), reset rows included."""
     cfg = _cfg("ddpg")
-    singles, data, stacked, rngs = _prepared(cfg, DDPG, StackedDDPG)
+    ones, data, stacked = _prepared(cfg, DDPG)
     N, S = cfg.train.num_envs, len(SEEDS)
     obs = torch.cat([d["observation"][:, :2] for d in data])  # [S*N, 2, d]
     init = torch.zeros(S * N, 1, dtype=torch.bool)
@@ -259,11 +265,10 @@ def test_stacked_ddpg_collection_policy_is_each_seeds_policy():
     out1 = stacked.policy(td.clone())
     td2 = out1.clone().set("observation", obs[:, 1]).set("is_init", init.index_fill(0, torch.tensor([1]), True))  # fmt: skip
     out2 = stacked.policy(td2)
-    for k, s in enumerate(singles):
-        torch.set_rng_state(rngs[k])
+    for k, one in enumerate(ones):
         rows = slice(k * N, (k + 1) * N)
-        w1 = s.algo.policy(td[rows].clone())
-        w2 = s.algo.policy(w1.clone().set("observation", obs[rows, 1]).set("is_init", td2["is_init"][rows]))  # fmt: skip
+        w1 = one.policy(td[rows].clone())
+        w2 = one.policy(w1.clone().set("observation", obs[rows, 1]).set("is_init", td2["is_init"][rows]))  # fmt: skip
         for key in ("action_unit", "action", "_ou_prev_noise", "_ou_steps"):
             torch.testing.assert_close(out1[key][rows], w1[key], **TOL)
             torch.testing.assert_close(out2[key][rows], w2[key], **TOL)
@@ -330,20 +335,29 @@ def test_normalise_groups_with_the_grouped_envs_norm():
         torch.testing.assert_close(out[k], single.normalise_raw(raw[k]), rtol=0, atol=0)
 
 
-def test_stacked_replay_writes_and_samples_as_torchrl():
-    from cps_bench.agents.ddpg import make_replay_buffer
-
+def test_replay_writes_and_samples_as_torchrl():
+    """The learner's storage is TorchRL's ``LazyTensorStorage`` and uniform sampler per seed:
+    the same rows written (round-robin, wrapping around) and the same indices drawn, every
+    batch of a round in one draw as the learner samples them."""
     algo = load(["algo=ddpg", "algo.buffer_size=50", "algo.batch_size=8"]).algo
     S = 2
-    rb = StackedReplay(algo.buffer_size)
-    singles = [make_replay_buffer(algo) for _ in range(S)]
+    rb = ReplayBuffer(algo.buffer_size)
+    singles = [
+        TensorDictReplayBuffer(storage=LazyTensorStorage(algo.buffer_size)) for _ in range(S)
+    ]
     gens = SeedGenerators([torch.manual_seed(7 + k).get_state() for k in range(S)])
     for step in range(4):  # 4 x 20 rows: wraps around the 50 slots
         x = torch.arange(S * 20.0).reshape(S, 20, 1) + 100 * step
         rb.extend({"x": x})
         for k, b in enumerate(singles):
             b.extend(TensorDict(x=x[k], batch_size=[20]))
-    got = rb.sample(gens, 30)["x"]
+    got = rb.sample(gens, 3 * 10)["x"]
     for k, b in enumerate(singles):
         torch.set_rng_state(torch.manual_seed(7 + k).get_state())
         assert torch.equal(got[k], b.sample(30)["x"])
+    # one sample of a round's batches draws the batches one sample each would
+    torch.manual_seed(3)
+    one = singles[0].sample(8 * 3).split(8)
+    torch.manual_seed(3)
+    each = [singles[0].sample(8) for _ in range(3)]
+    assert all(torch.equal(x["x"], y["x"]) for x, y in zip(one, each, strict=True))

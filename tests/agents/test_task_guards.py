@@ -3,7 +3,7 @@ and the clock canary's verdict.
 
 * the actor's observation holds nothing privileged (``algo.critic=privileged`` adds entries
   for the critic only, and they never flow back into ``"observation"``);
-* GAE by hand with ``λ = 0.5`` and a terminal last step (the single and the stacked PPO);
+* GAE by hand with ``λ = 0.5`` and a terminal last step (TorchRL's estimator and the learner's);
 * the training env never draws a held-out attack type, on the ids of collected batches;
 * the clock canary on a tiny study: leaking on a task whose attack always comes at the
   same time, no leak on the default task.
@@ -156,16 +156,14 @@ def _gae_lambda_095(terminal_last: bool) -> float:
 
 
 @pytest.mark.parametrize("terminal_last", [True, False])
-def test_stacked_ppo_gae_by_hand_with_lambda_half(terminal_last):
+def test_learner_gae_by_hand_with_lambda_half(terminal_last):
+    """The learner's GAE (on the values its critic wrote) is the one above."""
     from cps_bench.agents.ppo import PPO
-    from cps_bench.agents.ppo_stacked import StackedPPO
-    from cps_bench.agents.stacked import build_single
 
     extra = (f"algo.gamma={GAMMA}", f"algo.gae_lambda={LAMBDA}", "algo.critic=actor_obs")
     cfg = _cfg(*extra)
     seeds = [0, 1]
-    singles = [build_single(cfg, s, PPO, make_train_env) for s in seeds]
-    stacked = StackedPPO(cfg, make_train_env(cfg, seeds=seeds), singles)
+    stacked = PPO(cfg, make_train_env(cfg, seeds=seeds), seeds)
     data = _trajectory()
     data.set("state_value", data.get("observation").clone())
     data.set(("next", "state_value"), data.get(("next", "observation")).clone())

@@ -9,7 +9,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from cps_bench.agents import loop
 from cps_bench.agents.common import Curves, progress_enabled
 from cps_bench.agents.loop import CheckpointClock
-from cps_bench.agents.ppo import make_policy, make_ppo_models
+from cps_bench.agents.ppo import PPO
 from cps_bench.agents.training import TrainResult, load_policy, make_train_env, train
 from cps_bench.config.schema import ConfigError, load
 from cps_bench.controllers.assembly import make_env
@@ -118,14 +118,15 @@ def test_resume_reaches_full_budget(tmp_path, algo):
     half = train(smoke_cfg("pid", algo, "train.total_frames=2400"), job_dir=tmp_path)
     assert half.frames == 2400
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
-    assert ckpt["frames"] == 2400 and ckpt["iteration"] >= 1
+    assert ckpt["seeds"] == [0] and len(ckpt["loops"]) == 1  # a set of one
+    assert ckpt["loops"][0]["frames"] == 2400 and ckpt["loops"][0]["iteration"] >= 1
     assert not list(tmp_path.glob("*.tmp"))
     full = train(smoke_cfg("pid", algo, "train.resume=true"), job_dir=tmp_path)
     assert full.frames == 4800
     frames = [f for f, _ in full.curves["train/mse"]]
     assert frames == sorted(frames) and frames[-1] == 4800
     assert frames[0] <= 2400  # the curves of the first part are kept
-    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["frames"] == 4800
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["loops"][0]["frames"] == 4800
     if algo == "ddpg":
         assert "buffer" in ckpt["algo_state"]
 
@@ -138,18 +139,17 @@ def test_resume_without_checkpoint_starts_fresh(tmp_path):
 
 
 def test_ppo_deterministic_policy_is_the_actor_mode():
+    """policy.pt's actor is the collection policy's action under DETERMINISTIC (its mode)."""
     cfg = smoke_cfg("pid", "ppo")
     env = make_train_env(cfg)
-    actor, _, loc_net = make_ppo_models(env, cfg.algo)
-    torch.nn.init.normal_(loc_net[-1].weight, std=1.0)  # move off the near-zero init
-    from cps_bench.agents.common import deterministic_policy
-
-    spec = env.action_spec_unbatched
-    det = deterministic_policy(loc_net, spec.space.low, spec.space.high)
+    learner = PPO(cfg, env, [cfg.seed])
+    with torch.no_grad():
+        torch.nn.init.normal_(learner.actor[-2], std=1.0)  # move off the near-zero init
+    det = learner.seed_policy(0)
     td = env.reset()
     td["observation"] = torch.randn_like(td["observation"]) * 3
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        a_actor = make_policy(env, actor)(td.clone())["action"]
+        a_actor = learner.policy(td.clone())["action"]
     with torch.no_grad():
         a_det = det(td.clone())["action"]
     torch.testing.assert_close(a_det, a_actor)
@@ -246,7 +246,7 @@ def test_checkpoints_written_by_the_clock(tmp_path, monkeypatch):
     real = loop.atomic_save
 
     def save(obj, path, **kw):
-        saved.append(obj["iteration"])
+        saved.append(obj["loops"][0]["iteration"])
         real(obj, path, **kw)
 
     monkeypatch.setattr(loop, "atomic_save", save)

@@ -1,10 +1,9 @@
-"""train_seeds: a seed set trained in one process, against the single-seed runs.
+"""train_seeds: a seed set trained in one process, against each seed's own run.
 
-A set of one seed on that seed's own training env is the single-seed run (same draws,
-same noise, same permutations; a batched matmul over one seed is the same kernel as the
-single-seed one): the whole smoke run ends where ``train`` ends, bit for bit. A set of several seeds writes one
-``policy.pt`` per seed in the single-seed format, per-seed curves, and resumes from its
-checkpoint bit for bit.
+A single seed's run (``train``) is the set of one seed (tests/agents/test_one_seed_pins.py
+holds it to the single-seed learner it replaced, bit for bit). A set of several seeds
+follows each seed's own run to float32 rounding, writes one ``policy.pt`` per seed in the
+format of a single seed's, per-seed curves, and resumes from its checkpoint bit for bit.
 """
 
 from __future__ import annotations
@@ -33,25 +32,6 @@ def _curves(res) -> dict:
 
 def _actor(policy) -> dict:
     return {k: v.detach().clone() for k, v in policy.module.state_dict().items()}
-
-
-@pytest.mark.slow  # test_a_seed_set_is_its_single_seed_runs holds it for five seeds
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
-def test_a_set_of_one_seed_is_the_single_seed_run(tmp_path, algo):
-    torch.set_num_threads(1)
-    cfg = _cfg(algo, "seed=3")
-    single = train(cfg, job_dir=tmp_path / "single")
-    env3 = lambda: make_train_env(cfg)  # noqa: E731  (the grouped env of one group)
-    (got,) = train_seeds(cfg, [3], [tmp_path / "set"], make_env=env3)
-    assert got.frames == single.frames == cfg.train.total_frames
-    a, b = _actor(got.policy), _actor(single.policy)
-    assert set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in b)
-    assert all(torch.equal(got.norm_state[k], v) for k, v in single.norm_state.items())
-    assert _curves(got) == _curves(single)
-    blob_set = torch.load(got.policy_path, weights_only=True)
-    blob_single = torch.load(single.policy_path, weights_only=True)
-    assert set(blob_set) == set(blob_single)
-    assert all(torch.equal(blob_set["actor"][k], v) for k, v in blob_single["actor"].items())
 
 
 @pytest.mark.parametrize("algo", ["ppo", pytest.param("ddpg", marks=pytest.mark.slow)])
