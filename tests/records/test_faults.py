@@ -589,7 +589,7 @@ def test_sigkill_then_resume_continues_the_same_run(tmp_path):
     rid = state["run_id"]
     assert state["status"] == "RUNNING"  # as SIGKILL leaves it
     ckpt = torch.load(job / "checkpoint.pt", weights_only=True)
-    frame, spent = ckpt["frames"], ckpt["spent"]
+    frame, spent = ckpt["loops"][0]["frames"], ckpt["spent"]  # a seed set of one
     assert 0 < frame < 24000 and spent["train_time_s"] > 0
     again = cli(*args, "train.resume=true", cwd=tmp_path, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
